@@ -1,0 +1,109 @@
+"""The ``auvjax`` command line: parse, validate, call, write. No dynamics here.
+
+Every mistake in the input is reported as one line on stderr with exit code 2, before any compute.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .params import InvalidInput, Reference
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises instead of printing usage, so every error is one line."""
+
+    def error(self, message: str):
+        raise InvalidInput(f"{self.prog}: error: {message}")
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from . import paper, plots
+
+    if args.csv_dt <= 0:
+        raise InvalidInput(f"--csv-dt must be > 0 s, got {args.csv_dt}")
+    reference = Reference(r_d=args.rd)
+    paper.validate_horizon(args.dt, args.t_final)
+    paper.validate_reference(reference)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    df = paper.timeseries(paper.run(dt=args.dt, t_final=args.t_final, reference=reference))
+    every = max(1, round(args.csv_dt / float(df["t"].iloc[1])))
+    df.iloc[::every].to_csv(out / "timeseries.csv", index=False, float_format="%.9g")
+    summary = paper.summary(df)
+    summary["csv_every_n_steps"] = every
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    for name, plot in plots.PAPER_FIGURES.items():
+        fig, _ = plot(df)
+        plots.save(fig, out / name)
+
+    settle = summary["settling_time_s"]
+    print(f"wrote {out}/timeseries.csv, summary.json and {len(plots.PAPER_FIGURES)} figures")
+    print(
+        f"final position error {summary['final_pos_err']:.4g} m, "
+        f"max over last {summary['tail_window_s']:g} s {summary['tail_pos_err']:.4g} m, "
+        f"below {summary['settling_threshold_m']:g} m after "
+        + (f"{settle:.2f} s" if settle is not None else "never")
+        + f"; peak |F_u| {summary['peak_abs_F_u']:.1f} N, |F_r| {summary['peak_abs_F_r']:.1f} N m"
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="auvjax", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=_version())
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    rep = sub.add_parser(
+        "reproduce",
+        help="run the paper's Section 4 simulation and draw Figures 3-6",
+        description="Run the paper's Section 4 simulation (float64, RK4) and write "
+        "timeseries.csv, summary.json and Figures 3-6.",
+    )
+    rep.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
+    rep.add_argument("--dt", type=float, default=0.01, help="RK4 step [s] (default: %(default)s)")
+    rep.add_argument(
+        "--t-final", type=float, default=30.0, help="horizon [s] (default: %(default)s)"
+    )
+    rep.add_argument(
+        "--rd",
+        type=float,
+        default=0.4,
+        help="reference yaw rate r_d > 0 [rad/s] (default: %(default)s)",
+    )
+    rep.add_argument(
+        "--csv-dt",
+        type=float,
+        default=0.05,
+        help="spacing of the rows of timeseries.csv [s], rounded to whole steps (default: %(default)s)",
+    )
+    rep.set_defaults(func=_reproduce)
+    return parser
+
+
+def _version() -> str:
+    from . import __version__
+
+    return f"auvjax {__version__}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``auvjax`` console script and ``python -m auvjax``."""
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except InvalidInput as exc:
+        msg = str(exc)
+        print(msg if msg.startswith("auvjax") else f"auvjax: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("auvjax: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""The paper's Section 4 simulation: scenario, run, time series and summary."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from .integrate import Trajectory, n_steps_for, simulate
+from .params import PAPER_VEHICLE0, InvalidInput, Joint, Params, Reference, validate_reference
+from .tracking import errors
+
+#: Columns of ``timeseries.csv``, in order.
+COLUMNS = "t x y psi u v r x_d y_d psi_d u_d v_d r_d x_e y_e psi_e u_e v_e r_e F_u F_r".split()
+
+
+def validate_horizon(dt: float, t_final: float) -> None:
+    """Refuse a step or horizon that cannot be simulated.
+
+    Raises:
+        InvalidInput: ``dt <= 0``, ``t_final <= 0``, ``dt > t_final`` or a non-finite value.
+    """
+    for name, value in (("dt", dt), ("t_final", t_final)):
+        if not math.isfinite(value) or value <= 0:
+            raise InvalidInput(f"{name} must be a positive finite number of seconds, got {value}")
+    if dt > t_final:
+        raise InvalidInput(f"dt ({dt} s) must not exceed t_final ({t_final} s)")
+
+
+def run(
+    dt: float = 0.01,
+    t_final: float = 30.0,
+    reference: Reference = Reference(),
+    params: Params = Params(),
+    dtype: Any = jnp.float64,
+) -> Trajectory:
+    """Simulate the paper's scenario (every step saved) after validating the inputs.
+
+    The step actually used is ``t_final / ceil(t_final / dt)`` so that the run ends on
+    ``t_final``; it is ``trajectory.t[1]``.
+    """
+    validate_horizon(dt, t_final)
+    validate_reference(reference)
+    n, dt_used = n_steps_for(t_final, dt)
+    y0 = Joint(vehicle=PAPER_VEHICLE0, ref=reference.initial_state())
+    return simulate(y0, params, dt=dt_used, n_steps=n, dtype=dtype)
+
+
+def timeseries(traj: Trajectory) -> pd.DataFrame:
+    """One row per saved sample with the columns :data:`COLUMNS`."""
+    cols = (traj.t, *traj.y.vehicle, *traj.y.ref, *errors(traj.y), *traj.controls)
+    return pd.DataFrame({name: np.asarray(c) for name, c in zip(COLUMNS, cols, strict=True)})
+
+
+def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
+    """First sample time after which ``err`` stays below ``threshold``; None if it never does."""
+    above = np.flatnonzero(err >= threshold)
+    if above.size == 0:
+        return float(t[0])
+    if above[-1] == len(t) - 1:
+        return None
+    return float(t[above[-1] + 1])
+
+
+def summary(df: pd.DataFrame, tail: float = 10.0, threshold: float = 0.1) -> dict:
+    """Error norms at the end and over the last ``tail`` seconds, peak inputs, settling time.
+
+    Position error ``|(x_e, y_e)|`` [m]; the full error is the Euclidean norm of all six errors
+    (mixed units, as in the paper's ISS statement).
+    """
+    t = df["t"].to_numpy()
+    pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()
+    full = np.sqrt((df[["x_e", "y_e", "psi_e", "u_e", "v_e", "r_e"]] ** 2).sum(axis=1)).to_numpy()
+    in_tail = t >= t[-1] - tail - 1e-9
+    first = df.iloc[0]
+    return {
+        "t_final": float(t[-1]),
+        "dt": float(t[1] - t[0]),
+        "n_steps": len(t) - 1,
+        "initial_errors": {
+            k: float(first[k]) for k in ("x_e", "y_e", "psi_e", "u_e", "v_e", "r_e")
+        },
+        "final_pos_err": float(pos[-1]),
+        "final_err": float(full[-1]),
+        "tail_window_s": tail,
+        "tail_pos_err": float(pos[in_tail].max()),
+        "tail_err": float(full[in_tail].max()),
+        "peak_abs_F_u": float(np.abs(df["F_u"]).max()),
+        "peak_abs_F_r": float(np.abs(df["F_r"]).max()),
+        "settling_threshold_m": threshold,
+        "settling_time_s": settling_time(t, pos, threshold),
+    }
