@@ -66,9 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
     rep.add_argument("--dt", type=float, default=0.01, help="RK4 step [s] (default: %(default)s)")
-    rep.add_argument(
-        "--t-final", type=float, default=30.0, help="horizon [s] (default: %(default)s)"
-    )
+    rep.add_argument("--t-final", type=float, default=30.0, help="horizon [s] (default: %(default)s)")
     rep.add_argument(
         "--rd",
         type=float,

@@ -69,13 +69,7 @@ def control(y: Joint, params: Params) -> Inputs:
         - k2 * m11 * b.z_dot
         - k3 * m11 * b.z_u
     )
-    F_r = (
-        F_d.F_r
-        - (m11 - m22) * (s.u * s.v - d.u * d.v)
-        + d33 * e.r_e
-        - m33 * e.psi_e
-        - k4 * m33 * e.r_e
-    )
+    F_r = F_d.F_r - (m11 - m22) * (s.u * s.v - d.u * d.v) + d33 * e.r_e - m33 * e.psi_e - k4 * m33 * e.r_e
     return Inputs(F_u, F_r)
 
 

@@ -7,8 +7,9 @@ is ``f(y, params)``. States and parameters are cast to one dtype (float32 or flo
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import partial
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -45,9 +46,7 @@ def rk4_step(f: RHS, y: Any, dt: Array, params: Params) -> Any:
     k2 = f(axpy(dt / 2, k1, y), params)
     k3 = f(axpy(dt / 2, k2, y), params)
     k4 = f(axpy(dt, k3, y), params)
-    return jax.tree.map(
-        lambda y_, a, b, c, d: y_ + (dt / 6) * (a + 2 * b + 2 * c + d), y, k1, k2, k3, k4
-    )
+    return jax.tree.map(lambda y_, a, b, c, d: y_ + (dt / 6) * (a + 2 * b + 2 * c + d), y, k1, k2, k3, k4)
 
 
 def n_steps_for(t_final: float, dt: float) -> tuple[int, float]:
@@ -98,9 +97,7 @@ def simulate(
         :class:`Trajectory` with ``n_steps // save_every + 1`` samples.
     """
     if n_steps < 1 or save_every < 1 or n_steps % save_every:
-        raise ValueError(
-            f"n_steps ({n_steps}) must be a positive multiple of save_every ({save_every})"
-        )
+        raise ValueError(f"n_steps ({n_steps}) must be a positive multiple of save_every ({save_every})")
     cast = partial(jnp.asarray, dtype=dtype)
     y0, params = jax.tree.map(cast, (y0, params))
     ys = _simulate(f, y0, params, cast(dt), n_steps, save_every)

@@ -80,9 +80,7 @@ def summary(df: pd.DataFrame, tail: float = 10.0, threshold: float = 0.1) -> dic
         "t_final": float(t[-1]),
         "dt": float(t[1] - t[0]),
         "n_steps": len(t) - 1,
-        "initial_errors": {
-            k: float(first[k]) for k in ("x_e", "y_e", "psi_e", "u_e", "v_e", "r_e")
-        },
+        "initial_errors": {k: float(first[k]) for k in ("x_e", "y_e", "psi_e", "u_e", "v_e", "r_e")},
         "final_pos_err": float(pos[-1]),
         "final_err": float(full[-1]),
         "tail_window_s": tail,

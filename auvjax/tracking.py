@@ -33,9 +33,7 @@ def errors(y: Joint) -> Errors:
     s, d = y
     c, sn = jnp.cos(s.psi), jnp.sin(s.psi)
     dx, dy = s.x - d.x, s.y - d.y
-    return Errors(
-        c * dx + sn * dy, -sn * dx + c * dy, s.psi - d.psi, s.u - d.u, s.v - d.v, s.r - d.r
-    )
+    return Errors(c * dx + sn * dy, -sn * dx + c * dy, s.psi - d.psi, s.u - d.u, s.v - d.v, s.r - d.r)
 
 
 def position_error_rates(y: Joint, params: Params) -> tuple[Array, Array]:
