@@ -101,5 +101,5 @@ def simulate(
     cast = partial(jnp.asarray, dtype=dtype)
     y0, params = jax.tree.map(cast, (y0, params))
     ys = _simulate(f, y0, params, cast(dt), n_steps, save_every)
-    t = jnp.arange(n_steps // save_every + 1, dtype=dtype) * cast(dt * save_every)
+    t = jnp.arange(0, n_steps + 1, save_every, dtype=dtype) * cast(dt)
     return Trajectory(t=t, y=ys, controls=control(ys, params))

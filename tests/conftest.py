@@ -1,0 +1,35 @@
+"""Shared helpers: random closed-loop states and parameters in float64."""
+
+import numpy as np
+import pytest
+
+import auvjax  # noqa: F401  (turns on float64)
+from auvjax import Current, Gains, Joint, Params, State, Vehicle
+
+
+def random_state(rng, n):
+    return State(
+        x=rng.uniform(-20, 20, n),
+        y=rng.uniform(-20, 20, n),
+        psi=rng.uniform(-np.pi, np.pi, n),
+        u=rng.uniform(-2, 6, n),
+        v=rng.uniform(-1, 1, n),
+        r=rng.uniform(-1, 1, n),
+    )
+
+
+def random_joint(rng, n):
+    ref = random_state(rng, n)._replace(r=rng.uniform(0.05, 1.0, n))  # r_d > 0
+    return Joint(vehicle=random_state(rng, n), ref=ref)
+
+
+def random_params(rng, n):
+    vehicle = Vehicle(*(v * rng.uniform(0.5, 1.5, n) for v in Vehicle()))
+    gains = Gains(*(rng.uniform(0.2, 4.0, n) for _ in range(4)))
+    current = Current(V_C=rng.uniform(0, 1.0, n), beta_C=rng.uniform(-np.pi, np.pi, n))
+    return Params(vehicle=vehicle, gains=gains, current=current)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20161)
