@@ -53,6 +53,59 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _configure_devices(n: int | None) -> list:
+    """Choose the JAX devices before the backend starts; on a CPU, ``n`` host devices (default:
+    one per core) so that every core works."""
+    import os
+
+    import jax
+
+    if n is not None and n < 1:
+        raise InvalidInput(f"--devices must be >= 1, got {n}")
+    jax.config.update("jax_num_cpu_devices", n or os.cpu_count() or 1)
+    from .engine import local_devices
+
+    return local_devices(n)
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from . import sweep
+
+    spec = sweep.load(args.spec)
+    if args.resume and args.overwrite:
+        raise InvalidInput("--resume and --overwrite exclude each other")
+    if args.chunk < 1:
+        raise InvalidInput(f"--chunk must be >= 1, got {args.chunk}")
+    devices = _configure_devices(args.devices)
+    out = Path(args.out or Path("results") / spec.name)
+    print(
+        f"sweep {spec.name}: {spec.n_cases:,} cases x {spec.sim.steps[0]:,} steps on {len(devices)} device(s)"
+    )
+    meta = sweep.run_sweep(
+        spec,
+        out,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        devices=devices,
+        chunk=args.chunk,
+        progress=not args.no_progress,
+    )
+    rate = meta["traj_steps_per_s"]
+    print(
+        f"wrote {out}/results.parquet ({meta['n_cases']:,} rows), metadata.json, spec.toml"
+        + (f" and {len(meta['figures'])} figure(s)" if meta["figures"] else "")
+    )
+    print(
+        f"wall {meta['wall_s']:.1f} s"
+        + (f", {rate / 1e6:.1f} M trajectory-steps/s" if rate else "")
+        + f", success rate {meta['success_rate']:.1%}, status {meta['status_counts']}"
+    )
+    guard = meta["accuracy_guard"]
+    if guard and guard["warning"]:
+        print(f"warning: {guard['warning']}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="auvjax", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=_version())
@@ -80,6 +133,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="spacing of the rows of timeseries.csv [s], rounded to whole steps (default: %(default)s)",
     )
     rep.set_defaults(func=_reproduce)
+
+    sw = sub.add_parser(
+        "sweep",
+        help="run a sweep spec (TOML) through the batch engine",
+        description="Run every case of a sweep spec and write results.parquet, metadata.json, "
+        "spec.toml and the spec's figures. Finished chunks survive an interruption; --resume "
+        "finishes the rest.",
+    )
+    sw.add_argument("spec", help="sweep spec file (see sweeps/)")
+    sw.add_argument("--out", help="output folder (default: results/<spec name>)")
+    sw.add_argument("--resume", action="store_true", help="reuse the finished chunks of an interrupted run")
+    sw.add_argument("--overwrite", action="store_true", help="discard the chunks of an unfinished run")
+    sw.add_argument(
+        "--devices", type=int, help="devices to shard over (CPU: host devices; default: one per core)"
+    )
+    sw.add_argument("--chunk", type=int, default=16384, help="cases per compiled call (default: %(default)s)")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.set_defaults(func=_sweep)
     return parser
 
 

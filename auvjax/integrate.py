@@ -33,16 +33,18 @@ class Trajectory(NamedTuple):
     controls: Inputs
 
 
-def rk4_step(f: RHS, y: Any, dt: Array, params: Params) -> Any:
+def rk4_step(f: RHS, y: Any, dt: Array, params: Params, k1: Any = None) -> Any:
     """One classical Runge-Kutta step of order 4 on a pytree state.
 
-    ``y+ = y + dt/6 (k1 + 2 k2 + 2 k3 + k4)`` with the usual stages.
+    ``y+ = y + dt/6 (k1 + 2 k2 + 2 k3 + k4)`` with the usual stages; pass ``k1 = f(y, params)``
+    when the caller has it already.
     """
 
     def axpy(a, k, base):
         return jax.tree.map(lambda b_, k_: b_ + a * k_, base, k)
 
-    k1 = f(y, params)
+    if k1 is None:
+        k1 = f(y, params)
     k2 = f(axpy(dt / 2, k1, y), params)
     k3 = f(axpy(dt / 2, k2, y), params)
     k4 = f(axpy(dt, k3, y), params)
@@ -103,3 +105,137 @@ def simulate(
     ys = _simulate(f, y0, params, cast(dt), n_steps, save_every)
     t = jnp.arange(0, n_steps + 1, save_every, dtype=dtype) * cast(dt)
     return Trajectory(t=t, y=ys, controls=control(ys, params))
+
+
+class Metrics(NamedTuple):
+    """Per-case figures of merit, reduced inside the time loop (shapes of the batch).
+
+    ``final_pos_err`` [m]: ``|(x_e, y_e)|`` at ``t_final``; ``tail_pos_err`` [m]: its max over the
+    last ``tail`` seconds (the empirical ultimate bound); ``tail_err``: the same for the norm of all
+    six errors; ``peak_F_u`` [N], ``peak_F_r`` [N m]: max ``|F|``; ``settling_time`` [s]: first
+    sample time after which the position error stays below ``settle_tol`` (inf if it never does);
+    ``iae_pos`` [m s]: integral of the position error; ``energy``: integral of
+    ``F_u^2 + F_r^2`` (trapezoid rule); ``status``: 0 ok, 1 nonfinite, 2 diverged (the error norm
+    passed ``diverge``). Error metrics of a case that is not ok are +inf.
+    """
+
+    final_pos_err: Array
+    tail_pos_err: Array
+    tail_err: Array
+    peak_F_u: Array
+    peak_F_r: Array
+    settling_time: Array
+    iae_pos: Array
+    energy: Array
+    status: Array
+
+
+STATUS = ("ok", "nonfinite", "diverged")
+
+
+class _Acc(NamedTuple):
+    tail_pos2: Array
+    tail_err2: Array
+    peak_F_u: Array
+    peak_F_r: Array
+    last_above: Array
+    iae: Array
+    energy: Array
+    diverged: Array
+
+
+def metrics_run(
+    rhs: Callable,
+    x0: Any,
+    k: Any,
+    errors2: Callable,
+    *,
+    dt: Array,
+    n_steps: int,
+    n_tail: int,
+    settle_tol: Array,
+    diverge: Array,
+    unroll: int = 1,
+) -> Metrics:
+    """RK4 over ``n_steps`` with the metrics of :class:`Metrics` reduced on the fly.
+
+    The controls and errors of each sample come out of the first RK4 stage, so the metrics cost
+    a few operations per step and memory does not grow with ``n_steps``.
+
+    Args:
+        rhs: ``rhs(x, k) -> (dx/dt, Inputs)``.
+        x0, k: initial state and per-case constants (pytrees of batch-shaped arrays).
+        errors2: ``errors2(x, k) -> (|(x_e, y_e)|^2, |e|^2)``.
+        dt: step [s]; n_steps: number of steps; n_tail: steps in the tail window (<= n_steps).
+        settle_tol: position error [m] for the settling time; diverge: error-norm bound.
+        unroll: ``lax.scan`` unrolling of the time loop.
+    """
+    dtype = jax.tree.leaves(x0)[0].dtype
+    tol2, bound2 = settle_tol**2, diverge**2
+
+    def stage1(x):
+        dx, F = rhs(x, k)
+        pos2, err2 = errors2(x, k)
+        return dx, F, pos2, err2
+
+    def accumulate(acc, i, F, pos2, err2, in_tail):
+        return _Acc(
+            tail_pos2=jnp.maximum(acc.tail_pos2, pos2) if in_tail else acc.tail_pos2,
+            tail_err2=jnp.maximum(acc.tail_err2, err2) if in_tail else acc.tail_err2,
+            peak_F_u=jnp.maximum(acc.peak_F_u, jnp.abs(F.F_u)),
+            peak_F_r=jnp.maximum(acc.peak_F_r, jnp.abs(F.F_r)),
+            last_above=jnp.where(pos2 >= tol2, i, acc.last_above),
+            iae=acc.iae + jnp.sqrt(pos2),
+            energy=acc.energy + (F.F_u**2 + F.F_r**2),
+            diverged=acc.diverged | (err2 > bound2),
+        )
+
+    def body(in_tail):
+        def step(carry, _):
+            x, acc, i = carry
+            dx, F, pos2, err2 = stage1(x)
+            acc = accumulate(acc, i, F, pos2, err2, in_tail)
+            return (rk4_step(lambda y, k_: rhs(y, k_)[0], x, dt, k, k1=dx), acc, i + 1), None
+
+        return step
+
+    zeros = jnp.zeros_like(jax.tree.leaves(x0)[0])
+    acc0 = _Acc(
+        tail_pos2=zeros,
+        tail_err2=zeros,
+        peak_F_u=zeros,
+        peak_F_r=zeros,
+        last_above=jnp.full(zeros.shape, -1, jnp.int32),
+        iae=zeros,
+        energy=zeros,
+        diverged=jnp.zeros(zeros.shape, bool),
+    )
+    carry = (x0, acc0, jnp.int32(0))
+    # samples 0 .. n-1 are accumulated before their step, in two phases so that the tail maxima
+    # cost nothing outside the tail window; sample n (the final state) is added after the loop
+    carry, _ = lax.scan(body(False), carry, None, length=n_steps - n_tail, unroll=unroll)
+    carry, _ = lax.scan(body(True), carry, None, length=n_tail, unroll=unroll)
+    x_n, acc, i = carry
+    _, F_n, pos2_n, err2_n = stage1(x_n)
+    acc = accumulate(acc, i, F_n, pos2_n, err2_n, True)
+    _, F_0, pos2_0, _ = stage1(x0)
+
+    # trapezoid rule over samples 0 .. n
+    iae = (acc.iae - 0.5 * (jnp.sqrt(pos2_0) + jnp.sqrt(pos2_n))) * dt
+    energy = (acc.energy - 0.5 * (F_0.F_u**2 + F_0.F_r**2 + F_n.F_u**2 + F_n.F_r**2)) * dt
+    settling = jnp.where(acc.last_above >= n_steps, jnp.inf, (acc.last_above + 1).astype(dtype) * dt)
+    finite = jnp.isfinite(err2_n) & jnp.isfinite(acc.tail_err2) & jnp.isfinite(energy)
+    status = jnp.where(acc.diverged, 2, jnp.where(finite, 0, 1)).astype(jnp.int8)
+    bad = status != 0
+    inf = jnp.asarray(jnp.inf, dtype)
+    return Metrics(
+        final_pos_err=jnp.where(bad, inf, jnp.sqrt(pos2_n)),
+        tail_pos_err=jnp.where(bad, inf, jnp.sqrt(acc.tail_pos2)),
+        tail_err=jnp.where(bad, inf, jnp.sqrt(acc.tail_err2)),
+        peak_F_u=acc.peak_F_u,
+        peak_F_r=acc.peak_F_r,
+        settling_time=jnp.where(bad, inf, settling),
+        iae_pos=jnp.where(bad, inf, iae),
+        energy=energy,
+        status=status,
+    )

@@ -1,10 +1,14 @@
 """Shared helpers: random closed-loop states and parameters in float64."""
 
+import jax
 import numpy as np
 import pytest
 
-import auvjax  # noqa: F401  (turns on float64)
-from auvjax import Current, Gains, Joint, Params, State, Vehicle
+# two host devices, so that sharded runs can be compared with unsharded ones on a CPU
+jax.config.update("jax_num_cpu_devices", 2)
+
+import auvjax  # noqa: E402,F401  (turns on float64)
+from auvjax import Current, Gains, Joint, Params, State, Vehicle  # noqa: E402
 
 
 def random_state(rng, n):
