@@ -1,10 +1,11 @@
-# Quick start: `make run` (set up .venv, reproduce the paper) and `make test` (set up, run the tests).
+# Quick start: `make run` (set up .venv, reproduce the paper, run the default sweep) and
+# `make test` (set up, run lint and the tests).
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test test-all lint format clean
+.PHONY: run sweeps bench test test-all lint format clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -14,6 +15,13 @@ $(STAMP): pyproject.toml
 
 run: $(STAMP)
 	$(BIN)/auvjax reproduce
+	$(BIN)/auvjax sweep sweeps/default.toml --resume
+
+sweeps: $(STAMP)
+	for s in paper current gains default; do $(BIN)/auvjax sweep sweeps/$$s.toml --resume --no-progress || exit 1; done
+
+bench: $(STAMP)
+	benchmarks/bench.sh
 
 test: $(STAMP)
 	$(BIN)/ruff check auvjax tests benchmarks

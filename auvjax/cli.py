@@ -106,6 +106,39 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    if args.cases < 1 or args.tol <= 0 or args.repeats < 1:
+        raise InvalidInput("--cases and --repeats must be >= 1 and --tol > 0")
+    _configure_devices(args.devices)
+    from . import bench
+
+    out = Path(args.out)
+    print(f"machine: {bench.machine()}")
+    rows = bench.benchmark(
+        n_cases=args.cases,
+        n_numpy=min(args.cases, 1024),
+        n_diffrax=min(args.cases, 2048),
+        tol=args.tol,
+        repeats=args.repeats,
+    )
+    table = bench.table(rows)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "bench.csv", index=False, float_format="%.6g")
+    md = table.to_markdown(index=False, floatfmt=",.3g") if _has_tabulate() else table.to_string(index=False)
+    (out / "bench.md").write_text(f"Machine: {bench.machine()}\n\n{md}\n")
+    print(table.to_string(index=False, float_format=lambda v: f"{v:,.4g}"))
+    print(f"wrote {out}/bench.csv and bench.md")
+    return 0
+
+
+def _has_tabulate() -> bool:
+    try:
+        import tabulate  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="auvjax", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=_version())
@@ -151,6 +184,24 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--chunk", type=int, default=16384, help="cases per compiled call (default: %(default)s)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.set_defaults(func=_sweep)
+
+    be = sub.add_parser(
+        "bench",
+        help="time the engine against plain JAX, NumPy and diffrax at equal accuracy",
+        description="Time the engine against a plain jit(vmap(scan)) RK4, a NumPy batch RK4 and "
+        "diffrax Tsit5 (if installed) on the same cases, each at the cheapest setting that meets "
+        "--tol on the final position error.",
+    )
+    be.add_argument(
+        "--cases", type=int, default=65536, help="cases for the JAX methods (default: %(default)s)"
+    )
+    be.add_argument("--tol", type=float, default=1e-4, help="accuracy to meet [m] (default: %(default)s)")
+    be.add_argument("--repeats", type=int, default=3, help="timed repeats, median (default: %(default)s)")
+    be.add_argument(
+        "--devices", type=int, help="devices for the engine (CPU: host devices; default: one per core)"
+    )
+    be.add_argument("--out", default="results/bench", help="output folder (default: %(default)s)")
+    be.set_defaults(func=_bench)
     return parser
 
 

@@ -135,18 +135,12 @@ def prepare(columns: Mapping[str, Any], dtype: Any) -> tuple[errorsystem.ErrorSt
 TRACE_COUNT = 0
 
 
-def _rhs(x, k):
-    # A barrier keeps each RK4 stage materialised once instead of being recomputed inside every
-    # output fusion of the next stage (measured: about 1.2x on a 2-core CPU).
-    return jax.lax.optimization_barrier(errorsystem.rhs(x, k))
-
-
 @partial(jax.jit, static_argnames=("n_steps", "n_tail"))
 def _kernel(x0, k, dt, settle_tol, diverge, *, n_steps, n_tail):
     global TRACE_COUNT
     TRACE_COUNT += 1
     return metrics_run(
-        _rhs,
+        errorsystem.rhs,
         x0,
         k,
         errorsystem.errors2,

@@ -106,7 +106,16 @@ def label(name: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
 
-def heatmap(values: pd.Series, x: str, y: str, metric: str, reduced: str, n_per_cell: int, title: str = ""):
+def heatmap(
+    values: pd.Series,
+    x: str,
+    y: str,
+    metric: str,
+    reduced: str,
+    n_per_cell: int,
+    title: str = "",
+    log: bool = False,
+):
     """A metric over two grid axes; ``values`` is indexed by ``(x, y)`` (or ``(y, x)``) pairs.
 
     Cells whose value is infinite (a case diverged or never settled) are drawn black.
@@ -122,6 +131,7 @@ def heatmap(values: pd.Series, x: str, y: str, metric: str, reduced: str, n_per_
         z,
         cmap=cmap,
         shading="flat",
+        norm=matplotlib.colors.LogNorm() if log else None,
     )
     cbar = fig.colorbar(mesh, ax=ax)
     cbar.set_label(f"{label(metric)}, {reduced}")
@@ -136,7 +146,9 @@ def heatmap(values: pd.Series, x: str, y: str, metric: str, reduced: str, n_per_
     return fig, ax
 
 
-def line(values: pd.Series, x: str, metric: str, reduced: str, n_per_point: int, title: str = ""):
+def line(
+    values: pd.Series, x: str, metric: str, reduced: str, n_per_point: int, title: str = "", log: bool = False
+):
     """A metric over one grid axis; infinite points are marked on the top edge in red."""
     xs = values.index.to_numpy(float)
     ys = values.to_numpy(float)

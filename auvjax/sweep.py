@@ -68,6 +68,7 @@ class Plot:
     y: str | None = None
     reduce: str = "max"
     q: float | None = None
+    log: bool = False
 
     @property
     def reduced(self) -> str:
@@ -187,7 +188,10 @@ def _random_axis(name: str, value: Any) -> RandomAxis:
 def _plot(i: int, value: Any, grid_names: tuple[str, ...]) -> Plot:
     where = f"[[plot]] #{i + 1}"
     d = _table(where, value)
-    _unknown(f"{where} ", d, ("kind", "metric", "x", "y", "reduce", "q"))
+    _unknown(f"{where} ", d, ("kind", "metric", "x", "y", "reduce", "q", "log"))
+    log = d.get("log", False)
+    if not isinstance(log, bool):
+        raise InvalidInput(f"{where} log must be true or false, got {log!r}")
     kind = d.get("kind")
     if kind not in PLOT_KINDS:
         raise InvalidInput(f"{where} kind must be one of {', '.join(PLOT_KINDS)}, got {kind!r}")
@@ -214,7 +218,7 @@ def _plot(i: int, value: Any, grid_names: tuple[str, ...]) -> Plot:
             raise InvalidInput(f"{where} reduce = 'quantile' needs q in [0, 1], got {q!r}")
     elif q is not None:
         raise InvalidInput(f"{where} q is only used with reduce = 'quantile'")
-    return Plot(kind, metric, d["x"], d.get("y"), reduce, None if q is None else float(q))
+    return Plot(kind, metric, d["x"], d.get("y"), reduce, None if q is None else float(q), log)
 
 
 def parse(data: dict, name: str = "sweep", text: str = "") -> Spec:
@@ -392,9 +396,11 @@ def write_plots(spec: Spec, results: pd.DataFrame, out: Path) -> list[str]:
         per = spec.n_cases // len(values)
         title = f"{spec.name}: {spec.description}" if spec.description else spec.name
         if plot.kind == "heatmap":
-            fig, _ = P.heatmap(values, plot.x, plot.y, plot.metric, plot.reduced, per, title=title)
+            fig, _ = P.heatmap(
+                values, plot.x, plot.y, plot.metric, plot.reduced, per, title=title, log=plot.log
+            )
         else:
-            fig, _ = P.line(values, plot.x, plot.metric, plot.reduced, per, title=title)
+            fig, _ = P.line(values, plot.x, plot.metric, plot.reduced, per, title=title, log=plot.log)
         P.save(fig, out / f"{plot.stem}.png")
         values.reset_index().to_csv(out / f"{plot.stem}.csv", index=False, float_format="%.6g")
         written.append(f"{plot.stem}.png")
