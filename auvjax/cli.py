@@ -97,7 +97,7 @@ def _sweep(args: argparse.Namespace) -> int:
     )
     print(
         f"wall {meta['wall_s']:.1f} s"
-        + (f", {rate / 1e6:.1f} M trajectory-steps/s" if rate else "")
+        + (f", {rate / 1e6:.3g} M trajectory-steps/s (compilation included)" if rate else "")
         + f", success rate {meta['success_rate']:.1%}, status {meta['status_counts']}"
     )
     guard = meta["accuracy_guard"]
