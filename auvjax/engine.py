@@ -62,13 +62,17 @@ class SimConfig:
         """Raises :class:`InvalidInput` naming the first setting out of range."""
         for name in ("t_final", "dt", "settle_tol", "diverge"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (
+                isinstance(value, int | float) and math.isfinite(value) and value > 0
+            ):
                 raise InvalidInput(f"[sim].{name} must be a positive finite number, got {value!r}")
         if self.dt > self.t_final:
             raise InvalidInput(f"[sim].dt ({self.dt}) must not exceed [sim].t_final ({self.t_final})")
-        if not (isinstance(self.tail, int | float) and 0 <= self.tail <= self.t_final):
+        if isinstance(self.tail, bool) or not (
+            isinstance(self.tail, int | float) and 0 <= self.tail <= self.t_final
+        ):
             raise InvalidInput(f"[sim].tail must be in [0, t_final = {self.t_final}], got {self.tail!r}")
-        if self.dtype not in DTYPES:
+        if not isinstance(self.dtype, str) or self.dtype not in DTYPES:
             raise InvalidInput(f"[sim].dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
 
     @property

@@ -182,7 +182,7 @@ def _random_axis(name: str, value: Any) -> RandomAxis:
         raise InvalidInput(f"{where}.uniform needs low < high, got [{a}, {b}] (an empty range)")
     if dist == "normal" and b < 0:
         raise InvalidInput(f"{where}.normal needs std >= 0, got {b}")
-    return RandomAxis(name, dist, float(a), float(b))
+    return RandomAxis(name, dist, float(a), float(b) + 0.0)  # + 0.0: numpy refuses std = -0.0
 
 
 def _plot(i: int, value: Any, grid_names: tuple[str, ...]) -> Plot:

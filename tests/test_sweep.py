@@ -154,7 +154,9 @@ specs = st.fixed_dictionaries(
 )
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomize: the same examples on every run, so that CI is deterministic; widen max_examples
+# (or drop derandomize) locally to search further
+@settings(max_examples=600, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(specs)
 def test_fuzzed_specs_are_either_valid_or_refused_cleanly(data):
     try:
@@ -270,3 +272,12 @@ def test_resume_after_a_kill_equals_an_uninterrupted_run(tmp_path):
     pd.testing.assert_frame_equal(
         pd.read_parquet(out / "results.parquet"), pd.read_parquet(clean / "results.parquet")
     )
+
+
+def test_found_by_fuzzing_negative_zero_std_and_non_string_dtype():
+    spec = parse("[random]\nsamples = 3\nr_d = { normal = [0.4, -0.0] }")
+    assert (sweep.cases(spec)["r_d"] == 0.4).all()
+    with pytest.raises(InvalidInput, match="dtype must be one of"):
+        sweep.parse({"sim": {"dtype": []}})
+    with pytest.raises(InvalidInput, match="must be a finite number"):
+        sweep.parse({"sim": {"dt": True}})
