@@ -139,6 +139,171 @@ def _has_tabulate() -> bool:
     return True
 
 
+def _gains_from(args: argparse.Namespace):
+    """Gains from --k1 .. --k4 (k2 tied to k1 m11/m22 when omitted), refused if not finite."""
+    import math
+
+    from .params import Gains
+
+    for name in ("k1", "k2", "k3", "k4", "rd"):
+        value = getattr(args, name, None)
+        if value is not None and not math.isfinite(value):
+            raise InvalidInput(f"--{name} must be a finite number, got {value}")
+    tied = Gains.tied(k1=args.k1, k3=args.k3, k4=args.k4)
+    return tied if args.k2 is None else tied._replace(k2=args.k2)
+
+
+def _conditions(args: argparse.Namespace) -> int:
+    from . import theorem
+
+    gains = _gains_from(args)
+    v = theorem.verdict(gains, args.rd)
+    if args.json:
+        print(json.dumps(v, indent=2))
+        return 0
+    k = v["inputs"]
+    print(f"Theorem 1 for k1={k['k1']:g}, k2={k['k2']:g}, k3={k['k3']:g}, k4={k['k4']:g}, r_d={k['r_d']:g}:")
+    for name, margin in v["margins"].items():
+        ok = name not in v["failed"]
+        print(f"  {'holds ' if ok else 'FAILS '} {name:<22s} margin {margin:+.6g}")
+    print("all conditions hold: the theorem applies" if v["holds"] else f"fails: {', '.join(v['failed'])}")
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    import math
+
+    if args.samples < 1:
+        raise InvalidInput(f"--samples must be >= 1, got {args.samples}")
+    if not (math.isfinite(args.vc_max) and args.vc_max >= 0):
+        raise InvalidInput(f"--vc-max must be a finite speed >= 0 m/s, got {args.vc_max}")
+    _configure_devices(args.devices)
+    from . import check, plots, theorem
+    from .params import Gains
+
+    cfg = check.CheckConfig(samples=args.samples, seed=args.seed, vc_max=args.vc_max)
+    gains = None
+    if args.gains:
+        import pandas as pd
+
+        try:
+            gains = pd.read_csv(args.gains)
+        except (OSError, ValueError) as exc:
+            raise InvalidInput(f"cannot read --gains {args.gains}: {exc}") from None
+        missing = {"k1", "k2", "k3", "k4", "r_d"} - set(gains.columns)
+        if missing:
+            raise InvalidInput(f"--gains needs the columns k1, k2, k3, k4, r_d; missing {sorted(missing)}")
+        from .engine import validate_inputs
+
+        validate_inputs({c: gains[c].to_numpy(float) for c in ("k1", "k2", "k3", "k4", "r_d")})
+        gains = gains[["k1", "k2", "k3", "k4", "r_d"]].astype(float)
+    report, table = check.run_check(cfg, gains=gains)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    df, inputs = check.worst_case_frame(report, table, cfg)
+    g = Gains(*(inputs[k] for k in Gains._fields))
+    bound = float(theorem.lyapunov_bound(g, inputs["r_d"], inputs["V_C"]))
+    what = "first counterexample" if report["counterexamples"] else "worst case (largest tail error / bound)"
+    names = list(inputs)
+    lines = [", ".join(f"{k}={inputs[k]:.3g}" for k in part) for part in (names[:5], names[5:])]
+    fig, _ = plots.case_figure(df, f"auvjax check, {what}\n" + "\n".join(lines), bound)
+    plots.save(fig, out / "worst_case.png")
+    (out / "check.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+    n_bad = len(report["counterexamples"])
+    cons = report["conservatism"]
+    print(
+        f"checked {report['n_cases']:,} cases "
+        f"({'given gain sets' if report['planted'] else 'gain sets satisfying Theorem 1'}, "
+        f"V_C <= {args.vc_max:g} m/s, "
+        f"seed {args.seed}); {report['undecided']} too slow for the horizon to judge convergence"
+    )
+    print(f"claims failed: {report['claims']}")
+    ratio = report["max_tail_over_lyapunov_bound"]
+    if ratio is not None:
+        print(f"largest empirical ultimate bound / Lyapunov bound: {ratio:.3g}")
+    print(
+        f"conservatism: {cons['converging_anyway']} of {cons['violating_gain_sets']} gain sets that violate "
+        f"the conditions converge anyway ({cons['share']:.1%})"
+    )
+    print(f"wrote {out}/check.json and worst_case.png")
+    if n_bad:
+        print(f"COUNTEREXAMPLES: {n_bad} (see {out}/check.json)", file=sys.stderr)
+        return 1
+    print("no counterexample found")
+    return 0
+
+
+def _iss(args: argparse.Namespace) -> int:
+    import math
+
+    if not (math.isfinite(args.vc_max) and args.vc_max > 0):
+        raise InvalidInput(f"--vc-max must be a finite speed > 0 m/s, got {args.vc_max}")
+    if not (math.isfinite(args.rd) and args.rd > 0):
+        raise InvalidInput(f"--rd must be > 0 rad/s (the controller divides by r_d), got {args.rd}")
+    gains = _gains_from(args)
+    _configure_devices(args.devices)
+    from . import iss, plots, theorem
+
+    v = theorem.verdict(gains, args.rd)
+    df = iss.iss_table(gains, r_d=args.rd, vc_max=args.vc_max)
+    s, c = iss.slope(df)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "iss.csv", index=False, float_format="%.6g")
+    g = ", ".join(f"{k}={val:.3g}" for k, val in gains._asdict().items())
+    verdict = "conditions hold" if v["holds"] else "conditions fail: " + ", ".join(v["failed"])
+    fig, _ = plots.iss_curves(df, s, c, title=f"ISS bounds for {g}, r_d={args.rd:g} ({verdict})")
+    plots.save(fig, out / "iss.png")
+    last = df.iloc[-1]
+    print(
+        f"V_C = {last['V_C']:g} m/s: empirical {last['empirical_bound']:.4g} m, analytic "
+        f"{last['analytic_bound']:.4g} m, Lyapunov {last['lyapunov_bound']:.4g} m; "
+        f"empirical slope {s:.4g} m per m/s"
+    )
+    print(f"wrote {out}/iss.csv and iss.png")
+    return 0
+
+
+def _regions(args: argparse.Namespace) -> int:
+    if args.samples < 1 or args.n < 2:
+        raise InvalidInput("--samples must be >= 1 and --n >= 2")
+    _configure_devices(args.devices)
+    from . import plots, regions
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    all_areas = []
+    for plane in regions.default_planes(args.n):
+        df = regions.evaluate_plane(plane, samples=args.samples, seed=args.seed)
+        df.to_csv(out / f"{plane.name}.csv", index=False, float_format="%.6g")
+        a = regions.areas(df)
+        a.insert(0, "plane", plane.name)
+        all_areas.append(a)
+        fixed = ", ".join(f"{k}={v:g}" for k, v in plane.fixed.items())
+        title = (
+            f"{plane.x} x {plane.y} ({fixed}{'' if 'k2' in (plane.x, plane.y) else ', k2 tied'}): "
+            f"{args.samples} random initial states per cell, half with V_C <= 0.3 m/s;\n"
+            f"{int(df['counterexample'].sum())} counterexample cells"
+        )
+        fig, _ = plots.regions(df, plane.x, plane.y, title)
+        plots.save(fig, out / f"{plane.name}.png")
+        print(f"{plane.name}: {int(df['counterexample'].sum())} counterexample cells")
+    import pandas as pd
+
+    table = pd.concat(all_areas, ignore_index=True)
+    table.to_csv(out / "areas.csv", index=False, float_format="%.4g")
+    print(table.to_string(index=False))
+    print(f"wrote {out}/k1_rd.png, k1_k2.png, their CSVs and areas.csv")
+    return 0
+
+
+def _add_gain_flags(p: argparse.ArgumentParser, k1_required: bool = False) -> None:
+    p.add_argument("--k1", type=float, default=None if k1_required else 1.0, required=k1_required)
+    p.add_argument("--k2", type=float, default=None, help="default: k1 m11/m22, the paper's (10)")
+    p.add_argument("--k3", type=float, default=3.0)
+    p.add_argument("--k4", type=float, default=2.0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="auvjax", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=_version())
@@ -202,6 +367,63 @@ def build_parser() -> argparse.ArgumentParser:
     )
     be.add_argument("--out", default="results/bench", help="output folder (default: %(default)s)")
     be.set_defaults(func=_bench)
+
+    co = sub.add_parser(
+        "conditions",
+        help="check Theorem 1's gain conditions for one gain set",
+        description="Evaluate Theorem 1's conditions, each with its margin (positive inside).",
+    )
+    _add_gain_flags(co, k1_required=True)
+    co.add_argument("--rd", type=float, required=True, help="reference yaw rate r_d [rad/s]")
+    co.add_argument("--json", action="store_true", help="print {holds, failed, margins, inputs} as JSON")
+    co.set_defaults(func=_conditions)
+
+    ch = sub.add_parser(
+        "check",
+        help="test Theorem 1's claims on sampled gain sets; exit 1 on a counterexample",
+        description="Sample gain sets that satisfy Theorem 1, currents up to --vc-max and initial "
+        "states in a box, simulate them, and test the theorem's claims. Exit code 0: no "
+        "counterexample; 1: at least one, written to check.json with a reproducer.",
+    )
+    ch.add_argument("--samples", type=int, default=512, help="gain sets / cases (default: %(default)s)")
+    ch.add_argument("--seed", type=int, default=0, help="seed of every draw (default: %(default)s)")
+    ch.add_argument("--vc-max", type=float, default=0.5, help="largest current [m/s] (default: %(default)s)")
+    ch.add_argument(
+        "--gains", help="CSV of gain sets to check instead of sampling (columns k1, k2, k3, k4, r_d)"
+    )
+    ch.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
+    ch.add_argument("--out", default="results/check", help="output folder (default: %(default)s)")
+    ch.set_defaults(func=_check)
+
+    iss_p = sub.add_parser(
+        "iss",
+        help="ultimate bound on the position error against the current speed",
+        description="Empirical (engine, random initial states and directions), Lyapunov and analytic "
+        "ultimate bounds on |(x_e, y_e)| for V_C from 0 to --vc-max.",
+    )
+    _add_gain_flags(iss_p)
+    iss_p.add_argument(
+        "--rd", type=float, default=0.4, help="reference yaw rate r_d [rad/s] (default: %(default)s)"
+    )
+    iss_p.add_argument(
+        "--vc-max", type=float, default=1.0, help="largest current [m/s] (default: %(default)s)"
+    )
+    iss_p.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
+    iss_p.add_argument("--out", default="results/iss", help="output folder (default: %(default)s)")
+    iss_p.set_defaults(func=_iss)
+
+    rg = sub.add_parser(
+        "regions",
+        help="maps of where the conditions hold vs where the loop converges",
+        description="On the (k1, r_d) and (k1, k2) planes: Theorem 1's conditions, the V2 "
+        "certificate, the Hurwitz region and the simulated convergence rate; counterexamples marked.",
+    )
+    rg.add_argument("--n", type=int, default=24, help="cells per axis (default: %(default)s)")
+    rg.add_argument("--samples", type=int, default=16, help="initial states per cell (default: %(default)s)")
+    rg.add_argument("--seed", type=int, default=0)
+    rg.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
+    rg.add_argument("--out", default="results/regions", help="output folder (default: %(default)s)")
+    rg.set_defaults(func=_regions)
     return parser
 
 

@@ -163,7 +163,9 @@ def rhs(x: ErrorState, k: Coeffs) -> tuple[ErrorState, Inputs]:
     return dx, Inputs(F_u, F_r)
 
 
-def errors2(x: ErrorState, k: Coeffs) -> tuple[Array, Array]:
-    """Squared position error ``x_e^2 + y_e^2`` and squared norm of all six errors."""
+def errors2(x: ErrorState, k: Coeffs) -> tuple[Array, Array, Array]:
+    """Squared position error ``x_e^2 + y_e^2``, squared norm of all six errors, and
+    ``V3 = psi_e^2/2 + r_e^2/2``."""
     pos2 = x.x_e**2 + x.y_e**2
-    return pos2, pos2 + x.psi_e**2 + (x.u - k.u_d) ** 2 + (x.v - x.v_d) ** 2 + (x.r - k.r_d) ** 2
+    head2 = x.psi_e**2 + (x.r - k.r_d) ** 2
+    return pos2, pos2 + head2 + (x.u - k.u_d) ** 2 + (x.v - x.v_d) ** 2, 0.5 * head2

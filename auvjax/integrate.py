@@ -115,8 +115,10 @@ class Metrics(NamedTuple):
     six errors; ``peak_F_u`` [N], ``peak_F_r`` [N m]: max ``|F|``; ``settling_time`` [s]: first
     sample time after which the position error stays below ``settle_tol`` (inf if it never does);
     ``iae_pos`` [m s]: integral of the position error; ``energy``: integral of
-    ``F_u^2 + F_r^2`` (trapezoid rule); ``status``: 0 ok, 1 nonfinite, 2 diverged (the error norm
-    passed ``diverge``). Error metrics of a case that is not ok are +inf.
+    ``F_u^2 + F_r^2`` (trapezoid rule); ``max_V3_rise``: the largest increase of the heading
+    Lyapunov function ``V3 = psi_e^2/2 + r_e^2/2`` from one step to the next (Theorem 1 says V3
+    never increases: this is <= 0 up to the integrator's error); ``status``: 0 ok, 1 nonfinite,
+    2 diverged (the error norm passed ``diverge``). Error metrics of a case that is not ok are +inf.
     """
 
     final_pos_err: Array
@@ -127,6 +129,7 @@ class Metrics(NamedTuple):
     settling_time: Array
     iae_pos: Array
     energy: Array
+    max_V3_rise: Array
     status: Array
 
 
@@ -141,6 +144,8 @@ class _Acc(NamedTuple):
     last_above: Array
     iae: Array
     energy: Array
+    v3_prev: Array
+    v3_rise: Array
     diverged: Array
 
 
@@ -165,7 +170,7 @@ def metrics_run(
     Args:
         rhs: ``rhs(x, k) -> (dx/dt, Inputs)``.
         x0, k: initial state and per-case constants (pytrees of batch-shaped arrays).
-        errors2: ``errors2(x, k) -> (|(x_e, y_e)|^2, |e|^2)``.
+        errors2: ``errors2(x, k) -> (|(x_e, y_e)|^2, |e|^2, V3)``.
         dt: step [s]; n_steps: number of steps; n_tail: steps in the tail window (<= n_steps).
         settle_tol: position error [m] for the settling time; diverge: error-norm bound.
         unroll: ``lax.scan`` unrolling of the time loop.
@@ -175,10 +180,10 @@ def metrics_run(
 
     def stage1(x):
         dx, F = rhs(x, k)
-        pos2, err2 = errors2(x, k)
-        return dx, F, pos2, err2
+        pos2, err2, v3 = errors2(x, k)
+        return dx, F, pos2, err2, v3
 
-    def accumulate(acc, i, F, pos2, err2, in_tail):
+    def accumulate(acc, i, F, pos2, err2, v3, in_tail):
         return _Acc(
             tail_pos2=jnp.maximum(acc.tail_pos2, pos2) if in_tail else acc.tail_pos2,
             tail_err2=jnp.maximum(acc.tail_err2, err2) if in_tail else acc.tail_err2,
@@ -187,14 +192,16 @@ def metrics_run(
             last_above=jnp.where(pos2 >= tol2, i, acc.last_above),
             iae=acc.iae + jnp.sqrt(pos2),
             energy=acc.energy + (F.F_u**2 + F.F_r**2),
+            v3_prev=v3,
+            v3_rise=jnp.maximum(acc.v3_rise, v3 - acc.v3_prev),
             diverged=acc.diverged | (err2 > bound2),
         )
 
     def body(in_tail):
         def step(carry, _):
             x, acc, i = carry
-            dx, F, pos2, err2 = stage1(x)
-            acc = accumulate(acc, i, F, pos2, err2, in_tail)
+            dx, F, pos2, err2, v3 = stage1(x)
+            acc = accumulate(acc, i, F, pos2, err2, v3, in_tail)
             return (rk4_step(lambda y, k_: rhs(y, k_)[0], x, dt, k, k1=dx), acc, i + 1), None
 
         return step
@@ -208,6 +215,8 @@ def metrics_run(
         last_above=jnp.full(zeros.shape, -1, jnp.int32),
         iae=zeros,
         energy=zeros,
+        v3_prev=errors2(x0, k)[2],
+        v3_rise=jnp.full(zeros.shape, -jnp.inf, zeros.dtype),
         diverged=jnp.zeros(zeros.shape, bool),
     )
     carry = (x0, acc0, jnp.int32(0))
@@ -216,9 +225,9 @@ def metrics_run(
     carry, _ = lax.scan(body(False), carry, None, length=n_steps - n_tail, unroll=unroll)
     carry, _ = lax.scan(body(True), carry, None, length=n_tail, unroll=unroll)
     x_n, acc, i = carry
-    _, F_n, pos2_n, err2_n = stage1(x_n)
-    acc = accumulate(acc, i, F_n, pos2_n, err2_n, True)
-    _, F_0, pos2_0, _ = stage1(x0)
+    _, F_n, pos2_n, err2_n, v3_n = stage1(x_n)
+    acc = accumulate(acc, i, F_n, pos2_n, err2_n, v3_n, True)
+    _, F_0, pos2_0, _, _ = stage1(x0)
 
     # trapezoid rule over samples 0 .. n
     iae = (acc.iae - 0.5 * (jnp.sqrt(pos2_0) + jnp.sqrt(pos2_n))) * dt
@@ -237,5 +246,6 @@ def metrics_run(
         settling_time=jnp.where(bad, inf, settling),
         iae_pos=jnp.where(bad, inf, iae),
         energy=energy,
+        max_V3_rise=acc.v3_rise,
         status=status,
     )

@@ -96,6 +96,7 @@ UNITS = {
     "settling_time": "s",
     "iae_pos": "m s",
     "energy": "N^2 s",
+    "max_V3_rise": "rad^2",
     "success": "share of cases",
 }
 
@@ -181,3 +182,111 @@ def _edges(centres):
         return np.array([centres[0] - 0.5, centres[0] + 0.5])
     mid = (centres[1:] + centres[:-1]) / 2
     return np.concatenate([[2 * centres[0] - mid[0]], mid, [2 * centres[-1] - mid[-1]]])
+
+
+def case_figure(df: pd.DataFrame, title: str, bound: float | None = None):
+    """One case at a glance: the paths (left) and the position error with an optional bound."""
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.4), layout="constrained")
+    a1.plot(df["x"], df["y"], color="tab:blue", lw=2.0, label="AUV (x, y)")
+    a1.plot(df["x_d"], df["y_d"], "--", color="tab:red", lw=1.2, label="reference (x_d, y_d)")
+    a1.plot(df["x"].iloc[0], df["y"].iloc[0], "o", color="tab:blue", label="start")
+    a1.set_xlabel("x [m]")
+    a1.set_ylabel("y [m]")
+    a1.set_aspect("equal", adjustable="datalim")
+    a1.legend(loc="best", fontsize=8)
+    a1.grid(alpha=0.3)
+    pos = np.hypot(df["x_e"], df["y_e"])
+    a2.semilogy(df["t"], pos, label="|(x_e, y_e)| [m]")
+    if bound is not None and np.isfinite(bound) and bound > 0:
+        a2.axhline(bound, color="tab:red", ls="--", label=f"Lyapunov bound {bound:.3g} m")
+    a2.set_xlabel("t [s]")
+    a2.set_ylabel("position error [m]")
+    a2.legend(fontsize=8)
+    a2.grid(alpha=0.3, which="both")
+    fig.suptitle(title, fontsize=9)
+    return fig, (a1, a2)
+
+
+def iss_curves(df: pd.DataFrame, slope: float, intercept: float, title: str = ""):
+    """Empirical, Lyapunov and analytic ultimate bounds on the position error against ``V_C``."""
+    fig, ax = plt.subplots(figsize=_FIGSIZE, layout="constrained")
+    ax.plot(df["V_C"], df["lyapunov_bound"], "s--", color="tab:red", ms=4, label="Lyapunov bound (Theorem 1)")
+    ax.plot(
+        df["V_C"], df["analytic_bound"], "-", color="tab:green", lw=2.2, label="analytic (frequency response)"
+    )
+    ax.plot(
+        df["V_C"], df["empirical_bound"], "o", color="tab:blue", ms=5, label="empirical (max tail_pos_err)"
+    )
+    ax.plot(
+        df["V_C"],
+        slope * df["V_C"] + intercept,
+        ":",
+        color="tab:blue",
+        label=f"fit: {slope:.3g} m per m/s {intercept:+.2g} m",
+    )
+    ax.set_xlabel(label("V_C"))
+    ax.set_ylabel("ultimate bound on |(x_e, y_e)| [m]")
+    ax.set_title(title or "ISS: the position error's ultimate bound as the current grows", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig, ax
+
+
+def regions(df: pd.DataFrame, x: str, y: str, title: str = ""):
+    """The empirical convergence rate as a heatmap with the theory's regions as contours;
+    counterexamples (conditions hold, a claim failed) are marked with red crosses."""
+    rate = df.pivot(index=y, columns=x, values="converge_rate").sort_index()
+    xs, ys = rate.columns.to_numpy(float), rate.index.to_numpy(float)
+    fig, ax = plt.subplots(figsize=(7.0, 5.2), layout="constrained")
+    mesh = ax.pcolormesh(_edges(xs), _edges(ys), rate.to_numpy(float), cmap="Greys_r", vmin=0, vmax=1)
+    fig.colorbar(mesh, ax=ax).set_label("share of current-free cases that converge")
+    styles = {
+        "hurwitz": ("tab:blue", "-", "reduced system Hurwitz"),
+        "V2_certifies": ("tab:orange", "--", "V2 certifies (V2' < 0)"),
+        "conditions": ("tab:red", "-", "Theorem 1's conditions"),
+    }
+    handles = []
+    for region, (colour, ls, name) in styles.items():
+        mask = df.pivot(index=y, columns=x, values=region).sort_index().to_numpy(float)
+        if 0 < mask.sum() < mask.size:  # (a region covering all or none of the plane has no edge)
+            ax.contour(xs, ys, mask, levels=[0.5], colors=colour, linestyles=ls, linewidths=2)
+        elif mask.sum() == mask.size:
+            name += " (the whole plane)"
+        elif x == "k1" and y == "k2" and region == "conditions":
+            continue  # drawn below, on the line (10)
+        else:
+            name += " (nowhere)"
+        handles.append(matplotlib.lines.Line2D([], [], color=colour, ls=ls, lw=2, label=name))
+    if x == "k1" and y == "k2":
+        from . import theorem
+        from .params import Gains, Vehicle
+
+        v = Vehicle()
+        k1 = np.linspace(df["k1"].min(), df["k1"].max(), 400)
+        k2 = k1 * v.m11 / v.m22
+        row = df.iloc[0]
+        ok = theorem.all_hold(Gains(k1, k2, row["k3"], row["k4"]), row["r_d"])
+        ax.plot(k1, k2, color="tab:red", lw=1, ls=":")
+        ax.plot(np.where(ok, k1, np.nan), np.where(ok, k2, np.nan), color="tab:red", lw=4)
+        handles.append(
+            matplotlib.lines.Line2D([], [], color="tab:red", lw=4, label="Theorem 1's conditions (on (10))")
+        )
+    slow = df[df["undecided_share"] > 0.5]
+    if len(slow):
+        ax.plot(slow[x], slow[y], ".", color="tab:purple", ms=3)
+        handles.append(
+            matplotlib.lines.Line2D(
+                [], [], color="tab:purple", marker=".", ls="", label="too slow for the horizon"
+            )
+        )
+    bad = df[df["counterexample"]]
+    if len(bad):
+        ax.plot(bad[x], bad[y], "x", color="red", ms=9, mew=2)
+        handles.append(
+            matplotlib.lines.Line2D([], [], color="red", marker="x", ls="", label="counterexample")
+        )
+    ax.set_xlabel(label(x))
+    ax.set_ylabel(label(y))
+    ax.set_title(title, fontsize=9)
+    ax.legend(handles=handles, fontsize=8, loc="upper right", framealpha=0.9)
+    return fig, ax

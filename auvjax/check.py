@@ -1,0 +1,203 @@
+"""The CI check of Theorem 1: sample gain sets that satisfy its conditions, simulate, test its claims.
+
+Claims tested on every sampled case (float64 engine runs):
+
+- ``bounded``: the closed loop neither diverges nor produces non-finite values;
+- ``converges``: with ``V_C = 0`` the position error at ``t_final`` is below ``tol_zero``;
+- ``within_lyapunov_bound``: with ``V_C > 0``, the empirical ultimate bound (``tail_pos_err``)
+  is at most the Lyapunov bound of :func:`auvjax.theorem.lyapunov_bound` (plus ``tol_zero`` for
+  what is left of the transient);
+
+The last two are asymptotic. They are judged only where the horizon allows: where the slowest
+linear mode (of the reduced position subsystem and of the heading loop ``s^2 + k4 s + 1``) has
+decayed by ``e^-decades`` before the tail window starts; the other cases are counted as undecided.
+- ``V3_nonincreasing``: ``V3 = psi_e^2/2 + r_e^2/2`` never rises by more than ``v3_tol (1 + V3(0))``
+  from one step to the next (the integrator's error).
+
+Any failure is a counterexample, reported with everything needed to rerun it. The check also
+reports the conservatism of the conditions: the share of gain sets drawn from the same box that
+violate them and still converge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pandas as pd
+
+from . import engine, theorem
+from .params import Gains, Vehicle
+
+#: The initial-state box (uniform) around the paper's reference start (3, 5) m.
+BOX = {
+    "x0": (-4.0, 10.0),
+    "y0": (-2.0, 12.0),
+    "psi0": (-np.pi, np.pi),
+    "u0": (0.0, 6.0),
+    "v0": (-1.0, 1.0),
+    "r0": (-1.0, 1.0),
+}
+#: The gain box the samples are drawn from (k2 tied to k1 m11/m22 by (10)).
+GAIN_BOX = {"k1": (0.05, 4.0), "r_d": (0.05, 1.55), "k3": (0.2, 5.0), "k4": (0.2, 5.0)}
+CLAIMS = ("bounded", "converges", "within_lyapunov_bound", "V3_nonincreasing")
+
+
+@dataclass(frozen=True)
+class CheckConfig:
+    samples: int = 512
+    seed: int = 0
+    vc_max: float = 0.5
+    t_final: float = 120.0
+    dt: float = 0.02
+    tail: float = 30.0
+    zero_current_share: float = 0.25
+    tol_zero: float = 1e-2
+    v3_tol: float = 1e-9
+    # ISS allows transients that grow with the initial error: error norms of 1e6 and forces of
+    # 3e8 N are seen on the way back (the same at dt = 2e-4); "bounded" means below this
+    diverge: float = 1e12
+    decades: float = 8.0
+
+
+def draw_gains(rng: np.random.Generator, n: int, satisfying: bool = True) -> pd.DataFrame:
+    """``n`` gain sets from :data:`GAIN_BOX` that satisfy (or, if not ``satisfying``, violate)
+    every condition of Theorem 1, by rejection; ``k2 = k1 m11/m22`` when satisfying, else drawn
+    in ``(0.05, 6)``."""
+    vehicle = Vehicle()
+    rows = []
+    while sum(len(r) for r in rows) < n:
+        m = 4 * n
+        g = {k: rng.uniform(lo, hi, m) for k, (lo, hi) in GAIN_BOX.items()}
+        tied = g["k1"] * vehicle.m11 / vehicle.m22
+        g["k2"] = tied if satisfying else np.where(rng.random(m) < 0.5, tied, rng.uniform(0.05, 6.0, m))
+        gains = Gains(g["k1"], g["k2"], g["k3"], g["k4"])
+        ok = theorem.all_hold(gains, g["r_d"], vehicle)
+        keep = ok if satisfying else ~ok
+        rows.append(pd.DataFrame({k: g[k][keep] for k in ("k1", "k2", "k3", "k4", "r_d")}))
+    return pd.concat(rows, ignore_index=True).iloc[:n]
+
+
+def draw_cases(rng: np.random.Generator, gains: pd.DataFrame, cfg: CheckConfig) -> pd.DataFrame:
+    """One case per gain set: an initial state from :data:`BOX` and a current up to ``vc_max``
+    (exactly zero for a ``zero_current_share`` of the cases)."""
+    n = len(gains)
+    cases = gains.reset_index(drop=True).copy()
+    for k, (lo, hi) in BOX.items():
+        cases[k] = rng.uniform(lo, hi, n)
+    zero = rng.random(n) < cfg.zero_current_share
+    cases["V_C"] = np.where(zero, 0.0, rng.uniform(0.0, cfg.vc_max, n))
+    cases["beta_C"] = rng.uniform(0.0, 2 * np.pi, n)
+    return cases
+
+
+def settle_time_linear(gains: Gains, r_d: np.ndarray, decades: float = 8.0) -> np.ndarray:
+    """Time [s] for the slowest linear mode to decay by ``e^-decades``: the reduced position
+    subsystem's and the heading loop's (``r_e' = -psi_e - k4 r_e``, roots of ``s^2 + k4 s + 1``)."""
+    sigma_pos = -theorem.max_real_eig(theorem.reduced_system(gains, r_d)[0])
+    k4 = np.asarray(gains.k4, float)
+    sigma_head = np.where(k4 >= 2, (k4 - np.sqrt(np.maximum(k4**2 - 4, 0))) / 2, k4 / 2)
+    sigma = np.minimum(sigma_pos, sigma_head)
+    with np.errstate(divide="ignore"):
+        return np.where(sigma > 0, decades / sigma, np.inf)
+
+
+def evaluate(cases: pd.DataFrame, cfg: CheckConfig) -> pd.DataFrame:
+    """Simulate the cases (float64) and add the bound and the verdict of every claim."""
+    sim = engine.SimConfig(
+        t_final=cfg.t_final, dt=cfg.dt, dtype="float64", tail=cfg.tail, diverge=cfg.diverge
+    )
+    table, _ = engine.run(cases, {}, sim, chunk=min(len(cases), 16384))
+    out = pd.concat([cases.reset_index(drop=True), table.drop(columns="case")], axis=1)
+    gains = Gains(*(out[k].to_numpy() for k in ("k1", "k2", "k3", "k4")))
+    out["lyapunov_bound"] = theorem.lyapunov_bound(gains, out["r_d"].to_numpy(), out["V_C"].to_numpy())
+    v3_0 = 0.5 * ((out["psi0"] - engine.INPUT_DEFAULTS["psi_d0"]) ** 2 + (out["r0"] - out["r_d"]) ** 2)
+    out["settle_time_linear"] = settle_time_linear(gains, out["r_d"].to_numpy(), cfg.decades)
+    decided = out["settle_time_linear"] <= cfg.t_final - cfg.tail
+    out["decided"] = decided
+    out["bounded"] = out["status"] == "ok"
+    out["converges"] = ~decided | (out["V_C"] > 0) | (out["final_pos_err"] <= cfg.tol_zero)
+    # with V_C = 0 the bound is 0 and the claim is "converges"; the bound is judged under a current
+    out["within_lyapunov_bound"] = (
+        ~decided | (out["V_C"] == 0) | (out["tail_pos_err"] <= out["lyapunov_bound"] + cfg.tol_zero)
+    )
+    out["V3_nonincreasing"] = out["max_V3_rise"] <= cfg.v3_tol * (1 + v3_0)
+    return out
+
+
+def reproducer(row: pd.Series, cfg: CheckConfig, claims: list[str]) -> dict:
+    """Everything needed to rerun one case (``auvjax.engine.run`` on these inputs and sim)."""
+    inputs = [*theorem.Gains._fields, "r_d", *BOX, "V_C", "beta_C"]
+    return {
+        "failed": claims,
+        "inputs": {k: float(row[k]) for k in inputs},
+        "sim": {"t_final": cfg.t_final, "dt": cfg.dt, "dtype": "float64", "tail": cfg.tail},
+        "seed": cfg.seed,
+        "metrics": {
+            k: float(row[k])
+            for k in ("final_pos_err", "tail_pos_err", "lyapunov_bound", "max_V3_rise", "peak_F_u")
+        },
+        "status": str(row["status"]),
+    }
+
+
+def run_check(cfg: CheckConfig, gains: pd.DataFrame | None = None) -> tuple[dict, pd.DataFrame]:
+    """Run the check; ``gains`` plants gain sets instead of sampling ones that satisfy the theorem.
+
+    Returns:
+        ``(report, evaluated cases)``; ``report["counterexamples"]`` is empty when every claim held.
+    """
+    rng = np.random.default_rng(cfg.seed)
+    planted = gains is not None
+    gains = draw_gains(rng, cfg.samples) if gains is None else gains
+    cases = draw_cases(rng, gains, cfg)
+    table = evaluate(cases, cfg)
+    failed = ~table[list(CLAIMS)].to_numpy()
+    counter = [
+        reproducer(table.iloc[i], cfg, [c for c, f in zip(CLAIMS, failed[i], strict=True) if f])
+        for i in np.flatnonzero(failed.any(axis=1))
+    ]
+
+    # conservatism: gain sets that violate the conditions, current-free, from the same box
+    loose = draw_gains(rng, max(1, cfg.samples // 2), satisfying=False)
+    lcases = draw_cases(rng, loose, CheckConfig(**{**asdict(cfg), "zero_current_share": 1.0}))
+    ltable = evaluate(lcases, cfg)
+    converge = ltable["bounded"] & (ltable["final_pos_err"] <= cfg.tol_zero)
+    ratio = (table["tail_pos_err"] / table["lyapunov_bound"]).where((table["V_C"] > 0) & table["decided"])
+    report = {
+        "n_cases": len(table),
+        "undecided": int((~table["decided"]).sum()),
+        "largest_transient": {
+            "peak_F_u": float(table["peak_F_u"].max()),
+            "peak_F_r": float(table["peak_F_r"].max()),
+        },
+        "planted": planted,
+        "config": asdict(cfg),
+        "claims": {c: int((~table[c]).sum()) for c in CLAIMS},
+        "counterexamples": counter,
+        "worst_case": int(ratio.idxmax()) if ratio.notna().any() else 0,
+        "max_tail_over_lyapunov_bound": float(ratio.max()) if ratio.notna().any() else None,
+        "conservatism": {
+            "violating_gain_sets": len(ltable),
+            "converging_anyway": int(converge.sum()),
+            "share": float(converge.mean()),
+        },
+    }
+    return report, table
+
+
+def worst_case_frame(report: dict, table: pd.DataFrame, cfg: CheckConfig) -> tuple[pd.DataFrame, dict]:
+    """The 12-state float64 time series of the worst case: the first counterexample if any, else
+    the case with the largest tail error relative to its Lyapunov bound."""
+    from .integrate import simulate
+    from .paper import timeseries
+
+    if report["counterexamples"]:
+        inputs = report["counterexamples"][0]["inputs"]
+    else:
+        row = table.iloc[report["worst_case"]]
+        inputs = {k: float(row[k]) for k in (*theorem.Gains._fields, "r_d", *BOX, "V_C", "beta_C")}
+    y0, params = engine.case_pytrees(inputs)
+    n, dt, _ = engine.SimConfig(t_final=cfg.t_final, dt=cfg.dt).steps
+    every = 5 if n % 5 == 0 else 1
+    return timeseries(simulate(y0, params, dt=dt, n_steps=n, save_every=every)), inputs

@@ -1,0 +1,109 @@
+"""Validity regions: where Theorem 1's conditions hold, where V2 certifies, where the reduced
+system is Hurwitz, and where the nonlinear closed loop actually converges, on two gain planes.
+
+Each plane is a grid of cells; every cell is simulated from ``samples`` random initial states
+(:data:`auvjax.check.BOX`), half without current and half with ``V_C`` up to ``vc_max``, and judged
+with the claims of :mod:`auvjax.check`. A cell where the conditions hold and any claim fails is a
+counterexample.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from . import check, theorem
+from .params import Gains, Vehicle
+
+REGIONS = ("conditions", "V2_certifies", "hurwitz", "converges")
+
+
+@dataclass(frozen=True)
+class Plane:
+    name: str
+    x: str
+    y: str
+    xs: tuple[float, ...]
+    ys: tuple[float, ...]
+    fixed: dict  # the other gains / r_d; k2 tied to k1 m11/m22 when absent from the plane
+
+    def cells(self) -> pd.DataFrame:
+        grid = np.array(list(itertools.product(self.ys, self.xs)))
+        df = pd.DataFrame({self.y: grid[:, 0], self.x: grid[:, 1]})
+        for k, v in self.fixed.items():
+            df[k] = v
+        if "k2" not in df:
+            v = Vehicle()
+            df["k2"] = df["k1"] * v.m11 / v.m22
+        return df[["k1", "k2", "k3", "k4", "r_d"]]
+
+
+def default_planes(n: int = 24) -> tuple[Plane, Plane]:
+    """(k1, r_d) with k2 tied and the paper's k3, k4; (k1, k2) at the paper's r_d = 0.4."""
+    return (
+        Plane(
+            "k1_rd",
+            "k1",
+            "r_d",
+            tuple(np.linspace(0.05, 4.0, n)),
+            tuple(np.linspace(0.05, 1.55, n)),
+            {"k3": 3.0, "k4": 2.0},
+        ),
+        Plane(
+            "k1_k2",
+            "k1",
+            "k2",
+            tuple(np.linspace(0.05, 4.0, n)),
+            tuple(np.linspace(0.05, 6.0, n)),
+            {"k3": 3.0, "k4": 2.0, "r_d": 0.4},
+        ),
+    )
+
+
+def theory(cells: pd.DataFrame) -> pd.DataFrame:
+    """Per cell: the conditions, the V2 certificate, Hurwitz (booleans)."""
+    gains = Gains(*(cells[k].to_numpy() for k in ("k1", "k2", "k3", "k4")))
+    r_d = cells["r_d"].to_numpy()
+    return pd.DataFrame(
+        {
+            "conditions": theorem.all_hold(gains, r_d),
+            "V2_certifies": theorem.v2_certifies(gains, r_d),
+            "hurwitz": theorem.is_hurwitz(gains, r_d),
+        }
+    )
+
+
+def evaluate_plane(plane: Plane, samples: int = 16, vc_max: float = 0.3, seed: int = 0) -> pd.DataFrame:
+    """One row per cell: the plane's inputs, the theory's regions, the empirical convergence rate
+    (current-free cases that converge) and the counterexample flag."""
+    cells = plane.cells()
+    cfg = check.CheckConfig(samples=samples, seed=seed, vc_max=vc_max, zero_current_share=0.5)
+    rng = np.random.default_rng(seed)
+    per_case = cells.loc[cells.index.repeat(samples)].reset_index(drop=True)
+    table = check.evaluate(check.draw_cases(rng, per_case, cfg), cfg)
+    cell = np.repeat(np.arange(len(cells)), samples)
+    zero = table["V_C"] == 0
+    converged = table["bounded"] & (table["final_pos_err"] <= cfg.tol_zero)
+    rate = converged[zero].groupby(cell[zero.to_numpy()]).mean().reindex(range(len(cells)))
+    failed = ~table[list(check.CLAIMS)].all(axis=1)
+    out = pd.concat([cells, theory(cells)], axis=1)
+    out["converge_rate"] = rate.to_numpy()
+    out["converges"] = out["converge_rate"] >= 1.0
+    out["any_claim_failed"] = failed.groupby(cell).any().to_numpy()
+    out["counterexample"] = out["conditions"] & out["any_claim_failed"]
+    out["undecided_share"] = (~table["decided"]).groupby(cell).mean().to_numpy()
+    return out
+
+
+def areas(df: pd.DataFrame) -> pd.DataFrame:
+    """Share of the plane's cells in each region, and which region contains which."""
+    rows = []
+    for a in REGIONS:
+        row = {"region": a, "share_of_plane": float(df[a].mean())}
+        for b in REGIONS:
+            row[f"inside_{b}"] = bool((~df[a] | df[b]).all()) if df[a].any() else None
+        rows.append(row)
+    return pd.DataFrame(rows)

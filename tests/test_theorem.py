@@ -1,0 +1,195 @@
+"""Theorem 1 as code: conditions and margins, the reduced system, the certificate, the ISS bounds."""
+
+import json
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import random_joint, random_params
+
+from auvjax import Gains, Joint, Vehicle, backstepping, closed_loop, engine, errors, theorem
+
+
+def test_the_paper_gains_satisfy_every_condition():
+    v = theorem.verdict(Gains(), 0.4)
+    assert v["holds"] and v["failed"] == []
+    assert v["margins"]["(12) C>0"] > 0 and v["margins"]["(10) k2=k1*m11/m22"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("gains", "r_d", "fails"),
+    [
+        (Gains.tied(k1=-1.0), 0.4, "k1>0"),
+        (Gains.tied(k1=1.0)._replace(k2=2.0), 0.4, "(10) k2=k1*m11/m22"),
+        (Gains(k1=3.0, k2=0.5, k3=3.0, k4=2.0), 0.4, "k2>k1*r_d"),
+        (Gains.tied(k1=3.0), 0.4, "(12) C>0"),  # C < 0 above k1 of about 2.4 at r_d = 0.4
+        (Gains.tied(k1=0.05), 0.4, "(12) C>0"),  # and below about 0.076
+        (Gains.tied(k3=0.0), 0.4, "k3>0"),
+        (Gains.tied(k4=-2.0), 0.4, "k4>0"),
+        (Gains.tied(), -0.1, "r_d>0"),
+        (Gains.tied(), 1.7, "r_d<m11/m22"),
+    ],
+)
+def test_each_condition_fails_where_it_should(gains, r_d, fails):
+    v = theorem.verdict(gains, r_d)
+    assert not v["holds"] and fails in v["failed"]
+    assert v["margins"][fails] <= 0
+
+
+def test_margins_are_vectorised_and_broadcast():
+    k1 = np.linspace(0.01, 4, 50)[:, None]
+    r_d = np.linspace(0.05, 1.5, 30)[None, :]
+    ok = theorem.all_hold(Gains.tied(k1=k1), r_d)
+    assert ok.shape == (50, 30) and ok.any() and not ok.all()
+    # C is cubic in k1 with two positive roots at r_d = 0.4: the region in k1 is one interval
+    row = theorem.condition_12(np.linspace(0.01, 4, 400), 0.4) > 0
+    assert np.count_nonzero(np.diff(row.astype(int))) == 2
+
+
+def test_condition_12_equals_the_completed_square_coefficient(rng):
+    """C = Q * 4 m22 d22 (m11 - m22 r_d)/r_d with Q the y_e^2 coefficient left by the squares."""
+    k1, r_d = rng.uniform(0.05, 4, 100), rng.uniform(0.05, 1.5, 100)
+    m11, m22, d22 = 50.0, 31.43, 262.0
+    c = k1 * m11 / m22 - k1 * r_d
+    Q = k1 * r_d - m11**2 * r_d / (4 * m22 * d22) - k1**4 * r_d**2 / (2 * c)
+    np.testing.assert_allclose(
+        theorem.condition_12(k1, r_d), Q * 4 * m22 * d22 * (m11 - m22 * r_d) / r_d, rtol=1e-10, atol=1e-6
+    )
+
+
+def test_reduced_system_is_the_full_loop_with_the_heading_converged(rng):
+    n = 64
+    y = random_joint(rng, n)
+    y = Joint(y.vehicle._replace(psi=y.ref.psi, r=y.ref.r), y.ref)
+    params = random_params(rng, n)
+    e, b = errors(y), backstepping(y, params)
+    x = np.stack([e.y_e, b.z, e.v_e, b.z_u], axis=-1)
+
+    def reduced_state(y_):
+        e_, b_ = errors(y_), backstepping(y_, params)
+        return (e_.y_e, b_.z, e_.v_e, b_.z_u)
+
+    rate = np.stack(jax.jvp(reduced_state, (y,), (closed_loop(y, params),))[1], axis=-1)
+    A, bvec = theorem.reduced_system(params.gains, y.ref.r, params.vehicle)
+    want = np.einsum("nij,nj->ni", A, x) + bvec * np.asarray(b.u_c)[:, None]
+    np.testing.assert_allclose(rate, want, rtol=1e-9, atol=1e-9)
+
+
+def test_conditions_imply_the_certificate_and_the_certificate_implies_hurwitz(rng):
+    n = 4000
+    k = {name: rng.uniform(0.02, 5, n) for name in ("k1", "k2", "k3", "k4")}
+    r_d = rng.uniform(0.02, 1.6, n)
+    gains = Gains(**k)
+    tied = Gains.tied(k1=k["k1"], k3=k["k3"], k4=k["k4"])
+    for g in (gains, tied):
+        cond, cert, hur = theorem.all_hold(g, r_d), theorem.v2_certifies(g, r_d), theorem.is_hurwitz(g, r_d)
+        assert np.all(~cond | cert) and np.all(~cert | hur)
+    # and the certificate reaches beyond the conditions (the squares give away half of c z^2)
+    cert = theorem.v2_certifies(tied, r_d)
+    assert (cert & ~theorem.all_hold(tied, r_d)).sum() > 0.05 * n
+
+
+def test_lyapunov_bound_is_above_the_analytic_bound(rng):
+    n = 2000
+    gains = Gains.tied(k1=rng.uniform(0.1, 3, n), k3=rng.uniform(0.2, 5, n), k4=rng.uniform(0.2, 5, n))
+    r_d, V_C = rng.uniform(0.1, 1.5, n), rng.uniform(0, 1, n)
+    lyap, exact = theorem.lyapunov_bound(gains, r_d, V_C), theorem.analytic_bound(gains, r_d, V_C)
+    cert = theorem.v2_certifies(gains, r_d)
+    assert np.all(lyap[cert] >= exact[cert] * (1 - 1e-12))
+    assert np.all(np.isinf(lyap[~cert]))
+
+
+@pytest.mark.parametrize(("k1", "r_d", "V_C"), [(1.0, 0.4, 0.3), (2.0, 0.7, 0.8), (0.6, 0.25, 0.5)])
+def test_nonlinear_simulation_reaches_the_analytic_asymptotic_gain(k1, r_d, V_C):
+    """Once the heading has converged the loop is the reduced LTI system under a sinusoid: the
+    simulated ultimate bound equals the frequency-response amplitude."""
+    gains = Gains.tied(k1=k1)
+    cases = pd.DataFrame({"beta_C": [0.0, 2.0, 4.0], "x0": [1.0, -3.0, 6.0]})
+    sim = engine.SimConfig(t_final=150.0, dt=0.01, dtype="float64", tail=40.0)
+    table, _ = engine.run(cases, {**gains._asdict(), "r_d": r_d, "V_C": V_C}, sim)
+    want = theorem.analytic_bound(gains, r_d, V_C)
+    np.testing.assert_allclose(table["tail_pos_err"], want, rtol=2e-4)
+
+
+def test_analytic_bound_is_linear_in_the_current_and_infinite_when_unstable():
+    g = Gains()
+    np.testing.assert_allclose(theorem.analytic_bound(g, 0.4, 2.0), 2 * theorem.analytic_bound(g, 0.4, 1.0))
+    assert np.isinf(theorem.analytic_bound(g._replace(k3=-3.0), 0.4, 1.0))
+    assert np.isinf(theorem.lyapunov_bound(g._replace(k3=-3.0), 0.4, 1.0))
+
+
+def conditions(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "auvjax", "conditions", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_conditions_cli_json_and_exit_codes():
+    ok = conditions("--k1", "1", "--rd", "0.4", "--json")
+    assert ok.returncode == 0
+    v = json.loads(ok.stdout)
+    assert v["holds"] is True and v["failed"] == [] and set(v["margins"]) == set(theorem.CONDITIONS)
+    bad = conditions("--k1", "3", "--k2", "0.5", "--rd", "0.4", "--json")
+    assert bad.returncode == 0
+    v = json.loads(bad.stdout)
+    assert v["holds"] is False and "k2>k1*r_d" in v["failed"] and v["margins"]["k2>k1*r_d"] < 0
+    text = conditions("--k1", "3", "--rd", "0.4")
+    assert text.returncode == 0 and "FAILS  (12) C>0" in text.stdout
+    for args in (["--rd", "0.4"], ["--k1", "x", "--rd", "0.4"], ["--k1", "nan", "--rd", "0.4"]):
+        res = conditions(*args)
+        assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, args
+
+
+def test_vehicle_parameters_enter_the_conditions():
+    heavy = Vehicle(m22=45.0)
+    assert theorem.verdict(Gains.tied(vehicle=heavy), 0.4, heavy)["holds"]
+    assert not theorem.all_hold(Gains.tied(vehicle=heavy), 1.2, heavy)  # m11/m22 = 1.11 < 1.2
+
+
+def test_iss_and_regions_cli_write_their_tables_and_figures(tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-m", "auvjax", "iss", "--vc-max", "0.5", "--out", str(tmp_path / "iss")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    df = pd.read_csv(tmp_path / "iss" / "iss.csv")
+    assert list(df.columns) == ["V_C", "empirical_bound", "lyapunov_bound", "analytic_bound"]
+    np.testing.assert_allclose(df["empirical_bound"][1:], df["analytic_bound"][1:], rtol=1e-3)
+    assert (df["lyapunov_bound"] >= df["analytic_bound"]).all()
+    assert (tmp_path / "iss" / "iss.png").stat().st_size > 10_000
+
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "auvjax",
+            "regions",
+            "--n",
+            "5",
+            "--samples",
+            "2",
+            "--out",
+            str(tmp_path / "rg"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    areas = pd.read_csv(tmp_path / "rg" / "areas.csv")
+    assert set(areas["plane"]) == {"k1_rd", "k1_k2"}
+    cells = pd.read_csv(tmp_path / "rg" / "k1_rd.csv")
+    assert len(cells) == 25 and {
+        "conditions",
+        "V2_certifies",
+        "hurwitz",
+        "converge_rate",
+        "counterexample",
+    } <= set(cells)
+    for name in ("k1_rd.png", "k1_k2.png"):
+        assert (tmp_path / "rg" / name).stat().st_size > 10_000
