@@ -265,25 +265,24 @@ def _iss(args: argparse.Namespace) -> int:
 
 
 def _regions(args: argparse.Namespace) -> int:
-    if args.samples < 1 or args.n < 2:
-        raise InvalidInput("--samples must be >= 1 and --n >= 2")
-    _configure_devices(args.devices)
     from . import plots, regions
 
-    out = Path(args.out)
+    spec = regions.load(args.spec)
+    _configure_devices(args.devices)
+    out = Path(args.out or Path("results") / spec.name)
     out.mkdir(parents=True, exist_ok=True)
     all_areas = []
-    for plane in regions.default_planes(args.n):
-        df = regions.evaluate_plane(plane, samples=args.samples, seed=args.seed)
+    for plane in spec.planes:
+        df = regions.evaluate_plane(plane, samples=spec.samples, vc_max=spec.vc_max, seed=spec.seed)
         df.to_csv(out / f"{plane.name}.csv", index=False, float_format="%.6g")
         a = regions.areas(df)
         a.insert(0, "plane", plane.name)
         all_areas.append(a)
         fixed = ", ".join(f"{k}={v:g}" for k, v in plane.fixed.items())
+        tied = "" if "k2" in (plane.x, plane.y, *plane.fixed) else ", k2 tied"
         title = (
-            f"{plane.x} x {plane.y} ({fixed}{'' if 'k2' in (plane.x, plane.y) else ', k2 tied'}): "
-            f"{args.samples} random initial states per cell, half with V_C <= 0.3 m/s;\n"
-            f"{int(df['counterexample'].sum())} counterexample cells"
+            f"{plane.x} x {plane.y} ({fixed}{tied}): {spec.samples} random initial states per cell, "
+            f"half with V_C <= {spec.vc_max:g} m/s;\n{int(df['counterexample'].sum())} counterexample cells"
         )
         fig, _ = plots.regions(df, plane.x, plane.y, title)
         plots.save(fig, out / f"{plane.name}.png")
@@ -293,7 +292,7 @@ def _regions(args: argparse.Namespace) -> int:
     table = pd.concat(all_areas, ignore_index=True)
     table.to_csv(out / "areas.csv", index=False, float_format="%.4g")
     print(table.to_string(index=False))
-    print(f"wrote {out}/k1_rd.png, k1_k2.png, their CSVs and areas.csv")
+    print(f"wrote {out}/: a PNG and a CSV per plane, and areas.csv")
     return 0
 
 
@@ -418,11 +417,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="On the (k1, r_d) and (k1, k2) planes: Theorem 1's conditions, the V2 "
         "certificate, the Hurwitz region and the simulated convergence rate; counterexamples marked.",
     )
-    rg.add_argument("--n", type=int, default=24, help="cells per axis (default: %(default)s)")
-    rg.add_argument("--samples", type=int, default=16, help="initial states per cell (default: %(default)s)")
-    rg.add_argument("--seed", type=int, default=0)
+    rg.add_argument(
+        "spec", nargs="?", default="sweeps/regions.toml", help="regions spec (default: %(default)s)"
+    )
     rg.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
-    rg.add_argument("--out", default="results/regions", help="output folder (default: %(default)s)")
+    rg.add_argument("--out", help="output folder (default: results/<spec name>)")
     rg.set_defaults(func=_regions)
     return parser
 

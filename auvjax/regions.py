@@ -41,6 +41,79 @@ class Plane:
         return df[["k1", "k2", "k3", "k4", "r_d"]]
 
 
+GAIN_NAMES = ("k1", "k2", "k3", "k4", "r_d")
+
+
+@dataclass(frozen=True)
+class RegionSpec:
+    name: str
+    planes: tuple[Plane, ...]
+    samples: int = 16
+    vc_max: float = 0.3
+    seed: int = 0
+
+
+def parse(data: dict, name: str = "regions") -> RegionSpec:
+    """Validate a regions spec (see ``sweeps/regions.toml``); raises :class:`InvalidInput`."""
+    from .params import InvalidInput
+    from .sweep import _grid_axis, _number, _table, _unknown
+
+    _unknown("", data, ("name", "check", "plane"))
+    chk = _table("[check]", data.get("check", {}))
+    _unknown("[check].", chk, ("samples", "vc_max", "seed"))
+    samples = int(_number("[check].samples", chk.get("samples", 16), integer=True))
+    vc_max = float(_number("[check].vc_max", chk.get("vc_max", 0.3)))
+    seed = int(_number("[check].seed", chk.get("seed", 0), integer=True))
+    if samples < 1 or vc_max < 0:
+        raise InvalidInput("[check].samples must be >= 1 and [check].vc_max >= 0")
+    planes_d = data.get("plane", [])
+    if not isinstance(planes_d, list) or not planes_d:
+        raise InvalidInput("a regions spec needs at least one [[plane]]")
+    planes = []
+    for i, p in enumerate(planes_d):
+        where = f"[[plane]] #{i + 1}"
+        p = _table(where, p)
+        _unknown(f"{where} ", p, ("name", "x", "y", "x_range", "y_range", "fixed"))
+        x, y = p.get("x"), p.get("y")
+        if x not in GAIN_NAMES or y not in GAIN_NAMES or x == y:
+            raise InvalidInput(f"{where} x and y must be two different names of {', '.join(GAIN_NAMES)}")
+        xs = _grid_axis(x, p.get("x_range")).values
+        ys = _grid_axis(y, p.get("y_range")).values
+        fixed = {
+            k: float(_number(f"{where} fixed.{k}", v))
+            for k, v in _table(f"{where} fixed", p.get("fixed", {})).items()
+        }
+        _unknown(f"{where} fixed.", fixed, GAIN_NAMES)
+        missing = [g for g in GAIN_NAMES if g not in (x, y, *fixed) and g != "k2"]
+        if missing or x in fixed or y in fixed:
+            raise InvalidInput(
+                f"{where} must set each of k1, k3, k4, r_d once, as an axis or in fixed (k2 may be tied)"
+            )
+        if (
+            any(v <= 0 for v in (*(ys if y == "r_d" else ()), *(xs if x == "r_d" else ())))
+            or fixed.get("r_d", 1) <= 0
+        ):
+            raise InvalidInput(f"{where} r_d must be > 0 (the controller divides by r_d)")
+        planes.append(Plane(str(p.get("name", f"plane{i + 1}")), x, y, xs, ys, fixed))
+    return RegionSpec(str(data.get("name", name)), tuple(planes), samples, vc_max, seed)
+
+
+def load(path) -> RegionSpec:
+    import tomllib
+    from pathlib import Path
+
+    from .params import InvalidInput
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise InvalidInput(f"cannot read spec {path}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InvalidInput(f"{path} is not valid TOML: {exc}") from None
+    return parse(data, path.stem)
+
+
 def default_planes(n: int = 24) -> tuple[Plane, Plane]:
     """(k1, r_d) with k2 tied and the paper's k3, k4; (k1, k2) at the paper's r_d = 0.4."""
     return (

@@ -1,8 +1,10 @@
 """Theorem 1 as code: conditions and margins, the reduced system, the certificate, the ISS bounds."""
 
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -163,19 +165,11 @@ def test_iss_and_regions_cli_write_their_tables_and_figures(tmp_path):
     assert (df["lyapunov_bound"] >= df["analytic_bound"]).all()
     assert (tmp_path / "iss" / "iss.png").stat().st_size > 10_000
 
+    small = tmp_path / "small.toml"  # the shipped spec, with 5 x 5 cells and 2 states per cell
+    text = (Path(__file__).parents[1] / "sweeps" / "regions.toml").read_text()
+    small.write_text(text.replace("samples = 16", "samples = 2").replace(", 24]", ", 5]"))
     res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "auvjax",
-            "regions",
-            "--n",
-            "5",
-            "--samples",
-            "2",
-            "--out",
-            str(tmp_path / "rg"),
-        ],
+        [sys.executable, "-m", "auvjax", "regions", str(small), "--out", str(tmp_path / "rg")],
         capture_output=True,
         text=True,
         timeout=300,
@@ -193,3 +187,30 @@ def test_iss_and_regions_cli_write_their_tables_and_figures(tmp_path):
     } <= set(cells)
     for name in ("k1_rd.png", "k1_k2.png"):
         assert (tmp_path / "rg" / name).stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[[plane]]\nx = 'k1'\ny = 'k1'", "two different names"),
+        (
+            "[[plane]]\nx = 'k1'\ny = 'r_d'\nx_range = { linspace = [0.1, 1.0, 3] }\n"
+            "y_range = { linspace = [0.0, 1.0, 3] }\nfixed = { k3 = 1.0, k4 = 1.0 }",
+            "r_d must be > 0",
+        ),
+        (
+            "[[plane]]\nx = 'k1'\ny = 'k2'\nx_range = { values = [1.0] }\ny_range = { values = [1.0] }",
+            "each of k1, k3, k4, r_d",
+        ),
+        ("[check]\nsamples = 0\n[[plane]]", "samples must be >= 1"),
+        ("name = 'x'", "at least one [[plane]]"),
+    ],
+)
+def test_bad_regions_specs_are_refused(text, message):
+    import tomllib
+
+    from auvjax import regions
+    from auvjax.params import InvalidInput
+
+    with pytest.raises(InvalidInput, match=re.escape(message)):
+        regions.parse(tomllib.loads(text))
