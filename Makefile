@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run sweeps bench test test-all lint format clean
+.PHONY: run sweeps bench browser test test-all lint format clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,12 +18,21 @@ run: $(STAMP)
 	$(BIN)/auvjax sweep sweeps/default.toml --resume
 
 sweeps: $(STAMP)
-	for s in paper current gains default; do $(BIN)/auvjax sweep sweeps/$$s.toml --resume --no-progress || exit 1; done
+	for s in paper current gains default saturation model_error thrust estimate disturbances; do \
+	  $(BIN)/auvjax sweep sweeps/$$s.toml --resume --no-progress || exit 1; done
+	$(BIN)/auvjax report results/saturation
 
 bench: $(STAMP)
 	benchmarks/bench.sh
 
-test: $(STAMP)
+# The report test opens the HTML in a real headless browser: Debian's chromium, installed when
+# missing and we are root (as in CI); without it that one test is skipped and says so.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 \
+	  && (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) >/dev/null 2>&1; } \
+	  || echo "note: no Chromium here; the browser check of auvjax report will be skipped"
+
+test: $(STAMP) browser
 	$(BIN)/ruff check auvjax tests benchmarks
 	$(BIN)/ruff format --check auvjax tests benchmarks
 	$(BIN)/python -m pytest

@@ -296,6 +296,14 @@ def _regions(args: argparse.Namespace) -> int:
     return 0
 
 
+def _report(args: argparse.Namespace) -> int:
+    from . import report
+
+    path = report.write(args.dir, args.output)
+    print(f"wrote {path}")
+    return 0
+
+
 def _add_gain_flags(p: argparse.ArgumentParser, k1_required: bool = False) -> None:
     p.add_argument("--k1", type=float, default=None if k1_required else 1.0, required=k1_required)
     p.add_argument("--k2", type=float, default=None, help="default: k1 m11/m22, the paper's (10)")
@@ -423,6 +431,16 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
     rg.add_argument("--out", help="output folder (default: results/<spec name>)")
     rg.set_defaults(func=_regions)
+
+    rp = sub.add_parser(
+        "report",
+        help="one sweep's output as a self-contained HTML page",
+        description="Turn the output folder of `auvjax sweep` into one HTML file with the figures, "
+        "spec, metadata, accuracy guard and a table of the worst cases.",
+    )
+    rp.add_argument("dir", help="a sweep's output folder (with metadata.json and results.parquet)")
+    rp.add_argument("--output", help="the HTML file (default: DIR/report.html)")
+    rp.set_defaults(func=_report)
     return parser
 
 

@@ -39,10 +39,48 @@ INPUT_DEFAULTS: dict[str, float | None] = {
     **{name: float(v) for name, v in Vehicle()._asdict().items()},
 }
 INPUT_DEFAULTS["k2"] = None
+#: Stressor inputs (issue 5); their defaults change nothing. ``*_factor`` scale the plant's
+#: parameters (the controller keeps the nominal ones); ``V_C_hat, beta_C_hat`` (None: the true
+#: current) are the controller's estimate; ``gm_*`` the Gauss-Markov current; ``noise_*`` the
+#: standard deviations of the measurement noise on position, heading, u and v, r.
+STRESSOR_DEFAULTS: dict[str, float | None] = {
+    "F_u_max": math.inf,
+    "F_r_max": math.inf,
+    **{f"{name}_factor": 1.0 for name in Vehicle._fields},
+    "V_C_hat": None,
+    "beta_C_hat": None,
+    "gm_tau_V": 60.0,
+    "gm_sigma_V": 0.0,
+    "gm_tau_beta": 60.0,
+    "gm_sigma_beta": 0.0,
+    "noise_pos": 0.0,
+    "noise_psi": 0.0,
+    "noise_vel": 0.0,
+    "noise_r": 0.0,
+}
+INPUT_DEFAULTS.update(STRESSOR_DEFAULTS)
 INPUT_NAMES = tuple(INPUT_DEFAULTS)
 #: Columns of the results table besides the inputs: the metrics, ``status`` and ``success``.
 METRIC_NAMES = tuple(f for f in Metrics._fields if f != "status")
-POSITIVE_INPUTS = ("r_d", "m11", "m22", "m33", "d11", "d22", "d33")
+POSITIVE_INPUTS = (
+    "r_d",
+    *Vehicle._fields,
+    *(f"{n}_factor" for n in Vehicle._fields),
+    "F_u_max",
+    "F_r_max",
+    "gm_tau_V",
+    "gm_tau_beta",
+)
+NONNEGATIVE_INPUTS = (
+    "V_C",
+    "V_C_hat",
+    "gm_sigma_V",
+    "gm_sigma_beta",
+    "noise_pos",
+    "noise_psi",
+    "noise_vel",
+    "noise_r",
+)
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 
 
@@ -57,6 +95,7 @@ class SimConfig:
     tail: float = 10.0
     settle_tol: float = 0.1
     diverge: float = 1e3
+    seed: int = 0  # of the stochastic stressors (Gauss-Markov current, sensor noise)
 
     def validate(self) -> None:
         """Raises :class:`InvalidInput` naming the first setting out of range."""
@@ -88,13 +127,19 @@ def validate_inputs(columns: Mapping[str, Any]) -> None:
         if name not in INPUT_DEFAULTS:
             raise InvalidInput(f"unknown input {name!r}; allowed: {', '.join(INPUT_NAMES)}")
         a = np.asarray(value, dtype=float)
-        if not np.all(np.isfinite(a)):
+        finite = np.isfinite(a) | (np.isposinf(a) if name in ("F_u_max", "F_r_max") else False)
+        if not np.all(finite):
             raise InvalidInput(f"{name} must be finite, got a non-finite value")
         if name in POSITIVE_INPUTS and np.any(a <= 0):
-            what = "the controller divides by r_d" if name == "r_d" else "a mass or damping"
+            what = {"r_d": "the controller divides by r_d", "F_u_max": "a limit", "F_r_max": "a limit"}
+            what = what.get(
+                name, "a time constant" if name.startswith("gm_tau") else "a mass, damping or factor"
+            )
             raise InvalidInput(f"{name} must be > 0 ({what}), got min {a.min():.6g}")
-        if name == "V_C" and np.any(a < 0):
-            raise InvalidInput(f"V_C is a speed and must be >= 0, got min {a.min():.6g}")
+        if name in NONNEGATIVE_INPUTS and np.any(a < 0):
+            raise InvalidInput(
+                f"{name} must be >= 0 (a speed or a standard deviation), got min {a.min():.6g}"
+            )
 
 
 def case_pytrees(columns: Mapping[str, Any]) -> tuple[Joint, Params]:
@@ -121,14 +166,47 @@ def case_pytrees(columns: Mapping[str, Any]) -> tuple[Joint, Params]:
     return Joint(s0, ref), Params(vehicle, gains, current)
 
 
-def prepare(columns: Mapping[str, Any], dtype: Any) -> tuple[errorsystem.ErrorState, errorsystem.Coeffs]:
+def case_stress(columns: Mapping[str, Any], params: Params) -> errorsystem.Stress:
+    """The stressors of a batch of cases (defaults: none)."""
+
+    def get(name):
+        return np.asarray(columns.get(name, INPUT_DEFAULTS[name]), dtype=np.float64)
+
+    plant = Vehicle(*(getattr(params.vehicle, n) * get(f"{n}_factor") for n in Vehicle._fields))
+    est = None
+    if columns.get("V_C_hat") is not None or columns.get("beta_C_hat") is not None:
+        V_hat = get("V_C_hat") if columns.get("V_C_hat") is not None else params.current.V_C
+        b_hat = get("beta_C_hat") if columns.get("beta_C_hat") is not None else params.current.beta_C
+        est = Current(V_hat, b_hat)
+    rest = {n: get(n) for n in errorsystem.Stress._fields if n not in ("plant", "estimate")}
+    return errorsystem.Stress(plant=plant, estimate=est, **rest)
+
+
+def features(columns: Mapping[str, Any]) -> errorsystem.Features:
+    """Which stressors a batch needs compiled in: only those set to a value that changes something."""
+
+    def active(name, neutral):
+        v = columns.get(name)
+        return v is not None and bool(np.any(np.asarray(v, dtype=float) != neutral))
+
+    return errorsystem.Features(
+        saturation=active("F_u_max", math.inf) or active("F_r_max", math.inf),
+        estimate=columns.get("V_C_hat") is not None or columns.get("beta_C_hat") is not None,
+        gauss_markov=active("gm_sigma_V", 0.0) or active("gm_sigma_beta", 0.0),
+        noise=any(active(f"noise_{n}", 0.0) for n in ("pos", "psi", "vel", "r")),
+    )
+
+
+def prepare(
+    columns: Mapping[str, Any], dtype: Any, dt: float = 0.01
+) -> tuple[errorsystem.ErrorState, errorsystem.Coeffs]:
     """Initial error-coordinate state and per-case constants, cast to ``dtype``.
 
     Leaves computed only from inputs that are the same for every case stay scalars.
     """
     y0, params = case_pytrees(columns)
     x0 = errorsystem.initial_state(y0, params)
-    k = errorsystem.coeffs(y0, params)
+    k = errorsystem.coeffs(y0, params, case_stress(columns, params), dt)
     n = max((np.size(v) for v in columns.values()), default=1)
     x0 = jax.tree.map(lambda a: np.broadcast_to(np.asarray(a, dtype), (n,)), x0)
     k = jax.tree.map(lambda a: np.asarray(a, dtype), k)
@@ -139,12 +217,20 @@ def prepare(columns: Mapping[str, Any], dtype: Any) -> tuple[errorsystem.ErrorSt
 TRACE_COUNT = 0
 
 
-@partial(jax.jit, static_argnames=("n_steps", "n_tail"))
-def _kernel(x0, k, dt, settle_tol, diverge, *, n_steps, n_tail):
+@partial(jax.jit, static_argnames=("n_steps", "n_tail", "features"))
+def _kernel(x0, k, case_ids, seed, dt, settle_tol, diverge, *, n_steps, n_tail, features):
     global TRACE_COUNT
     TRACE_COUNT += 1
+    drive = None
+    if features.gauss_markov or features.noise:
+        base = jax.random.PRNGKey(seed)
+        keys = jax.vmap(lambda c: jax.random.fold_in(base, c))(case_ids)
+        drive = (
+            errorsystem.drive_init(k, keys),
+            lambda ds, i: errorsystem.drive_step(ds, i, k, features),
+        )
     return metrics_run(
-        errorsystem.rhs,
+        partial(errorsystem.rhs, features=features),
         x0,
         k,
         errorsystem.errors2,
@@ -153,6 +239,7 @@ def _kernel(x0, k, dt, settle_tol, diverge, *, n_steps, n_tail):
         n_tail=n_tail,
         settle_tol=settle_tol,
         diverge=diverge,
+        drive=drive,
     )
 
 
@@ -176,8 +263,15 @@ def round_chunk(chunk: int, n_devices: int) -> int:
 class Runner:
     """Runs padded chunks of one sweep on a set of devices with one compiled kernel."""
 
-    def __init__(self, sim: SimConfig, chunk: int, devices: list | None = None):
+    def __init__(
+        self,
+        sim: SimConfig,
+        chunk: int,
+        devices: list | None = None,
+        features: errorsystem.Features = errorsystem.Features(),
+    ):
         self.sim = sim
+        self.features = features
         self.devices = devices or local_devices()
         self.chunk = round_chunk(chunk, len(self.devices))
         self.mesh = Mesh(np.array(self.devices), ("case",))
@@ -188,9 +282,10 @@ class Runner:
         spec = PartitionSpec("case") if a.ndim else PartitionSpec()
         return jax.device_put(a, NamedSharding(self.mesh, spec))
 
-    def submit(self, columns: Mapping[str, Any]) -> Metrics:
-        """Start one chunk (``columns`` already padded to ``self.chunk``); returns device futures."""
-        x0, k = prepare(columns, self.dtype)
+    def submit(self, columns: Mapping[str, Any], start: int = 0) -> Metrics:
+        """Start one chunk (``columns`` already padded to ``self.chunk``; its first case has index
+        ``start``); returns device futures."""
+        x0, k = prepare(columns, self.dtype, self.dt)
         x0 = jax.tree.map(
             lambda a: self._put(np.broadcast_to(a, (self.chunk,)) if a.shape[0] == 1 else a), x0
         )
@@ -199,14 +294,18 @@ class Runner:
         def cast(v):
             return jnp.asarray(v, self.dtype)
 
+        ids = self._put(np.arange(start, start + self.chunk, dtype=np.uint32))
         return _kernel(
             x0,
             k,
+            ids,
+            jnp.uint32(self.sim.seed),
             cast(self.dt),
             cast(self.sim.settle_tol),
             cast(self.sim.diverge),
             n_steps=self.n_steps,
             n_tail=self.n_tail,
+            features=self.features,
         )
 
 
@@ -324,9 +423,10 @@ def run(
         ``(metrics table with a ``case`` column, RunInfo)``.
     """
     sim.validate()
-    validate_inputs({**base, **{c: cases[c].to_numpy() for c in cases}})
+    everything = {**base, **{c: cases[c].to_numpy() for c in cases}}
+    validate_inputs(everything)
     n = len(cases)
-    runner = Runner(sim, min(chunk, max(n, 1)), devices)
+    runner = Runner(sim, min(chunk, max(n, 1)), devices, features(everything))
     n_chunks = max(1, math.ceil(n / runner.chunk))
     done = store.open(resume) if store is not None else set()
     parts: dict[int, pd.DataFrame] = {}
@@ -348,7 +448,8 @@ def run(
     t0 = time.perf_counter()
     pending: list[tuple[int, Metrics]] = []
     for i in _todo(n_chunks, done):
-        pending.append((i, runner.submit(_chunk_columns(cases, base, i * runner.chunk, runner.chunk))))
+        start = i * runner.chunk
+        pending.append((i, runner.submit(_chunk_columns(cases, base, start, runner.chunk), start)))
         if len(pending) > 1:  # keep one chunk in flight while the previous one is written
             finish(*pending.pop(0))
     for item in pending:

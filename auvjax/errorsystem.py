@@ -1,31 +1,49 @@
 """The closed loop in error coordinates: the lean form the batch engine integrates.
 
 The error kinematics (2) are closed in the errors, the vehicle's body velocities, ``v_d`` and the
-body-frame current, so the engine integrates those instead of the 12 absolute states:
+vehicle's heading, so the engine integrates those instead of the 12 absolute states:
 
 ``x_e' =  r y_e + u - u_d cos(psi_e) - v_d sin(psi_e) + u_c``,
 ``y_e' = -r x_e + v + u_d sin(psi_e) - v_d cos(psi_e) + v_c``,
 ``psi_e' = r_e``, ``(cos psi_e)' = -sin(psi_e) r_e``, ``(sin psi_e)' = cos(psi_e) r_e``,
-``u_c' = r v_c``, ``v_c' = -r u_c`` (a constant current seen from the turning body),
-``v_d' = -(m11/m22) u_d r_d - (d22/m22) v_d``, and the plant (1) for ``u, v, r``.
+``p' = r q``, ``q' = -r p`` for the unit carriers ``(p, q) = (cos, sin)(beta_C - psi)`` of the
+current's mean direction, ``v_d' = -(m11/m22) u_d r_d - (d22/m22) v_d``, and the plant (1) for
+``u, v, r``, with the body-frame current ``(u_c, v_c) = V_C (p, q)``.
 
-Carrying ``cos psi_e, sin psi_e`` and ``u_c, v_c`` as states removes every sin/cos from the
-right-hand side (they cost about half of the time otherwise), and integrating errors rather than
-absolute positions keeps float32 accurate. The laws (3), (4) simplify exactly to
+Carrying the cosines and sines as states removes every sin/cos from the right-hand side (they
+cost about half of the time otherwise), and integrating errors rather than absolute positions
+keeps float32 accurate. The laws (3), (4) simplify exactly to
 ``F_u = d11 u - m22 v r + m22 v_e - m11 (z + k2 z' + k3 z_u)`` and
 ``F_r = d33 r - (m11 - m22) u v - m33 (psi_e + k4 r_e)`` (the reference terms cancel).
 The tests check all of this against :func:`auvjax.controller.closed_loop`.
+
+Stressors (issue 5), each off unless a sweep turns it on (:class:`Features`, static, so that the
+paper's loop compiles to the same code): saturation of the commanded inputs at ``F_u_max``,
+``F_r_max``; model error (the plant's parameters are the nominal ones times factors, the
+controller and reference keep the nominal ones); a current estimate ``(V_C_hat, beta_C_hat)``
+used by the controller instead of the true current; a time-varying current (speed and direction
+as first-order Gauss-Markov processes, updated exactly once per step); Gaussian noise on the
+state the controller sees (held over each step).
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
-from .model import body_current
 from .params import Array, Inputs, Joint, Params
 from .tracking import errors
+
+
+class Features(NamedTuple):
+    """Which stressors a compiled kernel contains (static)."""
+
+    saturation: bool = False
+    estimate: bool = False
+    gauss_markov: bool = False
+    noise: bool = False
 
 
 class ErrorState(NamedTuple):
@@ -40,8 +58,8 @@ class ErrorState(NamedTuple):
     v: Array
     r: Array
     v_d: Array
-    u_c: Array
-    v_c: Array
+    p_c: Array  # cos(beta_C - psi), beta_C the current's (mean) direction
+    q_c: Array  # sin(beta_C - psi)
 
 
 class Coeffs(NamedTuple):
@@ -74,29 +92,78 @@ class Coeffs(NamedTuple):
     pl_dm_m33: Array  # (m11 - m22)/m33
     pl_d33_m33: Array  # d33/m33
     pl_inv_m33: Array  # 1/m33
+    cur_V: Array  # true current's speed [m/s] (the mean, under Gauss-Markov)
+    est_a: Array  # the controller's estimate: V_hat cos(beta_hat - beta), V_hat sin(beta_hat - beta)
+    est_b: Array
+    F_u_max: Array  # saturation [N]; inf: none
+    F_r_max: Array  # [N m]
+    gm_aV: Array  # Gauss-Markov: decay per step exp(-dt/tau) and stationary std, speed, direction
+    gm_sV: Array
+    gm_ab: Array
+    gm_sbeta: Array
+    noise_pos: Array  # std of the noise on the position [m], heading [rad], u, v [m/s], r [rad/s]
+    noise_psi: Array
+    noise_vel: Array
+    noise_r: Array
 
 
 def initial_state(y0: Joint, params: Params) -> ErrorState:
     """The error-coordinate state of a closed-loop state (uses :func:`auvjax.tracking.errors`)."""
     e = errors(y0)
-    u_c, v_c = body_current(y0.vehicle.psi, params.current)
     s = y0.vehicle
     return ErrorState(
-        e.x_e, e.y_e, jnp.cos(e.psi_e), jnp.sin(e.psi_e), e.psi_e, s.u, s.v, s.r, y0.ref.v, u_c, v_c
+        e.x_e,
+        e.y_e,
+        jnp.cos(e.psi_e),
+        jnp.sin(e.psi_e),
+        e.psi_e,
+        s.u,
+        s.v,
+        s.r,
+        y0.ref.v,
+        jnp.cos(params.current.beta_C - s.psi),
+        jnp.sin(params.current.beta_C - s.psi),
     )
 
 
-def coeffs(y0: Joint, params: Params, plant_params: Params | None = None) -> Coeffs:
-    """Per-case constants: reference ``u_d, r_d``, gains, controller and plant parameters.
+class Stress(NamedTuple):
+    """Stressor settings per case (any leaf may be an array); the defaults change nothing.
+
+    ``plant``: the true vehicle (None: the nominal one); ``estimate``: the controller's current
+    (None: the true one); ``F_u_max, F_r_max``: saturation; ``gm_tau_*`` [s] and ``gm_sigma_*``
+    [m/s, rad]: time constants and stationary standard deviations of the Gauss-Markov speed and
+    direction; ``noise_*``: standard deviations of the measurement noise.
+    """
+
+    plant: object = None
+    estimate: object = None
+    F_u_max: Array = float("inf")
+    F_r_max: Array = float("inf")
+    gm_tau_V: Array = 60.0
+    gm_sigma_V: Array = 0.0
+    gm_tau_beta: Array = 60.0
+    gm_sigma_beta: Array = 0.0
+    noise_pos: Array = 0.0
+    noise_psi: Array = 0.0
+    noise_vel: Array = 0.0
+    noise_r: Array = 0.0
+
+
+def coeffs(y0: Joint, params: Params, stress: Stress = Stress(), dt: Array = 0.01) -> Coeffs:
+    """Per-case constants: reference ``u_d, r_d``, gains, controller and plant parameters, current,
+    and the stressors' settings.
 
     Args:
         y0: closed-loop initial state (``u_d``, ``r_d`` are read from its reference).
-        params: the controller's parameters (nominal vehicle, gains).
-        plant_params: the true vehicle; ``params`` when None.
+        params: the controller's parameters (nominal vehicle, gains) and the true (mean) current.
+        stress: the stressors; the true vehicle ``stress.plant`` defaults to the nominal one.
+        dt: the step [s], for the Gauss-Markov decay per step.
     """
     m = params.vehicle
-    p = (plant_params or params).vehicle
+    p = stress.plant or m
+    est = stress.estimate or params.current
     u_d, r_d = y0.ref.u, y0.ref.r
+    V, beta = params.current
     return Coeffs(
         u_d=u_d,
         r_d=r_d,
@@ -121,29 +188,101 @@ def coeffs(y0: Joint, params: Params, plant_params: Params | None = None) -> Coe
         pl_dm_m33=(p.m11 - p.m22) / p.m33,
         pl_d33_m33=p.d33 / p.m33,
         pl_inv_m33=1.0 / p.m33,
+        cur_V=V,
+        est_a=est.V_C * jnp.cos(est.beta_C - beta),
+        est_b=est.V_C * jnp.sin(est.beta_C - beta),
+        F_u_max=stress.F_u_max,
+        F_r_max=stress.F_r_max,
+        gm_aV=jnp.exp(-dt / stress.gm_tau_V),
+        gm_sV=stress.gm_sigma_V,
+        gm_ab=jnp.exp(-dt / stress.gm_tau_beta),
+        gm_sbeta=stress.gm_sigma_beta,
+        noise_pos=stress.noise_pos,
+        noise_psi=stress.noise_psi,
+        noise_vel=stress.noise_vel,
+        noise_r=stress.noise_r,
     )
 
 
-def rhs(x: ErrorState, k: Coeffs) -> tuple[ErrorState, Inputs]:
-    """Right-hand side of the error-coordinate closed loop, and the controls at ``x``.
+class Drive(NamedTuple):
+    """What changes once per step and is held over it: the current and the measurement noise."""
+
+    V: Array  # current speed, and cos, sin of its direction's deviation from the mean
+    c_b: Array
+    s_b: Array
+    n_x: Array  # noise on x_e, y_e [m], psi [rad] (with its cos, sin), u, v [m/s], r [rad/s]
+    n_y: Array
+    n_psi: Array
+    c_n: Array
+    s_n: Array
+    n_u: Array
+    n_v: Array
+    n_r: Array
+
+
+def rhs(x: ErrorState, k: Coeffs, d: Drive | None = None, features: Features = Features()):
+    """Right-hand side of the error-coordinate closed loop, and the inputs applied at ``x``.
+
+    Args:
+        x: state; k: per-case constants; d: this step's current and noise (None: constant
+            current, no noise); features: the stressors compiled in.
 
     Returns:
-        ``(dx/dt, Inputs(F_u, F_r))``.
+        ``(dx/dt, Inputs(F_u, F_r))`` (the inputs after saturation).
     """
-    r_e = x.r - k.r_d
-    u_e = x.u - k.u_d
-    v_e = x.v - x.v_d
-    dx_e = x.r * x.y_e + x.u - k.u_d * x.c_e - x.v_d * x.s_e + x.u_c
-    dy_e = -x.r * x.x_e + x.v + k.u_d * x.s_e - x.v_d * x.c_e + x.v_c
+
+    def body(V, c_b, s_b, p, q):
+        """Body-frame components of a current of speed V at angle (mean + deviation)."""
+        return V * (c_b * p - s_b * q), V * (c_b * q + s_b * p)
+
+    if features.gauss_markov:
+        u_c, v_c = body(d.V, d.c_b, d.s_b, x.p_c, x.q_c)
+    else:
+        u_c, v_c = k.cur_V * x.p_c, k.cur_V * x.q_c
+    dx_e = x.r * x.y_e + x.u - k.u_d * x.c_e - x.v_d * x.s_e + u_c
+    dy_e = -x.r * x.x_e + x.v + k.u_d * x.s_e - x.v_d * x.c_e + v_c
+
+    # what the controller sees and knows
+    if features.noise:
+        m_x, m_y, m_psi_e = x.x_e + d.n_x, x.y_e + d.n_y, x.psi_e + d.n_psi
+        m_c_e, m_s_e = x.c_e * d.c_n - x.s_e * d.s_n, x.s_e * d.c_n + x.c_e * d.s_n
+        m_p, m_q = x.p_c * d.c_n + x.q_c * d.s_n, x.q_c * d.c_n - x.p_c * d.s_n  # beta - (psi + n)
+        m_u, m_v, m_r = x.u + d.n_u, x.v + d.n_v, x.r + d.n_r
+    else:
+        m_x, m_y, m_psi_e, m_c_e, m_s_e = x.x_e, x.y_e, x.psi_e, x.c_e, x.s_e
+        m_p, m_q, m_u, m_v, m_r = x.p_c, x.q_c, x.u, x.v, x.r
+    if features.estimate or features.noise:
+        if features.estimate:
+            h_u_c, h_v_c = k.est_a * m_p - k.est_b * m_q, k.est_a * m_q + k.est_b * m_p
+        elif features.gauss_markov:
+            h_u_c, h_v_c = body(d.V, d.c_b, d.s_b, m_p, m_q)
+        else:
+            h_u_c, h_v_c = k.cur_V * m_p, k.cur_V * m_q
+        h_dx_e = m_r * m_y + m_u - k.u_d * m_c_e - x.v_d * m_s_e + h_u_c
+        h_dy_e = -m_r * m_x + m_v + k.u_d * m_s_e - x.v_d * m_c_e + h_v_c
+    else:
+        h_u_c, h_v_c, h_dx_e, h_dy_e = u_c, v_c, dx_e, dy_e
+
     # backstepping variables and laws (3), (4), with the reference terms cancelled
-    z = x.x_e - k.k1 * x.y_e - x.v_c * k.inv_r_d
-    z_dot = dx_e - k.k1 * dy_e + x.u_c * x.r * k.inv_r_d
-    z_u = u_e + k.k2 * z
+    m_r_e = m_r - k.r_d
+    z = m_x - k.k1 * m_y - h_v_c * k.inv_r_d
+    z_dot = h_dx_e - k.k1 * h_dy_e + h_u_c * m_r * k.inv_r_d
+    z_u = (m_u - k.u_d) + k.k2 * z
+    F_u = (
+        k.ctrl_d11 * m_u
+        - k.ctrl_m22 * (m_v * m_r)
+        + k.ctrl_m22 * (m_v - x.v_d)
+        - k.ctrl_m11 * (z + k.k2 * z_dot + k.k3 * z_u)
+    )
+    F_r = k.ctrl_d33 * m_r - k.ctrl_m11_m22 * (m_u * m_v) - k.ctrl_m33 * (m_psi_e + k.k4 * m_r_e)
+    if features.saturation:
+        F_u = jnp.clip(F_u, -k.F_u_max, k.F_u_max)
+        F_r = jnp.clip(F_r, -k.F_r_max, k.F_r_max)
+
+    # plant (1), relative velocities, true parameters
+    r_e = x.r - k.r_d
     vr = x.v * x.r
     uv = x.u * x.v
-    F_u = k.ctrl_d11 * x.u - k.ctrl_m22 * vr + k.ctrl_m22 * v_e - k.ctrl_m11 * (z + k.k2 * z_dot + k.k3 * z_u)
-    F_r = k.ctrl_d33 * x.r - k.ctrl_m11_m22 * uv - k.ctrl_m33 * (x.psi_e + k.k4 * r_e)
-    # plant (1), relative velocities
     du = k.pl_m22_m11 * vr - k.pl_d11_m11 * x.u + k.pl_inv_m11 * F_u
     dv = -k.pl_m11_m22 * x.u * x.r - k.pl_d22_m22 * x.v
     dr = k.pl_dm_m33 * uv - k.pl_d33_m33 * x.r + k.pl_inv_m33 * F_r
@@ -157,10 +296,49 @@ def rhs(x: ErrorState, k: Coeffs) -> tuple[ErrorState, Inputs]:
         v=dv,
         r=dr,
         v_d=k.vd_a - k.vd_b * x.v_d,
-        u_c=x.r * x.v_c,
-        v_c=-x.r * x.u_c,
+        p_c=x.r * x.q_c,
+        q_c=-x.r * x.p_c,
     )
     return dx, Inputs(F_u, F_r)
+
+
+class DriveState(NamedTuple):
+    V: Array  # Gauss-Markov speed [m/s]
+    dbeta: Array  # direction's deviation from its mean [rad]
+    key: Array  # per-case PRNG keys
+
+
+def drive_init(k: Coeffs, keys: Array) -> DriveState:
+    """The Gauss-Markov processes start at their means."""
+    n = keys.shape[:1]
+    return DriveState(jnp.broadcast_to(k.cur_V, n), jnp.zeros(n, jnp.result_type(k.cur_V)), keys)
+
+
+def drive_step(ds: DriveState, i: Array, k: Coeffs, features: Features) -> tuple[Drive, DriveState]:
+    """This step's drive, and the processes advanced by one step.
+
+    Gauss-Markov (Fossen's marine-simulator current model), exactly discretised:
+    ``V+ = V_mean + a (V - V_mean) + sigma sqrt(1 - a^2) w`` with ``a = exp(-dt/tau)``, the same
+    for the direction's deviation; the speed used is ``max(V, 0)``. Draws come from
+    ``fold_in(case key, step)``, so a case's stressors depend only on the seed and its index.
+    """
+    dtype = ds.V.dtype
+    draws = jax.vmap(lambda key: jax.random.normal(jax.random.fold_in(key, i), (8,), dtype))(ds.key)
+    w = [draws[:, j] for j in range(8)]
+    zero = jnp.zeros_like(ds.V)
+    if features.gauss_markov:
+        drive_current = (jnp.maximum(ds.V, 0.0), jnp.cos(ds.dbeta), jnp.sin(ds.dbeta))
+        V = k.cur_V + k.gm_aV * (ds.V - k.cur_V) + k.gm_sV * jnp.sqrt(1 - k.gm_aV**2) * w[0]
+        dbeta = k.gm_ab * ds.dbeta + k.gm_sbeta * jnp.sqrt(1 - k.gm_ab**2) * w[1]
+    else:
+        drive_current, V, dbeta = (k.cur_V + zero, zero + 1, zero), ds.V, ds.dbeta
+    if features.noise:
+        n_psi = k.noise_psi * w[4]
+        noise = (k.noise_pos * w[2], k.noise_pos * w[3], n_psi, jnp.cos(n_psi), jnp.sin(n_psi))
+        noise += (k.noise_vel * w[5], k.noise_vel * w[6], k.noise_r * w[7])
+    else:
+        noise = (zero, zero, zero, zero + 1, zero, zero, zero, zero)
+    return Drive(*drive_current, *noise), DriveState(V, dbeta, ds.key)
 
 
 def errors2(x: ErrorState, k: Coeffs) -> tuple[Array, Array, Array]:

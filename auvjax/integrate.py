@@ -161,6 +161,7 @@ def metrics_run(
     settle_tol: Array,
     diverge: Array,
     unroll: int = 1,
+    drive: tuple[Any, Callable] | None = None,
 ) -> Metrics:
     """RK4 over ``n_steps`` with the metrics of :class:`Metrics` reduced on the fly.
 
@@ -168,20 +169,25 @@ def metrics_run(
     a few operations per step and memory does not grow with ``n_steps``.
 
     Args:
-        rhs: ``rhs(x, k) -> (dx/dt, Inputs)``.
+        rhs: ``rhs(x, k, d) -> (dx/dt, Inputs)``; ``d`` is this step's drive (None without one).
         x0, k: initial state and per-case constants (pytrees of batch-shaped arrays).
         errors2: ``errors2(x, k) -> (|(x_e, y_e)|^2, |e|^2, V3)``.
         dt: step [s]; n_steps: number of steps; n_tail: steps in the tail window (<= n_steps).
         settle_tol: position error [m] for the settling time; diverge: error-norm bound.
         unroll: ``lax.scan`` unrolling of the time loop.
+        drive: ``(state0, step)`` with ``step(state, i) -> (d, state')``: what is held over step
+            ``i`` (a time-varying current, measurement noise), computed once per step.
     """
     dtype = jax.tree.leaves(x0)[0].dtype
     tol2, bound2 = settle_tol**2, diverge**2
 
-    def stage1(x):
-        dx, F = rhs(x, k)
+    def stage1(x, d):
+        dx, F = rhs(x, k, d)
         pos2, err2, v3 = errors2(x, k)
         return dx, F, pos2, err2, v3
+
+    def drive_at(ds, i):
+        return drive[1](ds, i) if drive is not None else (None, ds)
 
     def accumulate(acc, i, F, pos2, err2, v3, in_tail):
         return _Acc(
@@ -199,10 +205,12 @@ def metrics_run(
 
     def body(in_tail):
         def step(carry, _):
-            x, acc, i = carry
-            dx, F, pos2, err2, v3 = stage1(x)
+            x, acc, i, ds = carry
+            d, ds_next = drive_at(ds, i)
+            dx, F, pos2, err2, v3 = stage1(x, d)
             acc = accumulate(acc, i, F, pos2, err2, v3, in_tail)
-            return (rk4_step(lambda y, k_: rhs(y, k_)[0], x, dt, k, k1=dx), acc, i + 1), None
+            x_next = rk4_step(lambda y, k_: rhs(y, k_, d)[0], x, dt, k, k1=dx)
+            return (x_next, acc, i + 1, ds_next), None
 
         return step
 
@@ -219,15 +227,16 @@ def metrics_run(
         v3_rise=jnp.full(zeros.shape, -jnp.inf, zeros.dtype),
         diverged=jnp.zeros(zeros.shape, bool),
     )
-    carry = (x0, acc0, jnp.int32(0))
+    ds0 = drive[0] if drive is not None else None
+    carry = (x0, acc0, jnp.int32(0), ds0)
     # samples 0 .. n-1 are accumulated before their step, in two phases so that the tail maxima
     # cost nothing outside the tail window; sample n (the final state) is added after the loop
     carry, _ = lax.scan(body(False), carry, None, length=n_steps - n_tail, unroll=unroll)
     carry, _ = lax.scan(body(True), carry, None, length=n_tail, unroll=unroll)
-    x_n, acc, i = carry
-    _, F_n, pos2_n, err2_n, v3_n = stage1(x_n)
+    x_n, acc, i, ds_n = carry
+    _, F_n, pos2_n, err2_n, v3_n = stage1(x_n, drive_at(ds_n, i)[0])
     acc = accumulate(acc, i, F_n, pos2_n, err2_n, v3_n, True)
-    _, F_0, pos2_0, _, _ = stage1(x0)
+    _, F_0, pos2_0, _, _ = stage1(x0, drive_at(ds0, jnp.int32(0))[0])
 
     # trapezoid rule over samples 0 .. n
     iae = (acc.iae - 0.5 * (jnp.sqrt(pos2_0) + jnp.sqrt(pos2_n))) * dt

@@ -9,6 +9,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+import matplotlib.patches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
@@ -98,6 +99,18 @@ UNITS = {
     "energy": "N^2 s",
     "max_V3_rise": "rad^2",
     "success": "share of cases",
+    "F_u_max": "N",
+    "F_r_max": "N m",
+    **{f"{n}_factor": "x nominal" for n in ("m11", "m22", "m33", "d11", "d22", "d33")},
+    "V_C_hat": "m/s",
+    "beta_C_hat": "rad",
+    **dict.fromkeys(("gm_tau_V", "gm_tau_beta"), "s"),
+    "gm_sigma_V": "m/s",
+    "gm_sigma_beta": "rad",
+    "noise_pos": "m",
+    "noise_psi": "rad",
+    "noise_vel": "m/s",
+    "noise_r": "rad/s",
 }
 
 
@@ -116,10 +129,13 @@ def heatmap(
     n_per_cell: int,
     title: str = "",
     log: bool = False,
+    contour: pd.Series | None = None,
 ):
     """A metric over two grid axes; ``values`` is indexed by ``(x, y)`` (or ``(y, x)``) pairs.
 
-    Cells whose value is infinite (a case diverged or never settled) are drawn black.
+    Cells whose value is infinite (a case diverged or never settled) are drawn black. ``contour``
+    (booleans on the same index) is outlined in red: the cells where the nominal theorem's bound
+    is exceeded.
     """
     table = values.unstack(level=x).sort_index()  # rows: y, columns: x
     z = np.ma.masked_invalid(table.to_numpy(dtype=float))
@@ -138,10 +154,27 @@ def heatmap(
     cbar.set_label(f"{label(metric)}, {reduced}")
     ax.set_xlabel(label(x))
     ax.set_ylabel(label(y))
+    if contour is not None:
+        mask = contour.unstack(level=x).sort_index().to_numpy(dtype=float)
+        note_c = f";\nred hatching: nominal Lyapunov bound exceeded ({int(mask.sum())} cells)"
+        if mask.sum():
+            cx, cy = table.columns.to_numpy(float), table.index.to_numpy(float)
+            for j, i in zip(*np.nonzero(mask), strict=True):
+                (x0, x1), (y0, y1) = _edges(cx)[i : i + 2], _edges(cy)[j : j + 2]
+                ax.add_patch(
+                    matplotlib.patches.Rectangle(
+                        (x0, y0), x1 - x0, y1 - y0, fill=False, hatch="//", ec="red", lw=0
+                    )
+                )
+            if 0 < mask.sum() < mask.size and min(mask.shape) > 1:
+                ax.contour(cx, cy, mask, levels=[0.5], colors="red", linewidths=2)
+    else:
+        note_c = ""
     bad = int(np.isinf(table.to_numpy(dtype=float)).sum())
     note = f"; black: {bad} cells inf (diverged or never settled)" if bad else ""
     ax.set_title(
-        (title + "\n" if title else "") + f"{reduced} of {metric} over {n_per_cell} cases per cell{note}",
+        (title + "\n" if title else "")
+        + f"{reduced} of {metric} over {n_per_cell} cases per cell{note}{note_c}",
         fontsize=9,
     )
     return fig, ax

@@ -9,6 +9,7 @@ that names the key and what is allowed.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -69,6 +70,7 @@ class Plot:
     reduce: str = "max"
     q: float | None = None
     log: bool = False
+    bound_contour: bool = False
 
     @property
     def reduced(self) -> str:
@@ -188,10 +190,12 @@ def _random_axis(name: str, value: Any) -> RandomAxis:
 def _plot(i: int, value: Any, grid_names: tuple[str, ...]) -> Plot:
     where = f"[[plot]] #{i + 1}"
     d = _table(where, value)
-    _unknown(f"{where} ", d, ("kind", "metric", "x", "y", "reduce", "q", "log"))
+    _unknown(f"{where} ", d, ("kind", "metric", "x", "y", "reduce", "q", "log", "bound_contour"))
     log = d.get("log", False)
-    if not isinstance(log, bool):
-        raise InvalidInput(f"{where} log must be true or false, got {log!r}")
+    bound_contour = d.get("bound_contour", False)
+    for key, value in (("log", log), ("bound_contour", bound_contour)):
+        if not isinstance(value, bool):
+            raise InvalidInput(f"{where} {key} must be true or false, got {value!r}")
     kind = d.get("kind")
     if kind not in PLOT_KINDS:
         raise InvalidInput(f"{where} kind must be one of {', '.join(PLOT_KINDS)}, got {kind!r}")
@@ -218,7 +222,8 @@ def _plot(i: int, value: Any, grid_names: tuple[str, ...]) -> Plot:
             raise InvalidInput(f"{where} reduce = 'quantile' needs q in [0, 1], got {q!r}")
     elif q is not None:
         raise InvalidInput(f"{where} q is only used with reduce = 'quantile'")
-    return Plot(kind, metric, d["x"], d.get("y"), reduce, None if q is None else float(q), log)
+    q = None if q is None else float(q)
+    return Plot(kind, metric, d["x"], d.get("y"), reduce, q, log, bound_contour and kind == "heatmap")
 
 
 def parse(data: dict, name: str = "sweep", text: str = "") -> Spec:
@@ -266,6 +271,7 @@ def parse(data: dict, name: str = "sweep", text: str = "") -> Spec:
     if samples < 1:
         raise InvalidInput(f"[random].samples must be >= 1, got {samples}")
     random = tuple(_random_axis(k, v) for k, v in rnd_d.items())
+    sim = dataclasses.replace(sim, seed=seed)  # the stochastic stressors draw from it too
     if samples > 1 and not random:
         raise InvalidInput("[random].samples > 1 needs at least one random axis")
 
@@ -385,6 +391,21 @@ def results_table(spec: Spec, cases_df: pd.DataFrame, metrics: pd.DataFrame) -> 
     return out
 
 
+def exceeds_nominal_bound(spec: Spec, results: pd.DataFrame) -> pd.Series:
+    """Per case: is the simulated ultimate bound above the nominal theorem's Lyapunov bound for
+    the case's gains, ``r_d`` and ``V_C`` (the paper's vehicle; stressors are not in the bound)?
+    1 cm of slack keeps what is left of a slow transient (the bound is 0 without current) out."""
+    from . import theorem
+    from .engine import case_pytrees
+
+    cols = {**spec.base, **{c: results[c].to_numpy() for c in results if c in INPUT_NAMES}}
+    y0, params = case_pytrees(cols)
+    bound = theorem.lyapunov_bound(params.gains, y0.ref.r, params.current.V_C)
+    return pd.Series(
+        np.broadcast_to(results["tail_pos_err"].to_numpy() > bound, len(results)), index=results.index
+    )
+
+
 def write_plots(spec: Spec, results: pd.DataFrame, out: Path) -> list[str]:
     """Draw the spec's ``[[plot]]`` entries; each PNG comes with a CSV of the plotted values."""
     from . import plots as P
@@ -396,8 +417,20 @@ def write_plots(spec: Spec, results: pd.DataFrame, out: Path) -> list[str]:
         per = spec.n_cases // len(values)
         title = f"{spec.name}: {spec.description}" if spec.description else spec.name
         if plot.kind == "heatmap":
+            contour = None
+            if plot.bound_contour:
+                exceeded = exceeds_nominal_bound(spec, results)
+                contour = exceeded.groupby([results[b] for b in by]).any()
             fig, _ = P.heatmap(
-                values, plot.x, plot.y, plot.metric, plot.reduced, per, title=title, log=plot.log
+                values,
+                plot.x,
+                plot.y,
+                plot.metric,
+                plot.reduced,
+                per,
+                title=title,
+                log=plot.log,
+                contour=contour,
             )
         else:
             fig, _ = P.line(values, plot.x, plot.metric, plot.reduced, per, title=title, log=plot.log)

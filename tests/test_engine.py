@@ -185,7 +185,7 @@ def test_accuracy_guard_flags_a_coarse_dt(cases):
     [
         ({"r_d": np.array([0.4, 0.0])}, "r_d must be > 0"),
         ({"m22": -1.0}, "m22 must be > 0"),
-        ({"V_C": -0.1}, "V_C is a speed"),
+        ({"V_C": -0.1}, "V_C must be >= 0"),
         ({"x0": np.nan}, "x0 must be finite"),
         ({"speed": 1.0}, "unknown input 'speed'"),
     ],

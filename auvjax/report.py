@@ -1,0 +1,121 @@
+"""One sweep's output as a single self-contained HTML page: figures, spec, metadata, worst cases.
+
+Everything is inlined (figures as base64 PNG, no external files or scripts), so the page can be
+mailed or archived on its own. A tiny inline script records on load how many figures decoded
+(``data-figures-loaded`` on ``<body>``), which the tests read from a real headless browser.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from .params import InvalidInput
+
+WORST_COLUMNS = ("status", "tail_pos_err", "final_pos_err", "peak_F_u", "peak_F_r", "settling_time")
+
+
+def worst_cases(results: pd.DataFrame, n: int = 20) -> pd.DataFrame:
+    """Cases that are not ok first, then by the largest tail position error."""
+    bad = results["status"] != "ok"
+    order = results.assign(_bad=bad).sort_values(["_bad", "tail_pos_err"], ascending=[False, False])
+    return order.drop(columns="_bad").head(n)
+
+
+def _table(df: pd.DataFrame) -> str:
+    return df.to_html(index=False, float_format=lambda v: f"{v:.4g}", border=0, classes="data")
+
+
+def build(out: str | Path) -> str:
+    """The HTML page of the sweep written in ``out`` (by ``auvjax sweep``)."""
+    out = Path(out)
+    meta_path, table_path = out / "metadata.json", out / "results.parquet"
+    if not meta_path.exists() or not table_path.exists():
+        raise InvalidInput(
+            f"{out} holds no finished sweep (metadata.json and results.parquet); run auvjax sweep first"
+        )
+    meta = json.loads(meta_path.read_text())
+    results = pd.read_parquet(table_path)
+    spec = (out / "spec.toml").read_text() if (out / "spec.toml").exists() else ""
+
+    figures = []
+    for name in meta.get("figures", []):
+        png = out / name
+        if png.exists():
+            data = base64.b64encode(png.read_bytes()).decode()
+            alt = html.escape(name)
+            figures.append(
+                f'<figure><img alt="{alt}" src="data:image/png;base64,{data}">'
+                f"<figcaption>{alt}</figcaption></figure>"
+            )
+    inputs = [c for c in meta.get("varying", []) if c in results]
+    worst = worst_cases(results)[["case", *inputs, *[c for c in WORST_COLUMNS if c in results]]]
+    facts = {
+        "cases": f"{meta['n_cases']:,}",
+        "status": ", ".join(f"{k}: {v:,}" for k, v in meta["status_counts"].items()),
+        "success rate": f"{meta['success_rate']:.1%}",
+        "dtype, steps, dt": f"{meta['dtype']}, {meta['n_steps']:,}, {meta['dt_used']:g} s",
+        "wall time": f"{meta['wall_s']:.1f} s",
+        "throughput": f"{(meta['traj_steps_per_s'] or 0) / 1e6:.3g} M trajectory-steps/s",
+        "devices": ", ".join(meta["devices"]),
+        "versions": ", ".join(f"{k} {v}" for k, v in meta["versions"].items()),
+    }
+    guard = meta.get("accuracy_guard")
+    guard_html = "<p>accuracy guard off</p>"
+    if guard:
+        g = pd.DataFrame(
+            {"max abs change": guard["max_abs_change"], "max rel change": guard["max_rel_change"]}
+        )
+        verdict = (
+            html.escape(guard["warning"]) if guard["warning"] else "no metric moved beyond the tolerance"
+        )
+        guard_html = (
+            f"<p>{guard['samples']} cases re-run at dt/2 = {guard['dt_ref']:g} s in float64: {verdict}.</p>"
+            + _table(g.reset_index(names="metric"))
+        )
+    rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in facts.items())
+    title = html.escape(f"auvjax sweep: {meta['name']}")
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{title}</title>
+<style>
+body {{ font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em; }}
+figure {{ display: inline-block; margin: 0.5em; }} img {{ max-width: 520px; }}
+table.data, table.facts {{ border-collapse: collapse; font-size: 0.85em; }}
+td, th {{ padding: 2px 8px; border-bottom: 1px solid #ddd; text-align: right; }}
+table.facts th {{ text-align: left; }}
+pre {{ background: #f6f6f6; padding: 1em; overflow-x: auto; }}
+</style></head>
+<body data-figures="{len(figures)}">
+<h1>{title}</h1>
+<p>{html.escape(meta.get("description", ""))}</p>
+<table class="facts">{rows}</table>
+<h2>Figures</h2>
+{"".join(figures) or "<p>the spec asks for no figure</p>"}
+<h2>Worst cases</h2>
+<p>Cases that are not ok first, then by the largest tail position error (20 at most).</p>
+{_table(worst)}
+<h2>Accuracy guard</h2>
+{guard_html}
+<h2>Spec as run</h2>
+<pre>{html.escape(spec)}</pre>
+<script>
+window.addEventListener("load", function () {{
+  var ok = Array.prototype.filter.call(document.images, function (i) {{
+    return i.complete && i.naturalWidth > 0;
+  }});
+  document.body.setAttribute("data-figures-loaded", String(ok.length));
+}});
+</script>
+</body></html>
+"""
+
+
+def write(out: str | Path, path: str | Path | None = None) -> Path:
+    """Write the page to ``path`` (default ``out/report.html``) and return the path."""
+    target = Path(path) if path else Path(out) / "report.html"
+    target.write_text(build(out))
+    return target

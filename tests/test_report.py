@@ -1,0 +1,117 @@
+"""auvjax report: one self-contained HTML page, checked in a real headless browser."""
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import pytest
+
+SPEC = """
+name = "rep"
+description = "report test"
+[sim]
+t_final = 6.0
+dt = 0.02
+tail = 2.0
+[base]
+F_u_max = 300.0
+[grid]
+V_C = { values = [0.0, 0.5] }
+k1 = { values = [0.5, 1.5] }
+[random]
+samples = 3
+seed = 1
+x0 = { uniform = [-3.0, 3.0] }
+[[plot]]
+kind = "heatmap"
+x = "V_C"
+y = "k1"
+metric = "tail_pos_err"
+reduce = "max"
+bound_contour = true
+[[plot]]
+kind = "line"
+x = "V_C"
+metric = "peak_F_u"
+"""
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def auvjax(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "auvjax", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rep")
+    (d / "spec.toml").write_text(SPEC)
+    assert auvjax("sweep", str(d / "spec.toml"), "--out", str(d / "out"), "--no-progress").returncode == 0
+    res = auvjax("report", str(d / "out"))
+    assert res.returncode == 0, res.stderr
+    return d / "out" / "report.html"
+
+
+def test_the_page_is_self_contained(report):
+    page = report.read_text()
+    assert page.count("data:image/png;base64,") == 2
+    assert 'src="http' not in page and 'href="http' not in page and "<link" not in page
+    for text in (
+        "Worst cases",
+        "Accuracy guard",
+        "Spec as run",
+        "F_u_max = 300.0",
+        "report test",
+        "tail_pos_err",
+    ):
+        assert text in page, text
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium: `make test` installs Debian's chromium when root")
+def test_a_real_browser_renders_every_figure(report, tmp_path):
+    profile = tempfile.mkdtemp()
+    dom = subprocess.run(
+        [CHROMIUM, *FLAGS, f"--user-data-dir={profile}", "--dump-dom", report.as_uri()],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert 'data-figures="2"' in dom.stdout and 'data-figures-loaded="2"' in dom.stdout, dom.stdout[:500]
+    assert "<table" in dom.stdout
+    shot = tmp_path / "page.png"
+    subprocess.run(
+        [
+            CHROMIUM,
+            *FLAGS,
+            f"--user-data-dir={profile}",
+            "--window-size=1200,1600",
+            f"--screenshot={shot}",
+            report.as_uri(),
+        ],
+        capture_output=True,
+        timeout=120,
+    )
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and os.path.getsize(shot) > 50_000
+
+
+def test_report_of_a_folder_without_a_sweep_is_refused(tmp_path):
+    res = auvjax("report", str(tmp_path))
+    assert (
+        res.returncode == 2
+        and "holds no finished sweep" in res.stderr
+        and len(res.stderr.strip().splitlines()) == 1
+    )
