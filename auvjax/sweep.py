@@ -292,6 +292,14 @@ def parse(data: dict, name: str = "sweep", text: str = "") -> Spec:
     if not isinstance(plots_d, list):
         raise InvalidInput("plot must be an array of tables: write [[plot]]")
     plots = tuple(_plot(i, p, tuple(a.name for a in grid)) for i, p in enumerate(plots_d))
+    from .engine import STRESSOR_DEFAULTS
+
+    stressed = sorted(n for n in seen if n in STRESSOR_DEFAULTS)
+    if trajectories and stressed:
+        raise InvalidInput(
+            f"[sim].trajectories cannot be saved in a sweep with stressors ({', '.join(stressed)}): "
+            "the saved trajectories come from the 12-state loop, which has none"
+        )
     n_traj = math.prod(len(a.values) for a in grid) * samples
     for c in trajectories:
         if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < n_traj:

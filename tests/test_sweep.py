@@ -99,6 +99,8 @@ BAD = [
     ),
     ("[random]\nsamples = 0", "samples must be >= 1"),
     ("[sim]\ntrajectories = [5]", "case indices in [0, 1)"),
+    ("[sim]\ntrajectories = [0]\n[base]\nF_u_max = 100.0", "cannot be saved in a sweep with stressors"),
+    ("[base]\nnoise_pos = -1.0", "noise_pos must be >= 0"),
 ]
 
 
