@@ -78,9 +78,8 @@ def _sweep(args: argparse.Namespace) -> int:
         raise InvalidInput(f"--chunk must be >= 1, got {args.chunk}")
     devices = _configure_devices(args.devices)
     out = Path(args.out or Path("results") / spec.name)
-    print(
-        f"sweep {spec.name}: {spec.n_cases:,} cases x {spec.sim.steps[0]:,} steps on {len(devices)} device(s)"
-    )
+    where = f"the dask cluster {args.scheduler}" if args.scheduler else f"{len(devices)} device(s)"
+    print(f"sweep {spec.name}: {spec.n_cases:,} cases x {spec.sim.steps[0]:,} steps on {where}")
     meta = sweep.run_sweep(
         spec,
         out,
@@ -89,6 +88,7 @@ def _sweep(args: argparse.Namespace) -> int:
         devices=devices,
         chunk=args.chunk,
         progress=not args.no_progress,
+        scheduler=args.scheduler,
     )
     rate = meta["traj_steps_per_s"]
     print(
@@ -355,6 +355,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.add_argument("--chunk", type=int, default=16384, help="cases per compiled call (default: %(default)s)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.add_argument(
+        "--scheduler",
+        help="run the chunks on a dask.distributed cluster: ADDRESS (tcp://host:8786) or local:N",
+    )
     sw.set_defaults(func=_sweep)
 
     be = sub.add_parser(

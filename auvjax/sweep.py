@@ -242,6 +242,8 @@ def parse(data: dict, name: str = "sweep", text: str = "") -> Spec:
     for k in ("t_final", "dt", "tail", "settle_tol", "diverge"):
         if k in sim_d:
             _number(f"[sim].{k}", sim_d[k])
+    if "tail" not in sim_d and isinstance(sim_d.get("t_final"), int | float):
+        sim_d["tail"] = min(SimConfig.tail, sim_d["t_final"])  # an unset tail fits the horizon
     sim = SimConfig(**sim_d)
     sim.validate()
     guard_samples = int(_number("[sim].guard_samples", extra.get("guard_samples", 64), integer=True))
@@ -482,6 +484,7 @@ def run_sweep(
     devices: list | None = None,
     chunk: int = 16384,
     progress: bool = True,
+    scheduler: str | None = None,
 ) -> dict:
     """Run a validated spec and write ``results.parquet``, ``spec.toml``, ``metadata.json``, figures.
 
@@ -497,24 +500,52 @@ def run_sweep(
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    devices = devices or engine.local_devices()
-    chunk = engine.round_chunk(min(chunk, spec.n_cases), len(devices))
+    client = None
+    if scheduler:
+        from . import distributed
+
+        client = distributed.connect(scheduler)
+        devices = []
+        chunk = engine.round_chunk(min(chunk, spec.n_cases), 1)
+    else:
+        devices = devices or engine.local_devices()
+        chunk = engine.round_chunk(min(chunk, spec.n_cases), len(devices))
     store = engine.ChunkStore(out, spec.key, spec.n_cases, chunk)
     if overwrite:
         store.clear()
     cases_df = cases(spec)
     (out / "spec.toml").write_text(spec.text)
     with tqdm(total=spec.n_cases, unit="case", unit_scale=True, disable=None if progress else True) as bar:
-        metrics, info = engine.run(
-            cases_df,
-            spec.base,
-            spec.sim,
-            chunk=chunk,
-            devices=devices,
-            store=store,
-            resume=resume,
-            progress=bar.update,
-        )
+        if client is not None:
+            from . import distributed
+
+            try:
+                metrics, info = distributed.run(
+                    client,
+                    cases_df,
+                    spec.base,
+                    spec.sim,
+                    chunk=chunk,
+                    store=store,
+                    resume=resume,
+                    progress=bar.update,
+                )
+            finally:
+                cluster = client.cluster
+                client.close()
+                if cluster is not None and scheduler.startswith("local:"):
+                    cluster.close()
+        else:
+            metrics, info = engine.run(
+                cases_df,
+                spec.base,
+                spec.sim,
+                chunk=chunk,
+                devices=devices,
+                store=store,
+                resume=resume,
+                progress=bar.update,
+            )
     results = results_table(spec, cases_df, metrics)
     results.to_parquet(out / "results.parquet", index=False)
     guard = None
