@@ -201,3 +201,63 @@ def worst_case_frame(report: dict, table: pd.DataFrame, cfg: CheckConfig) -> tup
     n, dt, _ = engine.SimConfig(t_final=cfg.t_final, dt=cfg.dt).steps
     every = 5 if n % 5 == 0 else 1
     return timeseries(simulate(y0, params, dt=dt, n_steps=n, save_every=every)), inputs
+
+
+def gradient_search(
+    report: dict, table: pd.DataFrame, cfg: CheckConfig, top: int = 4, budget: int = 480
+) -> dict:
+    """A stronger falsifier for the bound claim: for the ``top`` sampled gain sets whose simulated
+    bound came closest to their Lyapunov bound, search the initial state and the current (speed
+    up to ``vc_max``) by gradient ascent on ``tail_pos_err`` (:mod:`auvjax.falsify`), and test the
+    claim on the worst case found. Adds any counterexample to ``report``."""
+    from . import falsify
+
+    ratio = (table["tail_pos_err"] / table["lyapunov_bound"]).where((table["V_C"] > 0) & table["decided"])
+    rows = ratio.dropna().sort_values(ascending=False).index[:top]
+    found = []
+    for i in rows:
+        row = table.loc[i]
+        gains = tuple(float(row[k]) for k in Gains._fields)
+        scfg = falsify.SearchConfig(
+            metric="tail_pos_err",
+            vc_max=cfg.vc_max,
+            budget=budget,
+            restarts=16,
+            seed=cfg.seed,
+            t_final=cfg.t_final,
+            dt=cfg.dt,
+            tail=cfg.tail,
+            gains=gains,
+            r_d=float(row["r_d"]),
+        )
+        result = falsify.search(scfg)
+        best = max((result["gradient"], result["random"]), key=lambda r: r["best"])
+        inputs = best["inputs"]
+        bound = float(theorem.lyapunov_bound(Gains(*gains), inputs["r_d"], inputs["V_C"]))
+        item = {
+            "inputs": inputs,
+            "tail_pos_err": best["best"],
+            "lyapunov_bound": bound,
+            "gradient": result["gradient"]["best"],
+            "random": result["random"]["best"],
+        }
+        found.append(item)
+        if best["best"] > bound + cfg.tol_zero:
+            report["counterexamples"].append(
+                {
+                    "failed": ["within_lyapunov_bound"],
+                    "found_by": "gradient search",
+                    "inputs": inputs,
+                    "sim": {"t_final": cfg.t_final, "dt": cfg.dt, "dtype": "float64", "tail": cfg.tail},
+                    "seed": cfg.seed,
+                    "metrics": {"tail_pos_err": best["best"], "lyapunov_bound": bound},
+                }
+            )
+    report["gradient_search"] = {
+        "gain_sets": len(found),
+        "max_tail_over_lyapunov_bound": max(
+            (f["tail_pos_err"] / f["lyapunov_bound"] for f in found), default=None
+        ),
+        "cases": found,
+    }
+    return report

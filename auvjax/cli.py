@@ -198,6 +198,8 @@ def _check(args: argparse.Namespace) -> int:
         validate_inputs({c: gains[c].to_numpy(float) for c in ("k1", "k2", "k3", "k4", "r_d")})
         gains = gains[["k1", "k2", "k3", "k4", "r_d"]].astype(float)
     report, table = check.run_check(cfg, gains=gains)
+    if args.search == "gradient":
+        report = check.gradient_search(report, table, cfg)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     df, inputs = check.worst_case_frame(report, table, cfg)
@@ -221,6 +223,12 @@ def _check(args: argparse.Namespace) -> int:
     ratio = report["max_tail_over_lyapunov_bound"]
     if ratio is not None:
         print(f"largest empirical ultimate bound / Lyapunov bound: {ratio:.3g}")
+    if "gradient_search" in report:
+        gs = report["gradient_search"]
+        print(
+            f"gradient search on the {gs['gain_sets']} gain sets closest to their bound: largest ratio "
+            f"{gs['max_tail_over_lyapunov_bound']:.3g}"
+        )
     print(
         f"conservatism: {cons['converging_anyway']} of {cons['violating_gain_sets']} gain sets that violate "
         f"the conditions converge anyway ({cons['share']:.1%})"
@@ -301,6 +309,56 @@ def _report(args: argparse.Namespace) -> int:
 
     path = report.write(args.dir, args.output)
     print(f"wrote {path}")
+    return 0
+
+
+def _falsify(args: argparse.Namespace) -> int:
+    _configure_devices(args.devices)
+    from . import falsify, plots
+    from .engine import case_pytrees
+    from .integrate import n_steps_for, simulate
+    from .paper import timeseries
+
+    gains = _gains_from(args)
+    cfg = falsify.SearchConfig(
+        metric=args.metric,
+        vc_max=args.vc_max,
+        budget=args.budget,
+        restarts=args.restarts,
+        seed=args.seed,
+        gains=tuple(float(g) for g in gains),
+        r_d=args.rd,
+    )
+    cfg.validate()
+    result = falsify.search(cfg)
+    worst = falsify.reproducer(result, cfg)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "falsify.json").write_text(
+        json.dumps({**result, "worst_case": worst}, indent=2, default=float) + "\n"
+    )
+    fig, _ = plots.convergence(
+        {
+            "gradient ascent (Adam, vmapped restarts)": result["gradient"]["history"],
+            "random sampling": result["random"]["history"],
+        },
+        cfg.metric,
+        f"worst-case search for {cfg.metric}, V_C <= {cfg.vc_max:g} m/s, seed {cfg.seed}",
+    )
+    plots.save(fig, out / "convergence.png")
+    y0, params = case_pytrees(worst["inputs"])
+    n, dt = n_steps_for(cfg.t_final, cfg.dt)
+    df = timeseries(simulate(y0, params, dt=dt, n_steps=n, save_every=5 if n % 5 == 0 else 1))
+    names = list(worst["inputs"])
+    lines = [", ".join(f"{k}={worst['inputs'][k]:.3g}" for k in part) for part in (names[:8], names[8:])]
+    fig, _ = plots.case_figure(df, f"worst {cfg.metric} found ({worst['found_by']})\n" + "\n".join(lines))
+    plots.save(fig, out / "worst_case.png")
+    g, r = result["gradient"]["best"], result["random"]["best"]
+    print(
+        f"{cfg.metric}: gradient ascent {g:.6g}, random sampling {r:.6g} "
+        f"({result['simulations']:,} simulations each)"
+    )
+    print(f"wrote {out}/falsify.json, convergence.png and worst_case.png")
     return 0
 
 
@@ -402,6 +460,13 @@ def build_parser() -> argparse.ArgumentParser:
     ch.add_argument(
         "--gains", help="CSV of gain sets to check instead of sampling (columns k1, k2, k3, k4, r_d)"
     )
+    ch.add_argument(
+        "--search",
+        choices=("random", "gradient"),
+        default="random",
+        help="gradient: also search the worst initial state and current of the gain sets closest "
+        "to their bound by gradient ascent (default: %(default)s)",
+    )
     ch.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
     ch.add_argument("--out", default="results/check", help="output folder (default: %(default)s)")
     ch.set_defaults(func=_check)
@@ -445,6 +510,31 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("dir", help="a sweep's output folder (with metadata.json and results.parquet)")
     rp.add_argument("--output", help="the HTML file (default: DIR/report.html)")
     rp.set_defaults(func=_report)
+
+    fa = sub.add_parser(
+        "falsify",
+        help="search the worst case of a metric by gradient ascent through the simulation",
+        description="Maximise a metric over the initial-state box, the current's speed (up to "
+        "--vc-max) and direction by gradient ascent through the differentiable simulation "
+        "(optax Adam, restarts batched with vmap), and compare with random sampling on the same "
+        "budget of simulations.",
+    )
+    from .falsify import METRICS
+
+    fa.add_argument(
+        "--metric", default="tail_pos_err", help=f"one of {', '.join(METRICS)} (default: %(default)s)"
+    )
+    fa.add_argument("--vc-max", type=float, default=0.5, help="largest current [m/s] (default: %(default)s)")
+    fa.add_argument("--budget", type=int, default=3000, help="simulations (default: %(default)s)")
+    fa.add_argument("--restarts", type=int, default=32, help="batched restarts (default: %(default)s)")
+    fa.add_argument("--seed", type=int, default=0)
+    _add_gain_flags(fa)
+    fa.add_argument(
+        "--rd", type=float, default=0.4, help="reference yaw rate r_d [rad/s] (default: %(default)s)"
+    )
+    fa.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
+    fa.add_argument("--out", default="results/falsify", help="output folder (default: %(default)s)")
+    fa.set_defaults(func=_falsify)
     return parser
 
 

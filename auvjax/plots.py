@@ -323,3 +323,18 @@ def regions(df: pd.DataFrame, x: str, y: str, title: str = ""):
     ax.set_title(title, fontsize=9)
     ax.legend(handles=handles, fontsize=8, loc="upper right", framealpha=0.9)
     return fig, ax
+
+
+def convergence(histories: dict, metric: str, title: str = ""):
+    """Best value found against simulations spent, one line per search method."""
+    fig, ax = plt.subplots(figsize=_FIGSIZE, layout="constrained")
+    for name, hist in histories.items():
+        if hist:
+            n, best = zip(*hist, strict=True)
+            ax.plot(n, best, "-", lw=2, label=name)
+    ax.set_xlabel("simulations spent")
+    ax.set_ylabel(f"best {label(metric)} found")
+    ax.set_title(title or f"worst-case search: {metric}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return fig, ax

@@ -1,0 +1,223 @@
+"""Worst-case search by gradient: maximise a metric through the differentiable simulation.
+
+The searched inputs are the initial state in the box of :data:`auvjax.check.BOX`, the current's
+speed in ``[0, vc_max]`` and its direction. Each is an unconstrained parameter mapped into its box
+(``lo + (hi - lo) sigmoid(theta)``; the direction is periodic and used as is). The simulation is the
+engine's RK4 with on-the-fly metrics (float64), differentiated in reverse mode through
+``lax.scan``; restarts are batched with ``vmap`` and moved by an optax Adam optimiser. The budget
+counts simulations: a forward-and-backward pass counts as 3 (reverse mode costs about three
+forward passes), a forward pass as 1, so the random-sampling baseline gets 3 forward samples per
+gradient evaluation.
+
+Metrics: ``tail_pos_err`` (default), ``final_pos_err``, ``peak_F_u``, ``peak_F_r``, ``iae_pos``,
+and ``settling_time``, which is piecewise constant in the inputs: its ascent follows the gradient
+of ``iae_pos`` and keeps the candidate with the largest true settling time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from . import check, engine, errorsystem
+from .integrate import metrics_run
+from .params import Current, Gains, InvalidInput, Joint, Params, Reference, State
+
+METRICS = ("tail_pos_err", "final_pos_err", "peak_F_u", "peak_F_r", "iae_pos", "settling_time")
+BOXED = tuple(check.BOX)  # x0 y0 psi0 u0 v0 r0
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    metric: str = "tail_pos_err"
+    vc_max: float = 0.5
+    budget: int = 3000
+    restarts: int = 32
+    seed: int = 0
+    lr: float = 0.3
+    t_final: float = 40.0
+    dt: float = 0.02
+    tail: float = 10.0
+    gains: tuple = tuple(Gains())
+    r_d: float = 0.4
+    search: tuple = (*BOXED, "V_C", "beta_C")  # the inputs searched (others at their defaults)
+
+    def validate(self) -> None:
+        if self.metric not in METRICS:
+            raise InvalidInput(f"--metric must be one of {', '.join(METRICS)}, got {self.metric!r}")
+        if not (math.isfinite(self.vc_max) and self.vc_max >= 0):
+            raise InvalidInput(f"--vc-max must be a finite speed >= 0 m/s, got {self.vc_max}")
+        if self.budget < 3 * self.restarts:
+            raise InvalidInput(
+                f"--budget must be at least 3 x restarts = {3 * self.restarts}, got {self.budget}"
+            )
+        engine.SimConfig(t_final=self.t_final, dt=self.dt, tail=self.tail).validate()
+
+    def boxes(self) -> dict:
+        return {**check.BOX, "V_C": (0.0, self.vc_max)}
+
+
+def decode(theta: jnp.ndarray, cfg: SearchConfig) -> dict:
+    """Unconstrained parameters (last axis: ``cfg.search``) -> inputs inside their boxes."""
+    boxes = cfg.boxes()
+    out = {}
+    for j, name in enumerate(cfg.search):
+        t = theta[..., j]
+        if name == "beta_C":
+            out[name] = t
+        else:
+            lo, hi = boxes[name]
+            out[name] = lo + (hi - lo) * jax.nn.sigmoid(t)
+    return out
+
+
+def encode(values: dict, cfg: SearchConfig) -> jnp.ndarray:
+    """The inverse of :func:`decode` (values strictly inside their boxes)."""
+    boxes = cfg.boxes()
+    cols = []
+    for name in cfg.search:
+        v = jnp.asarray(values[name], jnp.float64)
+        if name == "beta_C":
+            cols.append(v)
+        else:
+            lo, hi = boxes[name]
+            u = jnp.clip((v - lo) / (hi - lo), 1e-9, 1 - 1e-9)
+            cols.append(jnp.log(u) - jnp.log1p(-u))
+    return jnp.stack(cols, axis=-1)
+
+
+def _pytrees(inputs: dict, cfg: SearchConfig) -> tuple[Joint, Params]:
+    d = engine.INPUT_DEFAULTS
+    shape = jnp.shape(next(iter(inputs.values())))
+
+    def get(name):
+        return jnp.broadcast_to(jnp.asarray(inputs.get(name, d[name]), jnp.float64), shape)
+
+    s0 = State(*(get(f"{n}0") for n in State._fields))
+    ref = Reference(**{n: get(n) for n in Reference._fields if n != "r_d"}, r_d=cfg.r_d).initial_state()
+    params = Params(gains=Gains(*cfg.gains), current=Current(get("V_C"), get("beta_C")))
+    return Joint(s0, jax.tree.map(lambda a: jnp.broadcast_to(a, shape), ref)), params
+
+
+def simulate_metrics(inputs: dict, cfg: SearchConfig):
+    """The engine's metrics of a batch of inputs, as a differentiable function (float64)."""
+    y0, params = _pytrees(inputs, cfg)
+    sim = engine.SimConfig(t_final=cfg.t_final, dt=cfg.dt, tail=cfg.tail, dtype="float64", diverge=1e12)
+    n, dt, n_tail = sim.steps
+    x0 = errorsystem.initial_state(y0, params)
+    k = errorsystem.coeffs(y0, params, errorsystem.Stress(), dt)
+    return metrics_run(
+        partial(errorsystem.rhs, features=errorsystem.Features()),
+        x0,
+        k,
+        errorsystem.errors2,
+        dt=jnp.float64(dt),
+        n_steps=n,
+        n_tail=n_tail,
+        settle_tol=jnp.float64(sim.settle_tol),
+        diverge=jnp.float64(sim.diverge),
+    )
+
+
+def objective(theta: jnp.ndarray, cfg: SearchConfig) -> jnp.ndarray:
+    """The value ascended: the metric (``iae_pos`` for ``settling_time``) of ``decode(theta)``."""
+    m = simulate_metrics(decode(theta, cfg), cfg)
+    name = "iae_pos" if cfg.metric == "settling_time" else cfg.metric
+    return getattr(m, name)
+
+
+def _true_metric(m, cfg: SearchConfig):
+    return getattr(m, cfg.metric)
+
+
+def search(cfg: SearchConfig) -> dict:
+    """Gradient ascent from ``cfg.restarts`` random starts within ``cfg.budget`` simulations,
+    and random sampling with the same budget. Returns both histories and the best case of each."""
+    import optax
+
+    cfg.validate()
+    rng = np.random.default_rng(cfg.seed)
+    boxes = cfg.boxes()
+    lo = np.array([boxes[n][0] if n != "beta_C" else 0.0 for n in cfg.search])
+    hi = np.array([boxes[n][1] if n != "beta_C" else 2 * np.pi for n in cfg.search])
+
+    def sample(m):
+        return rng.uniform(lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo), (m, len(cfg.search)))
+
+    value_grad = jax.jit(jax.vmap(jax.value_and_grad(lambda t: objective(t, cfg))))
+    evaluate = jax.jit(lambda t: _true_metric(simulate_metrics(decode(t, cfg), cfg), cfg))
+    opt = optax.adam(cfg.lr)
+    starts = sample(cfg.restarts)
+    theta = encode({n: starts[:, j] for j, n in enumerate(cfg.search)}, cfg)
+    state = opt.init(theta)
+    n_iter = cfg.budget // (3 * cfg.restarts)
+    best_val, best_theta, history = -np.inf, None, []
+    for it in range(n_iter):
+        vals, grads = value_grad(theta)
+        true = np.asarray(evaluate(theta)) if cfg.metric == "settling_time" else np.asarray(vals)
+        true = np.where(np.isfinite(true), true, -np.inf)
+        i = int(np.argmax(true))
+        if true[i] > best_val:
+            best_val, best_theta = float(true[i]), np.asarray(theta[i])
+        history.append(((it + 1) * 3 * cfg.restarts, best_val))
+        updates, state = opt.update(-grads, state, theta)  # ascent
+        theta = optax.apply_updates(theta, updates)
+
+    # random sampling with the same budget of forward simulations
+    n_random = n_iter * 3 * cfg.restarts
+    points = sample(n_random)
+    rtheta = encode({n: points[:, j] for j, n in enumerate(cfg.search)}, cfg)
+    rvals = np.concatenate([np.asarray(evaluate(rtheta[i : i + 1024])) for i in range(0, n_random, 1024)])
+    rvals = np.where(np.isfinite(rvals), rvals, -np.inf)
+    rbest = np.maximum.accumulate(rvals)
+    r_history = [
+        (int(n), float(rbest[n - 1])) for n in range(3 * cfg.restarts, n_random + 1, 3 * cfg.restarts)
+    ]
+    ri = int(np.argmax(rvals))
+    return {
+        "config": {**asdict(cfg), "gains": list(cfg.gains), "search": list(cfg.search)},
+        "gradient": {"best": best_val, "inputs": _inputs(best_theta, cfg), "history": history},
+        "random": {
+            "best": float(rvals[ri]),
+            "inputs": _inputs(np.asarray(rtheta[ri]), cfg),
+            "history": r_history,
+        },
+        "simulations": n_random,
+    }
+
+
+def _inputs(theta: np.ndarray, cfg: SearchConfig) -> dict:
+    values = decode(jnp.asarray(theta), cfg)
+    out = {k: float(v) for k, v in values.items()}
+    if "beta_C" in out:
+        out["beta_C"] = float(np.mod(out["beta_C"], 2 * np.pi))
+    out.update({k: float(v) for k, v in zip(Gains._fields, cfg.gains, strict=True)})
+    out["r_d"] = float(cfg.r_d)
+    return out
+
+
+def reproducer(result: dict, cfg: SearchConfig) -> dict:
+    """The worst case found, in the format of ``auvjax check``'s counterexamples."""
+    best = max(("gradient", "random"), key=lambda k: result[k]["best"])
+    inputs = result[best]["inputs"]
+    table, _ = engine.run(
+        pd.DataFrame([inputs]),
+        {},
+        engine.SimConfig(t_final=cfg.t_final, dt=cfg.dt, tail=cfg.tail, dtype="float64"),
+    )
+    row = table.iloc[0]
+    return {
+        "failed": [f"worst {cfg.metric}"],
+        "found_by": best,
+        "inputs": inputs,
+        "sim": {"t_final": cfg.t_final, "dt": cfg.dt, "dtype": "float64", "tail": cfg.tail},
+        "seed": cfg.seed,
+        "metrics": {k: float(row[k]) for k in METRICS},
+        "status": str(row["status"]),
+    }
