@@ -315,9 +315,6 @@ def _report(args: argparse.Namespace) -> int:
 def _falsify(args: argparse.Namespace) -> int:
     _configure_devices(args.devices)
     from . import falsify, plots
-    from .engine import case_pytrees
-    from .integrate import n_steps_for, simulate
-    from .paper import timeseries
 
     gains = _gains_from(args)
     cfg = falsify.SearchConfig(
@@ -328,6 +325,7 @@ def _falsify(args: argparse.Namespace) -> int:
         seed=args.seed,
         gains=tuple(float(g) for g in gains),
         r_d=args.rd,
+        search=(*falsify.BOXED, "V_C", "beta_C", *(falsify.STRESSOR_SEARCH if args.stressors else ())),
     )
     cfg.validate()
     result = falsify.search(cfg)
@@ -346,9 +344,7 @@ def _falsify(args: argparse.Namespace) -> int:
         f"worst-case search for {cfg.metric}, V_C <= {cfg.vc_max:g} m/s, seed {cfg.seed}",
     )
     plots.save(fig, out / "convergence.png")
-    y0, params = case_pytrees(worst["inputs"])
-    n, dt = n_steps_for(cfg.t_final, cfg.dt)
-    df = timeseries(simulate(y0, params, dt=dt, n_steps=n, save_every=5 if n % 5 == 0 else 1))
+    df = falsify.trajectory(worst["inputs"], cfg)
     names = list(worst["inputs"])
     lines = [", ".join(f"{k}={worst['inputs'][k]:.3g}" for k in part) for part in (names[:8], names[8:])]
     fig, _ = plots.case_figure(df, f"worst {cfg.metric} found ({worst['found_by']})\n" + "\n".join(lines))
@@ -528,6 +524,11 @@ def build_parser() -> argparse.ArgumentParser:
     fa.add_argument("--budget", type=int, default=3000, help="simulations (default: %(default)s)")
     fa.add_argument("--restarts", type=int, default=32, help="batched restarts (default: %(default)s)")
     fa.add_argument("--seed", type=int, default=0)
+    fa.add_argument(
+        "--stressors",
+        action="store_true",
+        help="also search model error (plant parameters within +-20%%) and the controller's current estimate",
+    )
     _add_gain_flags(fa)
     fa.add_argument(
         "--rd", type=float, default=0.4, help="reference yaw rate r_d [rad/s] (default: %(default)s)"

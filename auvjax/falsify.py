@@ -9,6 +9,9 @@ counts simulations: a forward-and-backward pass counts as 3 (reverse mode costs 
 forward passes), a forward pass as 1, so the random-sampling baseline gets 3 forward samples per
 gradient evaluation.
 
+With ``--stressors`` the search also moves the plant's parameters within +-20% of the nominal
+ones (the controller keeps the nominal ones) and the controller's current estimate.
+
 Metrics: ``tail_pos_err`` (default), ``final_pos_err``, ``peak_F_u``, ``peak_F_r``, ``iae_pos``,
 and ``settling_time``, which is piecewise constant in the inputs: its ascent follows the gradient
 of ``iae_pos`` and keeps the candidate with the largest true settling time.
@@ -27,10 +30,14 @@ import pandas as pd
 
 from . import check, engine, errorsystem
 from .integrate import metrics_run
-from .params import Current, Gains, InvalidInput, Joint, Params, Reference, State
+from .params import Current, Gains, InvalidInput, Joint, Params, Reference, State, Vehicle
 
 METRICS = ("tail_pos_err", "final_pos_err", "peak_F_u", "peak_F_r", "iae_pos", "settling_time")
 BOXED = tuple(check.BOX)  # x0 y0 psi0 u0 v0 r0
+#: Optional stressors the search may move too (``--stressors``): model error within +-20% and
+#: the controller's current estimate.
+STRESSOR_SEARCH = (*(f"{n}_factor" for n in Vehicle._fields), "V_C_hat", "beta_C_hat")
+PERIODIC = ("beta_C", "beta_C_hat")
 
 
 @dataclass(frozen=True)
@@ -60,7 +67,8 @@ class SearchConfig:
         engine.SimConfig(t_final=self.t_final, dt=self.dt, tail=self.tail).validate()
 
     def boxes(self) -> dict:
-        return {**check.BOX, "V_C": (0.0, self.vc_max)}
+        factors = {f"{n}_factor": (0.8, 1.2) for n in Vehicle._fields}
+        return {**check.BOX, "V_C": (0.0, self.vc_max), "V_C_hat": (0.0, self.vc_max), **factors}
 
 
 def decode(theta: jnp.ndarray, cfg: SearchConfig) -> dict:
@@ -69,7 +77,7 @@ def decode(theta: jnp.ndarray, cfg: SearchConfig) -> dict:
     out = {}
     for j, name in enumerate(cfg.search):
         t = theta[..., j]
-        if name == "beta_C":
+        if name in PERIODIC:
             out[name] = t
         else:
             lo, hi = boxes[name]
@@ -83,7 +91,7 @@ def encode(values: dict, cfg: SearchConfig) -> jnp.ndarray:
     cols = []
     for name in cfg.search:
         v = jnp.asarray(values[name], jnp.float64)
-        if name == "beta_C":
+        if name in PERIODIC:
             cols.append(v)
         else:
             lo, hi = boxes[name]
@@ -111,9 +119,16 @@ def simulate_metrics(inputs: dict, cfg: SearchConfig):
     sim = engine.SimConfig(t_final=cfg.t_final, dt=cfg.dt, tail=cfg.tail, dtype="float64", diverge=1e12)
     n, dt, n_tail = sim.steps
     x0 = errorsystem.initial_state(y0, params)
-    k = errorsystem.coeffs(y0, params, errorsystem.Stress(), dt)
+    plant = Vehicle(*(getattr(params.vehicle, f) * inputs.get(f"{f}_factor", 1.0) for f in Vehicle._fields))
+    searched_estimate = "V_C_hat" in inputs or "beta_C_hat" in inputs
+    estimate = None
+    if searched_estimate:
+        estimate = Current(
+            inputs.get("V_C_hat", params.current.V_C), inputs.get("beta_C_hat", params.current.beta_C)
+        )
+    k = errorsystem.coeffs(y0, params, errorsystem.Stress(plant=plant, estimate=estimate), dt)
     return metrics_run(
-        partial(errorsystem.rhs, features=errorsystem.Features()),
+        partial(errorsystem.rhs, features=errorsystem.Features(estimate=searched_estimate)),
         x0,
         k,
         errorsystem.errors2,
@@ -144,8 +159,8 @@ def search(cfg: SearchConfig) -> dict:
     cfg.validate()
     rng = np.random.default_rng(cfg.seed)
     boxes = cfg.boxes()
-    lo = np.array([boxes[n][0] if n != "beta_C" else 0.0 for n in cfg.search])
-    hi = np.array([boxes[n][1] if n != "beta_C" else 2 * np.pi for n in cfg.search])
+    lo = np.array([boxes[n][0] if n not in PERIODIC else 0.0 for n in cfg.search])
+    hi = np.array([boxes[n][1] if n not in PERIODIC else 2 * np.pi for n in cfg.search])
 
     def sample(m):
         return rng.uniform(lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo), (m, len(cfg.search)))
@@ -195,8 +210,9 @@ def search(cfg: SearchConfig) -> dict:
 def _inputs(theta: np.ndarray, cfg: SearchConfig) -> dict:
     values = decode(jnp.asarray(theta), cfg)
     out = {k: float(v) for k, v in values.items()}
-    if "beta_C" in out:
-        out["beta_C"] = float(np.mod(out["beta_C"], 2 * np.pi))
+    for name in PERIODIC:
+        if name in out:
+            out[name] = float(np.mod(out[name], 2 * np.pi))
     out.update({k: float(v) for k, v in zip(Gains._fields, cfg.gains, strict=True)})
     out["r_d"] = float(cfg.r_d)
     return out
@@ -221,3 +237,31 @@ def reproducer(result: dict, cfg: SearchConfig) -> dict:
         "metrics": {k: float(row[k]) for k in METRICS},
         "status": str(row["status"]),
     }
+
+
+def trajectory(inputs: dict, cfg: SearchConfig, save_every: int = 5):
+    """The 12-state float64 time series of a found case, stressors included: the plant with the
+    true (scaled) vehicle and current, the controller with the nominal vehicle and its estimate."""
+    from .controller import control
+    from .integrate import n_steps_for, simulate
+    from .model import plant, reference, reference_inputs
+    from .paper import timeseries
+
+    y0, params = engine.case_pytrees(inputs)
+    nominal = params.vehicle
+    true = params._replace(
+        vehicle=Vehicle(*(getattr(nominal, f) * inputs.get(f"{f}_factor", 1.0) for f in Vehicle._fields))
+    )
+    ctrl = params._replace(
+        current=Current(
+            inputs.get("V_C_hat", params.current.V_C), inputs.get("beta_C_hat", params.current.beta_C)
+        )
+    )
+
+    def rhs(y, _):
+        F = control(y, ctrl)
+        return Joint(plant(y.vehicle, F, true), reference(y.ref, reference_inputs(y.ref, nominal), ctrl))
+
+    n, dt = n_steps_for(cfg.t_final, cfg.dt)
+    every = save_every if n % save_every == 0 else 1
+    return timeseries(simulate(y0, params, dt=dt, n_steps=n, save_every=every, f=rhs))

@@ -111,3 +111,25 @@ def test_check_with_gradient_search_tests_the_bound_on_the_worst_cases_found():
     gs = report["gradient_search"]
     assert gs["gain_sets"] == 1 and 0 < gs["max_tail_over_lyapunov_bound"] < 1
     assert report["counterexamples"] == []
+
+
+def test_stressor_search_reproduces_in_the_engine_and_the_twelve_state_loop():
+    # a fine step: the worst cases found here have errors of 20 m, where the two formulations'
+    # discretisations differ by 1% at dt = 0.02 s (both converge to the same value)
+    cfg = falsify.SearchConfig(
+        metric="tail_pos_err",
+        budget=96,
+        restarts=8,
+        t_final=10.0,
+        tail=3.0,
+        dt=0.005,
+        search=(*falsify.BOXED, "V_C", "beta_C", *falsify.STRESSOR_SEARCH),
+    )
+    result = falsify.search(cfg)
+    worst = falsify.reproducer(result, cfg)
+    assert {"m11_factor", "V_C_hat"} <= set(worst["inputs"])
+    best = max(result["gradient"]["best"], result["random"]["best"])
+    assert worst["metrics"]["tail_pos_err"] == pytest.approx(best, rel=1e-6)  # engine agrees
+    df = falsify.trajectory(worst["inputs"], cfg, save_every=1)
+    pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()
+    assert pos[-round(3.0 / 0.005) - 1 :].max() == pytest.approx(best, rel=1e-3)  # and the 12-state loop
