@@ -114,28 +114,6 @@ def load(path) -> RegionSpec:
     return parse(data, path.stem)
 
 
-def default_planes(n: int = 24) -> tuple[Plane, Plane]:
-    """(k1, r_d) with k2 tied and the paper's k3, k4; (k1, k2) at the paper's r_d = 0.4."""
-    return (
-        Plane(
-            "k1_rd",
-            "k1",
-            "r_d",
-            tuple(np.linspace(0.05, 4.0, n)),
-            tuple(np.linspace(0.05, 1.55, n)),
-            {"k3": 3.0, "k4": 2.0},
-        ),
-        Plane(
-            "k1_k2",
-            "k1",
-            "k2",
-            tuple(np.linspace(0.05, 4.0, n)),
-            tuple(np.linspace(0.05, 6.0, n)),
-            {"k3": 3.0, "k4": 2.0, "r_d": 0.4},
-        ),
-    )
-
-
 def theory(cells: pd.DataFrame) -> pd.DataFrame:
     """Per cell: the conditions, the V2 certificate, Hurwitz (booleans)."""
     gains = Gains(*(cells[k].to_numpy() for k in ("k1", "k2", "k3", "k4")))
