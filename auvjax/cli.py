@@ -1,16 +1,20 @@
 """The ``auvjax`` command line: parse, validate, call, write. No dynamics here.
 
 Every mistake in the input is reported as one line on stderr with exit code 2, before any compute.
+The program turns on JAX's 64-bit mode (float64 checks and references need it; float32 sweeps
+cast explicitly); importing the library does not.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
-from .params import InvalidInput, Reference
+from .systems.params import Vehicle
+from .systems.schema import InvalidInput
 
 
 class _Parser(argparse.ArgumentParser):
@@ -20,28 +24,140 @@ class _Parser(argparse.ArgumentParser):
         raise InvalidInput(f"{self.prog}: error: {message}")
 
 
+# --- the vehicle, reference and gains a study runs with -------------------------------------------
+
+
+def _add_vehicle_flags(p: argparse.ArgumentParser, gains: bool = False, rd: bool = False) -> None:
+    g = p.add_argument_group("vehicle and reference (default: the paper's, or --spec's [base])")
+    for name, default in Vehicle()._asdict().items():
+        g.add_argument(f"--{name}", type=float, default=None, help=f"(paper: {default:g})")
+    g.add_argument("--ud", type=float, default=None, help="reference surge speed u_d [m/s] (paper: 5)")
+    if rd:
+        g.add_argument("--rd", type=float, default=None, help="reference yaw rate r_d [rad/s] (paper: 0.4)")
+    g.add_argument(
+        "--spec",
+        help="read the vehicle, u_d (and r_d, gains where the command takes them) from a sweep spec's [base]",
+    )
+    if gains:
+        k = p.add_argument_group("gains (default: the paper's; k2 tied to k1 m11/m22 by (10))")
+        k.add_argument("--k1", type=float, default=None)
+        k.add_argument("--k2", type=float, default=None)
+        k.add_argument("--k3", type=float, default=None)
+        k.add_argument("--k4", type=float, default=None)
+
+
+def _spec_base(args: argparse.Namespace) -> dict:
+    if not getattr(args, "spec", None):
+        return {}
+    from .studies import spec as spec_mod
+
+    return dict(spec_mod.load(args.spec).base)
+
+
+def _study(args: argparse.Namespace, keys=("k1", "k2", "k3", "k4", "r_d")) -> tuple[dict, dict]:
+    """``(vehicle and u_d, gains and r_d)`` from the flags, then ``--spec``'s ``[base]``, then the
+    paper's; checked against the inputs' ranges."""
+    from .systems.inputs import COMMON
+
+    spec_base = _spec_base(args)
+    vehicle = {}
+    for name in (*Vehicle._fields, "u_d"):
+        flag = getattr(args, "ud" if name == "u_d" else name, None)
+        value = flag if flag is not None else spec_base.get(name)
+        if value is not None:
+            vehicle[name] = float(value)
+    COMMON.validate(vehicle)
+    rest = {}
+    for name in keys:
+        flag = getattr(args, "rd" if name == "r_d" else name, None)
+        value = flag if flag is not None else spec_base.get(name)
+        if value is not None:
+            if not math.isfinite(value):
+                raise InvalidInput(
+                    f"--{'rd' if name == 'r_d' else name} must be a finite number, got {value}"
+                )
+            rest[name] = float(value)
+    return vehicle, rest
+
+
+def _gains(vehicle: dict, given: dict):
+    """The gains of laws (3), (4): given ones, the paper's otherwise, k2 tied for this vehicle."""
+    from .studies.scenarios import vehicle_of
+    from .systems.params import Gains
+
+    v = vehicle_of(vehicle)
+    tied = Gains.tied(k1=given.get("k1", 1.0), k3=given.get("k3", 3.0), k4=given.get("k4", 2.0), vehicle=v)
+    return tied if "k2" not in given else tied._replace(k2=given["k2"])
+
+
+def _vehicle_line(vehicle: dict) -> str:
+    from .studies.scenarios import describe
+
+    return f"vehicle {describe(vehicle)}" + ("" if vehicle else " (the paper's)")
+
+
+def _system_for(args: argparse.Namespace):
+    """The System of ``--controller`` (the paper's law by default, or the spec's)."""
+    from .systems import registry
+
+    name = getattr(args, "controller", None)
+    base_dir = None
+    if name is None and getattr(args, "spec", None):
+        from .studies import spec as spec_mod
+
+        s = spec_mod.load(args.spec)
+        if len(s.systems) == 1:
+            return next(iter(s.systems.values()))
+    if name is None:
+        return registry.paper()
+    if ":" in name:
+        base_dir = Path.cwd()
+    return registry.system(registry.resolve_controller(name, base_dir))
+
+
+def _positive(name: str, value: float, unit: str = "") -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise InvalidInput(f"{name} must be a finite number > 0{unit}, got {value}")
+
+
+def _out(path: str | Path) -> Path:
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidInput(f"cannot create the output folder {out}: {exc.strerror}") from None
+    return out
+
+
+# --- commands -----------------------------------------------------------------------------------
+
+
 def _reproduce(args: argparse.Namespace) -> int:
-    from . import paper, plots
+    from .studies import paper
+    from .viz import plots
 
-    if args.csv_dt <= 0:
+    if not (math.isfinite(args.csv_dt) and args.csv_dt > 0):
         raise InvalidInput(f"--csv-dt must be > 0 s, got {args.csv_dt}")
-    reference = Reference(r_d=args.rd)
+    vehicle, rest = _study(args, keys=("r_d",))
+    inputs = {**vehicle, **rest}
     paper.validate_horizon(args.dt, args.t_final)
-    paper.validate_reference(reference)
+    paper.SYSTEM.schema.validate(inputs)
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    df = paper.timeseries(paper.run(dt=args.dt, t_final=args.t_final, reference=reference))
+    out = _out(args.out)
+    df = paper.timeseries(paper.run(inputs, dt=args.dt, t_final=args.t_final))
     every = max(1, round(args.csv_dt / float(df["t"].iloc[1])))
     df.iloc[::every].to_csv(out / "timeseries.csv", index=False, float_format="%.9g")
     summary = paper.summary(df)
     summary["csv_every_n_steps"] = every
+    summary["inputs"] = inputs
+    summary["vehicle"] = _vehicle_line(vehicle)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for name, plot in plots.PAPER_FIGURES.items():
         fig, _ = plot(df)
         plots.save(fig, out / name)
 
     settle = summary["settling_time_s"]
+    print(f"{_vehicle_line(vehicle)}, r_d={rest.get('r_d', 0.4):g}")
     print(f"wrote {out}/timeseries.csv, summary.json and {len(plots.PAPER_FIGURES)} figures")
     print(
         f"final position error {summary['final_pos_err']:.4g} m, "
@@ -63,23 +179,25 @@ def _configure_devices(n: int | None) -> list:
     if n is not None and n < 1:
         raise InvalidInput(f"--devices must be >= 1, got {n}")
     jax.config.update("jax_num_cpu_devices", n or os.cpu_count() or 1)
-    from .engine import local_devices
+    from .sim.engine import local_devices
 
     return local_devices(n)
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from . import sweep
+    from .studies import spec as spec_mod
+    from .studies import sweep
 
-    spec = sweep.load(args.spec)
+    spec = spec_mod.load(args.spec)
     if args.resume and args.overwrite:
         raise InvalidInput("--resume and --overwrite exclude each other")
     if args.chunk < 1:
         raise InvalidInput(f"--chunk must be >= 1, got {args.chunk}")
     devices = _configure_devices(args.devices)
-    out = Path(args.out or Path("results") / spec.name)
+    out = _out(args.out or Path("results") / spec.name)
     where = f"the dask cluster {args.scheduler}" if args.scheduler else f"{len(devices)} device(s)"
-    print(f"sweep {spec.name}: {spec.n_cases:,} cases x {spec.sim.steps[0]:,} steps on {where}")
+    systems = ", ".join(f"{c} ({type(s).__name__})" for c, s in spec.systems.items())
+    print(f"sweep {spec.name}: {spec.n_cases:,} cases x {spec.sim.steps[0]:,} steps of {systems} on {where}")
     meta = sweep.run_sweep(
         spec,
         out,
@@ -106,13 +224,34 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _trajectory(args: argparse.Namespace) -> int:
+    from .studies import spec as spec_mod
+    from .studies import trajectory
+
+    spec = spec_mod.load(args.spec)
+    if args.every is not None and args.every < 1:
+        raise InvalidInput(f"--every must be >= 1, got {args.every}")
+    if not 0 <= args.case < spec.n_cases:
+        raise InvalidInput(f"--case must be a case index in [0, {spec.n_cases}), got {args.case}")
+    _configure_devices(1)
+    out = _out(args.out or Path("results") / spec.name / "trajectories" / f"case_{args.case}")
+    rec = trajectory.write(spec, args.case, out, args.every)
+    m = rec["metrics"]
+    print(
+        f"case {args.case} of {spec.name} ({rec['controller']}): status {m['status']}, tail_pos_err "
+        f"{m['tail_pos_err']:.4g} m, final_pos_err {m['final_pos_err']:.4g} m, peak_F_u {m['peak_F_u']:.4g} N"
+    )
+    print(f"wrote {out}/timeseries.csv, case.json and 4 figures")
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
-    if args.cases < 1 or args.tol <= 0 or args.repeats < 1:
+    if args.cases < 1 or not (math.isfinite(args.tol) and args.tol > 0) or args.repeats < 1:
         raise InvalidInput("--cases and --repeats must be >= 1 and --tol > 0")
     _configure_devices(args.devices)
-    from . import bench
+    from .studies import bench
 
-    out = Path(args.out)
+    out = _out(args.out)
     print(f"machine: {bench.machine()}")
     rows = bench.benchmark(
         n_cases=args.cases,
@@ -122,7 +261,6 @@ def _bench(args: argparse.Namespace) -> int:
         repeats=args.repeats,
     )
     table = bench.table(rows)
-    out.mkdir(parents=True, exist_ok=True)
     table.to_csv(out / "bench.csv", index=False, float_format="%.6g")
     md = table.to_markdown(index=False, floatfmt=",.3g") if _has_tabulate() else table.to_string(index=False)
     (out / "bench.md").write_text(f"Machine: {bench.machine()}\n\n{md}\n")
@@ -139,30 +277,26 @@ def _has_tabulate() -> bool:
     return True
 
 
-def _gains_from(args: argparse.Namespace):
-    """Gains from --k1 .. --k4 (k2 tied to k1 m11/m22 when omitted), refused if not finite."""
-    import math
-
-    from .params import Gains
-
-    for name in ("k1", "k2", "k3", "k4", "rd"):
-        value = getattr(args, name, None)
-        if value is not None and not math.isfinite(value):
-            raise InvalidInput(f"--{name} must be a finite number, got {value}")
-    tied = Gains.tied(k1=args.k1, k3=args.k3, k4=args.k4)
-    return tied if args.k2 is None else tied._replace(k2=args.k2)
-
-
 def _conditions(args: argparse.Namespace) -> int:
-    from . import theorem
+    from .studies.scenarios import vehicle_of
+    from .systems import theorem
 
-    gains = _gains_from(args)
-    v = theorem.verdict(gains, args.rd)
+    vehicle, rest = _study(args)
+    if "k1" not in rest:
+        raise InvalidInput("--k1 is required (or a k1 in --spec's [base])")
+    if "r_d" not in rest:
+        raise InvalidInput("--rd is required (or an r_d in --spec's [base])")
+    gains = _gains(vehicle, rest)
+    v = theorem.verdict(gains, rest["r_d"], vehicle_of(vehicle))
+    v["vehicle"] = {k: float(x) for k, x in vehicle_of(vehicle)._asdict().items()}
     if args.json:
         print(json.dumps(v, indent=2))
         return 0
     k = v["inputs"]
-    print(f"Theorem 1 for k1={k['k1']:g}, k2={k['k2']:g}, k3={k['k3']:g}, k4={k['k4']:g}, r_d={k['r_d']:g}:")
+    print(
+        f"Theorem 1 for k1={k['k1']:g}, k2={k['k2']:g}, k3={k['k3']:g}, k4={k['k4']:g}, r_d={k['r_d']:g}, "
+        f"{_vehicle_line(vehicle)}:"
+    )
     for name, margin in v["margins"].items():
         ok = name not in v["failed"]
         print(f"  {'holds ' if ok else 'FAILS '} {name:<22s} margin {margin:+.6g}")
@@ -171,53 +305,44 @@ def _conditions(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    import math
-
     if args.samples < 1:
         raise InvalidInput(f"--samples must be >= 1, got {args.samples}")
     if not (math.isfinite(args.vc_max) and args.vc_max >= 0):
         raise InvalidInput(f"--vc-max must be a finite speed >= 0 m/s, got {args.vc_max}")
+    vehicle, _ = _study(args, keys=())
+    system = _system_for(args)
     _configure_devices(args.devices)
-    from . import check, plots, theorem
-    from .params import Gains
+    from .studies import check
+    from .studies.scenarios import vehicle_of
+    from .systems import theorem
+    from .systems.params import Gains
+    from .viz import plots
 
-    cfg = check.CheckConfig(samples=args.samples, seed=args.seed, vc_max=args.vc_max)
+    cfg = check.CheckConfig(samples=args.samples, seed=args.seed, vc_max=args.vc_max, base=vehicle)
     gains = None
     if args.gains:
-        import pandas as pd
-
-        try:
-            gains = pd.read_csv(args.gains)
-        except (OSError, ValueError) as exc:
-            raise InvalidInput(f"cannot read --gains {args.gains}: {exc}") from None
-        missing = {"k1", "k2", "k3", "k4", "r_d"} - set(gains.columns)
-        if missing:
-            raise InvalidInput(f"--gains needs the columns k1, k2, k3, k4, r_d; missing {sorted(missing)}")
-        from .engine import validate_inputs
-
-        validate_inputs({c: gains[c].to_numpy(float) for c in ("k1", "k2", "k3", "k4", "r_d")})
-        gains = gains[["k1", "k2", "k3", "k4", "r_d"]].astype(float)
-    report, table = check.run_check(cfg, gains=gains)
+        gains = _read_gains(args.gains)
+    report, table = check.run_check(cfg, gains=gains, system=system)
     if args.search == "gradient":
-        report = check.gradient_search(report, table, cfg)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    df, inputs = check.worst_case_frame(report, table, cfg)
+        report = check.gradient_search(report, table, cfg, system=system)
+    out = _out(args.out)
+    df, inputs = check.worst_case_frame(report, table, cfg, system)
     g = Gains(*(inputs[k] for k in Gains._fields))
-    bound = float(theorem.lyapunov_bound(g, inputs["r_d"], inputs["V_C"]))
+    bound = float(theorem.lyapunov_bound(g, inputs["r_d"], inputs["V_C"], vehicle_of(vehicle)))
     what = "first counterexample" if report["counterexamples"] else "worst case (largest tail error / bound)"
-    names = list(inputs)
+    names = [n for n in inputs if n not in vehicle]
     lines = [", ".join(f"{k}={inputs[k]:.3g}" for k in part) for part in (names[:5], names[5:])]
-    fig, _ = plots.case_figure(df, f"auvjax check, {what}\n" + "\n".join(lines), bound)
+    title = f"auvjax check ({system.name}), {what}\n" + "\n".join(lines) + f"\n{_vehicle_line(vehicle)}"
+    fig, _ = plots.case_figure(df, title, bound)
     plots.save(fig, out / "worst_case.png")
     (out / "check.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     n_bad = len(report["counterexamples"])
     cons = report["conservatism"]
     print(
-        f"checked {report['n_cases']:,} cases "
+        f"checked {report['n_cases']:,} cases of {system.name} "
         f"({'given gain sets' if report['planted'] else 'gain sets satisfying Theorem 1'}, "
-        f"V_C <= {args.vc_max:g} m/s, "
-        f"seed {args.seed}); {report['undecided']} too slow for the horizon to judge convergence"
+        f"V_C <= {args.vc_max:g} m/s, seed {args.seed}, {_vehicle_line(vehicle)}); "
+        f"{report['undecided']} too slow for the horizon to judge convergence"
     )
     print(f"claims failed: {report['claims']}")
     ratio = report["max_tail_over_lyapunov_bound"]
@@ -241,28 +366,56 @@ def _check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_gains(path: str):
+    import pandas as pd
+
+    from .systems.inputs import common_schema
+    from .systems.yang_li import CONTROLLER
+
+    try:
+        gains = pd.read_csv(path)
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise InvalidInput(f"cannot read --gains {path}: {exc}") from None
+    cols = ["k1", "k2", "k3", "k4", "r_d"]
+    missing = set(cols) - set(gains.columns)
+    if missing:
+        raise InvalidInput(f"--gains needs the columns k1, k2, k3, k4, r_d; missing {sorted(missing)}")
+    try:
+        values = {c: gains[c].to_numpy(float) for c in cols}
+    except (TypeError, ValueError):
+        raise InvalidInput(f"--gains {path}: the columns {', '.join(cols)} must hold numbers") from None
+    schema = common_schema(CONTROLLER.gain_specs())
+    for name, kind, why in CONTROLLER.restrict:
+        schema = schema.restrict(name, kind, why)
+    schema.validate(values)
+    return gains[cols].astype(float)
+
+
 def _iss(args: argparse.Namespace) -> int:
-    import math
-
-    if not (math.isfinite(args.vc_max) and args.vc_max > 0):
-        raise InvalidInput(f"--vc-max must be a finite speed > 0 m/s, got {args.vc_max}")
-    if not (math.isfinite(args.rd) and args.rd > 0):
-        raise InvalidInput(f"--rd must be > 0 rad/s (the controller divides by r_d), got {args.rd}")
-    gains = _gains_from(args)
+    _positive("--vc-max", args.vc_max, " m/s")
+    vehicle, rest = _study(args)
+    r_d = rest.get("r_d", 0.4)
+    _positive("--rd", r_d, " rad/s (the controller divides by r_d)")
+    gains = _gains(vehicle, rest)
+    system = _system_for(args)
     _configure_devices(args.devices)
-    from . import iss, plots, theorem
+    from .studies import iss
+    from .studies.scenarios import vehicle_of
+    from .systems import theorem
+    from .viz import plots
 
-    v = theorem.verdict(gains, args.rd)
-    df = iss.iss_table(gains, r_d=args.rd, vc_max=args.vc_max)
+    v = theorem.verdict(gains, r_d, vehicle_of(vehicle))
+    df = iss.iss_table(gains, r_d=r_d, vc_max=args.vc_max, base=vehicle, system=system)
     s, c = iss.slope(df)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _out(args.out)
     df.to_csv(out / "iss.csv", index=False, float_format="%.6g")
     g = ", ".join(f"{k}={val:.3g}" for k, val in gains._asdict().items())
     verdict = "conditions hold" if v["holds"] else "conditions fail: " + ", ".join(v["failed"])
-    fig, _ = plots.iss_curves(df, s, c, title=f"ISS bounds for {g}, r_d={args.rd:g} ({verdict})")
+    title = f"ISS bounds for {g}, r_d={r_d:g} ({verdict})\n{_vehicle_line(vehicle)}"
+    fig, _ = plots.iss_curves(df, s, c, title=title)
     plots.save(fig, out / "iss.png")
     last = df.iloc[-1]
+    print(_vehicle_line(vehicle))
     print(
         f"V_C = {last['V_C']:g} m/s: empirical {last['empirical_bound']:.4g} m, analytic "
         f"{last['analytic_bound']:.4g} m, Lyapunov {last['lyapunov_bound']:.4g} m; "
@@ -273,15 +426,19 @@ def _iss(args: argparse.Namespace) -> int:
 
 
 def _regions(args: argparse.Namespace) -> int:
-    from . import plots, regions
+    from .studies import regions
+    from .viz import plots
 
-    spec = regions.load(args.spec)
+    spec = regions.load(args.regions_spec)
+    vehicle, _ = _study(args, keys=())
     _configure_devices(args.devices)
-    out = Path(args.out or Path("results") / spec.name)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _out(args.out or Path("results") / spec.name)
     all_areas = []
+    print(_vehicle_line(vehicle))
     for plane in spec.planes:
-        df = regions.evaluate_plane(plane, samples=spec.samples, vc_max=spec.vc_max, seed=spec.seed)
+        df = regions.evaluate_plane(
+            plane, samples=spec.samples, vc_max=spec.vc_max, seed=spec.seed, base=vehicle
+        )
         df.to_csv(out / f"{plane.name}.csv", index=False, float_format="%.6g")
         a = regions.areas(df)
         a.insert(0, "plane", plane.name)
@@ -290,9 +447,11 @@ def _regions(args: argparse.Namespace) -> int:
         tied = "" if "k2" in (plane.x, plane.y, *plane.fixed) else ", k2 tied"
         title = (
             f"{plane.x} x {plane.y} ({fixed}{tied}): {spec.samples} random initial states per cell, "
-            f"half with V_C <= {spec.vc_max:g} m/s;\n{int(df['counterexample'].sum())} counterexample cells"
+            f"half with V_C <= {spec.vc_max:g} m/s;\n{int(df['counterexample'].sum())} counterexample cells; "
+            f"{_vehicle_line(vehicle)}"
         )
-        fig, _ = plots.regions(df, plane.x, plane.y, title)
+        line = regions.tie_line(df, vehicle) if (plane.x, plane.y) == ("k1", "k2") else None
+        fig, _ = plots.regions(df, plane.x, plane.y, title, tie_line=line)
         plots.save(fig, out / f"{plane.name}.png")
         print(f"{plane.name}: {int(df['counterexample'].sum())} counterexample cells")
     import pandas as pd
@@ -305,7 +464,7 @@ def _regions(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from . import report
+    from .viz import report
 
     path = report.write(args.dir, args.output)
     print(f"wrote {path}")
@@ -313,27 +472,39 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _falsify(args: argparse.Namespace) -> int:
-    _configure_devices(args.devices)
-    from . import falsify, plots
+    from .studies import falsify
+    from .viz import plots
 
-    gains = _gains_from(args)
+    vehicle, rest = _study(args)
+    system = _system_for(args)
+    takes_k = all(k in system.schema for k in ("k1", "k2", "k3", "k4"))
+    if not takes_k and any(k in rest for k in ("k1", "k2", "k3", "k4")):
+        raise InvalidInput(f"--k1 .. --k4 are gains of the paper's law; {system.name} does not take them")
+    fixed = dict(vehicle)
+    if takes_k:
+        fixed.update(_gains(vehicle, rest)._asdict())
+    fixed["r_d"] = rest.get("r_d", 0.4)
+    fixed.update({k: v for k, v in _spec_base(args).items() if k in system.schema and k not in fixed})
+    system.schema.validate(fixed)
+    _configure_devices(args.devices)
     cfg = falsify.SearchConfig(
         metric=args.metric,
         vc_max=args.vc_max,
         budget=args.budget,
         restarts=args.restarts,
         seed=args.seed,
-        gains=tuple(float(g) for g in gains),
-        r_d=args.rd,
+        fixed=tuple(fixed.items()),
         search=(*falsify.BOXED, "V_C", "beta_C", *(falsify.STRESSOR_SEARCH if args.stressors else ())),
     )
     cfg.validate()
-    result = falsify.search(cfg)
-    worst = falsify.reproducer(result, cfg)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    result = falsify.search(cfg, system)
+    worst = falsify.reproducer(result, cfg, system)
+    out = _out(args.out)
     (out / "falsify.json").write_text(
-        json.dumps({**result, "worst_case": worst}, indent=2, default=float) + "\n"
+        json.dumps(
+            {**result, "vehicle": _vehicle_line(vehicle), "worst_case": worst}, indent=2, default=float
+        )
+        + "\n"
     )
     fig, _ = plots.convergence(
         {
@@ -341,28 +512,32 @@ def _falsify(args: argparse.Namespace) -> int:
             "random sampling": result["random"]["history"],
         },
         cfg.metric,
-        f"worst-case search for {cfg.metric}, V_C <= {cfg.vc_max:g} m/s, seed {cfg.seed}",
+        f"worst-case search for {cfg.metric} ({system.name}), V_C <= {cfg.vc_max:g} m/s, seed {cfg.seed}",
     )
     plots.save(fig, out / "convergence.png")
-    df = falsify.trajectory(worst["inputs"], cfg)
-    names = list(worst["inputs"])
+    df = falsify.trajectory(worst["inputs"], cfg, system)
+    names = [n for n in worst["inputs"] if n not in vehicle]
     lines = [", ".join(f"{k}={worst['inputs'][k]:.3g}" for k in part) for part in (names[:8], names[8:])]
-    fig, _ = plots.case_figure(df, f"worst {cfg.metric} found ({worst['found_by']})\n" + "\n".join(lines))
+    title = f"worst {cfg.metric} found ({worst['found_by']}, {system.name})\n" + "\n".join(lines)
+    fig, _ = plots.case_figure(df, title + f"\n{_vehicle_line(vehicle)}")
     plots.save(fig, out / "worst_case.png")
     g, r = result["gradient"]["best"], result["random"]["best"]
     print(
-        f"{cfg.metric}: gradient ascent {g:.6g}, random sampling {r:.6g} "
-        f"({result['simulations']:,} simulations each)"
+        f"{cfg.metric} of {system.name}: gradient ascent {g:.6g}, random sampling {r:.6g} "
+        f"({result['simulations']:,} simulations each; {_vehicle_line(vehicle)})"
     )
     print(f"wrote {out}/falsify.json, convergence.png and worst_case.png")
     return 0
 
 
-def _add_gain_flags(p: argparse.ArgumentParser, k1_required: bool = False) -> None:
-    p.add_argument("--k1", type=float, default=None if k1_required else 1.0, required=k1_required)
-    p.add_argument("--k2", type=float, default=None, help="default: k1 m11/m22, the paper's (10)")
-    p.add_argument("--k3", type=float, default=3.0)
-    p.add_argument("--k4", type=float, default=2.0)
+def _controllers(args: argparse.Namespace) -> int:
+    from .systems import registry
+
+    for name, c in registry.CONTROLLERS.items():
+        gains = ", ".join(f"{g}={'tied' if d is None else f'{d:g}'}" for g, d in c.gains)
+        print(f"{name}: {c.doc}\n    gains: {gains}")
+    print('your own: controller = "module:function" in a spec\'s [system] (see the README)')
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -370,35 +545,33 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    def devices(p):
+        p.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
+
     rep = sub.add_parser(
         "reproduce",
         help="run the paper's Section 4 simulation and draw Figures 3-6",
         description="Run the paper's Section 4 simulation (float64, RK4) and write "
-        "timeseries.csv, summary.json and Figures 3-6.",
+        "timeseries.csv, summary.json and Figures 3-6; any vehicle and reference may be given.",
     )
     rep.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
     rep.add_argument("--dt", type=float, default=0.01, help="RK4 step [s] (default: %(default)s)")
     rep.add_argument("--t-final", type=float, default=30.0, help="horizon [s] (default: %(default)s)")
-    rep.add_argument(
-        "--rd",
-        type=float,
-        default=0.4,
-        help="reference yaw rate r_d > 0 [rad/s] (default: %(default)s)",
-    )
     rep.add_argument(
         "--csv-dt",
         type=float,
         default=0.05,
         help="spacing of the rows of timeseries.csv [s], rounded to whole steps (default: %(default)s)",
     )
+    _add_vehicle_flags(rep, rd=True)
     rep.set_defaults(func=_reproduce)
 
     sw = sub.add_parser(
         "sweep",
         help="run a sweep spec (TOML) through the batch engine",
         description="Run every case of a sweep spec and write results.parquet, metadata.json, "
-        "spec.toml and the spec's figures. Finished chunks survive an interruption; --resume "
-        "finishes the rest.",
+        "spec.toml, the spec's figures and the worst cases' trajectories. Finished chunks survive "
+        "an interruption; --resume finishes the rest.",
     )
     sw.add_argument("spec", help="sweep spec file (see sweeps/)")
     sw.add_argument("--out", help="output folder (default: results/<spec name>)")
@@ -415,12 +588,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.set_defaults(func=_sweep)
 
+    tr = sub.add_parser(
+        "trajectory",
+        help="re-run one case of a sweep spec and draw its trajectory",
+        description="Re-run one case of a sweep spec (its controller, stressors, step and dtype) "
+        "and write timeseries.csv, case.json (inputs and metrics) and Figures 3-6 of it.",
+    )
+    tr.add_argument("spec", help="sweep spec file")
+    tr.add_argument("--case", type=int, required=True, help="case index (the results table's 'case')")
+    tr.add_argument("--every", type=int, help="save every this many steps (default: the spec's traj_every)")
+    tr.add_argument("--out", help="output folder (default: results/<spec name>/trajectories/case_N)")
+    tr.set_defaults(func=_trajectory)
+
     be = sub.add_parser(
         "bench",
         help="time the engine against plain JAX, NumPy and diffrax at equal accuracy",
-        description="Time the engine against a plain jit(vmap(scan)) RK4, a NumPy batch RK4 and "
-        "diffrax Tsit5 (if installed) on the same cases, each at the cheapest setting that meets "
-        "--tol on the final position error.",
+        description="Time the engine (fast kernel and generic System) against a plain "
+        "jit(vmap(scan)) RK4, a NumPy batch RK4 and diffrax Tsit5 (if installed) on the same "
+        "cases, each at the cheapest setting that meets --tol on the final position error.",
     )
     be.add_argument(
         "--cases", type=int, default=65536, help="cases for the JAX methods (default: %(default)s)"
@@ -436,19 +621,21 @@ def build_parser() -> argparse.ArgumentParser:
     co = sub.add_parser(
         "conditions",
         help="check Theorem 1's gain conditions for one gain set",
-        description="Evaluate Theorem 1's conditions, each with its margin (positive inside).",
+        description="Evaluate Theorem 1's conditions, each with its margin (positive inside), for "
+        "the given vehicle (u_d does not enter them).",
     )
-    _add_gain_flags(co, k1_required=True)
-    co.add_argument("--rd", type=float, required=True, help="reference yaw rate r_d [rad/s]")
-    co.add_argument("--json", action="store_true", help="print {holds, failed, margins, inputs} as JSON")
+    _add_vehicle_flags(co, gains=True, rd=True)
+    co.add_argument(
+        "--json", action="store_true", help="print {holds, failed, margins, inputs, vehicle} as JSON"
+    )
     co.set_defaults(func=_conditions)
 
     ch = sub.add_parser(
         "check",
         help="test Theorem 1's claims on sampled gain sets; exit 1 on a counterexample",
-        description="Sample gain sets that satisfy Theorem 1, currents up to --vc-max and initial "
-        "states in a box, simulate them, and test the theorem's claims. Exit code 0: no "
-        "counterexample; 1: at least one, written to check.json with a reproducer.",
+        description="Sample gain sets that satisfy Theorem 1 (for the given vehicle), currents up "
+        "to --vc-max and initial states in a box, simulate them, and test the theorem's claims. "
+        "Exit code 0: no counterexample; 1: at least one, written to check.json with a reproducer.",
     )
     ch.add_argument("--samples", type=int, default=512, help="gain sets / cases (default: %(default)s)")
     ch.add_argument("--seed", type=int, default=0, help="seed of every draw (default: %(default)s)")
@@ -463,7 +650,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="gradient: also search the worst initial state and current of the gain sets closest "
         "to their bound by gradient ascent (default: %(default)s)",
     )
-    ch.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
+    ch.add_argument(
+        "--controller",
+        help="an implementation of laws (3), (4) to check (gains k1..k4; default: the paper's)",
+    )
+    _add_vehicle_flags(ch)
+    devices(ch)
     ch.add_argument("--out", default="results/check", help="output folder (default: %(default)s)")
     ch.set_defaults(func=_check)
 
@@ -473,14 +665,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Empirical (engine, random initial states and directions), Lyapunov and analytic "
         "ultimate bounds on |(x_e, y_e)| for V_C from 0 to --vc-max.",
     )
-    _add_gain_flags(iss_p)
-    iss_p.add_argument(
-        "--rd", type=float, default=0.4, help="reference yaw rate r_d [rad/s] (default: %(default)s)"
-    )
+    _add_vehicle_flags(iss_p, gains=True, rd=True)
     iss_p.add_argument(
         "--vc-max", type=float, default=1.0, help="largest current [m/s] (default: %(default)s)"
     )
-    iss_p.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
+    devices(iss_p)
     iss_p.add_argument("--out", default="results/iss", help="output folder (default: %(default)s)")
     iss_p.set_defaults(func=_iss)
 
@@ -491,9 +680,14 @@ def build_parser() -> argparse.ArgumentParser:
         "certificate, the Hurwitz region and the simulated convergence rate; counterexamples marked.",
     )
     rg.add_argument(
-        "spec", nargs="?", default="sweeps/regions.toml", help="regions spec (default: %(default)s)"
+        "regions_spec",
+        metavar="SPEC",
+        nargs="?",
+        default="sweeps/regions.toml",
+        help="regions spec (default: %(default)s)",
     )
-    rg.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
+    _add_vehicle_flags(rg)
+    devices(rg)
     rg.add_argument("--out", help="output folder (default: results/<spec name>)")
     rg.set_defaults(func=_regions)
 
@@ -501,7 +695,7 @@ def build_parser() -> argparse.ArgumentParser:
         "report",
         help="one sweep's output as a self-contained HTML page",
         description="Turn the output folder of `auvjax sweep` into one HTML file with the figures, "
-        "spec, metadata, accuracy guard and a table of the worst cases.",
+        "spec, metadata, accuracy guard and the worst cases with their trajectories.",
     )
     rp.add_argument("dir", help="a sweep's output folder (with metadata.json and results.parquet)")
     rp.add_argument("--output", help="the HTML file (default: DIR/report.html)")
@@ -515,7 +709,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(optax Adam, restarts batched with vmap), and compare with random sampling on the same "
         "budget of simulations.",
     )
-    from .falsify import METRICS
+    from .studies.falsify import METRICS
 
     fa.add_argument(
         "--metric", default="tail_pos_err", help=f"one of {', '.join(METRICS)} (default: %(default)s)"
@@ -529,13 +723,17 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also search model error (plant parameters within +-20%%) and the controller's current estimate",
     )
-    _add_gain_flags(fa)
     fa.add_argument(
-        "--rd", type=float, default=0.4, help="reference yaw rate r_d [rad/s] (default: %(default)s)"
+        "--controller",
+        help="the controller to search (shipped name or module:function; default: the paper's, or --spec's)",
     )
-    fa.add_argument("--devices", type=int, help="devices (CPU: host devices; default: one per core)")
+    _add_vehicle_flags(fa, gains=True, rd=True)
+    devices(fa)
     fa.add_argument("--out", default="results/falsify", help="output folder (default: %(default)s)")
     fa.set_defaults(func=_falsify)
+
+    ct = sub.add_parser("controllers", help="list the shipped controllers and their gains")
+    ct.set_defaults(func=_controllers)
     return parser
 
 
@@ -549,6 +747,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``auvjax`` console script and ``python -m auvjax``."""
     try:
         args = build_parser().parse_args(argv)
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
         return args.func(args)
     except InvalidInput as exc:
         msg = str(exc)

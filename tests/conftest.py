@@ -6,9 +6,14 @@ import pytest
 
 # two host devices, so that sharded runs can be compared with unsharded ones on a CPU
 jax.config.update("jax_num_cpu_devices", 2)
+# the identities are checked in float64 (importing auvjax does not turn it on)
+jax.config.update("jax_enable_x64", True)
 
-import auvjax  # noqa: E402,F401  (turns on float64)
 from auvjax import Current, Gains, Joint, Params, State, Vehicle  # noqa: E402
+from auvjax.systems import registry  # noqa: E402
+
+#: The paper's loop on the fast kernel, what the engine tests run.
+PAPER = registry.paper()
 
 
 def random_state(rng, n):

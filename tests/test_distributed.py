@@ -14,8 +14,9 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from auvjax import distributed as ad  # noqa: E402
-from auvjax import engine  # noqa: E402
+from conftest import PAPER  # noqa: E402
+
+from auvjax.sim import engine, executors  # noqa: E402
 
 BIN = os.path.dirname(sys.executable)
 SIM = engine.SimConfig(t_final=10.0, dt=0.01, dtype="float32", tail=3.0)
@@ -86,9 +87,9 @@ def cases():
 
 def test_cluster_run_equals_the_local_run(cluster, cases, tmp_path):
     _, client, _ = cluster
-    local, _ = engine.run(cases, {}, SIM, chunk=64)
+    local, _ = engine.run(cases, {}, SIM, PAPER, chunk=64)
     store = engine.ChunkStore(tmp_path, "k", len(cases), 64)
-    remote, info = ad.run(client, cases, {}, SIM, chunk=64, store=store)
+    remote, info = engine.run(cases, {}, SIM, PAPER, chunk=64, store=store, executor=executors.Dask(client))
     pd.testing.assert_frame_equal(local, remote)
     assert info.n_chunks == 10 and len(info.devices) == 2
     assert len(list(store.dir.glob("part-*.parquet"))) == 10  # every chunk written as it came
@@ -96,7 +97,7 @@ def test_cluster_run_equals_the_local_run(cluster, cases, tmp_path):
 
 def test_a_killed_worker_costs_only_its_chunks(cluster, cases):
     _, client, workers = cluster
-    local, _ = engine.run(cases, {}, SIM, chunk=32)
+    local, _ = engine.run(cases, {}, SIM, PAPER, chunk=32)
     seen = []
 
     def kill_one_after_the_first_chunk(n):
@@ -104,7 +105,15 @@ def test_a_killed_worker_costs_only_its_chunks(cluster, cases):
         if len(seen) == 1:
             workers[0].send_signal(signal.SIGKILL)
 
-    remote, _ = ad.run(client, cases, {}, SIM, chunk=32, progress=kill_one_after_the_first_chunk)
+    remote, _ = engine.run(
+        cases,
+        {},
+        SIM,
+        PAPER,
+        chunk=32,
+        progress=kill_one_after_the_first_chunk,
+        executor=executors.Dask(client),
+    )
     assert workers[0].wait(timeout=30) == -signal.SIGKILL
     pd.testing.assert_frame_equal(local, remote)
     deadline = time.monotonic() + 30

@@ -4,10 +4,14 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import random_joint, random_params
+from conftest import PAPER, random_joint, random_params
 
-from auvjax import closed_loop, control, engine, errorsystem, paper, simulate
-from auvjax.params import InvalidInput
+from auvjax import closed_loop, closed_loop_inputs, control
+from auvjax.sim import engine
+from auvjax.sim.integrate import simulate
+from auvjax.studies import paper
+from auvjax.systems import errorsystem
+from auvjax.systems.schema import InvalidInput
 
 F64 = engine.SimConfig(dtype="float64")
 
@@ -27,7 +31,7 @@ def test_error_system_is_the_closed_loop_in_error_coordinates(rng):
 
 
 def test_engine_metrics_match_the_reproduction():
-    table, _ = engine.run(pd.DataFrame(index=range(1)), {}, F64)
+    table, _ = engine.run(pd.DataFrame(index=range(1)), {}, F64, PAPER)
     summary = paper.summary(paper.timeseries(paper.run()))
     row = table.iloc[0]
     for got, want in [
@@ -45,7 +49,7 @@ def test_engine_metrics_match_the_reproduction():
 def slow_metrics(y0, params, sim):
     """Metrics from a full saved 12-state trajectory, reduced afterwards in NumPy."""
     n, dt, n_tail = sim.steps
-    traj = simulate(y0, params, dt=dt, n_steps=n)
+    traj = simulate(closed_loop_inputs, y0, params, dt=dt, n_steps=n)
     df = paper.timeseries(traj)
     t = df["t"].to_numpy()
     pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()
@@ -71,9 +75,9 @@ def test_on_the_fly_metrics_equal_metrics_of_the_saved_trajectory(rng):
     cases = pd.DataFrame(
         {"x0": rng.uniform(-3, 3, 6), "psi0": rng.uniform(-2, 2, 6), "V_C": rng.uniform(0, 0.5, 6)}
     )
-    table, _ = engine.run(cases, {"k1": 1.3}, sim)
+    table, _ = engine.run(cases, {"k1": 1.3}, sim, PAPER)
     for i in range(len(cases)):
-        y0, params = engine.case_pytrees({"k1": 1.3, **cases.iloc[i].to_dict()})
+        y0, params = PAPER.params({"k1": 1.3, **cases.iloc[i].to_dict()})
         want = slow_metrics(y0, params, sim)
         for name, value in want.items():
             assert table.loc[i, name] == pytest.approx(value, rel=1e-7, abs=1e-9), (i, name)
@@ -108,24 +112,24 @@ def assert_same(a: pd.DataFrame, b: pd.DataFrame, rtol=1e-12):
 
 
 def test_batch_equals_a_loop_over_single_cases(cases):
-    batch, _ = engine.run(cases, {}, SHORT)
+    batch, _ = engine.run(cases, {}, SHORT, PAPER)
     for i in range(len(cases)):
-        single, _ = engine.run(cases.iloc[[i]].reset_index(drop=True), {}, SHORT, chunk=1)
+        single, _ = engine.run(cases.iloc[[i]].reset_index(drop=True), {}, SHORT, PAPER, chunk=1)
         single["case"] = i
         assert_same(batch.iloc[[i]].reset_index(drop=True), single)
 
 
 def test_sharded_equals_unsharded(cases):
     assert len(jax.devices()) == 2
-    one, i1 = engine.run(cases, {}, SHORT, devices=engine.local_devices(1))
-    two, i2 = engine.run(cases, {}, SHORT, devices=engine.local_devices(2))
+    one, i1 = engine.run(cases, {}, SHORT, PAPER, devices=engine.local_devices(1))
+    two, i2 = engine.run(cases, {}, SHORT, PAPER, devices=engine.local_devices(2))
     assert len(i1.devices) == 1 and len(i2.devices) == 2
     assert_same(one, two)
 
 
 def test_chunked_and_padded_equals_one_chunk(cases):
-    whole, info = engine.run(cases, {}, SHORT, chunk=len(cases))
-    chunked, info3 = engine.run(cases, {}, SHORT, chunk=4)  # 4 + 4 + 2 padded to 4
+    whole, info = engine.run(cases, {}, SHORT, PAPER, chunk=len(cases))
+    chunked, info3 = engine.run(cases, {}, SHORT, PAPER, chunk=4)  # 4 + 4 + 2 padded to 4
     assert info.n_chunks == 1 and info3.n_chunks == 3
     assert_same(whole, chunked)
 
@@ -133,21 +137,21 @@ def test_chunked_and_padded_equals_one_chunk(cases):
 def test_nothing_recompiles_across_chunks(cases):
     sim = engine.SimConfig(t_final=2.0, dt=0.02, dtype="float32", tail=1.0)
     before = engine.TRACE_COUNT
-    engine.run(cases, {}, sim, chunk=6)  # a chunk shape no other test uses: one compilation
+    engine.run(cases, {}, sim, PAPER, chunk=6)  # a chunk shape no other test uses: one compilation
     assert engine.TRACE_COUNT - before == 1
-    engine.run(cases.iloc[::-1].reset_index(drop=True), {}, sim, chunk=6)
+    engine.run(cases.iloc[::-1].reset_index(drop=True), {}, sim, PAPER, chunk=6)
     assert engine.TRACE_COUNT - before == 1
 
 
 def test_diverged_cases_are_rows_not_exceptions():
     cases = pd.DataFrame({"k3": [3.0, -4.0], "k4": [2.0, -3.0]})  # the second loop is unstable
-    table, _ = engine.run(cases, {}, engine.SimConfig(t_final=30.0, dt=0.01, dtype="float32"))
+    table, _ = engine.run(cases, {}, engine.SimConfig(t_final=30.0, dt=0.01, dtype="float32"), PAPER)
     assert list(table["status"]) == ["ok", "diverged"]
     assert np.isinf(table.loc[1, "tail_pos_err"]) and not table.loc[1, "success"]
 
 
 def test_interrupted_run_keeps_its_chunks_and_resumes(cases, tmp_path):
-    whole, _ = engine.run(cases, {}, SHORT, chunk=2)
+    whole, _ = engine.run(cases, {}, SHORT, PAPER, chunk=2)
     store = engine.ChunkStore(tmp_path, key="k", n_cases=len(cases), chunk=2)
     seen = []
 
@@ -157,12 +161,12 @@ def test_interrupted_run_keeps_its_chunks_and_resumes(cases, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        engine.run(cases, {}, SHORT, chunk=2, store=store, progress=interrupt)
+        engine.run(cases, {}, SHORT, PAPER, chunk=2, store=store, progress=interrupt)
     kept = sorted(p.name for p in store.dir.glob("part-*.parquet"))
     assert kept == ["part-000000.parquet", "part-000001.parquet", "part-000002.parquet"]
     with pytest.raises(InvalidInput, match="--resume"):
-        engine.run(cases, {}, SHORT, chunk=2, store=store)
-    resumed, info = engine.run(cases, {}, SHORT, chunk=2, store=store, resume=True)
+        engine.run(cases, {}, SHORT, PAPER, chunk=2, store=store)
+    resumed, info = engine.run(cases, {}, SHORT, PAPER, chunk=2, store=store, resume=True)
     assert info.chunks_resumed == 3
     assert_same(whole, resumed)
     with pytest.raises(InvalidInput, match="another sweep"):
@@ -171,12 +175,12 @@ def test_interrupted_run_keeps_its_chunks_and_resumes(cases, tmp_path):
 
 def test_accuracy_guard_flags_a_coarse_dt(cases):
     coarse = engine.SimConfig(t_final=10.0, dt=0.25, dtype="float32", tail=4.0)
-    table, _ = engine.run(cases, {}, coarse)
-    report = engine.accuracy_guard(cases, {}, coarse, table, samples=8)
+    table, _ = engine.run(cases, {}, coarse, PAPER)
+    report = engine.accuracy_guard(cases, {}, coarse, table, PAPER, samples=8)
     assert report["warning"] and "too coarse" in report["warning"] and report["exceeds"]
     fine = engine.SimConfig(t_final=10.0, dt=0.01, dtype="float64", tail=4.0)
-    table, _ = engine.run(cases, {}, fine)
-    report = engine.accuracy_guard(cases, {}, fine, table, samples=8)
+    table, _ = engine.run(cases, {}, fine, PAPER)
+    report = engine.accuracy_guard(cases, {}, fine, table, PAPER, samples=8)
     assert report["warning"] is None and report["max_abs_change"]["tail_pos_err"] < 1e-6
 
 
@@ -192,4 +196,4 @@ def test_accuracy_guard_flags_a_coarse_dt(cases):
 )
 def test_bad_inputs_are_refused(columns, message):
     with pytest.raises(InvalidInput, match=message):
-        engine.validate_inputs(columns)
+        PAPER.schema.validate(columns)

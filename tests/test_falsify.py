@@ -9,7 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from auvjax import Gains, check, falsify, theorem
+from auvjax import Gains, TwelveState
+from auvjax.studies import check, falsify
+from auvjax.systems import theorem, yang_li
 
 
 def test_gradients_through_the_simulation_match_finite_differences():
@@ -133,6 +135,6 @@ def test_stressor_search_reproduces_in_the_engine_and_the_twelve_state_loop():
     assert {"m11_factor", "V_C_hat"} <= set(worst["inputs"])
     best = max(result["gradient"]["best"], result["random"]["best"])
     assert worst["metrics"]["tail_pos_err"] == pytest.approx(best, rel=1e-6)  # engine agrees
-    df = falsify.trajectory(worst["inputs"], cfg, save_every=1)
+    df = falsify.trajectory(worst["inputs"], cfg, TwelveState(yang_li.CONTROLLER), save_every=1)
     pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()
     assert pos[-round(3.0 / 0.005) - 1 :].max() == pytest.approx(best, rel=1e-3)  # and the 12-state loop

@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 from conftest import random_joint
 
-from auvjax import Params, paper_initial_state, simulate
-from auvjax.integrate import n_steps_for
+from auvjax import Params, closed_loop_inputs, paper_initial_state
+from auvjax.sim.integrate import n_steps_for
+from auvjax.sim.integrate import simulate as integrate
+
+
+def simulate(y0, params=Params(), **kw):
+    """The paper's 12-state loop through the generic integrator (float64 unless asked)."""
+    return integrate(closed_loop_inputs, y0, params, **{"dtype": jnp.float64, **kw})
 
 
 def final_state(dt, t_final=4.0, dtype=jnp.float64):

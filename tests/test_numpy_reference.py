@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-import auvjax.paper
+import auvjax.studies.paper
 
 M11, M22, M33, D11, D22, D33 = 50.0, 31.43, 30.0, 30.0, 262.0, 80.0
 K1, K3, K4 = 1.0, 3.0, 2.0
@@ -93,7 +93,7 @@ def simulate_numpy(y0, dt, n):
 def test_numpy_reference_agrees_with_jax_along_the_paper_scenario():
     y0 = [1.0, 2.0, 0.0, 1.0, 0.0, 1.0, 3.0, 5.0, math.pi / 6, 5.0, 0.0, 0.4]
     ref = simulate_numpy(y0, 0.01, 3000)
-    df = auvjax.paper.timeseries(auvjax.paper.run(dt=0.01, t_final=30.0))
+    df = auvjax.studies.paper.timeseries(auvjax.studies.paper.run(dt=0.01, t_final=30.0))
     cols = "x y psi u v r x_d y_d psi_d u_d v_d r_d".split()
     np.testing.assert_allclose(df[cols].to_numpy(), ref, rtol=1e-9, atol=1e-9)
     forces = np.array([controls(y[:6], y[6:])[0][[0, 2]] for y in ref[::50]])

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from auvjax import Current, Params, paper
+from auvjax.studies import paper
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +51,8 @@ def test_errors_settle_in_a_small_neighbourhood(df):
 
 
 def test_without_current_the_errors_tend_to_zero():
-    no_current = Params(current=Current(V_C=0.0, beta_C=0.0))
-    late = paper.timeseries(paper.run(params=no_current)).query("t >= 25")
+    no_current = {"V_C": 0.0, "beta_C": 0.0}
+    late = paper.timeseries(paper.run(no_current)).query("t >= 25")
     assert late[["x_e", "y_e", "psi_e", "u_e", "v_e", "r_e"]].abs().to_numpy().max() < 1e-3
 
 

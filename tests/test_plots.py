@@ -3,7 +3,8 @@
 import matplotlib.pyplot as plt
 import pytest
 
-from auvjax import paper, plots
+from auvjax.studies import paper
+from auvjax.viz import plots
 
 
 @pytest.fixture(scope="module")

@@ -68,7 +68,9 @@ def report(tmp_path_factory):
 
 def test_the_page_is_self_contained(report):
     page = report.read_text()
-    assert page.count("data:image/png;base64,") == 2
+    # the spec's 2 figures and the trajectories of the 3 worst cases
+    assert page.count("data:image/png;base64,") == 2 + 3
+    assert "Their trajectories" in page and "worst case #1" in page
     assert 'src="http' not in page and 'href="http' not in page and "<link" not in page
     for text in (
         "Worst cases",
@@ -90,7 +92,7 @@ def test_a_real_browser_renders_every_figure(report, tmp_path):
         text=True,
         timeout=120,
     )
-    assert 'data-figures="2"' in dom.stdout and 'data-figures-loaded="2"' in dom.stdout, dom.stdout[:500]
+    assert 'data-figures="5"' in dom.stdout and 'data-figures-loaded="5"' in dom.stdout, dom.stdout[:500]
     assert "<table" in dom.stdout
     shot = tmp_path / "page.png"
     subprocess.run(

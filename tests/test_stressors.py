@@ -5,22 +5,23 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import PAPER
 
 from auvjax import (
     Current,
     Joint,
     Params,
     control,
-    engine,
     errors,
-    errorsystem,
     paper_initial_state,
     plant,
     reference,
     reference_inputs,
-    simulate,
 )
-from auvjax.params import InvalidInput
+from auvjax.sim import engine
+from auvjax.sim.integrate import simulate
+from auvjax.systems import disturbance
+from auvjax.systems.schema import InvalidInput
 
 SIM = engine.SimConfig(t_final=20.0, dt=0.02, dtype="float64", tail=5.0)
 
@@ -45,20 +46,20 @@ NEUTRAL = [
 
 @pytest.mark.parametrize("neutral", NEUTRAL, ids=[",".join(n) for n in NEUTRAL])
 def test_each_stressor_at_zero_changes_nothing(cases, neutral):
-    plain, _ = engine.run(cases, {}, SIM)
-    stressed, _ = engine.run(cases, neutral, SIM)
+    plain, _ = engine.run(cases, {}, SIM, PAPER)
+    stressed, _ = engine.run(cases, neutral, SIM, PAPER)
     pd.testing.assert_frame_equal(plain, stressed)  # bit for bit
 
 
 def test_an_exact_current_estimate_changes_nothing_but_round_off(cases):
-    plain, _ = engine.run(cases, {}, SIM)
-    est, _ = engine.run(cases.assign(V_C_hat=cases["V_C"], beta_C_hat=cases["beta_C"]), {}, SIM)
+    plain, _ = engine.run(cases, {}, SIM, PAPER)
+    est, _ = engine.run(cases.assign(V_C_hat=cases["V_C"], beta_C_hat=cases["beta_C"]), {}, SIM, PAPER)
     num = [c for c in plain if pd.api.types.is_float_dtype(plain[c])]
     np.testing.assert_allclose(est[num], plain[num], rtol=1e-12, atol=1e-14)
 
 
 def test_saturation_never_lets_an_input_past_its_limit(cases):
-    table, _ = engine.run(cases, {"F_u_max": 250.0, "F_r_max": 60.0}, SIM)
+    table, _ = engine.run(cases, {"F_u_max": 250.0, "F_r_max": 60.0}, SIM, PAPER)
     assert (table["peak_F_u"] <= 250.0).all() and (table["peak_F_r"] <= 60.0).all()
     assert (table["peak_F_u"] == 250.0).any() and (table["peak_F_r"] == 60.0).any()  # and it binds
 
@@ -67,13 +68,13 @@ def twelve_state(controller: Params, true: Params, t_final=20.0, dt=0.02):
     """An independent stressed loop from the core functions: the controller's laws with its
     parameters and current, the plant with the true ones."""
 
-    def rhs(y, _):
+    def rhs(y, _, d=None):
         F = control(y, controller)
         F_d = reference_inputs(y.ref, controller.vehicle)
-        return Joint(plant(y.vehicle, F, true), reference(y.ref, F_d, controller))
+        return Joint(plant(y.vehicle, F, true), reference(y.ref, F_d, controller)), F
 
     n = round(t_final / dt)
-    tr = simulate(paper_initial_state(), controller, dt=dt, n_steps=n, f=rhs)
+    tr = simulate(rhs, paper_initial_state(), controller, dt=dt, n_steps=n)
     e = errors(tr.y)
     return float(np.hypot(e.x_e, e.y_e)[-1])
 
@@ -84,7 +85,9 @@ def test_model_error_matches_an_independent_twelve_state_loop(factors):
     true = nominal._replace(
         vehicle=nominal.vehicle._replace(**{k: getattr(nominal.vehicle, k) * v for k, v in factors.items()})
     )
-    table, _ = engine.run(pd.DataFrame(index=range(1)), {f"{k}_factor": v for k, v in factors.items()}, SIM)
+    table, _ = engine.run(
+        pd.DataFrame(index=range(1)), {f"{k}_factor": v for k, v in factors.items()}, SIM, PAPER
+    )
     assert table["final_pos_err"][0] == pytest.approx(twelve_state(nominal, true), rel=1e-6)
 
 
@@ -93,23 +96,23 @@ def test_current_estimate_matches_an_independent_twelve_state_loop(V_hat, b_hat)
     true = Params(current=Current(V_C=0.5, beta_C=1.0))
     controller = true._replace(current=Current(V_C=V_hat, beta_C=b_hat))
     base = {"V_C": 0.5, "beta_C": 1.0, "V_C_hat": V_hat, "beta_C_hat": b_hat}
-    table, _ = engine.run(pd.DataFrame(index=range(1)), base, SIM)
+    table, _ = engine.run(pd.DataFrame(index=range(1)), base, SIM, PAPER)
     assert table["final_pos_err"][0] == pytest.approx(twelve_state(controller, true), rel=1e-6)
 
 
 def test_gauss_markov_current_has_its_stationary_mean_and_variance():
     n, steps, dt = 4000, 3000, 0.1
-    y0, params = engine.case_pytrees({"V_C": np.full(n, 0.5), "beta_C": np.full(n, 1.0)})
-    stress = errorsystem.Stress(gm_tau_V=5.0, gm_sigma_V=0.1, gm_tau_beta=20.0, gm_sigma_beta=0.3)
-    k = errorsystem.coeffs(y0, params, stress, dt)
+    columns = {"V_C": np.full(n, 0.5), "beta_C": np.full(n, 1.0), "gm_tau_V": 5.0, "gm_sigma_V": 0.1}
+    columns |= {"gm_tau_beta": 20.0, "gm_sigma_beta": 0.3}
+    _, k = PAPER.prepare(columns, dt, np)
     keys = jax.vmap(lambda c: jax.random.fold_in(jax.random.PRNGKey(0), c))(jnp.arange(n))
-    feats = errorsystem.Features(gauss_markov=True)
+    feats = disturbance.Features(gauss_markov=True)
 
     def step(ds, i):
-        _, ds = errorsystem.drive_step(ds, i, k, feats)
+        _, ds = disturbance.drive_step(ds, i, k, feats)
         return ds, (ds.V, ds.dbeta)
 
-    _, (V, dbeta) = jax.lax.scan(step, errorsystem.drive_init(k, keys), jnp.arange(steps))
+    _, (V, dbeta) = jax.lax.scan(step, disturbance.drive_init(k, keys), jnp.arange(steps))
     V, dbeta = np.asarray(V[1000:]), np.asarray(dbeta[1000:])  # past 20 time constants of V
     assert V.mean() == pytest.approx(0.5, abs=2e-3) and V.std() == pytest.approx(0.1, rel=0.02)
     assert dbeta.mean() == pytest.approx(0.0, abs=0.01) and dbeta.std() == pytest.approx(0.3, rel=0.03)
@@ -123,12 +126,12 @@ STOCHASTIC = {"gm_sigma_V": 0.1, "gm_tau_V": 10.0, "gm_sigma_beta": 0.3, "noise_
 
 
 def test_the_same_seed_gives_the_same_rows_whatever_the_chunking(cases):
-    a, _ = engine.run(cases, STOCHASTIC, SIM)
-    b, _ = engine.run(cases, STOCHASTIC, SIM, chunk=4)
+    a, _ = engine.run(cases, STOCHASTIC, SIM, PAPER)
+    b, _ = engine.run(cases, STOCHASTIC, SIM, PAPER, chunk=4)
     pd.testing.assert_frame_equal(a, b)
-    c, _ = engine.run(cases, STOCHASTIC, engine.SimConfig(**{**SIM.__dict__, "seed": 1}))
+    c, _ = engine.run(cases, STOCHASTIC, engine.SimConfig(**{**SIM.__dict__, "seed": 1}), PAPER)
     assert not np.allclose(a["tail_pos_err"], c["tail_pos_err"])
-    plain, _ = engine.run(cases, {}, SIM)
+    plain, _ = engine.run(cases, {}, SIM, PAPER)
     assert not np.allclose(a["tail_pos_err"], plain["tail_pos_err"])
 
 
@@ -144,4 +147,4 @@ def test_the_same_seed_gives_the_same_rows_whatever_the_chunking(cases):
 )
 def test_bad_stressor_values_are_refused(columns, message):
     with pytest.raises(InvalidInput, match=message):
-        engine.validate_inputs(columns)
+        PAPER.schema.validate(columns)

@@ -14,8 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from auvjax import sweep
-from auvjax.params import InvalidInput
+from auvjax.studies import spec as sweep
+from auvjax.systems.schema import InvalidInput
 
 GOOD = """
 name = "tiny"
@@ -99,7 +99,6 @@ BAD = [
     ),
     ("[random]\nsamples = 0", "samples must be >= 1"),
     ("[sim]\ntrajectories = [5]", "case indices in [0, 1)"),
-    ("[sim]\ntrajectories = [0]\n[base]\nF_u_max = 100.0", "cannot be saved in a sweep with stressors"),
     ("[base]\nnoise_pos = -1.0", "noise_pos must be >= 0"),
 ]
 

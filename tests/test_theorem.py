@@ -10,9 +10,11 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import random_joint, random_params
+from conftest import PAPER, random_joint, random_params
 
-from auvjax import Gains, Joint, Vehicle, backstepping, closed_loop, engine, errors, theorem
+from auvjax import Gains, Joint, Vehicle, backstepping, closed_loop, errors
+from auvjax.sim import engine
+from auvjax.systems import theorem
 
 
 def test_the_paper_gains_satisfy_every_condition():
@@ -111,7 +113,7 @@ def test_nonlinear_simulation_reaches_the_analytic_asymptotic_gain(k1, r_d, V_C)
     gains = Gains.tied(k1=k1)
     cases = pd.DataFrame({"beta_C": [0.0, 2.0, 4.0], "x0": [1.0, -3.0, 6.0]})
     sim = engine.SimConfig(t_final=150.0, dt=0.01, dtype="float64", tail=40.0)
-    table, _ = engine.run(cases, {**gains._asdict(), "r_d": r_d, "V_C": V_C}, sim)
+    table, _ = engine.run(cases, {**gains._asdict(), "r_d": r_d, "V_C": V_C}, sim, PAPER)
     want = theorem.analytic_bound(gains, r_d, V_C)
     np.testing.assert_allclose(table["tail_pos_err"], want, rtol=2e-4)
 
@@ -209,8 +211,8 @@ def test_iss_and_regions_cli_write_their_tables_and_figures(tmp_path):
 def test_bad_regions_specs_are_refused(text, message):
     import tomllib
 
-    from auvjax import regions
-    from auvjax.params import InvalidInput
+    from auvjax.studies import regions
+    from auvjax.systems.schema import InvalidInput
 
     with pytest.raises(InvalidInput, match=re.escape(message)):
         regions.parse(tomllib.loads(text))

@@ -7,7 +7,7 @@ import sys
 import pandas as pd
 import pytest
 
-from auvjax import check
+from auvjax.studies import check
 
 
 def run(*args, timeout=300):

@@ -2,21 +2,27 @@
 system is Hurwitz, and where the nonlinear closed loop actually converges, on two gain planes.
 
 Each plane is a grid of cells; every cell is simulated from ``samples`` random initial states
-(:data:`auvjax.check.BOX`), half without current and half with ``V_C`` up to ``vc_max``, and judged
-with the claims of :mod:`auvjax.check`. A cell where the conditions hold and any claim fails is a
-counterexample.
+(:data:`auvjax.studies.scenarios.BOX`), half without current and half with ``V_C`` up to
+``vc_max``, and judged with the claims of :mod:`auvjax.studies.check`. A cell where the
+conditions hold and any claim fails is a counterexample.
 """
 
 from __future__ import annotations
 
 import itertools
+import tomllib
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from . import check, theorem
-from .params import Gains, Vehicle
+from ..systems import theorem
+from ..systems.params import Gains
+from ..systems.schema import InvalidInput, finite_number
+from . import check
+from .scenarios import vehicle_of
+from .spec import grid_axis, table, unknown_keys
 
 REGIONS = ("conditions", "V2_certifies", "hurwitz", "converges")
 
@@ -30,13 +36,14 @@ class Plane:
     ys: tuple[float, ...]
     fixed: dict  # the other gains / r_d; k2 tied to k1 m11/m22 when absent from the plane
 
-    def cells(self) -> pd.DataFrame:
+    def cells(self, base: dict | None = None) -> pd.DataFrame:
+        """One row per cell; ``k2`` not on the plane is tied to ``k1`` for the vehicle of ``base``."""
         grid = np.array(list(itertools.product(self.ys, self.xs)))
         df = pd.DataFrame({self.y: grid[:, 0], self.x: grid[:, 1]})
         for k, v in self.fixed.items():
             df[k] = v
         if "k2" not in df:
-            v = Vehicle()
+            v = vehicle_of(base or {})
             df["k2"] = df["k1"] * v.m11 / v.m22
         return df[["k1", "k2", "k3", "k4", "r_d"]]
 
@@ -55,15 +62,12 @@ class RegionSpec:
 
 def parse(data: dict, name: str = "regions") -> RegionSpec:
     """Validate a regions spec (see ``sweeps/regions.toml``); raises :class:`InvalidInput`."""
-    from .params import InvalidInput
-    from .sweep import _grid_axis, _number, _table, _unknown
-
-    _unknown("", data, ("name", "check", "plane"))
-    chk = _table("[check]", data.get("check", {}))
-    _unknown("[check].", chk, ("samples", "vc_max", "seed"))
-    samples = int(_number("[check].samples", chk.get("samples", 16), integer=True))
-    vc_max = float(_number("[check].vc_max", chk.get("vc_max", 0.3)))
-    seed = int(_number("[check].seed", chk.get("seed", 0), integer=True))
+    unknown_keys("", data, ("name", "check", "plane"))
+    chk = table("[check]", data.get("check", {}))
+    unknown_keys("[check].", chk, ("samples", "vc_max", "seed"))
+    samples = int(finite_number("[check].samples", chk.get("samples", 16), integer=True))
+    vc_max = float(finite_number("[check].vc_max", chk.get("vc_max", 0.3)))
+    seed = int(finite_number("[check].seed", chk.get("seed", 0), integer=True))
     if samples < 1 or vc_max < 0:
         raise InvalidInput("[check].samples must be >= 1 and [check].vc_max >= 0")
     planes_d = data.get("plane", [])
@@ -72,18 +76,18 @@ def parse(data: dict, name: str = "regions") -> RegionSpec:
     planes = []
     for i, p in enumerate(planes_d):
         where = f"[[plane]] #{i + 1}"
-        p = _table(where, p)
-        _unknown(f"{where} ", p, ("name", "x", "y", "x_range", "y_range", "fixed"))
+        p = table(where, p)
+        unknown_keys(f"{where} ", p, ("name", "x", "y", "x_range", "y_range", "fixed"))
         x, y = p.get("x"), p.get("y")
         if x not in GAIN_NAMES or y not in GAIN_NAMES or x == y:
             raise InvalidInput(f"{where} x and y must be two different names of {', '.join(GAIN_NAMES)}")
-        xs = _grid_axis(x, p.get("x_range")).values
-        ys = _grid_axis(y, p.get("y_range")).values
+        xs = grid_axis(x, p.get("x_range")).values
+        ys = grid_axis(y, p.get("y_range")).values
         fixed = {
-            k: float(_number(f"{where} fixed.{k}", v))
-            for k, v in _table(f"{where} fixed", p.get("fixed", {})).items()
+            k: float(finite_number(f"{where} fixed.{k}", v))
+            for k, v in table(f"{where} fixed", p.get("fixed", {})).items()
         }
-        _unknown(f"{where} fixed.", fixed, GAIN_NAMES)
+        unknown_keys(f"{where} fixed.", fixed, GAIN_NAMES)
         missing = [g for g in GAIN_NAMES if g not in (x, y, *fixed) and g != "k2"]
         if missing or x in fixed or y in fixed:
             raise InvalidInput(
@@ -99,53 +103,63 @@ def parse(data: dict, name: str = "regions") -> RegionSpec:
 
 
 def load(path) -> RegionSpec:
-    import tomllib
-    from pathlib import Path
-
-    from .params import InvalidInput
-
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise InvalidInput(f"cannot read spec {path}: {exc.strerror}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) else "not a text file"
+        raise InvalidInput(f"cannot read spec {path}: {why}") from None
     except tomllib.TOMLDecodeError as exc:
         raise InvalidInput(f"{path} is not valid TOML: {exc}") from None
     return parse(data, path.stem)
 
 
-def theory(cells: pd.DataFrame) -> pd.DataFrame:
-    """Per cell: the conditions, the V2 certificate, Hurwitz (booleans)."""
+def theory(cells: pd.DataFrame, base: dict | None = None) -> pd.DataFrame:
+    """Per cell: the conditions, the V2 certificate, Hurwitz (booleans), for the vehicle of ``base``."""
     gains = Gains(*(cells[k].to_numpy() for k in ("k1", "k2", "k3", "k4")))
     r_d = cells["r_d"].to_numpy()
+    v = vehicle_of(base or {})
     return pd.DataFrame(
         {
-            "conditions": theorem.all_hold(gains, r_d),
-            "V2_certifies": theorem.v2_certifies(gains, r_d),
-            "hurwitz": theorem.is_hurwitz(gains, r_d),
+            "conditions": theorem.all_hold(gains, r_d, v),
+            "V2_certifies": theorem.v2_certifies(gains, r_d, v),
+            "hurwitz": theorem.is_hurwitz(gains, r_d, v),
         }
     )
 
 
-def evaluate_plane(plane: Plane, samples: int = 16, vc_max: float = 0.3, seed: int = 0) -> pd.DataFrame:
+def tie_line(df: pd.DataFrame, base: dict | None = None, n: int = 400) -> tuple:
+    """``(k1, k2, holds)`` along the line (10) across a (k1, k2) plane: where the conditions can hold."""
+    v = vehicle_of(base or {})
+    k1 = np.linspace(df["k1"].min(), df["k1"].max(), n)
+    k2 = k1 * v.m11 / v.m22
+    row = df.iloc[0]
+    return k1, k2, theorem.all_hold(Gains(k1, k2, row["k3"], row["k4"]), row["r_d"], v)
+
+
+def evaluate_plane(
+    plane: Plane, samples: int = 16, vc_max: float = 0.3, seed: int = 0, base: dict | None = None, system=None
+) -> pd.DataFrame:
     """One row per cell: the plane's inputs, the theory's regions, the empirical convergence rate
-    (current-free cases that converge) and the counterexample flag."""
-    cells = plane.cells()
-    cfg = check.CheckConfig(samples=samples, seed=seed, vc_max=vc_max, zero_current_share=0.5)
+    (current-free cases that converge) and the counterexample flag, for the vehicle and ``u_d``
+    of ``base``."""
+    base = dict(base or {})
+    cells = plane.cells(base)
+    cfg = check.CheckConfig(samples=samples, seed=seed, vc_max=vc_max, zero_current_share=0.5, base=base)
     rng = np.random.default_rng(seed)
     per_case = cells.loc[cells.index.repeat(samples)].reset_index(drop=True)
-    table = check.evaluate(check.draw_cases(rng, per_case, cfg), cfg)
+    table_ = check.evaluate(check.draw_cases(rng, per_case, cfg), cfg, system)
     cell = np.repeat(np.arange(len(cells)), samples)
-    zero = table["V_C"] == 0
-    converged = table["bounded"] & (table["final_pos_err"] <= cfg.tol_zero)
+    zero = table_["V_C"] == 0
+    converged = table_["bounded"] & (table_["final_pos_err"] <= cfg.tol_zero)
     rate = converged[zero].groupby(cell[zero.to_numpy()]).mean().reindex(range(len(cells)))
-    failed = ~table[list(check.CLAIMS)].all(axis=1)
-    out = pd.concat([cells, theory(cells)], axis=1)
+    failed = ~table_[list(check.CLAIMS)].all(axis=1)
+    out = pd.concat([cells, theory(cells, base)], axis=1)
     out["converge_rate"] = rate.to_numpy()
     out["converges"] = out["converge_rate"] >= 1.0
     out["any_claim_failed"] = failed.groupby(cell).any().to_numpy()
     out["counterexample"] = out["conditions"] & out["any_claim_failed"]
-    out["undecided_share"] = (~table["decided"]).groupby(cell).mean().to_numpy()
+    out["undecided_share"] = (~table_["decided"]).groupby(cell).mean().to_numpy()
     return out
 
 

@@ -1,17 +1,27 @@
-"""The paper's Section 4 simulation: scenario, run, time series and summary."""
+"""The paper's Section 4 simulation: scenario, run, time series and summary.
+
+The scenario is the default case of every input (:mod:`auvjax.systems.inputs`); any input may be
+changed (another vehicle, ``u_d``, ``r_d``, the current). It runs on the 12-state form of the
+paper's loop (:class:`~auvjax.systems.generic.TwelveState` with the paper's law), the form the
+paper integrates, in float64 with fixed-step RK4.
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 import pandas as pd
 
-from .integrate import Trajectory, n_steps_for, simulate
-from .params import PAPER_VEHICLE0, InvalidInput, Joint, Params, Reference, validate_reference
-from .tracking import errors
+from ..sim import engine
+from ..sim.integrate import Trajectory
+from ..systems import yang_li
+from ..systems.generic import TwelveState
+from ..systems.schema import InvalidInput
+from ..systems.tracking import errors
 
 #: Columns of ``timeseries.csv``, in order.
 COLUMNS = "t x y psi u v r x_d y_d psi_d u_d v_d r_d x_e y_e psi_e u_e v_e r_e F_u F_r".split()
@@ -30,28 +40,34 @@ def validate_horizon(dt: float, t_final: float) -> None:
         raise InvalidInput(f"dt ({dt} s) must not exceed t_final ({t_final} s)")
 
 
+#: The paper's loop in its 12 absolute states.
+SYSTEM = TwelveState(yang_li.CONTROLLER)
+
+
 def run(
-    dt: float = 0.01,
-    t_final: float = 30.0,
-    reference: Reference = Reference(),
-    params: Params = Params(),
-    dtype: Any = jnp.float64,
+    inputs: Mapping[str, Any] | None = None, dt: float = 0.01, t_final: float = 30.0, dtype: str = "float64"
 ) -> Trajectory:
     """Simulate the paper's scenario (every step saved) after validating the inputs.
 
-    The step actually used is ``t_final / ceil(t_final / dt)`` so that the run ends on
-    ``t_final``; it is ``trajectory.t[1]``.
+    Args:
+        inputs: inputs that differ from the paper's (e.g. ``{"m22": 45.0, "u_d": 2.0}``).
+        dt, t_final: step and horizon [s]; the step used is ``t_final / ceil(t_final / dt)`` so
+            that the run ends on ``t_final`` (it is ``trajectory.t[1]``).
+
+    Returns:
+        :class:`~auvjax.sim.integrate.Trajectory` with one-dimensional leaves (NumPy).
     """
     validate_horizon(dt, t_final)
-    validate_reference(reference)
-    n, dt_used = n_steps_for(t_final, dt)
-    y0 = Joint(vehicle=PAPER_VEHICLE0, ref=reference.initial_state())
-    return simulate(y0, params, dt=dt_used, n_steps=n, dtype=dtype)
+    inputs = dict(inputs or {})
+    SYSTEM.schema.validate(inputs)
+    sim = engine.SimConfig(t_final=t_final, dt=dt, dtype=dtype, tail=0.0)
+    traj = engine.simulate(SYSTEM, inputs, sim)
+    return Trajectory(traj.t, *jax.tree.map(lambda a: np.asarray(a)[:, 0], (traj.y, traj.controls)))
 
 
 def timeseries(traj: Trajectory) -> pd.DataFrame:
     """One row per saved sample with the columns :data:`COLUMNS`."""
-    cols = (traj.t, *traj.y.vehicle, *traj.y.ref, *errors(traj.y), *traj.controls)
+    cols = (traj.t, *traj.y.vehicle, *traj.y.ref, *errors(traj.y, np), *traj.controls)
     return pd.DataFrame({name: np.asarray(c) for name, c in zip(COLUMNS, cols, strict=True)})
 
 

@@ -1,24 +1,34 @@
 """Figures. Plot functions take tables or arrays, draw with matplotlib, and return ``(fig, ax)``.
 
-Nothing here computes dynamics; callers save and close the figures.
+Nothing here computes dynamics. Figures are :class:`matplotlib.figure.Figure` objects made without
+``pyplot``, so drawing needs no backend and changes no global matplotlib setting; :func:`save`
+writes them (PNG through Agg).
 """
 
 from __future__ import annotations
 
-import matplotlib
+import matplotlib.colors
+import matplotlib.lines
+import matplotlib.patches
+import numpy as np
+import pandas as pd
+from matplotlib import colormaps
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-
-import matplotlib.patches  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+from ..systems.inputs import COMMON
+from ..systems.registry import CONTROLLERS
 
 _FIGSIZE = (6.4, 4.4)
 
 
+def _figure(figsize=_FIGSIZE, ncols: int = 1, **kw):
+    fig = Figure(figsize=figsize, layout="constrained")
+    axes = fig.subplots(1, ncols, **kw)
+    return fig, axes
+
+
 def _time_axes(df: pd.DataFrame, columns: dict[str, str], ylabel: str, title: str):
-    fig, ax = plt.subplots(figsize=_FIGSIZE, layout="constrained")
+    fig, ax = _figure()
     for col, label in columns.items():
         ax.plot(df["t"], df[col], label=label, lw=1.6)
     ax.axhline(0.0, color="0.6", lw=0.8, zorder=0)
@@ -33,7 +43,7 @@ def _time_axes(df: pd.DataFrame, columns: dict[str, str], ylabel: str, title: st
 
 def trajectory(df: pd.DataFrame, title: str = "Fig. 3: reference and actual path"):
     """Paths of the reference and the vehicle in the x-y plane (the paper's Figure 3)."""
-    fig, ax = plt.subplots(figsize=(5.6, 5.6), layout="constrained")
+    fig, ax = _figure((5.6, 5.6))
     ax.plot(df["x"], df["y"], color="tab:blue", lw=2.4, label="AUV (x, y)")
     ax.plot(df["x_d"], df["y_d"], "--", color="tab:red", lw=1.4, label="reference (x_d, y_d)")
     ax.plot(df["x"].iloc[0], df["y"].iloc[0], "o", color="tab:blue", ms=6, label="start")
@@ -47,22 +57,22 @@ def trajectory(df: pd.DataFrame, title: str = "Fig. 3: reference and actual path
     return fig, ax
 
 
-def position_errors(df: pd.DataFrame):
+def position_errors(df: pd.DataFrame, title: str = "Fig. 4: position errors"):
     """``x_e, y_e, psi_e`` against time (the paper's Figure 4)."""
     cols = {"x_e": "x_e [m]", "y_e": "y_e [m]", "psi_e": "psi_e [rad]"}
-    return _time_axes(df, cols, "position and heading errors", "Fig. 4: position errors")
+    return _time_axes(df, cols, "position and heading errors", title)
 
 
-def velocity_errors(df: pd.DataFrame):
+def velocity_errors(df: pd.DataFrame, title: str = "Fig. 5: velocity errors"):
     """``u_e, v_e, r_e`` against time (the paper's Figure 5)."""
     cols = {"u_e": "u_e [m/s]", "v_e": "v_e [m/s]", "r_e": "r_e [rad/s]"}
-    return _time_axes(df, cols, "velocity errors", "Fig. 5: velocity errors")
+    return _time_axes(df, cols, "velocity errors", title)
 
 
-def controls(df: pd.DataFrame):
-    """Surge force and yaw torque against time (the paper's Figure 6)."""
+def controls(df: pd.DataFrame, title: str = "Fig. 6: control inputs"):
+    """Surge force and yaw torque against time (the paper's Figure 6): the inputs applied."""
     cols = {"F_u": "F_u [N]", "F_r": "F_r [N m]"}
-    return _time_axes(df, cols, "control inputs", "Fig. 6: control inputs")
+    return _time_axes(df, cols, "control inputs", title)
 
 
 #: The paper's figures: file name -> plot function of the time series.
@@ -72,24 +82,24 @@ PAPER_FIGURES = {
     "fig5_velocity_errors.png": velocity_errors,
     "fig6_controls.png": controls,
 }
+#: What each shows, for titles of other cases' figures.
+FIGURE_TITLES = {
+    "fig3_trajectory.png": "path",
+    "fig4_position_errors.png": "position errors",
+    "fig5_velocity_errors.png": "velocity errors",
+    "fig6_controls.png": "inputs applied",
+}
 
 
 def save(fig, path, dpi: int = 120) -> None:
-    """Write a figure to ``path`` and free it."""
+    """Write a figure to ``path``."""
     fig.savefig(path, dpi=dpi)
-    plt.close(fig)
 
 
 #: Units of the case inputs and metrics, for axis and colour-bar labels.
 UNITS = {
-    **dict.fromkeys(("x0", "y0", "x_d0", "y_d0"), "m"),
-    **dict.fromkeys(("psi0", "psi_d0", "beta_C"), "rad"),
-    **dict.fromkeys(("u0", "v0", "u_d", "v_d0", "V_C"), "m/s"),
-    **dict.fromkeys(("r0", "r_d"), "rad/s"),
-    **dict.fromkeys(("m11", "m22"), "kg"),
-    "m33": "kg m^2",
-    **dict.fromkeys(("d11", "d22"), "kg/s"),
-    "d33": "kg m^2/s",
+    **{s.name: s.unit for s in COMMON.specs if s.unit},
+    **{n: u for c in CONTROLLERS.values() for n, u in c.units},
     **dict.fromkeys(("final_pos_err", "tail_pos_err"), "m"),
     "tail_err": "mixed units",
     "peak_F_u": "N",
@@ -99,18 +109,6 @@ UNITS = {
     "energy": "N^2 s",
     "max_V3_rise": "rad^2",
     "success": "share of cases",
-    "F_u_max": "N",
-    "F_r_max": "N m",
-    **{f"{n}_factor": "x nominal" for n in ("m11", "m22", "m33", "d11", "d22", "d33")},
-    "V_C_hat": "m/s",
-    "beta_C_hat": "rad",
-    **dict.fromkeys(("gm_tau_V", "gm_tau_beta"), "s"),
-    "gm_sigma_V": "m/s",
-    "gm_sigma_beta": "rad",
-    "noise_pos": "m",
-    "noise_psi": "rad",
-    "noise_vel": "m/s",
-    "noise_r": "rad/s",
 }
 
 
@@ -118,6 +116,40 @@ def label(name: str) -> str:
     """``name [unit]`` for an input or a metric."""
     unit = UNITS.get(name)
     return f"{name} [{unit}]" if unit else name
+
+
+def _positions(values) -> tuple[np.ndarray, list[str] | None]:
+    """Numeric axis values as they are; names (a categorical axis, e.g. controllers) as 0..n-1
+    with their labels."""
+    v = np.asarray(values)
+    if v.dtype.kind in "fiu":
+        return v.astype(float), None
+    return np.arange(len(v), dtype=float), [str(x) for x in v]
+
+
+def _draw_heatmap(ax, table: pd.DataFrame, cmap, norm, contour: pd.DataFrame | None):
+    xs, xlab = _positions(table.columns.to_numpy())
+    ys, ylab = _positions(table.index.to_numpy())
+    z = np.ma.masked_invalid(table.to_numpy(dtype=float))
+    mesh = ax.pcolormesh(_edges(xs), _edges(ys), z, cmap=cmap, shading="flat", norm=norm)
+    if xlab:
+        ax.set_xticks(xs, xlab)
+    if ylab:
+        ax.set_yticks(ys, ylab)
+    hatched = 0
+    if contour is not None:
+        mask = contour.reindex(index=table.index, columns=table.columns).fillna(False).to_numpy(dtype=float)
+        hatched = int(mask.sum())
+        for j, i in zip(*np.nonzero(mask), strict=True):
+            (x0, x1), (y0, y1) = _edges(xs)[i : i + 2], _edges(ys)[j : j + 2]
+            ax.add_patch(
+                matplotlib.patches.Rectangle(
+                    (x0, y0), x1 - x0, y1 - y0, fill=False, hatch="//", ec="red", lw=0
+                )
+            )
+        if 0 < mask.sum() < mask.size and min(mask.shape) > 1:
+            ax.contour(xs, ys, mask, levels=[0.5], colors="red", linewidths=2)
+    return mesh, hatched
 
 
 def heatmap(
@@ -130,75 +162,100 @@ def heatmap(
     title: str = "",
     log: bool = False,
     contour: pd.Series | None = None,
+    by: str | None = None,
 ):
-    """A metric over two grid axes; ``values`` is indexed by ``(x, y)`` (or ``(y, x)``) pairs.
+    """A metric over two grid axes; ``values`` is indexed by ``(x, y)`` (or ``(y, x)``) pairs, and
+    by ``by`` too when given: then one panel per value of ``by`` (e.g. per controller), on one
+    colour scale.
 
     Cells whose value is infinite (a case diverged or never settled) are drawn black. ``contour``
-    (booleans on the same index) is outlined in red: the cells where the nominal theorem's bound
-    is exceeded.
+    (booleans on the same index) is hatched in red: the cells where the nominal theorem's bound
+    is exceeded. Categorical axes (names) are drawn at equal spacing with their labels.
     """
-    table = values.unstack(level=x).sort_index()  # rows: y, columns: x
-    z = np.ma.masked_invalid(table.to_numpy(dtype=float))
-    cmap = matplotlib.colormaps["viridis"].copy()
-    cmap.set_bad("black")
-    fig, ax = plt.subplots(figsize=(6.4, 4.8), layout="constrained")
-    mesh = ax.pcolormesh(
-        _edges(table.columns.to_numpy(float)),
-        _edges(table.index.to_numpy(float)),
-        z,
-        cmap=cmap,
-        shading="flat",
-        norm=matplotlib.colors.LogNorm() if log else None,
+    panels = (
+        {None: values}
+        if by is None
+        else {k: v.droplevel(by) for k, v in values.groupby(level=by, sort=False)}
     )
-    cbar = fig.colorbar(mesh, ax=ax)
-    cbar.set_label(f"{label(metric)}, {reduced}")
-    ax.set_xlabel(label(x))
-    ax.set_ylabel(label(y))
-    if contour is not None:
-        mask = contour.unstack(level=x).sort_index().to_numpy(dtype=float)
-        note_c = f";\nred hatching: nominal Lyapunov bound exceeded ({int(mask.sum())} cells)"
-        if mask.sum():
-            cx, cy = table.columns.to_numpy(float), table.index.to_numpy(float)
-            for j, i in zip(*np.nonzero(mask), strict=True):
-                (x0, x1), (y0, y1) = _edges(cx)[i : i + 2], _edges(cy)[j : j + 2]
-                ax.add_patch(
-                    matplotlib.patches.Rectangle(
-                        (x0, y0), x1 - x0, y1 - y0, fill=False, hatch="//", ec="red", lw=0
-                    )
-                )
-            if 0 < mask.sum() < mask.size and min(mask.shape) > 1:
-                ax.contour(cx, cy, mask, levels=[0.5], colors="red", linewidths=2)
+    finite = values.to_numpy(float)[np.isfinite(values.to_numpy(float))]
+    if log:
+        pos = finite[finite > 0]
+        norm = matplotlib.colors.LogNorm(*(pos.min(), pos.max()) if pos.size else (1e-3, 1.0))
     else:
-        note_c = ""
-    bad = int(np.isinf(table.to_numpy(dtype=float)).sum())
+        norm = matplotlib.colors.Normalize(*(finite.min(), finite.max()) if finite.size else (0.0, 1.0))
+    cmap = colormaps["viridis"].copy()
+    cmap.set_bad("black")
+    n = len(panels)
+    fig, axes = _figure((6.4 if n == 1 else 4.2 * n + 1.2, 4.8), ncols=n, squeeze=False)
+    axes = axes[0]
+    hatched, bad = 0, 0
+    for ax, (name, v) in zip(axes, panels.items(), strict=True):
+        table = v.unstack(level=x).sort_index()  # rows: y, columns: x
+        c = None
+        if contour is not None:
+            cv = contour if by is None else contour.xs(name, level=by)
+            c = cv.unstack(level=x)
+        mesh, h = _draw_heatmap(ax, table, cmap, norm, c)
+        hatched += h
+        bad += int(np.isinf(table.to_numpy(dtype=float)).sum())
+        ax.set_xlabel(label(x))
+        ax.set_ylabel(label(y))
+        if name is not None:
+            ax.set_title(f"{by} = {name}", fontsize=9)
+    cbar = fig.colorbar(mesh, ax=list(axes))
+    cbar.set_label(f"{label(metric)}, {reduced}")
     note = f"; black: {bad} cells inf (diverged or never settled)" if bad else ""
-    ax.set_title(
-        (title + "\n" if title else "")
-        + f"{reduced} of {metric} over {n_per_cell} cases per cell{note}{note_c}",
+    if contour is not None:
+        note += f";\nred hatching: nominal Lyapunov bound exceeded ({hatched} cells)"
+    fig.suptitle(
+        (title + "\n" if title else "") + f"{reduced} of {metric} over {n_per_cell} cases per cell{note}",
         fontsize=9,
     )
-    return fig, ax
+    return fig, axes[0] if n == 1 else axes
 
 
 def line(
-    values: pd.Series, x: str, metric: str, reduced: str, n_per_point: int, title: str = "", log: bool = False
+    values: pd.Series,
+    x: str,
+    metric: str,
+    reduced: str,
+    n_per_point: int,
+    title: str = "",
+    log: bool = False,
+    by: str | None = None,
 ):
-    """A metric over one grid axis; infinite points are marked on the top edge in red."""
-    xs = values.index.to_numpy(float)
-    ys = values.to_numpy(float)
-    fig, ax = plt.subplots(figsize=_FIGSIZE, layout="constrained")
-    finite = np.isfinite(ys)
-    ax.plot(xs[finite], ys[finite], "o-", lw=1.6, ms=4)
-    if (~finite).any():
-        top = ys[finite].max() if finite.any() else 1.0
-        ax.plot(
-            xs[~finite],
-            np.full((~finite).sum(), top),
-            "v",
-            color="tab:red",
-            label="inf (diverged / never settled)",
-        )
-        ax.legend()
+    """A metric over one grid axis, one line per value of ``by`` when given (e.g. per
+    controller); infinite points are marked on the top edge in red."""
+    series = (
+        {None: values}
+        if by is None
+        else {k: v.droplevel(by) for k, v in values.groupby(level=by, sort=False)}
+    )
+    fig, ax = _figure()
+    all_y = values.to_numpy(float)
+    top = all_y[np.isfinite(all_y)].max() if np.isfinite(all_y).any() else 1.0
+    labels = None
+    marked = False
+    for name, v in series.items():
+        xs, labels = _positions(v.index.to_numpy())
+        ys = v.to_numpy(float)
+        finite = np.isfinite(ys)
+        ax.plot(xs[finite], ys[finite], "o-", lw=1.6, ms=4, label=None if name is None else f"{by} = {name}")
+        if (~finite).any():
+            ax.plot(
+                xs[~finite],
+                np.full((~finite).sum(), top),
+                "v",
+                color="tab:red",
+                label=None if marked else "inf (diverged / never settled)",
+            )
+            marked = True
+    if labels:
+        ax.set_xticks(xs, labels)
+    if by is not None or marked:
+        ax.legend(fontsize=8)
+    if log:
+        ax.set_yscale("log")
     ax.set_xlabel(label(x))
     ax.set_ylabel(f"{label(metric)}, {reduced}")
     ax.set_title(
@@ -219,7 +276,7 @@ def _edges(centres):
 
 def case_figure(df: pd.DataFrame, title: str, bound: float | None = None):
     """One case at a glance: the paths (left) and the position error with an optional bound."""
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.4), layout="constrained")
+    fig, (a1, a2) = _figure((11, 4.4), ncols=2)
     a1.plot(df["x"], df["y"], color="tab:blue", lw=2.0, label="AUV (x, y)")
     a1.plot(df["x_d"], df["y_d"], "--", color="tab:red", lw=1.2, label="reference (x_d, y_d)")
     a1.plot(df["x"].iloc[0], df["y"].iloc[0], "o", color="tab:blue", label="start")
@@ -242,7 +299,7 @@ def case_figure(df: pd.DataFrame, title: str, bound: float | None = None):
 
 def iss_curves(df: pd.DataFrame, slope: float, intercept: float, title: str = ""):
     """Empirical, Lyapunov and analytic ultimate bounds on the position error against ``V_C``."""
-    fig, ax = plt.subplots(figsize=_FIGSIZE, layout="constrained")
+    fig, ax = _figure()
     ax.plot(df["V_C"], df["lyapunov_bound"], "s--", color="tab:red", ms=4, label="Lyapunov bound (Theorem 1)")
     ax.plot(
         df["V_C"], df["analytic_bound"], "-", color="tab:green", lw=2.2, label="analytic (frequency response)"
@@ -265,12 +322,13 @@ def iss_curves(df: pd.DataFrame, slope: float, intercept: float, title: str = ""
     return fig, ax
 
 
-def regions(df: pd.DataFrame, x: str, y: str, title: str = ""):
+def regions(df: pd.DataFrame, x: str, y: str, title: str = "", tie_line: tuple | None = None):
     """The empirical convergence rate as a heatmap with the theory's regions as contours;
-    counterexamples (conditions hold, a claim failed) are marked with red crosses."""
+    counterexamples (conditions hold, a claim failed) are marked with red crosses. ``tie_line``:
+    ``(k1, k2, holds)`` along the line (10) on a (k1, k2) plane, where the conditions live."""
     rate = df.pivot(index=y, columns=x, values="converge_rate").sort_index()
     xs, ys = rate.columns.to_numpy(float), rate.index.to_numpy(float)
-    fig, ax = plt.subplots(figsize=(7.0, 5.2), layout="constrained")
+    fig, ax = _figure((7.0, 5.2))
     mesh = ax.pcolormesh(_edges(xs), _edges(ys), rate.to_numpy(float), cmap="Greys_r", vmin=0, vmax=1)
     fig.colorbar(mesh, ax=ax).set_label("share of current-free cases that converge")
     styles = {
@@ -285,20 +343,13 @@ def regions(df: pd.DataFrame, x: str, y: str, title: str = ""):
             ax.contour(xs, ys, mask, levels=[0.5], colors=colour, linestyles=ls, linewidths=2)
         elif mask.sum() == mask.size:
             name += " (the whole plane)"
-        elif x == "k1" and y == "k2" and region == "conditions":
+        elif tie_line is not None and region == "conditions":
             continue  # drawn below, on the line (10)
         else:
             name += " (nowhere)"
         handles.append(matplotlib.lines.Line2D([], [], color=colour, ls=ls, lw=2, label=name))
-    if x == "k1" and y == "k2":
-        from . import theorem
-        from .params import Gains, Vehicle
-
-        v = Vehicle()
-        k1 = np.linspace(df["k1"].min(), df["k1"].max(), 400)
-        k2 = k1 * v.m11 / v.m22
-        row = df.iloc[0]
-        ok = theorem.all_hold(Gains(k1, k2, row["k3"], row["k4"]), row["r_d"])
+    if tie_line is not None:
+        k1, k2, ok = tie_line
         ax.plot(k1, k2, color="tab:red", lw=1, ls=":")
         ax.plot(np.where(ok, k1, np.nan), np.where(ok, k2, np.nan), color="tab:red", lw=4)
         handles.append(
@@ -327,7 +378,7 @@ def regions(df: pd.DataFrame, x: str, y: str, title: str = ""):
 
 def convergence(histories: dict, metric: str, title: str = ""):
     """Best value found against simulations spent, one line per search method."""
-    fig, ax = plt.subplots(figsize=_FIGSIZE, layout="constrained")
+    fig, ax = _figure()
     for name, hist in histories.items():
         if hist:
             n, best = zip(*hist, strict=True)

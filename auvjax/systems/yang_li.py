@@ -1,15 +1,23 @@
-"""The backstepping tracking controller, laws (3) and (4), its variables and Lyapunov functions.
+"""The paper's backstepping tracking controller, laws (3) and (4), its variables and Lyapunov
+functions (Yang and Li, IJCA 9(1), 2016), and the same law as a :class:`~auvjax.systems.base.Controller`.
 
-``r_d`` is read from the reference state (``y.ref.r``); it is constant and must be positive.
+``r_d`` is read from the reference state (``y.ref.r``); it is constant and must be positive. The
+controller uses the current (``u_c, v_c``): it must know it, or be given an estimate. Theorem 1 on
+its gains is :mod:`auvjax.systems.theorem`; the same loop in error coordinates, the fast kernel,
+is :mod:`auvjax.systems.errorsystem`.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+from .base import Controller, Model
 from .model import body_current, plant, reference, reference_inputs
-from .params import Array, Inputs, Joint, Params
+from .params import Array, Gains, Inputs, Joint, Params, Vehicle
 from .tracking import errors, position_error_rates
+
+#: The name specs use for this controller.
+NAME = "yang-li-2016"
 
 
 class Backstepping(NamedTuple):
@@ -93,6 +101,49 @@ def lyapunov(y: Joint, params: Params) -> tuple[Array, Array, Array]:
 
 def closed_loop(y: Joint, params: Params) -> Joint:
     """Right-hand side of the 12-state closed loop: plant (1) under (3), (4), and the reference."""
+    return closed_loop_inputs(y, params)[0]
+
+
+def closed_loop_inputs(y: Joint, params: Params, d: object = None) -> tuple[Joint, Inputs]:
+    """:func:`closed_loop` and the inputs it applies, in the signature of
+    :func:`auvjax.sim.integrate.simulate` (``d``, a per-step drive, is unused)."""
     F = control(y, params)
     F_d = reference_inputs(y.ref, params.vehicle)
-    return Joint(plant(y.vehicle, F, params), reference(y.ref, F_d, params))
+    return Joint(plant(y.vehicle, F, params), reference(y.ref, F_d, params)), F
+
+
+def tied_k2(k1: Array, vehicle: Vehicle) -> Array:
+    """``k2 = k1 m11 / m22``, the paper's choice (10)."""
+    return k1 * vehicle.m11 / vehicle.m22
+
+
+def _resolve(gains: dict, vehicle: Vehicle) -> dict:
+    """``k2`` not given is tied to ``k1`` by (10)."""
+    return {**gains, "k2": tied_k2(gains["k1"], vehicle) if gains["k2"] is None else gains["k2"]}
+
+
+def _law(y: Joint, model: Model, g: dict, xc: tuple) -> tuple[Inputs, tuple]:
+    return control(y, Params(model.vehicle, Gains(g["k1"], g["k2"], g["k3"], g["k4"]), model.current)), ()
+
+
+def _v3(y: Joint, model: Model, g: dict) -> Array:
+    e = errors(y)
+    return 0.5 * e.psi_e**2 + 0.5 * e.r_e**2
+
+
+#: Laws (3), (4) as a :class:`~auvjax.systems.base.Controller` for the generic 12-state System.
+CONTROLLER = Controller(
+    name=NAME,
+    law=_law,
+    gains=(("k1", 1.0), ("k2", None), ("k3", 3.0), ("k4", 2.0)),
+    lyapunov=_v3,
+    resolve=_resolve,
+    restrict=(
+        (
+            "r_d",
+            "positive",
+            "the controller divides by r_d; a straight-line reference is outside the paper's design",
+        ),
+    ),
+    doc="backstepping, laws (3)-(4) of Yang and Li (2016); knows the current",
+)

@@ -24,14 +24,14 @@ class Errors(NamedTuple):
     r_e: Array
 
 
-def errors(y: Joint) -> Errors:
+def errors(y: Joint, xp=jnp) -> Errors:
     """Error coordinates of the closed-loop state.
 
     ``x_e = cos(psi)(x - x_d) + sin(psi)(y - y_d)``, ``y_e = -sin(psi)(x - x_d) + cos(psi)(y - y_d)``,
     ``psi_e = psi - psi_d``, ``u_e = u - u_d``, ``v_e = v - v_d``, ``r_e = r - r_d``.
     """
     s, d = y
-    c, sn = jnp.cos(s.psi), jnp.sin(s.psi)
+    c, sn = xp.cos(s.psi), xp.sin(s.psi)
     dx, dy = s.x - d.x, s.y - d.y
     return Errors(c * dx + sn * dy, -sn * dx + c * dy, s.psi - d.psi, s.u - d.u, s.v - d.v, s.r - d.r)
 

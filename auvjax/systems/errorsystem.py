@@ -15,35 +15,36 @@ cost about half of the time otherwise), and integrating errors rather than absol
 keeps float32 accurate. The laws (3), (4) simplify exactly to
 ``F_u = d11 u - m22 v r + m22 v_e - m11 (z + k2 z' + k3 z_u)`` and
 ``F_r = d33 r - (m11 - m22) u v - m33 (psi_e + k4 r_e)`` (the reference terms cancel).
-The tests check all of this against :func:`auvjax.controller.closed_loop`.
+The tests check all of this against :func:`auvjax.systems.yang_li.closed_loop`.
 
-Stressors (issue 5), each off unless a sweep turns it on (:class:`Features`, static, so that the
-paper's loop compiles to the same code): saturation of the commanded inputs at ``F_u_max``,
-``F_r_max``; model error (the plant's parameters are the nominal ones times factors, the
-controller and reference keep the nominal ones); a current estimate ``(V_C_hat, beta_C_hat)``
+Stressors (issue 5), each off unless a sweep turns it on (:class:`~auvjax.systems.disturbance.Features`,
+static, so that the paper's loop compiles to the same code): saturation of the commanded inputs at
+``F_u_max``, ``F_r_max``; model error (the plant's parameters are the nominal ones times factors,
+the controller and reference keep the nominal ones); a current estimate ``(V_C_hat, beta_C_hat)``
 used by the controller instead of the true current; a time-varying current (speed and direction
-as first-order Gauss-Markov processes, updated exactly once per step); Gaussian noise on the
-state the controller sees (held over each step).
+as first-order Gauss-Markov processes, updated exactly once per step); Gaussian noise on what the
+controller measures (held over each step): the position in the inertial frame (drawn in the
+body frame, the same in distribution), the heading, ``u, v`` and ``r``; the controller rotates the
+measured position error with its measured heading, as it would with a real position fix and compass.
+
+:class:`ErrorKernel` is this loop as a :class:`~auvjax.systems.base.System`.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
-import jax
 import jax.numpy as jnp
+import numpy as np
 
-from .params import Array, Inputs, Joint, Params
+from . import inputs, yang_li
+from .base import Observation, System
+from .disturbance import Disturbance, Drive, Features, Stress, disturbance, drive, features, stress
+from .params import Array, Inputs, Joint, Params, State
+from .schema import Schema
 from .tracking import errors
-
-
-class Features(NamedTuple):
-    """Which stressors a compiled kernel contains (static)."""
-
-    saturation: bool = False
-    estimate: bool = False
-    gauss_markov: bool = False
-    noise: bool = False
 
 
 class ErrorState(NamedTuple):
@@ -92,64 +93,33 @@ class Coeffs(NamedTuple):
     pl_dm_m33: Array  # (m11 - m22)/m33
     pl_d33_m33: Array  # d33/m33
     pl_inv_m33: Array  # 1/m33
-    cur_V: Array  # true current's speed [m/s] (the mean, under Gauss-Markov)
     est_a: Array  # the controller's estimate: V_hat cos(beta_hat - beta), V_hat sin(beta_hat - beta)
     est_b: Array
     F_u_max: Array  # saturation [N]; inf: none
     F_r_max: Array  # [N m]
-    gm_aV: Array  # Gauss-Markov: decay per step exp(-dt/tau) and stationary std, speed, direction
-    gm_sV: Array
-    gm_ab: Array
-    gm_sbeta: Array
-    noise_pos: Array  # std of the noise on the position [m], heading [rad], u, v [m/s], r [rad/s]
-    noise_psi: Array
-    noise_vel: Array
-    noise_r: Array
+    dist: Disturbance  # the Gauss-Markov current and the noise
 
 
-def initial_state(y0: Joint, params: Params) -> ErrorState:
-    """The error-coordinate state of a closed-loop state (uses :func:`auvjax.tracking.errors`)."""
-    e = errors(y0)
+def initial_state(y0: Joint, params: Params, xp=jnp) -> ErrorState:
+    """The error-coordinate state of a closed-loop state (uses :func:`auvjax.systems.tracking.errors`)."""
+    e = errors(y0, xp)
     s = y0.vehicle
     return ErrorState(
         e.x_e,
         e.y_e,
-        jnp.cos(e.psi_e),
-        jnp.sin(e.psi_e),
+        xp.cos(e.psi_e),
+        xp.sin(e.psi_e),
         e.psi_e,
         s.u,
         s.v,
         s.r,
         y0.ref.v,
-        jnp.cos(params.current.beta_C - s.psi),
-        jnp.sin(params.current.beta_C - s.psi),
+        xp.cos(params.current.beta_C - s.psi),
+        xp.sin(params.current.beta_C - s.psi),
     )
 
 
-class Stress(NamedTuple):
-    """Stressor settings per case (any leaf may be an array); the defaults change nothing.
-
-    ``plant``: the true vehicle (None: the nominal one); ``estimate``: the controller's current
-    (None: the true one); ``F_u_max, F_r_max``: saturation; ``gm_tau_*`` [s] and ``gm_sigma_*``
-    [m/s, rad]: time constants and stationary standard deviations of the Gauss-Markov speed and
-    direction; ``noise_*``: standard deviations of the measurement noise.
-    """
-
-    plant: object = None
-    estimate: object = None
-    F_u_max: Array = float("inf")
-    F_r_max: Array = float("inf")
-    gm_tau_V: Array = 60.0
-    gm_sigma_V: Array = 0.0
-    gm_tau_beta: Array = 60.0
-    gm_sigma_beta: Array = 0.0
-    noise_pos: Array = 0.0
-    noise_psi: Array = 0.0
-    noise_vel: Array = 0.0
-    noise_r: Array = 0.0
-
-
-def coeffs(y0: Joint, params: Params, stress: Stress = Stress(), dt: Array = 0.01) -> Coeffs:
+def coeffs(y0: Joint, params: Params, stress: Stress = Stress(), dt: Array = 0.01, xp=jnp) -> Coeffs:
     """Per-case constants: reference ``u_d, r_d``, gains, controller and plant parameters, current,
     and the stressors' settings.
 
@@ -188,36 +158,12 @@ def coeffs(y0: Joint, params: Params, stress: Stress = Stress(), dt: Array = 0.0
         pl_dm_m33=(p.m11 - p.m22) / p.m33,
         pl_d33_m33=p.d33 / p.m33,
         pl_inv_m33=1.0 / p.m33,
-        cur_V=V,
-        est_a=est.V_C * jnp.cos(est.beta_C - beta),
-        est_b=est.V_C * jnp.sin(est.beta_C - beta),
+        est_a=est.V_C * xp.cos(est.beta_C - beta),
+        est_b=est.V_C * xp.sin(est.beta_C - beta),
         F_u_max=stress.F_u_max,
         F_r_max=stress.F_r_max,
-        gm_aV=jnp.exp(-dt / stress.gm_tau_V),
-        gm_sV=stress.gm_sigma_V,
-        gm_ab=jnp.exp(-dt / stress.gm_tau_beta),
-        gm_sbeta=stress.gm_sigma_beta,
-        noise_pos=stress.noise_pos,
-        noise_psi=stress.noise_psi,
-        noise_vel=stress.noise_vel,
-        noise_r=stress.noise_r,
+        dist=disturbance(V, stress, dt, xp),
     )
-
-
-class Drive(NamedTuple):
-    """What changes once per step and is held over it: the current and the measurement noise."""
-
-    V: Array  # current speed, and cos, sin of its direction's deviation from the mean
-    c_b: Array
-    s_b: Array
-    n_x: Array  # noise on x_e, y_e [m], psi [rad] (with its cos, sin), u, v [m/s], r [rad/s]
-    n_y: Array
-    n_psi: Array
-    c_n: Array
-    s_n: Array
-    n_u: Array
-    n_v: Array
-    n_r: Array
 
 
 def rhs(x: ErrorState, k: Coeffs, d: Drive | None = None, features: Features = Features()):
@@ -238,13 +184,15 @@ def rhs(x: ErrorState, k: Coeffs, d: Drive | None = None, features: Features = F
     if features.gauss_markov:
         u_c, v_c = body(d.V, d.c_b, d.s_b, x.p_c, x.q_c)
     else:
-        u_c, v_c = k.cur_V * x.p_c, k.cur_V * x.q_c
+        u_c, v_c = k.dist.cur_V * x.p_c, k.dist.cur_V * x.q_c
     dx_e = x.r * x.y_e + x.u - k.u_d * x.c_e - x.v_d * x.s_e + u_c
     dy_e = -x.r * x.x_e + x.v + k.u_d * x.s_e - x.v_d * x.c_e + v_c
 
     # what the controller sees and knows
     if features.noise:
-        m_x, m_y, m_psi_e = x.x_e + d.n_x, x.y_e + d.n_y, x.psi_e + d.n_psi
+        # the position error in the measured body frame: R(-n_psi) (e + n)
+        a, b = x.x_e + d.n_x, x.y_e + d.n_y
+        m_x, m_y, m_psi_e = d.c_n * a + d.s_n * b, d.c_n * b - d.s_n * a, x.psi_e + d.n_psi
         m_c_e, m_s_e = x.c_e * d.c_n - x.s_e * d.s_n, x.s_e * d.c_n + x.c_e * d.s_n
         m_p, m_q = x.p_c * d.c_n + x.q_c * d.s_n, x.q_c * d.c_n - x.p_c * d.s_n  # beta - (psi + n)
         m_u, m_v, m_r = x.u + d.n_u, x.v + d.n_v, x.r + d.n_r
@@ -257,7 +205,7 @@ def rhs(x: ErrorState, k: Coeffs, d: Drive | None = None, features: Features = F
         elif features.gauss_markov:
             h_u_c, h_v_c = body(d.V, d.c_b, d.s_b, m_p, m_q)
         else:
-            h_u_c, h_v_c = k.cur_V * m_p, k.cur_V * m_q
+            h_u_c, h_v_c = k.dist.cur_V * m_p, k.dist.cur_V * m_q
         h_dx_e = m_r * m_y + m_u - k.u_d * m_c_e - x.v_d * m_s_e + h_u_c
         h_dy_e = -m_r * m_x + m_v + k.u_d * m_s_e - x.v_d * m_c_e + h_v_c
     else:
@@ -302,48 +250,100 @@ def rhs(x: ErrorState, k: Coeffs, d: Drive | None = None, features: Features = F
     return dx, Inputs(F_u, F_r)
 
 
-class DriveState(NamedTuple):
-    V: Array  # Gauss-Markov speed [m/s]
-    dbeta: Array  # direction's deviation from its mean [rad]
-    key: Array  # per-case PRNG keys
-
-
-def drive_init(k: Coeffs, keys: Array) -> DriveState:
-    """The Gauss-Markov processes start at their means."""
-    n = keys.shape[:1]
-    return DriveState(jnp.broadcast_to(k.cur_V, n), jnp.zeros(n, jnp.result_type(k.cur_V)), keys)
-
-
-def drive_step(ds: DriveState, i: Array, k: Coeffs, features: Features) -> tuple[Drive, DriveState]:
-    """This step's drive, and the processes advanced by one step.
-
-    Gauss-Markov (Fossen's marine-simulator current model), exactly discretised:
-    ``V+ = V_mean + a (V - V_mean) + sigma sqrt(1 - a^2) w`` with ``a = exp(-dt/tau)``, the same
-    for the direction's deviation; the speed used is ``max(V, 0)``. Draws come from
-    ``fold_in(case key, step)``, so a case's stressors depend only on the seed and its index.
-    """
-    dtype = ds.V.dtype
-    draws = jax.vmap(lambda key: jax.random.normal(jax.random.fold_in(key, i), (8,), dtype))(ds.key)
-    w = [draws[:, j] for j in range(8)]
-    zero = jnp.zeros_like(ds.V)
-    if features.gauss_markov:
-        drive_current = (jnp.maximum(ds.V, 0.0), jnp.cos(ds.dbeta), jnp.sin(ds.dbeta))
-        V = k.cur_V + k.gm_aV * (ds.V - k.cur_V) + k.gm_sV * jnp.sqrt(1 - k.gm_aV**2) * w[0]
-        dbeta = k.gm_ab * ds.dbeta + k.gm_sbeta * jnp.sqrt(1 - k.gm_ab**2) * w[1]
-    else:
-        drive_current, V, dbeta = (k.cur_V + zero, zero + 1, zero), ds.V, ds.dbeta
-    if features.noise:
-        n_psi = k.noise_psi * w[4]
-        noise = (k.noise_pos * w[2], k.noise_pos * w[3], n_psi, jnp.cos(n_psi), jnp.sin(n_psi))
-        noise += (k.noise_vel * w[5], k.noise_vel * w[6], k.noise_r * w[7])
-    else:
-        noise = (zero, zero, zero, zero + 1, zero, zero, zero, zero)
-    return Drive(*drive_current, *noise), DriveState(V, dbeta, ds.key)
-
-
 def errors2(x: ErrorState, k: Coeffs) -> tuple[Array, Array, Array]:
     """Squared position error ``x_e^2 + y_e^2``, squared norm of all six errors, and
     ``V3 = psi_e^2/2 + r_e^2/2``."""
     pos2 = x.x_e**2 + x.y_e**2
     head2 = x.psi_e**2 + (x.r - k.r_d) ** 2
     return pos2, pos2 + head2 + (x.u - k.u_d) ** 2 + (x.v - x.v_d) ** 2, 0.5 * head2
+
+
+class Pose(NamedTuple):
+    """The reference's absolute pose: ``x_d, y_d`` [m], ``psi_d`` [rad]."""
+
+    x: Array
+    y: Array
+    psi: Array
+
+
+class Tracked(NamedTuple):
+    """The kernel's state with the reference's absolute pose beside it, for saved trajectories.
+
+    ``x_d' = u_d cos(psi_d) - v_d sin(psi_d)``, ``y_d' = u_d sin(psi_d) + v_d cos(psi_d)``,
+    ``psi_d' = r_d``, with the kernel's own ``v_d``: the reference does not depend on the vehicle,
+    so the kernel's states are integrated exactly as without the pose.
+    """
+
+    x: ErrorState
+    pose: Pose
+
+
+def joint(x: ErrorState, k: Coeffs, pose: Pose, xp=jnp) -> Joint:
+    """The 12-state closed loop from the error coordinates and the reference's pose:
+    ``psi = psi_d + psi_e``, ``(x, y) = (x_d, y_d) + R(psi) (x_e, y_e)``."""
+    psi = pose.psi + x.psi_e
+    c, s = xp.cos(psi), xp.sin(psi)
+    vehicle = State(pose.x + c * x.x_e - s * x.y_e, pose.y + s * x.x_e + c * x.y_e, psi, x.u, x.v, x.r)
+    shape = xp.shape(x.v_d)
+    ref = State(pose.x, pose.y, pose.psi, xp.broadcast_to(k.u_d, shape), x.v_d, xp.broadcast_to(k.r_d, shape))
+    return Joint(vehicle, ref)
+
+
+@dataclass(frozen=True)
+class ErrorKernel(System):
+    """The paper's closed loop (plant (1), laws (3), (4)) in error coordinates: the fast kernel.
+
+    ``features``: the stressors compiled in; ``track``: carry the reference's absolute pose too
+    (:meth:`tracking`), for trajectories that can be drawn.
+    """
+
+    features: Features = Features()
+    track: bool = False
+    name: str = yang_li.NAME
+
+    @property
+    def schema(self) -> Schema:
+        c = yang_li.CONTROLLER
+        base = inputs.common_schema(c.gain_specs())
+        for name, kind, why in c.restrict:
+            base = base.restrict(name, kind, why)
+        return base
+
+    def specialise(self, columns: Mapping[str, Any]) -> ErrorKernel:
+        return ErrorKernel(features(columns), self.track)
+
+    def tracking(self) -> ErrorKernel:
+        return ErrorKernel(self.features, True)
+
+    def params(self, columns: Mapping[str, Any], xp=np) -> tuple[Joint, Params]:
+        """The 12-state initial state and the controller's parameters of a batch of cases."""
+        vehicle = inputs.vehicle(columns, xp)
+        g = yang_li.CONTROLLER.gain_values(columns, vehicle, xp)
+        gains = yang_li.Gains(g["k1"], g["k2"], g["k3"], g["k4"])
+        return inputs.initial_joint(columns, xp), Params(vehicle, gains, inputs.current(columns, xp))
+
+    def prepare(self, columns: Mapping[str, Any], dt: float, xp=np):
+        y0, params = self.params(columns, xp)
+        x0 = initial_state(y0, params, xp)
+        k = coeffs(y0, params, stress(columns, xp), dt, xp)
+        if not self.track:
+            return x0, k
+        return Tracked(x0, Pose(y0.ref.x, y0.ref.y, y0.ref.psi)), k
+
+    def rhs(self, x, k, d=None):
+        if not self.track:
+            return rhs(x, k, d, self.features)
+        dx, F = rhs(x.x, k, d, self.features)
+        c, s = jnp.cos(x.pose.psi), jnp.sin(x.pose.psi)
+        v_d = x.x.v_d
+        dpose = Pose(k.u_d * c - v_d * s, k.u_d * s + v_d * c, jnp.broadcast_to(k.r_d, jnp.shape(v_d)))
+        return Tracked(dx, dpose), F
+
+    def observe(self, x, k) -> Observation:
+        return Observation(*errors2(x.x if self.track else x, k))
+
+    def drive(self, k, keys):
+        return drive(k, keys, self.features)
+
+    def joint(self, x, k) -> Joint:
+        return joint(x.x, k, x.pose)

@@ -1,7 +1,9 @@
-"""Fixed-step RK4 for the closed loop under ``lax.scan``, with decimated saving.
+"""Fixed-step RK4 under ``lax.scan``: decimated saving, or metrics reduced on the fly.
 
-The closed loop is autonomous (constant current, constant ``u_d, r_d``), so the right-hand side
-is ``f(y, params)``. States and parameters are cast to one dtype (float32 or float64).
+Knows no physics: every function takes a right-hand side ``f(x, k, d) -> (dx/dt, inputs)`` of a
+state pytree ``x``, per-case constants ``k`` and an optional per-step drive ``d`` (the signature
+of :meth:`auvjax.systems.base.System.rhs`), like jax-md's simulators built from the user's
+functions. The closed loops here are autonomous apart from the drive.
 """
 
 from __future__ import annotations
@@ -15,26 +17,26 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from .controller import closed_loop, control
-from .params import Array, Inputs, Joint, Params
+from ..systems.params import Array
 
-RHS = Callable[[Any, Params], Any]
+RHS = Callable[..., Any]
 
 
 class Trajectory(NamedTuple):
-    """Saved samples of one simulation (or a batch): times, closed-loop states, controls.
+    """Saved samples of one simulation (or a batch): times, states, the inputs applied.
 
     ``t`` has shape ``(n_saved,)``; every leaf of ``y`` and ``controls`` has shape
-    ``(n_saved, *batch)``. Sample 0 is the initial state.
+    ``(n_saved, *batch)``. Sample 0 is the initial state; ``controls`` are the inputs the
+    right-hand side applied at each saved state (its first RK4 stage), not recomputed.
     """
 
     t: Array
-    y: Joint
-    controls: Inputs
+    y: Any
+    controls: Any
 
 
-def rk4_step(f: RHS, y: Any, dt: Array, params: Params, k1: Any = None) -> Any:
-    """One classical Runge-Kutta step of order 4 on a pytree state.
+def rk4_step(f: RHS, y: Any, dt: Array, params: Any, k1: Any = None) -> Any:
+    """One classical Runge-Kutta step of order 4 on a pytree state, for ``f(y, params) -> dy/dt``.
 
     ``y+ = y + dt/6 (k1 + 2 k2 + 2 k3 + k4)`` with the usual stages; pass ``k1 = f(y, params)``
     when the caller has it already.
@@ -60,51 +62,82 @@ def n_steps_for(t_final: float, dt: float) -> tuple[int, float]:
     return n, t_final / n
 
 
+def require_x64(dtype: Any) -> None:
+    """float64 needs JAX's 64-bit mode: auvjax never turns it on behind a caller's back."""
+    if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError(
+            "float64 needs JAX's 64-bit mode: jax.config.update('jax_enable_x64', True) first, "
+            "or run inside `with jax.enable_x64(True):`"
+        )
+
+
+def trajectory_scan(f: RHS, x0, k, dt, n_steps: int, save_every: int, drive=None):
+    """The saving time loop (traceable; :func:`simulate` jits it): ``(states, inputs)`` with
+    ``n_steps // save_every + 1`` samples each. ``drive``: ``(state0, step)`` as in
+    :func:`metrics_run`."""
+    drive0, stepper = drive if drive is not None else (None, None)
+
+    def step(carry, _):
+        x, ds, i = carry
+        d, ds = stepper(ds, i) if stepper is not None else (None, ds)
+        dx, F = f(x, k, d)
+        x = rk4_step(lambda y, k_: f(y, k_, d)[0], x, dt, k, k1=dx)
+        return (x, ds, i + 1), F
+
+    def segment(carry, _):
+        carry, Fs = lax.scan(step, carry, None, length=save_every)
+        return carry, (carry[0], jax.tree.map(lambda a: a[0], Fs))
+
+    (x_n, ds_n, i_n), (xs, Fs) = lax.scan(
+        segment, (x0, drive0, jnp.int32(0)), None, length=n_steps // save_every
+    )
+    _, F_n = f(x_n, k, stepper(ds_n, i_n)[0] if stepper is not None else None)
+    # inputs of sample j are those applied at state j: the first of segment j, then the final one
+    states = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), x0, xs)
+    inputs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), Fs, F_n)
+    return states, inputs
+
+
 @partial(jax.jit, static_argnames=("f", "n_steps", "save_every"))
-def _simulate(f, y0, params, dt, n_steps, save_every):
-    def step(y, _):
-        return rk4_step(f, y, dt, params), None
-
-    def segment(y, _):
-        y, _ = lax.scan(step, y, None, length=save_every)
-        return y, y
-
-    _, ys = lax.scan(segment, y0, None, length=n_steps // save_every)
-    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), y0, ys)
+def _simulate(f, x0, k, dt, n_steps, save_every):
+    return trajectory_scan(f, x0, k, dt, n_steps, save_every)
 
 
 def simulate(
-    y0: Joint,
-    params: Params = Params(),
+    f: RHS,
+    x0: Any,
+    k: Any,
     *,
     dt: float,
     n_steps: int,
     save_every: int = 1,
-    dtype: Any = jnp.float64,
-    f: RHS = closed_loop,
+    dtype: Any = None,
 ) -> Trajectory:
-    """Integrate the closed loop with fixed-step RK4 and return decimated samples.
+    """Integrate ``f`` with fixed-step RK4 and return decimated samples with the applied inputs.
 
     Args:
-        y0: initial closed-loop state; leaves scalars or arrays of one batch shape.
-        params: vehicle, gains and current; leaves broadcast against the state.
-        dt: step [s], > 0.
-        n_steps: number of steps, a multiple of ``save_every``.
-        save_every: keep every ``save_every``-th state (and its controls).
-        dtype: ``jnp.float32`` or ``jnp.float64`` (the latter needs JAX's x64 mode, which
-            ``import auvjax`` turns on).
-        f: right-hand side ``f(y, params)``; the paper's closed loop by default.
+        f: right-hand side ``f(x, k, d) -> (dx/dt, inputs)`` (``d`` is None here), e.g.
+            :func:`auvjax.systems.yang_li.closed_loop_inputs`.
+        x0, k: initial state and constants; leaves scalars or arrays of one batch shape.
+        dt: step [s], > 0. n_steps: number of steps, a multiple of ``save_every``.
+        save_every: keep every ``save_every``-th state, and the inputs applied there.
+        dtype: cast states and constants to ``jnp.float32`` or ``jnp.float64`` (the latter needs
+            JAX's 64-bit mode); None: keep theirs.
 
     Returns:
-        :class:`Trajectory` with ``n_steps // save_every + 1`` samples.
+        :class:`Trajectory` with ``n_steps // save_every + 1`` samples; the inputs at sample ``j``
+        are those the first RK4 stage applied at state ``j``.
     """
     if n_steps < 1 or save_every < 1 or n_steps % save_every:
         raise ValueError(f"n_steps ({n_steps}) must be a positive multiple of save_every ({save_every})")
-    cast = partial(jnp.asarray, dtype=dtype)
-    y0, params = jax.tree.map(cast, (y0, params))
-    ys = _simulate(f, y0, params, cast(dt), n_steps, save_every)
-    t = jnp.arange(0, n_steps + 1, save_every, dtype=dtype) * cast(dt)
-    return Trajectory(t=t, y=ys, controls=control(ys, params))
+    if dtype is not None:
+        require_x64(dtype)
+        cast = partial(jnp.asarray, dtype=dtype)
+        x0, k = jax.tree.map(cast, (x0, k))
+    dt = jnp.asarray(dt, jnp.result_type(*jax.tree.leaves(x0)))
+    states, inputs = _simulate(f, x0, k, dt, n_steps, save_every)
+    t = jnp.arange(0, n_steps + 1, save_every, dtype=dt.dtype) * dt
+    return Trajectory(t=t, y=states, controls=inputs)
 
 
 class Metrics(NamedTuple):
@@ -115,9 +148,10 @@ class Metrics(NamedTuple):
     six errors; ``peak_F_u`` [N], ``peak_F_r`` [N m]: max ``|F|``; ``settling_time`` [s]: first
     sample time after which the position error stays below ``settle_tol`` (inf if it never does);
     ``iae_pos`` [m s]: integral of the position error; ``energy``: integral of
-    ``F_u^2 + F_r^2`` (trapezoid rule); ``max_V3_rise``: the largest increase of the heading
-    Lyapunov function ``V3 = psi_e^2/2 + r_e^2/2`` from one step to the next (Theorem 1 says V3
-    never increases: this is <= 0 up to the integrator's error); ``status``: 0 ok, 1 nonfinite,
+    ``F_u^2 + F_r^2`` (trapezoid rule); ``max_V3_rise``: the largest increase of the system's
+    Lyapunov-like value from one step to the next: for the paper's law the heading Lyapunov function
+    ``V3 = psi_e^2/2 + r_e^2/2`` (Theorem 1 says V3 never increases: this is <= 0 up to the
+    integrator's error), NaN for a controller that has none; ``status``: 0 ok, 1 nonfinite,
     2 diverged (the error norm passed ``diverge``). Error metrics of a case that is not ok are +inf.
     """
 
@@ -153,7 +187,7 @@ def metrics_run(
     rhs: Callable,
     x0: Any,
     k: Any,
-    errors2: Callable,
+    observe: Callable,
     *,
     dt: Array,
     n_steps: int,
@@ -171,7 +205,9 @@ def metrics_run(
     Args:
         rhs: ``rhs(x, k, d) -> (dx/dt, Inputs)``; ``d`` is this step's drive (None without one).
         x0, k: initial state and per-case constants (pytrees of batch-shaped arrays).
-        errors2: ``errors2(x, k) -> (|(x_e, y_e)|^2, |e|^2, V3)``.
+        observe: ``observe(x, k) -> (|(x_e, y_e)|^2, |e|^2, V)``, ``V`` a Lyapunov-like value
+            whose largest one-step rise is ``max_V3_rise`` (NaN where there is none); a System's
+            :meth:`~auvjax.systems.base.System.observe`.
         dt: step [s]; n_steps: number of steps; n_tail: steps in the tail window (<= n_steps).
         settle_tol: position error [m] for the settling time; diverge: error-norm bound.
         unroll: ``lax.scan`` unrolling of the time loop.
@@ -183,7 +219,7 @@ def metrics_run(
 
     def stage1(x, d):
         dx, F = rhs(x, k, d)
-        pos2, err2, v3 = errors2(x, k)
+        pos2, err2, v3 = observe(x, k)
         return dx, F, pos2, err2, v3
 
     def drive_at(ds, i):
@@ -223,7 +259,7 @@ def metrics_run(
         last_above=jnp.full(zeros.shape, -1, jnp.int32),
         iae=zeros,
         energy=zeros,
-        v3_prev=errors2(x0, k)[2],
+        v3_prev=observe(x0, k)[2],
         v3_rise=jnp.full(zeros.shape, -jnp.inf, zeros.dtype),
         diverged=jnp.zeros(zeros.shape, bool),
     )

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .params import InvalidInput
+from ..systems.schema import InvalidInput
 
 WORST_COLUMNS = ("status", "tail_pos_err", "final_pos_err", "peak_F_u", "peak_F_r", "settling_time")
 
@@ -24,6 +24,17 @@ def worst_cases(results: pd.DataFrame, n: int = 20) -> pd.DataFrame:
     bad = results["status"] != "ok"
     order = results.assign(_bad=bad).sort_values(["_bad", "tail_pos_err"], ascending=[False, False])
     return order.drop(columns="_bad").head(n)
+
+
+def _figure(out: Path, name: str, caption: str) -> str:
+    png = out / name
+    if not png.exists():
+        return ""
+    data = base64.b64encode(png.read_bytes()).decode()
+    return (
+        f'<figure><img alt="{html.escape(name)}" src="data:image/png;base64,{data}">'
+        f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+    )
 
 
 def _table(df: pd.DataFrame) -> str:
@@ -42,19 +53,21 @@ def build(out: str | Path) -> str:
     results = pd.read_parquet(table_path)
     spec = (out / "spec.toml").read_text() if (out / "spec.toml").exists() else ""
 
-    figures = []
-    for name in meta.get("figures", []):
-        png = out / name
-        if png.exists():
-            data = base64.b64encode(png.read_bytes()).decode()
-            alt = html.escape(name)
-            figures.append(
-                f'<figure><img alt="{alt}" src="data:image/png;base64,{data}">'
-                f"<figcaption>{alt}</figcaption></figure>"
-            )
+    figures = [_figure(out, name, name) for name in meta.get("figures", [])]
+    figures = [f for f in figures if f]
+    paths = [
+        _figure(out, w["png"], f"worst case #{w['rank']}: case {w['case']} ({w['csv']})")
+        for w in meta.get("worst_trajectories", [])
+    ]
+    paths = [f for f in paths if f]
     inputs = [c for c in meta.get("varying", []) if c in results]
     worst = worst_cases(results)[["case", *inputs, *[c for c in WORST_COLUMNS if c in results]]]
+    vehicle = meta.get("vehicle", {})
     facts = {
+        "controllers": ", ".join(meta.get("controllers", [])),
+        "vehicle": ", ".join(
+            f"{k}={v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in vehicle.items()
+        ),
         "cases": f"{meta['n_cases']:,}",
         "status": ", ".join(f"{k}: {v:,}" for k, v in meta["status_counts"].items()),
         "success rate": f"{meta['success_rate']:.1%}",
@@ -89,7 +102,7 @@ td, th {{ padding: 2px 8px; border-bottom: 1px solid #ddd; text-align: right; }}
 table.facts th {{ text-align: left; }}
 pre {{ background: #f6f6f6; padding: 1em; overflow-x: auto; }}
 </style></head>
-<body data-figures="{len(figures)}">
+<body data-figures="{len(figures) + len(paths)}">
 <h1>{title}</h1>
 <p>{html.escape(meta.get("description", ""))}</p>
 <table class="facts">{rows}</table>
@@ -98,6 +111,7 @@ pre {{ background: #f6f6f6; padding: 1em; overflow-x: auto; }}
 <h2>Worst cases</h2>
 <p>Cases that are not ok first, then by the largest tail position error (20 at most).</p>
 {_table(worst)}
+{"<h3>Their trajectories</h3>" + "".join(paths) if paths else ""}
 <h2>Accuracy guard</h2>
 {guard_html}
 <h2>Spec as run</h2>

@@ -1,7 +1,9 @@
 """Benchmarks: the engine against its peers on the same cases, at equal accuracy.
 
-Peers: a plain ``jit(vmap(scan))`` RK4 of the 12-state closed loop (batch-major, one device), a
-NumPy batch-vectorised RK4 of the 12-state loop in float64, and diffrax ``Tsit5`` with a PID step
+Methods: the engine on the paper's fast kernel (error coordinates), the engine on the generic
+12-state System with the paper's law (what any user's controller runs on), and the peers: a plain
+``jit(vmap(scan))`` RK4 of the 12-state closed loop (batch-major, one device), a NumPy
+batch-vectorised RK4 of the 12-state loop in float64, and diffrax ``Tsit5`` with a PID step
 controller, vmapped (float64; optional, ``pip install auvjax[bench]``).
 
 Equal accuracy: each method's setting (its step, or diffrax's tolerances) is the cheapest on its
@@ -25,11 +27,17 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from . import engine
-from .controller import closed_loop
-from .integrate import n_steps_for, rk4_step
-from .params import Joint, Params
-from .tracking import errors
+from ..sim import engine
+from ..sim.integrate import n_steps_for, rk4_step
+from ..systems import registry, yang_li
+from ..systems.base import System
+from ..systems.generic import TwelveState
+from ..systems.params import Joint, Params
+from ..systems.tracking import errors
+from ..systems.yang_li import closed_loop
+
+#: The generic System with the paper's law: the path every other controller takes.
+GENERIC = TwelveState(yang_li.CONTROLLER)
 
 T_FINAL = 30.0
 STEPS = (0.1, 0.05, 0.04, 0.025, 0.02, 0.0125, 0.01, 0.005)
@@ -50,18 +58,24 @@ def bench_cases(n: int, seed: int = 0) -> pd.DataFrame:
     )
 
 
+def case_params(cases: pd.DataFrame) -> tuple[Joint, Params]:
+    """The 12-state initial states and the paper's parameters of the cases (host float64)."""
+    return registry.paper().params({c: cases[c].to_numpy() for c in cases})
+
+
 def _pytrees(cases: pd.DataFrame, dtype) -> tuple[Joint, Params]:
-    y0, params = engine.case_pytrees({c: cases[c].to_numpy() for c in cases})
     n = len(cases)
-    return jax.tree.map(lambda a: jnp.asarray(np.broadcast_to(a, (n,)), dtype), (y0, params))
+    return jax.tree.map(lambda a: jnp.asarray(np.broadcast_to(a, (n,)), dtype), case_params(cases))
 
 
 # --- the methods: each maps (cases, setting) -> final position errors -------------------------
 
 
-def run_engine(cases: pd.DataFrame, dt: float, dtype: str = "float32") -> np.ndarray:
+def run_engine(
+    cases: pd.DataFrame, dt: float, dtype: str = "float32", system: System | None = None
+) -> np.ndarray:
     sim = engine.SimConfig(t_final=T_FINAL, dt=dt, dtype=dtype, tail=0.0)
-    table, _ = engine.run(cases, {}, sim, chunk=min(len(cases), 16384))
+    table, _ = engine.run(cases, {}, sim, system or registry.paper(), chunk=min(len(cases), 16384))
     return table["final_pos_err"].to_numpy()
 
 
@@ -134,7 +148,7 @@ def _numpy_rhs(Y: np.ndarray, P: dict) -> np.ndarray:
 
 def run_numpy(cases: pd.DataFrame, dt: float) -> np.ndarray:
     n, dt = n_steps_for(T_FINAL, dt)
-    y0, params = engine.case_pytrees({c: cases[c].to_numpy() for c in cases})
+    y0, params = case_params(cases)
     N = len(cases)
     Y = np.stack([np.broadcast_to(np.asarray(a, float), (N,)) for a in (*y0.vehicle, *y0.ref)])
     P = {
@@ -238,6 +252,11 @@ def benchmark(
     log: Callable[[str], None] = print,
 ) -> list[Row]:
     """Time every method at equal accuracy on the same cases (the slow peers on a prefix)."""
+    with engine.precision("float64"):  # the float64 references and peers
+        return _benchmark(n_cases, n_numpy, n_diffrax, tol, n_calib, repeats, seed, log)
+
+
+def _benchmark(n_cases, n_numpy, n_diffrax, tol, n_calib, repeats, seed, log) -> list[Row]:
     cases = bench_cases(n_cases, seed)
     calib = cases.iloc[:n_calib].reset_index(drop=True)
     ref = run_engine(calib, 1 / 800, "float64")
@@ -267,6 +286,15 @@ def benchmark(
         lambda s: f"dt={s:g}",
         fixed,
     )
+    add(
+        "auvjax engine, generic System (paper's law, 12 states)",
+        "float32",
+        lambda c, dt: run_engine(c, dt, "float32", GENERIC),
+        STEPS,
+        n_cases,
+        lambda s: f"dt={s:g}",
+        fixed,
+    )
     add("plain jit(vmap(scan)) RK4", "float32", run_plain, STEPS, n_cases, lambda s: f"dt={s:g}", fixed)
     add("NumPy batch RK4", "float64", run_numpy, STEPS, n_numpy, lambda s: f"dt={s:g}", fixed)
     try:
@@ -287,8 +315,10 @@ def benchmark(
 
 
 def table(rows: list[Row]) -> pd.DataFrame:
-    """The results with the engine's (float32) trajectories/s over each method's."""
+    """The results with the fast kernel's (float32) trajectories/s over each method's, and each
+    method's over the plain ``jit(vmap(scan))`` peer's."""
     best = rows[0].traj_per_s
+    plain = next((r.traj_per_s for r in rows if r.method.startswith("plain")), float("nan"))
     return pd.DataFrame(
         {
             "method": [r.method for r in rows],
@@ -300,6 +330,7 @@ def table(rows: list[Row]) -> pd.DataFrame:
             "traj_per_s": [r.traj_per_s for r in rows],
             "traj_steps_per_s": [r.steps_per_s for r in rows],
             "engine_speedup": [best / r.traj_per_s for r in rows],
+            "vs_plain": [r.traj_per_s / plain for r in rows],
         }
     )
 

@@ -21,26 +21,20 @@ violate them and still converge.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import pandas as pd
 
-from . import engine, theorem
-from .params import Gains, Vehicle
+from ..sim import engine
+from ..systems import inputs, registry, theorem
+from ..systems.base import System
+from ..systems.params import Gains
+from ..systems.schema import InvalidInput
+from .scenarios import BOX, GAIN_BOX, describe, vehicle_of
 
-#: The initial-state box (uniform) around the paper's reference start (3, 5) m.
-BOX = {
-    "x0": (-4.0, 10.0),
-    "y0": (-2.0, 12.0),
-    "psi0": (-np.pi, np.pi),
-    "u0": (0.0, 6.0),
-    "v0": (-1.0, 1.0),
-    "r0": (-1.0, 1.0),
-}
-#: The gain box the samples are drawn from (k2 tied to k1 m11/m22 by (10)).
-GAIN_BOX = {"k1": (0.05, 4.0), "r_d": (0.05, 1.55), "k3": (0.2, 5.0), "k4": (0.2, 5.0)}
 CLAIMS = ("bounded", "converges", "within_lyapunov_bound", "V3_nonincreasing")
+GAIN_NAMES = ("k1", "k2", "k3", "k4")
 
 
 @dataclass(frozen=True)
@@ -58,15 +52,44 @@ class CheckConfig:
     # 3e8 N are seen on the way back (the same at dt = 2e-4); "bounded" means below this
     diverge: float = 1e12
     decades: float = 8.0
+    # the vehicle and reference every case shares (m11 ... d33, u_d); the paper's where not given
+    base: dict = field(default_factory=dict)
 
 
-def draw_gains(rng: np.random.Generator, n: int, satisfying: bool = True) -> pd.DataFrame:
+def theorem_system(system: System | None) -> System:
+    """The System the check simulates (the paper's fast kernel by default); Theorem 1 is about a
+    controller with the gains k1 ... k4, so another must take them too."""
+    system = system or registry.paper()
+    missing = [g for g in GAIN_NAMES if g not in system.schema]
+    if missing:
+        raise InvalidInput(
+            f"the check tests Theorem 1, whose claims are about the gains k1..k4 of laws (3), (4); "
+            f"{system.name} has no {', '.join(missing)}"
+        )
+    return system
+
+
+def draw_gains(
+    rng: np.random.Generator, n: int, satisfying: bool = True, base: dict | None = None
+) -> pd.DataFrame:
     """``n`` gain sets from :data:`GAIN_BOX` that satisfy (or, if not ``satisfying``, violate)
-    every condition of Theorem 1, by rejection; ``k2 = k1 m11/m22`` when satisfying, else drawn
-    in ``(0.05, 6)``."""
-    vehicle = Vehicle()
+    every condition of Theorem 1 for the vehicle of ``base``, by rejection; ``k2 = k1 m11/m22``
+    when satisfying, else drawn in ``(0.05, 6)``.
+
+    Raises:
+        InvalidInput: the conditions (or their violation) hold on less than 1e-4 of the box.
+    """
+    vehicle = vehicle_of(base or {})
     rows = []
+    tries = 0
     while sum(len(r) for r in rows) < n:
+        tries += 4 * n
+        if tries > 1e4 * n and sum(len(r) for r in rows) < 1e-4 * tries:
+            what = "satisfy" if satisfying else "violate"
+            raise InvalidInput(
+                f"fewer than 1 in 10,000 gain sets of the box {GAIN_BOX} {what} Theorem 1's conditions "
+                f"for the vehicle {describe(base or {})}; the check needs gain sets that do"
+            )
         m = 4 * n
         g = {k: rng.uniform(lo, hi, m) for k, (lo, hi) in GAIN_BOX.items()}
         tied = g["k1"] * vehicle.m11 / vehicle.m22
@@ -91,10 +114,10 @@ def draw_cases(rng: np.random.Generator, gains: pd.DataFrame, cfg: CheckConfig) 
     return cases
 
 
-def settle_time_linear(gains: Gains, r_d: np.ndarray, decades: float = 8.0) -> np.ndarray:
+def settle_time_linear(gains: Gains, r_d: np.ndarray, decades: float = 8.0, vehicle=None) -> np.ndarray:
     """Time [s] for the slowest linear mode to decay by ``e^-decades``: the reduced position
     subsystem's and the heading loop's (``r_e' = -psi_e - k4 r_e``, roots of ``s^2 + k4 s + 1``)."""
-    sigma_pos = -theorem.max_real_eig(theorem.reduced_system(gains, r_d)[0])
+    sigma_pos = -theorem.max_real_eig(theorem.reduced_system(gains, r_d, vehicle)[0])
     k4 = np.asarray(gains.k4, float)
     sigma_head = np.where(k4 >= 2, (k4 - np.sqrt(np.maximum(k4**2 - 4, 0))) / 2, k4 / 2)
     sigma = np.minimum(sigma_pos, sigma_head)
@@ -102,17 +125,24 @@ def settle_time_linear(gains: Gains, r_d: np.ndarray, decades: float = 8.0) -> n
         return np.where(sigma > 0, decades / sigma, np.inf)
 
 
-def evaluate(cases: pd.DataFrame, cfg: CheckConfig) -> pd.DataFrame:
-    """Simulate the cases (float64) and add the bound and the verdict of every claim."""
-    sim = engine.SimConfig(
+def sim_config(cfg: CheckConfig) -> engine.SimConfig:
+    return engine.SimConfig(
         t_final=cfg.t_final, dt=cfg.dt, dtype="float64", tail=cfg.tail, diverge=cfg.diverge
     )
-    table, _ = engine.run(cases, {}, sim, chunk=min(len(cases), 16384))
+
+
+def evaluate(cases: pd.DataFrame, cfg: CheckConfig, system: System | None = None) -> pd.DataFrame:
+    """Simulate the cases (float64) and add the bound and the verdict of every claim."""
+    system = theorem_system(system)
+    table, _ = engine.run(cases, cfg.base, sim_config(cfg), system, chunk=min(len(cases), 16384))
     out = pd.concat([cases.reset_index(drop=True), table.drop(columns="case")], axis=1)
     gains = Gains(*(out[k].to_numpy() for k in ("k1", "k2", "k3", "k4")))
-    out["lyapunov_bound"] = theorem.lyapunov_bound(gains, out["r_d"].to_numpy(), out["V_C"].to_numpy())
-    v3_0 = 0.5 * ((out["psi0"] - engine.INPUT_DEFAULTS["psi_d0"]) ** 2 + (out["r0"] - out["r_d"]) ** 2)
-    out["settle_time_linear"] = settle_time_linear(gains, out["r_d"].to_numpy(), cfg.decades)
+    vehicle = vehicle_of(cfg.base)
+    out["lyapunov_bound"] = theorem.lyapunov_bound(
+        gains, out["r_d"].to_numpy(), out["V_C"].to_numpy(), vehicle
+    )
+    v3_0 = 0.5 * ((out["psi0"] - inputs.COMMON.default("psi_d0")) ** 2 + (out["r0"] - out["r_d"]) ** 2)
+    out["settle_time_linear"] = settle_time_linear(gains, out["r_d"].to_numpy(), cfg.decades, vehicle)
     decided = out["settle_time_linear"] <= cfg.t_final - cfg.tail
     out["decided"] = decided
     out["bounded"] = out["status"] == "ok"
@@ -127,10 +157,10 @@ def evaluate(cases: pd.DataFrame, cfg: CheckConfig) -> pd.DataFrame:
 
 def reproducer(row: pd.Series, cfg: CheckConfig, claims: list[str]) -> dict:
     """Everything needed to rerun one case (``auvjax.engine.run`` on these inputs and sim)."""
-    inputs = [*theorem.Gains._fields, "r_d", *BOX, "V_C", "beta_C"]
+    names = [*Gains._fields, "r_d", *BOX, "V_C", "beta_C"]
     return {
         "failed": claims,
-        "inputs": {k: float(row[k]) for k in inputs},
+        "inputs": {**{k: float(v) for k, v in cfg.base.items()}, **{k: float(row[k]) for k in names}},
         "sim": {"t_final": cfg.t_final, "dt": cfg.dt, "dtype": "float64", "tail": cfg.tail},
         "seed": cfg.seed,
         "metrics": {
@@ -141,17 +171,21 @@ def reproducer(row: pd.Series, cfg: CheckConfig, claims: list[str]) -> dict:
     }
 
 
-def run_check(cfg: CheckConfig, gains: pd.DataFrame | None = None) -> tuple[dict, pd.DataFrame]:
-    """Run the check; ``gains`` plants gain sets instead of sampling ones that satisfy the theorem.
+def run_check(
+    cfg: CheckConfig, gains: pd.DataFrame | None = None, system: System | None = None
+) -> tuple[dict, pd.DataFrame]:
+    """Run the check; ``gains`` plants gain sets instead of sampling ones that satisfy the theorem;
+    ``system``: what is simulated (the paper's fast kernel by default).
 
     Returns:
         ``(report, evaluated cases)``; ``report["counterexamples"]`` is empty when every claim held.
     """
+    system = theorem_system(system)
     rng = np.random.default_rng(cfg.seed)
     planted = gains is not None
-    gains = draw_gains(rng, cfg.samples) if gains is None else gains
+    gains = draw_gains(rng, cfg.samples, base=cfg.base) if gains is None else gains
     cases = draw_cases(rng, gains, cfg)
-    table = evaluate(cases, cfg)
+    table = evaluate(cases, cfg, system)
     failed = ~table[list(CLAIMS)].to_numpy()
     counter = [
         reproducer(table.iloc[i], cfg, [c for c, f in zip(CLAIMS, failed[i], strict=True) if f])
@@ -159,9 +193,9 @@ def run_check(cfg: CheckConfig, gains: pd.DataFrame | None = None) -> tuple[dict
     ]
 
     # conservatism: gain sets that violate the conditions, current-free, from the same box
-    loose = draw_gains(rng, max(1, cfg.samples // 2), satisfying=False)
+    loose = draw_gains(rng, max(1, cfg.samples // 2), satisfying=False, base=cfg.base)
     lcases = draw_cases(rng, loose, CheckConfig(**{**asdict(cfg), "zero_current_share": 1.0}))
-    ltable = evaluate(lcases, cfg)
+    ltable = evaluate(lcases, cfg, system)
     converge = ltable["bounded"] & (ltable["final_pos_err"] <= cfg.tol_zero)
     ratio = (table["tail_pos_err"] / table["lyapunov_bound"]).where((table["V_C"] > 0) & table["decided"])
     report = {
@@ -172,6 +206,8 @@ def run_check(cfg: CheckConfig, gains: pd.DataFrame | None = None) -> tuple[dict
             "peak_F_r": float(table["peak_F_r"].max()),
         },
         "planted": planted,
+        "system": system.describe(),
+        "vehicle": describe(cfg.base),
         "config": asdict(cfg),
         "claims": {c: int((~table[c]).sum()) for c in CLAIMS},
         "counterexamples": counter,
@@ -186,25 +222,34 @@ def run_check(cfg: CheckConfig, gains: pd.DataFrame | None = None) -> tuple[dict
     return report, table
 
 
-def worst_case_frame(report: dict, table: pd.DataFrame, cfg: CheckConfig) -> tuple[pd.DataFrame, dict]:
-    """The 12-state float64 time series of the worst case: the first counterexample if any, else
-    the case with the largest tail error relative to its Lyapunov bound."""
-    from .integrate import simulate
+def worst_case_frame(
+    report: dict, table: pd.DataFrame, cfg: CheckConfig, system: System | None = None
+) -> tuple[pd.DataFrame, dict]:
+    """The float64 time series of the worst case: the first counterexample if any, else the case
+    with the largest tail error relative to its Lyapunov bound (simulated by the check's System)."""
+    from ..sim.integrate import Trajectory
     from .paper import timeseries
+    from .trajectory import pick
 
     if report["counterexamples"]:
         inputs = report["counterexamples"][0]["inputs"]
     else:
         row = table.iloc[report["worst_case"]]
-        inputs = {k: float(row[k]) for k in (*theorem.Gains._fields, "r_d", *BOX, "V_C", "beta_C")}
-    y0, params = engine.case_pytrees(inputs)
-    n, dt, _ = engine.SimConfig(t_final=cfg.t_final, dt=cfg.dt).steps
-    every = 5 if n % 5 == 0 else 1
-    return timeseries(simulate(y0, params, dt=dt, n_steps=n, save_every=every)), inputs
+        names = (*Gains._fields, "r_d", *BOX, "V_C", "beta_C")
+        inputs = {**{k: float(v) for k, v in cfg.base.items()}, **{k: float(row[k]) for k in names}}
+    sim = sim_config(cfg)
+    every = 5 if sim.steps[0] % 5 == 0 else 1
+    traj: Trajectory = engine.simulate(theorem_system(system), inputs, sim, save_every=every)
+    return timeseries(pick(traj, 0)), inputs
 
 
 def gradient_search(
-    report: dict, table: pd.DataFrame, cfg: CheckConfig, top: int = 4, budget: int = 480
+    report: dict,
+    table: pd.DataFrame,
+    cfg: CheckConfig,
+    top: int = 4,
+    budget: int = 480,
+    system: System | None = None,
 ) -> dict:
     """A stronger falsifier for the bound claim: for the ``top`` sampled gain sets whose simulated
     bound came closest to their Lyapunov bound, search the initial state and the current (speed
@@ -227,13 +272,14 @@ def gradient_search(
             t_final=cfg.t_final,
             dt=cfg.dt,
             tail=cfg.tail,
-            gains=gains,
-            r_d=float(row["r_d"]),
+            fixed=(*zip(Gains._fields, gains, strict=True), ("r_d", float(row["r_d"])), *cfg.base.items()),
         )
-        result = falsify.search(scfg)
+        result = falsify.search(scfg, system)
         best = max((result["gradient"], result["random"]), key=lambda r: r["best"])
         inputs = best["inputs"]
-        bound = float(theorem.lyapunov_bound(Gains(*gains), inputs["r_d"], inputs["V_C"]))
+        bound = float(
+            theorem.lyapunov_bound(Gains(*gains), inputs["r_d"], inputs["V_C"], vehicle_of(cfg.base))
+        )
         item = {
             "inputs": inputs,
             "tail_pos_err": best["best"],

@@ -1,6 +1,6 @@
 """Worst-case search by gradient: maximise a metric through the differentiable simulation.
 
-The searched inputs are the initial state in the box of :data:`auvjax.check.BOX`, the current's
+The searched inputs are the initial state in the box of :data:`auvjax.studies.scenarios.BOX`, the current's
 speed in ``[0, vc_max]`` and its direction. Each is an unconstrained parameter mapped into its box
 (``lo + (hi - lo) sigmoid(theta)``; the direction is periodic and used as is). The simulation is the
 engine's RK4 with on-the-fly metrics (float64), differentiated in reverse mode through
@@ -21,23 +21,28 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from . import check, engine, errorsystem
-from .integrate import metrics_run
-from .params import Current, Gains, InvalidInput, Joint, Params, Reference, State, Vehicle
+from ..sim import engine
+from ..sim.integrate import metrics_run
+from ..systems import registry
+from ..systems.base import System
+from ..systems.params import Gains, Vehicle
+from ..systems.schema import InvalidInput
+from .scenarios import BOX
 
 METRICS = ("tail_pos_err", "final_pos_err", "peak_F_u", "peak_F_r", "iae_pos", "settling_time")
-BOXED = tuple(check.BOX)  # x0 y0 psi0 u0 v0 r0
+BOXED = tuple(BOX)  # x0 y0 psi0 u0 v0 r0
 #: Optional stressors the search may move too (``--stressors``): model error within +-20% and
 #: the controller's current estimate.
 STRESSOR_SEARCH = (*(f"{n}_factor" for n in Vehicle._fields), "V_C_hat", "beta_C_hat")
 PERIODIC = ("beta_C", "beta_C_hat")
+#: The paper's gains and reference yaw rate, the inputs held fixed by default.
+PAPER_FIXED = (*Gains()._asdict().items(), ("r_d", 0.4))
 
 
 @dataclass(frozen=True)
@@ -51,8 +56,7 @@ class SearchConfig:
     t_final: float = 40.0
     dt: float = 0.02
     tail: float = 10.0
-    gains: tuple = tuple(Gains())
-    r_d: float = 0.4
+    fixed: tuple = PAPER_FIXED  # (input, value) pairs held fixed: gains, r_d, vehicle, u_d, ...
     search: tuple = (*BOXED, "V_C", "beta_C")  # the inputs searched (others at their defaults)
 
     def validate(self) -> None:
@@ -64,11 +68,19 @@ class SearchConfig:
             raise InvalidInput(
                 f"--budget must be at least 3 x restarts = {3 * self.restarts}, got {self.budget}"
             )
-        engine.SimConfig(t_final=self.t_final, dt=self.dt, tail=self.tail).validate()
+        if self.restarts < 1:
+            raise InvalidInput(f"--restarts must be >= 1, got {self.restarts}")
+        self.sim.validate()
+
+    @property
+    def sim(self) -> engine.SimConfig:
+        return engine.SimConfig(
+            t_final=self.t_final, dt=self.dt, tail=self.tail, dtype="float64", diverge=1e12
+        )
 
     def boxes(self) -> dict:
         factors = {f"{n}_factor": (0.8, 1.2) for n in Vehicle._fields}
-        return {**check.BOX, "V_C": (0.0, self.vc_max), "V_C_hat": (0.0, self.vc_max), **factors}
+        return {**BOX, "V_C": (0.0, self.vc_max), "V_C_hat": (0.0, self.vc_max), **factors}
 
 
 def decode(theta: jnp.ndarray, cfg: SearchConfig) -> dict:
@@ -100,49 +112,41 @@ def encode(values: dict, cfg: SearchConfig) -> jnp.ndarray:
     return jnp.stack(cols, axis=-1)
 
 
-def _pytrees(inputs: dict, cfg: SearchConfig) -> tuple[Joint, Params]:
-    d = engine.INPUT_DEFAULTS
-    shape = jnp.shape(next(iter(inputs.values())))
+def simulate_metrics(inputs: dict, cfg: SearchConfig, system: System):
+    """The engine's metrics of a batch of inputs, as a differentiable function (float64).
 
-    def get(name):
-        return jnp.broadcast_to(jnp.asarray(inputs.get(name, d[name]), jnp.float64), shape)
-
-    s0 = State(*(get(f"{n}0") for n in State._fields))
-    ref = Reference(**{n: get(n) for n in Reference._fields if n != "r_d"}, r_d=cfg.r_d).initial_state()
-    params = Params(gains=Gains(*cfg.gains), current=Current(get("V_C"), get("beta_C")))
-    return Joint(s0, jax.tree.map(lambda a: jnp.broadcast_to(a, shape), ref)), params
-
-
-def simulate_metrics(inputs: dict, cfg: SearchConfig):
-    """The engine's metrics of a batch of inputs, as a differentiable function (float64)."""
-    y0, params = _pytrees(inputs, cfg)
-    sim = engine.SimConfig(t_final=cfg.t_final, dt=cfg.dt, tail=cfg.tail, dtype="float64", diverge=1e12)
-    n, dt, n_tail = sim.steps
-    x0 = errorsystem.initial_state(y0, params)
-    plant = Vehicle(*(getattr(params.vehicle, f) * inputs.get(f"{f}_factor", 1.0) for f in Vehicle._fields))
-    searched_estimate = "V_C_hat" in inputs or "beta_C_hat" in inputs
-    estimate = None
-    if searched_estimate:
-        estimate = Current(
-            inputs.get("V_C_hat", params.current.V_C), inputs.get("beta_C_hat", params.current.beta_C)
-        )
-    k = errorsystem.coeffs(y0, params, errorsystem.Stress(plant=plant, estimate=estimate), dt)
+    ``system`` must already be specialised (:func:`specialised`): its features are static."""
+    n, dt, n_tail = cfg.sim.steps
+    x0, k = system.prepare({**dict(cfg.fixed), **inputs}, dt, jnp)
+    shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in jax.tree.leaves((x0, k))))
+    x0 = jax.tree.map(lambda a: jnp.broadcast_to(a, shape), x0)
     return metrics_run(
-        partial(errorsystem.rhs, features=errorsystem.Features(estimate=searched_estimate)),
+        system.rhs,
         x0,
         k,
-        errorsystem.errors2,
+        system.observe,
         dt=jnp.float64(dt),
         n_steps=n,
         n_tail=n_tail,
-        settle_tol=jnp.float64(sim.settle_tol),
-        diverge=jnp.float64(sim.diverge),
+        settle_tol=jnp.float64(cfg.sim.settle_tol),
+        diverge=jnp.float64(cfg.sim.diverge),
     )
 
 
-def objective(theta: jnp.ndarray, cfg: SearchConfig) -> jnp.ndarray:
+def specialised(cfg: SearchConfig, system: System | None = None) -> System:
+    """The System with the stressors the searched inputs need compiled in."""
+    system = system or registry.paper()
+    probe = {**dict(cfg.fixed), **{n: 0.5 * sum(cfg.boxes().get(n, (0.0, 1.0))) for n in cfg.search}}
+    for name in probe:
+        if name not in system.schema:
+            raise InvalidInput(f"{system.name} takes no input {name!r}")
+    system.schema.validate(dict(cfg.fixed))
+    return system.specialise(probe)
+
+
+def objective(theta: jnp.ndarray, cfg: SearchConfig, system: System | None = None) -> jnp.ndarray:
     """The value ascended: the metric (``iae_pos`` for ``settling_time``) of ``decode(theta)``."""
-    m = simulate_metrics(decode(theta, cfg), cfg)
+    m = simulate_metrics(decode(theta, cfg), cfg, system or specialised(cfg))
     name = "iae_pos" if cfg.metric == "settling_time" else cfg.metric
     return getattr(m, name)
 
@@ -151,12 +155,21 @@ def _true_metric(m, cfg: SearchConfig):
     return getattr(m, cfg.metric)
 
 
-def search(cfg: SearchConfig) -> dict:
+def search(cfg: SearchConfig, system: System | None = None) -> dict:
     """Gradient ascent from ``cfg.restarts`` random starts within ``cfg.budget`` simulations,
-    and random sampling with the same budget. Returns both histories and the best case of each."""
+    and random sampling with the same budget. Returns both histories and the best case of each.
+
+    ``system``: what is simulated (the paper's fast kernel by default; any System works, its
+    right-hand side differentiated through)."""
     import optax
 
     cfg.validate()
+    system = specialised(cfg, system)
+    with engine.precision("float64"):
+        return _search(cfg, system, optax)
+
+
+def _search(cfg: SearchConfig, system: System, optax) -> dict:
     rng = np.random.default_rng(cfg.seed)
     boxes = cfg.boxes()
     lo = np.array([boxes[n][0] if n not in PERIODIC else 0.0 for n in cfg.search])
@@ -165,8 +178,8 @@ def search(cfg: SearchConfig) -> dict:
     def sample(m):
         return rng.uniform(lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo), (m, len(cfg.search)))
 
-    value_grad = jax.jit(jax.vmap(jax.value_and_grad(lambda t: objective(t, cfg))))
-    evaluate = jax.jit(lambda t: _true_metric(simulate_metrics(decode(t, cfg), cfg), cfg))
+    value_grad = jax.jit(jax.vmap(jax.value_and_grad(lambda t: objective(t, cfg, system))))
+    evaluate = jax.jit(lambda t: _true_metric(simulate_metrics(decode(t, cfg), cfg, system), cfg))
     opt = optax.adam(cfg.lr)
     starts = sample(cfg.restarts)
     theta = encode({n: starts[:, j] for j, n in enumerate(cfg.search)}, cfg)
@@ -196,7 +209,8 @@ def search(cfg: SearchConfig) -> dict:
     ]
     ri = int(np.argmax(rvals))
     return {
-        "config": {**asdict(cfg), "gains": list(cfg.gains), "search": list(cfg.search)},
+        "config": {**asdict(cfg), "fixed": dict(cfg.fixed), "search": list(cfg.search)},
+        "system": system.describe(),
         "gradient": {"best": best_val, "inputs": _inputs(best_theta, cfg), "history": history},
         "random": {
             "best": float(rvals[ri]),
@@ -213,20 +227,15 @@ def _inputs(theta: np.ndarray, cfg: SearchConfig) -> dict:
     for name in PERIODIC:
         if name in out:
             out[name] = float(np.mod(out[name], 2 * np.pi))
-    out.update({k: float(v) for k, v in zip(Gains._fields, cfg.gains, strict=True)})
-    out["r_d"] = float(cfg.r_d)
-    return out
+    return {**{k: float(v) for k, v in cfg.fixed}, **out}
 
 
-def reproducer(result: dict, cfg: SearchConfig) -> dict:
-    """The worst case found, in the format of ``auvjax check``'s counterexamples."""
+def reproducer(result: dict, cfg: SearchConfig, system: System | None = None) -> dict:
+    """The worst case found, in the format of ``auvjax check``'s counterexamples, re-run by the
+    engine."""
     best = max(("gradient", "random"), key=lambda k: result[k]["best"])
     inputs = result[best]["inputs"]
-    table, _ = engine.run(
-        pd.DataFrame([inputs]),
-        {},
-        engine.SimConfig(t_final=cfg.t_final, dt=cfg.dt, tail=cfg.tail, dtype="float64"),
-    )
+    table, _ = engine.run(pd.DataFrame([inputs]), {}, cfg.sim, system or registry.paper())
     row = table.iloc[0]
     return {
         "failed": [f"worst {cfg.metric}"],
@@ -239,29 +248,13 @@ def reproducer(result: dict, cfg: SearchConfig) -> dict:
     }
 
 
-def trajectory(inputs: dict, cfg: SearchConfig, save_every: int = 5):
-    """The 12-state float64 time series of a found case, stressors included: the plant with the
-    true (scaled) vehicle and current, the controller with the nominal vehicle and its estimate."""
-    from .controller import control
-    from .integrate import n_steps_for, simulate
-    from .model import plant, reference, reference_inputs
+def trajectory(inputs: dict, cfg: SearchConfig, system: System | None = None, save_every: int = 5):
+    """The float64 time series of a found case, stressors included, with the inputs the System
+    applied (by default the paper's fast kernel, the 12 states rebuilt from its own)."""
     from .paper import timeseries
+    from .trajectory import pick
 
-    y0, params = engine.case_pytrees(inputs)
-    nominal = params.vehicle
-    true = params._replace(
-        vehicle=Vehicle(*(getattr(nominal, f) * inputs.get(f"{f}_factor", 1.0) for f in Vehicle._fields))
-    )
-    ctrl = params._replace(
-        current=Current(
-            inputs.get("V_C_hat", params.current.V_C), inputs.get("beta_C_hat", params.current.beta_C)
-        )
-    )
-
-    def rhs(y, _):
-        F = control(y, ctrl)
-        return Joint(plant(y.vehicle, F, true), reference(y.ref, reference_inputs(y.ref, nominal), ctrl))
-
-    n, dt = n_steps_for(cfg.t_final, cfg.dt)
-    every = save_every if n % save_every == 0 else 1
-    return timeseries(simulate(y0, params, dt=dt, n_steps=n, save_every=every, f=rhs))
+    sim = cfg.sim
+    every = save_every if sim.steps[0] % save_every == 0 else 1
+    traj = engine.simulate(system or registry.paper(), inputs, sim, save_every=every)
+    return timeseries(pick(traj, 0))

@@ -13,10 +13,6 @@ from typing import Any, NamedTuple
 Array = Any  # a jax/numpy array or a Python float
 
 
-class InvalidInput(ValueError):
-    """A value given by a person (flag, config key) is outside what the model allows."""
-
-
 class State(NamedTuple):
     """Vehicle state on the horizontal plane, eq. (1).
 
@@ -111,19 +107,3 @@ PAPER_VEHICLE0 = State(x=1.0, y=2.0, psi=0.0, u=1.0, v=0.0, r=1.0)
 def paper_initial_state() -> Joint:
     """The paper's initial closed-loop state: vehicle at (1, 2) m, reference at (3, 5) m."""
     return Joint(vehicle=PAPER_VEHICLE0, ref=Reference().initial_state())
-
-
-def validate_reference(ref: Reference) -> None:
-    """Refuse a reference the controller cannot track (it divides by ``r_d``).
-
-    Raises:
-        InvalidInput: ``r_d <= 0`` or a non-finite value.
-    """
-    for name, value in ref._asdict().items():
-        if not math.isfinite(float(value)):
-            raise InvalidInput(f"{name} must be a finite number, got {value}")
-    if float(ref.r_d) <= 0.0:
-        raise InvalidInput(
-            f"r_d must be > 0 rad/s (the controller divides by r_d; a straight-line reference "
-            f"is outside the paper's design), got {ref.r_d}"
-        )

@@ -1,0 +1,477 @@
+"""The batch engine: cases -> padded chunks -> sharded, compiled RK4 with on-the-fly metrics -> rows.
+
+A *case* is one closed-loop run of a :class:`~auvjax.systems.base.System`, given by named inputs
+(the System's schema; anything not given takes its default). An input that is the same for every
+case is passed to the kernel as a scalar, so it costs no memory traffic in the time loop. Every
+chunk is padded to one shape, so one compilation per System serves a sweep. Several Systems (e.g.
+controllers compared on identical cases) run in one sweep: ``system`` is then a mapping from the
+``controller`` column's values to Systems, and each chunk holds the cases of one of them.
+
+The engine knows no controller: it calls the System's ``prepare``, ``rhs``, ``observe`` and
+``drive``. Chunks run on an executor (:mod:`auvjax.sim.executors`): the local devices, or a Dask
+cluster; the run loop, the chunk store and the progress are the same for both.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+from functools import partial
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ..systems.base import System
+from ..systems.schema import InvalidInput
+from .integrate import STATUS, Metrics, Trajectory, metrics_run, n_steps_for, trajectory_scan
+from .store import ChunkStore
+
+#: Columns of the results table besides the inputs: the metrics, ``status`` and ``success``.
+METRIC_NAMES = tuple(f for f in Metrics._fields if f != "status")
+DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
+#: The column that names a case's controller when a run compares several Systems.
+CONTROLLER = "controller"
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Per-sweep settings: horizon and step [s], dtype, tail window [s], settling tolerance [m],
+    divergence bound on the error norm."""
+
+    t_final: float = 30.0
+    dt: float = 0.01
+    dtype: str = "float32"
+    tail: float = 10.0
+    settle_tol: float = 0.1
+    diverge: float = 1e3
+    seed: int = 0  # of the stochastic stressors (Gauss-Markov current, sensor noise)
+
+    def validate(self) -> None:
+        """Raises :class:`InvalidInput` naming the first setting out of range."""
+        for name in ("t_final", "dt", "settle_tol", "diverge"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (
+                isinstance(value, int | float) and math.isfinite(value) and value > 0
+            ):
+                raise InvalidInput(f"[sim].{name} must be a positive finite number, got {value!r}")
+        if self.dt > self.t_final:
+            raise InvalidInput(f"[sim].dt ({self.dt}) must not exceed [sim].t_final ({self.t_final})")
+        if isinstance(self.tail, bool) or not (
+            isinstance(self.tail, int | float) and 0 <= self.tail <= self.t_final
+        ):
+            raise InvalidInput(f"[sim].tail must be in [0, t_final = {self.t_final}], got {self.tail!r}")
+        if not isinstance(self.dtype, str) or self.dtype not in DTYPES:
+            raise InvalidInput(f"[sim].dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+
+    @property
+    def steps(self) -> tuple[int, float, int]:
+        """``(n_steps, dt_used, n_tail)``: the step lands on ``t_final``; tail in whole steps."""
+        n, dt = n_steps_for(self.t_final, self.dt)
+        return n, dt, min(n, round(self.tail / dt))
+
+
+def precision(dtype: str):
+    """A context in which ``dtype`` computes: float64 turns on JAX's 64-bit mode for its duration
+    only (importing auvjax changes no global setting)."""
+    if dtype == "float64" and not jax.config.jax_enable_x64:
+        return jax.enable_x64(True)
+    return contextlib.nullcontext()
+
+
+#: Number of times the kernel has been traced (compiled) in this process; tests read it.
+TRACE_COUNT = 0
+
+
+def _keys(case_ids, seed):
+    base = jax.random.PRNGKey(seed)
+    return jax.vmap(lambda c: jax.random.fold_in(base, c))(case_ids)
+
+
+@partial(jax.jit, static_argnames=("system", "n_steps", "n_tail"))
+def _kernel(system, x0, k, case_ids, seed, dt, settle_tol, diverge, *, n_steps, n_tail):
+    global TRACE_COUNT
+    TRACE_COUNT += 1
+    return metrics_run(
+        system.rhs,
+        x0,
+        k,
+        system.observe,
+        dt=dt,
+        n_steps=n_steps,
+        n_tail=n_tail,
+        settle_tol=settle_tol,
+        diverge=diverge,
+        drive=system.drive(k, _keys(case_ids, seed)),
+    )
+
+
+def local_devices(n: int | None = None) -> list:
+    """The first ``n`` local JAX devices (all when None)."""
+    devices = jax.local_devices()
+    if n is None:
+        return devices
+    if not 1 <= n <= len(devices):
+        raise InvalidInput(f"--devices must be between 1 and {len(devices)} here, got {n}")
+    return devices[:n]
+
+
+def round_chunk(chunk: int, n_devices: int) -> int:
+    """Chunk size rounded up to a multiple of the device count (at least one case per device)."""
+    if chunk < 1:
+        raise InvalidInput(f"--chunk must be >= 1, got {chunk}")
+    return max(n_devices, math.ceil(chunk / n_devices) * n_devices)
+
+
+class Runner:
+    """Runs padded chunks of one System on a set of devices with one compiled kernel."""
+
+    def __init__(self, system: System, sim: SimConfig, chunk: int, devices: list | None = None):
+        self.system = system
+        self.sim = sim
+        self.devices = devices or local_devices()
+        self.chunk = round_chunk(chunk, len(self.devices))
+        self.mesh = Mesh(np.array(self.devices), ("case",))
+        self.dtype = DTYPES[sim.dtype]
+        self.n_steps, self.dt, self.n_tail = sim.steps
+
+    def _put(self, a: np.ndarray):
+        spec = PartitionSpec("case") if a.ndim else PartitionSpec()
+        return jax.device_put(a, NamedSharding(self.mesh, spec))
+
+    def submit(self, columns: Mapping[str, Any], case_ids: np.ndarray) -> Metrics:
+        """Start one chunk (``columns`` padded to ``self.chunk`` rows, ``case_ids`` the case index
+        of each row, which keys its random draws); returns device futures."""
+        x0, k = self.system.prepare(columns, self.dt, np)
+        x0 = jax.tree.map(lambda a: self._put(np.broadcast_to(np.asarray(a, self.dtype), (self.chunk,))), x0)
+        k = jax.tree.map(lambda a: self._put(np.asarray(a, self.dtype)), k)
+
+        def cast(v):
+            return jnp.asarray(v, self.dtype)
+
+        return _kernel(
+            self.system,
+            x0,
+            k,
+            self._put(np.asarray(case_ids, np.uint32)),
+            jnp.uint32(self.sim.seed),
+            cast(self.dt),
+            cast(self.sim.settle_tol),
+            cast(self.sim.diverge),
+            n_steps=self.n_steps,
+            n_tail=self.n_tail,
+        )
+
+
+def metrics_frame(m: Metrics, n: int) -> pd.DataFrame:
+    """The first ``n`` rows of a chunk's metrics as a table with ``status`` strings and ``success``.
+
+    ``success``: status ok and the position error has settled below the tolerance by ``t_final``.
+    """
+    host = jax.device_get(m)
+    out = {name: np.asarray(getattr(host, name))[:n].astype(np.float64) for name in METRIC_NAMES}
+    codes = np.asarray(host.status)[:n]
+    out["status"] = np.asarray(STATUS, dtype=object)[codes]
+    out["success"] = (codes == 0) & np.isfinite(out["settling_time"])
+    return pd.DataFrame(out)
+
+
+@dataclass
+class Chunk:
+    """One compiled call's worth of cases: padded inputs, the case index of every row."""
+
+    index: int
+    system: System
+    columns: dict
+    case_ids: np.ndarray  # padded to the chunk size with the last case repeated
+    n_valid: int
+
+    @property
+    def size(self) -> int:
+        return len(self.case_ids)
+
+    def rows(self, m: Metrics) -> pd.DataFrame:
+        df = metrics_frame(m, self.n_valid)
+        df.insert(0, "case", self.case_ids[: self.n_valid].astype(np.int64))
+        return df
+
+
+@dataclass(frozen=True)
+class Group:
+    """The cases of one System in a run."""
+
+    system: System
+    cases: np.ndarray  # their indices, ascending
+    inputs: tuple[str, ...]  # the inputs it takes
+
+
+def groups(
+    cases: pd.DataFrame, base: Mapping[str, Any], system: System | Mapping[str, System]
+) -> list[Group]:
+    """Split a run by System and validate every input against the schema of each System it goes to.
+
+    An input must be known to at least one System of the run; each System takes the inputs it
+    knows (``k1`` goes to the paper's law, ``Delta`` to ILOS).
+    """
+    columns = {**base, **{c: cases[c].to_numpy() for c in cases if c != CONTROLLER}}
+    if isinstance(system, System):
+        if CONTROLLER in cases:
+            raise InvalidInput("a 'controller' column needs a mapping of controller names to Systems")
+        mapping, labels = {system.name: system}, None
+    else:
+        if CONTROLLER not in cases:
+            raise InvalidInput("several Systems need a 'controller' column naming each case's")
+        mapping, labels = dict(system), cases[CONTROLLER].to_numpy()
+        unknown = sorted(set(labels) - set(mapping))
+        if unknown:
+            raise InvalidInput(f"controller {unknown[0]!r} has no System; known: {', '.join(mapping)}")
+    for name in columns:
+        if not any(name in s.schema for s in mapping.values()):
+            allowed = sorted({n for s in mapping.values() for n in s.schema.names})
+            raise InvalidInput(f"unknown input {name!r}; allowed: {', '.join(allowed)}")
+    out = []
+    for label, s in mapping.items():
+        idx = np.arange(len(cases)) if labels is None else np.flatnonzero(labels == label)
+        if not len(idx) and labels is not None:
+            continue
+        mine = {n: (v[idx] if n in cases else v) for n, v in columns.items() if n in s.schema}
+        s.schema.validate(mine)
+        out.append(Group(s.specialise(mine), idx, tuple(mine)))
+    return out
+
+
+def plan(parts: list[Group], chunk: int, n_devices: int) -> list[tuple[int, Group, np.ndarray, int]]:
+    """``(chunk index, group, case indices, padded size)`` of every chunk of a run, in order."""
+    out = []
+    for g in parts:
+        size = round_chunk(min(chunk, len(g.cases)), n_devices)
+        for start in range(0, len(g.cases), size):
+            out.append((len(out), g, g.cases[start : start + size], size))
+    return out
+
+
+def chunk_of(cases: pd.DataFrame, base: Mapping[str, Any], item) -> Chunk:
+    """The padded inputs of one planned chunk (edge values repeat the last case)."""
+    i, g, idx, size = item
+    pad = size - len(idx)
+    cols = {n: base[n] for n in g.inputs if n in base and n not in cases}
+    for n in g.inputs:
+        if n in cases:
+            cols[n] = np.pad(cases[n].to_numpy(np.float64)[idx], (0, pad), mode="edge")
+    ids = np.pad(idx, (0, pad), mode="edge")
+    return Chunk(i, g.system, cols, ids, len(idx))
+
+
+@dataclass
+class RunInfo:
+    n_cases: int
+    n_chunks: int
+    chunks_resumed: int
+    chunk: int
+    devices: list[str]
+    n_steps: int
+    dt_used: float
+    compute_s: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def run(
+    cases: pd.DataFrame,
+    base: Mapping[str, Any],
+    sim: SimConfig,
+    system: System | Mapping[str, System],
+    *,
+    chunk: int = 16384,
+    devices: list | None = None,
+    store: ChunkStore | None = None,
+    resume: bool = False,
+    progress: Callable[[int], None] | None = None,
+    executor=None,
+) -> tuple[pd.DataFrame, RunInfo]:
+    """Run every case and return one row of metrics per case, in case order.
+
+    Args:
+        cases: one row per case, one column per input that varies (and ``controller`` when
+            ``system`` is a mapping).
+        base: inputs shared by every case (scalars).
+        sim: horizon, step, dtype and metric settings.
+        system: what to simulate, or a mapping from the ``controller`` column's values to Systems.
+        chunk: cases per compiled call (rounded up to a multiple of the device count).
+        devices: JAX devices to shard each chunk over (all local devices by default).
+        store: where finished chunks go as they finish; with ``resume`` its chunks are reused.
+        progress: called with the number of cases of each finished chunk.
+        executor: where chunks run (:class:`~auvjax.sim.executors.Local` on ``devices`` by
+            default, or :class:`~auvjax.sim.executors.Dask`).
+
+    Returns:
+        ``(metrics table with a ``case`` column, RunInfo)``.
+    """
+    from .executors import Local
+
+    sim.validate()
+    if not len(cases):
+        raise InvalidInput("no cases to run")
+    parts = groups(cases, base, system)
+    executor = executor or Local(devices)
+    n = len(cases)
+    items = plan(parts, chunk, executor.n_devices)
+    done = store.open(resume) if store is not None else set()
+    rows: dict[int, pd.DataFrame] = {}
+    for i in sorted(done):
+        rows[i] = store.read(i)
+        if progress:
+            progress(len(rows[i]))
+
+    t0 = time.perf_counter()
+    todo = (chunk_of(cases, base, item) for item in items if item[0] not in done)
+    with precision(sim.dtype):
+        for c, df in executor.map(sim, todo):
+            if store is not None:
+                store.write(c.index, df)
+            rows[c.index] = df
+            if progress:
+                progress(len(df))
+    compute_s = time.perf_counter() - t0
+
+    table = pd.concat([rows[i] for i in range(len(items))], ignore_index=True)
+    table = table.sort_values("case", kind="stable").reset_index(drop=True)
+    info = RunInfo(
+        n_cases=n,
+        n_chunks=len(items),
+        chunks_resumed=len(done),
+        chunk=max(size for *_, size in items),
+        devices=executor.describe(),
+        n_steps=sim.steps[0],
+        dt_used=sim.steps[1],
+        compute_s=compute_s,
+    )
+    return table, info
+
+
+@partial(jax.jit, static_argnames=("system", "n_steps", "save_every"))
+def _trajectory(system, x0, k, case_ids, seed, dt, *, n_steps, save_every):
+    drive = system.drive(k, _keys(case_ids, seed))
+    states, inputs = trajectory_scan(system.rhs, x0, k, dt, n_steps, save_every, drive)
+    return system.joint(states, k), inputs
+
+
+def simulate(
+    system: System,
+    columns: Mapping[str, Any],
+    sim: SimConfig = SimConfig(dtype="float64"),
+    *,
+    save_every: int = 1,
+    case_ids: Any = None,
+) -> Trajectory:
+    """Saved trajectories of a batch of cases of a System, stressors included.
+
+    The states are the System's own (for the fast kernel, with the reference's pose carried
+    beside them and the 12 absolute states rebuilt exactly), so the trajectory is the one the
+    sweep's metrics come from; ``controls`` are the inputs its right-hand side applied.
+
+    Args:
+        system: what to simulate.
+        columns: inputs (scalars or arrays of shape ``(N,)``); validated against its schema.
+        sim: horizon, step and dtype.
+        save_every: keep every this many steps (must divide the number of steps).
+        case_ids: the cases' indices in their sweep (keys of their random draws; default 0..N-1).
+
+    Returns:
+        :class:`~auvjax.sim.integrate.Trajectory` of NumPy arrays: ``t`` ``(n_saved,)``, ``y`` a
+        :class:`~auvjax.systems.params.Joint` and ``controls`` an
+        :class:`~auvjax.systems.params.Inputs` with leaves ``(n_saved, N)``.
+    """
+    sim.validate()
+    system.schema.validate(columns)
+    n = max((np.size(v) for v in columns.values()), default=1)
+    n_steps, dt, _ = sim.steps
+    if n_steps % save_every:
+        raise ValueError(f"save_every ({save_every}) must divide the number of steps ({n_steps})")
+    ids = np.arange(n) if case_ids is None else np.broadcast_to(np.asarray(case_ids), (n,))
+    system = system.specialise(columns).tracking()
+    dtype = DTYPES[sim.dtype]
+    with precision(sim.dtype):
+        x0, k = system.prepare(columns, dt, np)
+        x0 = jax.tree.map(lambda a: jnp.asarray(np.broadcast_to(np.asarray(a, dtype), (n,))), x0)
+        k = jax.tree.map(lambda a: jnp.asarray(np.asarray(a, dtype)), k)
+        y, F = _trajectory(
+            system,
+            x0,
+            k,
+            jnp.asarray(ids, jnp.uint32),
+            jnp.uint32(sim.seed),
+            jnp.asarray(dt, dtype),
+            n_steps=n_steps,
+            save_every=save_every,
+        )
+        t = np.arange(0, n_steps + 1, save_every, dtype=np.float64) * dt
+        y, F = jax.device_get((y, F))
+    return Trajectory(t=t.astype(dtype), y=y, controls=F)
+
+
+#: Metrics the accuracy guard compares (settling time jumps by whole steps and is reported only).
+GUARDED = ("final_pos_err", "tail_pos_err", "tail_err", "peak_F_u", "peak_F_r", "iae_pos", "energy")
+
+
+def accuracy_guard(
+    cases: pd.DataFrame,
+    base: Mapping[str, Any],
+    sim: SimConfig,
+    table: pd.DataFrame,
+    system: System | Mapping[str, System],
+    *,
+    samples: int = 64,
+    seed: int = 0,
+    rtol: float = 1e-2,
+    atol: float = 1e-3,
+) -> dict:
+    """Re-run a random sample of cases at ``dt/2`` in float64 and report the largest changes.
+
+    Returns:
+        ``{"samples", "dt_ref", "max_abs_change": {metric: x}, "max_rel_change": {...},
+        "status_changes", "exceeds": [metrics over atol + rtol |value|], "warning": str | None}``.
+    """
+    rng = np.random.default_rng(seed)
+    idx = np.sort(rng.choice(len(cases), size=min(samples, len(cases)), replace=False))
+    fine = SimConfig(**{**asdict(sim), "dtype": "float64", "dt": sim.steps[1] / 2})
+    sub = cases.iloc[idx].reset_index(drop=True)
+    ref, _ = run(sub, base, fine, system, chunk=len(sub), devices=local_devices()[:1])
+    got = table.iloc[idx].reset_index(drop=True)
+    ok = (got["status"] == "ok") & (ref["status"] == "ok")
+    abs_change, rel_change, exceeds = {}, {}, []
+    for name in (*GUARDED, "settling_time"):
+        a, b = got.loc[ok, name].to_numpy(), ref.loc[ok, name].to_numpy()
+        finite = np.isfinite(a) & np.isfinite(b)
+        a, b = a[finite], b[finite]
+        diff = np.abs(a - b)
+        abs_change[name] = float(diff.max()) if diff.size else 0.0
+        rel_change[name] = float((diff / np.maximum(np.abs(b), atol)).max()) if diff.size else 0.0
+        if name in GUARDED and np.any(diff > atol + rtol * np.abs(b)):
+            exceeds.append(name)
+    report = {
+        "samples": len(idx),
+        "dt": fine.dt * 2,
+        "dt_ref": fine.dt,
+        "dtype_ref": "float64",
+        "rtol": rtol,
+        "atol": atol,
+        "max_abs_change": abs_change,
+        "max_rel_change": rel_change,
+        "status_changes": int((got["status"] != ref["status"]).sum()),
+        "exceeds": exceeds,
+    }
+    report["warning"] = (
+        f"accuracy guard: {', '.join(exceeds)} changed by more than {atol:g} + {rtol:g}|value| "
+        f"when re-run at dt/2 in float64; dt = {fine.dt * 2:g} s is too coarse"
+        if exceeds or report["status_changes"]
+        else None
+    )
+    return report

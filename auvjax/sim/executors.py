@@ -1,0 +1,125 @@
+"""Where chunks run: the local JAX devices, or the workers of a ``dask.distributed`` cluster.
+
+An executor takes the chunks of a run (:class:`~auvjax.sim.engine.Chunk`) and yields each with its
+rows as it finishes; the run loop of :func:`auvjax.sim.engine.run` (chunk store, resume,
+progress) is the same for both. On a cluster, each task runs the compiled engine on one chunk on
+whatever JAX devices its worker has; the client writes every finished chunk as it arrives, so an
+interrupted sweep resumes like a local one, and a worker that dies loses only the chunks it was
+running (the scheduler reruns them). Rows depend only on the cases and the seed, never on where
+they ran.
+
+The Dask executor needs the optional extra ``pip install 'auvjax[distributed]'``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterable, Iterator
+
+import pandas as pd
+
+from ..systems.schema import InvalidInput
+from . import engine
+
+
+class Local:
+    """Chunks on the local devices, one in flight while the previous one's rows are collected."""
+
+    def __init__(self, devices: list | None = None):
+        self.devices = devices or engine.local_devices()
+        self._runners: dict = {}
+
+    @property
+    def n_devices(self) -> int:
+        return len(self.devices)
+
+    def describe(self) -> list[str]:
+        return [str(d) for d in self.devices]
+
+    def _runner(self, system, sim, size) -> engine.Runner:
+        key = (system, sim, size)
+        if key not in self._runners:
+            self._runners[key] = engine.Runner(system, sim, size, self.devices)
+        return self._runners[key]
+
+    def map(
+        self, sim: engine.SimConfig, chunks: Iterable[engine.Chunk]
+    ) -> Iterator[tuple[engine.Chunk, pd.DataFrame]]:
+        pending: deque = deque()
+        for c in chunks:
+            pending.append((c, self._runner(c.system, sim, c.size).submit(c.columns, c.case_ids)))
+            if len(pending) > 1:  # dispatch is asynchronous: the next chunk computes meanwhile
+                done, futures = pending.popleft()
+                yield done, done.rows(futures)
+        while pending:
+            done, futures = pending.popleft()
+            yield done, done.rows(futures)
+
+
+def _chunk_task(chunk: engine.Chunk, sim: engine.SimConfig) -> pd.DataFrame:
+    """On a worker: one chunk through the engine (compiled once per worker process)."""
+    with engine.precision(sim.dtype):
+        runner = engine.Runner(chunk.system, sim, chunk.size, engine.local_devices())
+        return chunk.rows(runner.submit(chunk.columns, chunk.case_ids))
+
+
+class Dask:
+    """Chunks as tasks on a ``distributed.Client``'s cluster (retried when a worker dies)."""
+
+    n_devices = 1  # chunk sizes do not depend on the client's devices
+
+    def __init__(self, client, retries: int = 3):
+        self.client = client
+        self.retries = retries
+
+    def describe(self) -> list[str]:
+        return [f"dask worker {addr}" for addr in self.client.scheduler_info().get("workers", {})]
+
+    def map(
+        self, sim: engine.SimConfig, chunks: Iterable[engine.Chunk]
+    ) -> Iterator[tuple[engine.Chunk, pd.DataFrame]]:
+        from distributed import as_completed
+
+        _ship_user_modules()
+        futures = {}
+        for c in chunks:
+            futures[self.client.submit(_chunk_task, c, sim, retries=self.retries, pure=False)] = c
+        for fut in as_completed(list(futures)):
+            yield futures[fut], fut.result()
+
+
+def _ship_user_modules() -> None:
+    """Controllers and plants imported from the user's files travel to the workers by value."""
+    import sys
+
+    import cloudpickle
+
+    from ..systems.registry import USER_MODULES
+
+    for name in USER_MODULES:
+        if name in sys.modules:
+            cloudpickle.register_pickle_by_value(sys.modules[name])
+
+
+def connect(scheduler: str):
+    """A ``distributed.Client`` for ``ADDRESS`` (e.g. ``tcp://host:8786``) or ``local:N`` (a local
+    cluster of N single-threaded worker processes on loopback)."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise InvalidInput("--scheduler needs dask.distributed: pip install 'auvjax[distributed]'") from None
+    if scheduler.startswith("local:"):
+        try:
+            n = int(scheduler.split(":", 1)[1])
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise InvalidInput(f"--scheduler local:N needs N >= 1 workers, got {scheduler!r}")
+        cluster = LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        )
+        return Client(cluster)
+    try:
+        return Client(scheduler, timeout=30)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InvalidInput(f"cannot reach the dask scheduler at {scheduler!r}: {exc}") from None

@@ -1,0 +1,478 @@
+"""Sweep specs (TOML) -> validated spec -> table of cases.
+
+A spec has ``[system]`` (the controller, the plant, the kernel), ``[sim]`` (horizon, step, dtype,
+metric settings, accuracy guard, saved trajectories), ``[base]`` (inputs that override the
+defaults for every case), ``[grid]`` (axes combined as a cartesian product; ``controller`` may be
+one, to compare controllers on identical cases), ``[random]`` (``samples`` per grid point,
+``seed``, and axes drawn per case), and ``[[plot]]`` entries. Everything is checked before any
+compute, against the schemas of the spec's Systems; a mistake is one :class:`InvalidInput` line
+that names the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..sim.engine import CONTROLLER, METRIC_NAMES, SimConfig
+from ..systems import registry
+from ..systems.base import System
+from ..systems.inputs import STRESSOR_NAMES
+from ..systems.schema import InvalidInput, finite_number
+
+TOP_KEYS = ("name", "description", "system", "sim", "base", "grid", "random", "plot")
+SYSTEM_KEYS = ("controller", "plant", "kernel")
+SIM_KEYS = (
+    "t_final",
+    "dt",
+    "dtype",
+    "tail",
+    "settle_tol",
+    "diverge",
+    "guard_samples",
+    "guard_rtol",
+    "guard_atol",
+    "trajectories",
+    "traj_every",
+    "worst_trajectories",
+)
+GRID_KINDS = ("linspace", "logspace", "values")
+RANDOM_KINDS = ("uniform", "normal")
+PLOT_KINDS = ("heatmap", "line")
+REDUCTIONS = ("max", "mean", "min", "median", "quantile")
+#: Metrics a plot may show: the engine's, and ``success`` (its mean is the success rate).
+PLOT_METRICS = (*METRIC_NAMES, "success")
+
+
+@dataclass(frozen=True)
+class GridAxis:
+    name: str
+    values: tuple  # floats; names for the controller axis
+
+
+@dataclass(frozen=True)
+class RandomAxis:
+    name: str
+    dist: str  # "uniform" (low, high) or "normal" (mean, std)
+    a: float
+    b: float
+
+
+@dataclass(frozen=True)
+class Plot:
+    kind: str
+    metric: str
+    x: str
+    y: str | None = None
+    reduce: str = "max"
+    q: float | None = None
+    log: bool = False
+    bound_contour: bool = False
+
+    @property
+    def reduced(self) -> str:
+        """How the cases behind one pixel or point are combined, in words."""
+        how = f"quantile {self.q:g}" if self.reduce == "quantile" else self.reduce
+        if self.metric == "success" and self.reduce == "mean":
+            how = "rate"
+        return how
+
+    @property
+    def stem(self) -> str:
+        axes = f"{self.x}_{self.y}" if self.y else self.x
+        return f"{self.kind}_{self.metric}_{self.reduce}_{axes}"
+
+
+@dataclass(frozen=True)
+class SystemChoice:
+    """What a spec simulates: controller names (several when ``controller`` is a grid axis), the
+    plant, the kernel, and the folder import paths are looked up in."""
+
+    controllers: tuple[str, ...] = (registry.yang_li.NAME,)
+    plant: str = registry.FOSSEN.name
+    kernel: str = "auto"
+    base_dir: str | None = None
+
+    def systems(self) -> dict[str, System]:
+        """Controller name -> the System that simulates it."""
+        base = Path(self.base_dir) if self.base_dir else None
+        p = registry.resolve_plant(self.plant, base)
+        return {
+            c: registry.system(registry.resolve_controller(c, base), p, self.kernel) for c in self.controllers
+        }
+
+    def fingerprint(self) -> dict:
+        """What identifies the simulated code: names, and the source of the user's own modules."""
+        base = Path(self.base_dir) if self.base_dir else None
+        out = {"controllers": list(self.controllers), "plant": self.plant, "kernel": self.kernel}
+        sources = {}
+        for name in (*self.controllers, self.plant):
+            if ":" in name:
+                sources[name] = registry.source_hash(name, base)
+        return {**out, "sources": sources}
+
+
+@dataclass(frozen=True)
+class Spec:
+    name: str
+    description: str
+    sim: SimConfig
+    base: dict[str, float]
+    grid: tuple[GridAxis, ...]
+    samples: int
+    seed: int
+    random: tuple[RandomAxis, ...]
+    plots: tuple[Plot, ...]
+    system: SystemChoice = SystemChoice()
+    guard_samples: int = 64
+    guard_rtol: float = 1e-2
+    guard_atol: float = 1e-3
+    trajectories: tuple[int, ...] = ()
+    traj_every: int = 10
+    worst_trajectories: int = 3
+    text: str = field(default="", compare=False)
+
+    @property
+    def n_cases(self) -> int:
+        return math.prod(len(a.values) for a in self.grid) * self.samples
+
+    @cached_property
+    def systems(self) -> dict[str, System]:
+        return self.system.systems()
+
+    @property
+    def compared(self) -> bool:
+        """Is the controller a grid axis?"""
+        return any(a.name == CONTROLLER for a in self.grid)
+
+    def engine_system(self) -> System | dict[str, System]:
+        """What :func:`auvjax.sim.engine.run` takes: one System, or the mapping by controller."""
+        return self.systems if self.compared else next(iter(self.systems.values()))
+
+    @property
+    def key(self) -> str:
+        """A hash of everything that affects the computed rows (not the plots)."""
+        d = asdict(self)
+        for k in ("plots", "text", "description", "name", "trajectories", "traj_every", "worst_trajectories"):
+            d.pop(k)
+        d["system"] = self.system.fingerprint()
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def table(where: str, value: Any) -> dict:
+    """``value`` if it is a TOML table, else :class:`InvalidInput`."""
+    if not isinstance(value, dict):
+        raise InvalidInput(f"{where} must be a table, got {value!r}")
+    return value
+
+
+def unknown_keys(where: str, keys, allowed) -> None:
+    """Refuse the first key not in ``allowed``."""
+    for k in keys:
+        if k not in allowed:
+            raise InvalidInput(f"unknown key {where}{k}; allowed: {', '.join(allowed)}")
+
+
+def grid_axis(name: str, value: Any) -> GridAxis:
+    """A ``{linspace | logspace = [start, stop, n]}`` or ``{values = [...]}`` axis."""
+    where = f"[grid].{name}"
+    d = table(where, value)
+    if len(d) != 1 or next(iter(d)) not in GRID_KINDS:
+        raise InvalidInput(f"{where} must be exactly one of {{{', '.join(GRID_KINDS)} = [...]}}, got {d!r}")
+    kind, args = next(iter(d.items()))
+    if not isinstance(args, list):
+        raise InvalidInput(f"{where}.{kind} must be a list, got {args!r}")
+    if kind == "values":
+        if not args:
+            raise InvalidInput(f"{where}.values is empty; give at least one value")
+        vals = [finite_number(f"{where}.values[{i}]", v) for i, v in enumerate(args)]
+    else:
+        if len(args) != 3:
+            raise InvalidInput(f"{where}.{kind} must be [start, stop, n], got {args!r}")
+        start = finite_number(f"{where}.{kind}[0] (start)", args[0])
+        stop = finite_number(f"{where}.{kind}[1] (stop)", args[1])
+        n = finite_number(f"{where}.{kind}[2] (n)", args[2], integer=True)
+        if n < 1:
+            raise InvalidInput(f"{where}.{kind} has n = {n}; the range is empty, n must be >= 1")
+        if kind == "logspace" and (start <= 0 or stop <= 0):
+            raise InvalidInput(f"{where}.logspace needs start > 0 and stop > 0 (values, not exponents)")
+        fn = np.linspace if kind == "linspace" else np.geomspace
+        vals = fn(start, stop, n).tolist()
+    return GridAxis(name, tuple(float(v) for v in vals))
+
+
+def _controller_axis(value: Any) -> GridAxis:
+    where = f"[grid].{CONTROLLER}"
+    d = table(where, value)
+    args = d.get("values")
+    if set(d) != {"values"} or not isinstance(args, list) or not args:
+        raise InvalidInput(f'{where} must be {{values = ["name", ...]}} (controller names or import paths)')
+    for i, v in enumerate(args):
+        if not isinstance(v, str) or not v:
+            raise InvalidInput(f"{where}.values[{i}] must be a controller name or import path, got {v!r}")
+    if len(set(args)) != len(args):
+        raise InvalidInput(f"{where}.values names a controller twice")
+    return GridAxis(CONTROLLER, tuple(args))
+
+
+def _random_axis(name: str, value: Any) -> RandomAxis:
+    where = f"[random].{name}"
+    d = table(where, value)
+    if len(d) != 1 or next(iter(d)) not in RANDOM_KINDS:
+        raise InvalidInput(
+            f"{where} must be exactly one of {{uniform = [low, high]}} or {{normal = [mean, std]}}"
+        )
+    dist, args = next(iter(d.items()))
+    if not isinstance(args, list) or len(args) != 2:
+        raise InvalidInput(f"{where}.{dist} must be a list of two numbers, got {args!r}")
+    a, b = (finite_number(f"{where}.{dist}[{i}]", v) for i, v in enumerate(args))
+    if dist == "uniform" and not a < b:
+        raise InvalidInput(f"{where}.uniform needs low < high, got [{a}, {b}] (an empty range)")
+    if dist == "normal" and b < 0:
+        raise InvalidInput(f"{where}.normal needs std >= 0, got {b}")
+    return RandomAxis(name, dist, float(a), float(b) + 0.0)  # + 0.0: numpy refuses std = -0.0
+
+
+def _plot(i: int, value: Any, grid_names: tuple[str, ...]) -> Plot:
+    where = f"[[plot]] #{i + 1}"
+    d = table(where, value)
+    unknown_keys(f"{where} ", d, ("kind", "metric", "x", "y", "reduce", "q", "log", "bound_contour"))
+    log = d.get("log", False)
+    bound_contour = d.get("bound_contour", False)
+    for key, v in (("log", log), ("bound_contour", bound_contour)):
+        if not isinstance(v, bool):
+            raise InvalidInput(f"{where} {key} must be true or false, got {v!r}")
+    kind = d.get("kind")
+    if kind not in PLOT_KINDS:
+        raise InvalidInput(f"{where} kind must be one of {', '.join(PLOT_KINDS)}, got {kind!r}")
+    metric = d.get("metric")
+    if metric not in PLOT_METRICS:
+        raise InvalidInput(f"{where} metric must be one of {', '.join(PLOT_METRICS)}, got {metric!r}")
+    axes = ("x", "y") if kind == "heatmap" else ("x",)
+    if kind == "line" and "y" in d:
+        raise InvalidInput(f"{where} is a line; it takes x only, not y")
+    for ax in axes:
+        if d.get(ax) not in grid_names:
+            raise InvalidInput(
+                f"{where} {ax} must be a [grid] axis ({', '.join(grid_names) or 'none defined'}), "
+                f"got {d.get(ax)!r}"
+            )
+    if kind == "heatmap" and d["x"] == d["y"]:
+        raise InvalidInput(f"{where} x and y must be different axes")
+    reduce = d.get("reduce", "max")
+    if reduce not in REDUCTIONS:
+        raise InvalidInput(f"{where} reduce must be one of {', '.join(REDUCTIONS)}, got {reduce!r}")
+    q = d.get("q")
+    if reduce == "quantile":
+        if q is None or isinstance(q, bool) or not (isinstance(q, int | float) and 0 <= q <= 1):
+            raise InvalidInput(f"{where} reduce = 'quantile' needs q in [0, 1], got {q!r}")
+    elif q is not None:
+        raise InvalidInput(f"{where} q is only used with reduce = 'quantile'")
+    q = None if q is None else float(q)
+    return Plot(kind, metric, d["x"], d.get("y"), reduce, q, log, bound_contour and kind == "heatmap")
+
+
+def _system(data: Any, grid_d: dict, base_dir: str | None) -> SystemChoice:
+    d = table("[system]", data)
+    unknown_keys("[system].", d, SYSTEM_KEYS)
+    ctrl = d.get("controller", registry.yang_li.NAME)
+    if CONTROLLER in grid_d:
+        if "controller" in d:
+            raise InvalidInput("controller is set in both [system] and [grid]; set it in one place")
+        controllers = _controller_axis(grid_d[CONTROLLER]).values
+    elif isinstance(ctrl, str) and ctrl:
+        controllers = (ctrl,)
+    else:
+        raise InvalidInput(
+            f"[system].controller must be a controller name or import path, got {ctrl!r}; to compare "
+            "several, write controller = { values = [...] } in [grid]"
+        )
+    plant = d.get("plant", registry.FOSSEN.name)
+    kernel = d.get("kernel", "auto")
+    if kernel not in registry.KERNELS:
+        raise InvalidInput(f"[system].kernel must be one of {', '.join(registry.KERNELS)}, got {kernel!r}")
+    choice = SystemChoice(tuple(controllers), plant, kernel, base_dir)
+    choice.systems()  # resolve now: an unknown name or a path that does not import is refused here
+    return choice
+
+
+def _validate(where: str, name: str, values: Any, systems: dict[str, System]) -> None:
+    """Check an input against the schema of every System that takes it; refuse it if none does."""
+    takers = {c: s for c, s in systems.items() if name in s.schema}
+    if not takers:
+        allowed = sorted({n for s in systems.values() for n in s.schema.names})
+        raise InvalidInput(f"unknown input {where}.{name}; allowed: {', '.join(allowed)}")
+    for c, s in takers.items():
+        try:
+            s.schema.validate({name: values})
+        except InvalidInput as exc:
+            also = f" (controller {c})" if len(systems) > 1 else ""
+            raise InvalidInput(f"{where}.{exc}{also}") from None
+
+
+def parse(data: dict, name: str = "sweep", text: str = "", base_dir: str | Path | None = None) -> Spec:
+    """Validate a spec already read from TOML; raises :class:`InvalidInput` on the first mistake.
+
+    ``base_dir``: where import paths of ``[system]`` are looked up first (the spec's folder).
+    """
+    unknown_keys("", data, TOP_KEYS)
+    name = data.get("name", name)
+    if not isinstance(name, str) or not name or "/" in name:
+        raise InvalidInput(f"name must be a non-empty string without '/', got {name!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise InvalidInput(f"description must be a string, got {description!r}")
+
+    sim_d = dict(table("[sim]", data.get("sim", {})))
+    unknown_keys("[sim].", sim_d, SIM_KEYS)
+    extra = {k: sim_d.pop(k) for k in SIM_KEYS[6:] if k in sim_d}
+    for k in ("t_final", "dt", "tail", "settle_tol", "diverge"):
+        if k in sim_d:
+            finite_number(f"[sim].{k}", sim_d[k])
+    if "tail" not in sim_d and isinstance(sim_d.get("t_final"), int | float):
+        sim_d["tail"] = min(SimConfig.tail, sim_d["t_final"])  # an unset tail fits the horizon
+    sim = SimConfig(**sim_d)
+    sim.validate()
+    guard_samples = int(finite_number("[sim].guard_samples", extra.get("guard_samples", 64), integer=True))
+    if guard_samples < 0:
+        raise InvalidInput(f"[sim].guard_samples must be >= 0, got {guard_samples}")
+    guard_rtol = finite_number("[sim].guard_rtol", extra.get("guard_rtol", 1e-2))
+    guard_atol = finite_number("[sim].guard_atol", extra.get("guard_atol", 1e-3))
+    traj_every = int(finite_number("[sim].traj_every", extra.get("traj_every", 10), integer=True))
+    if traj_every < 1:
+        raise InvalidInput(f"[sim].traj_every must be >= 1, got {traj_every}")
+    worst = int(finite_number("[sim].worst_trajectories", extra.get("worst_trajectories", 3), integer=True))
+    if worst < 0:
+        raise InvalidInput(f"[sim].worst_trajectories must be >= 0, got {worst}")
+    trajectories = extra.get("trajectories", [])
+    if not isinstance(trajectories, list):
+        raise InvalidInput(f"[sim].trajectories must be a list of case indices, got {trajectories!r}")
+
+    grid_d = table("[grid]", data.get("grid", {}))
+    system = _system(data.get("system", {}), grid_d, None if base_dir is None else str(base_dir))
+    systems = system.systems()
+
+    base = {}
+    for k, v in table("[base]", data.get("base", {})).items():
+        if k == CONTROLLER:
+            raise InvalidInput("[base].controller: the controller goes in [system] (or in [grid] to compare)")
+        if k == "k2" and v == "tied":
+            _validate("[base]", k, None, systems)
+            continue
+        base[k] = float(finite_number(f"[base].{k}", v))
+        _validate("[base]", k, base[k], systems)
+
+    grid = tuple(_controller_axis(v) if k == CONTROLLER else grid_axis(k, v) for k, v in grid_d.items())
+    rnd_d = dict(table("[random]", data.get("random", {})))
+    samples = int(finite_number("[random].samples", rnd_d.pop("samples", 1), integer=True))
+    seed = int(finite_number("[random].seed", rnd_d.pop("seed", 0), integer=True))
+    if samples < 1:
+        raise InvalidInput(f"[random].samples must be >= 1, got {samples}")
+    if CONTROLLER in rnd_d:
+        raise InvalidInput("[random].controller: controllers are compared on a [grid] axis, not drawn")
+    random = tuple(_random_axis(k, v) for k, v in rnd_d.items())
+    sim = dataclasses.replace(sim, seed=seed)  # the stochastic stressors draw from it too
+    if samples > 1 and not random:
+        raise InvalidInput("[random].samples > 1 needs at least one random axis")
+
+    seen: dict[str, str] = {k: "[base]" for k in base}
+    for where, names in (("[grid]", [a.name for a in grid]), ("[random]", [a.name for a in random])):
+        for n in names:
+            if n in seen:
+                raise InvalidInput(f"{n} is set in both {seen[n]} and {where}; set it in one place")
+            seen[n] = where
+    for axis in grid:
+        if axis.name != CONTROLLER:
+            _validate("[grid]", axis.name, np.array(axis.values), systems)
+    for axis in random:
+        _validate("[random]", axis.name, np.zeros(0), systems)  # the name; values once drawn
+
+    plots_d = data.get("plot", [])
+    if not isinstance(plots_d, list):
+        raise InvalidInput("plot must be an array of tables: write [[plot]]")
+    plots = tuple(_plot(i, p, tuple(a.name for a in grid)) for i, p in enumerate(plots_d))
+    n_cases = math.prod(len(a.values) for a in grid) * samples
+    for c in trajectories:
+        if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < n_cases:
+            raise InvalidInput(
+                f"[sim].trajectories entries must be case indices in [0, {n_cases}), got {c!r}"
+            )
+
+    spec = Spec(
+        name=name,
+        description=description,
+        sim=sim,
+        base=base,
+        grid=grid,
+        samples=samples,
+        seed=seed,
+        random=random,
+        plots=plots,
+        system=system,
+        guard_samples=guard_samples,
+        guard_rtol=float(guard_rtol),
+        guard_atol=float(guard_atol),
+        trajectories=tuple(trajectories),
+        traj_every=traj_every,
+        worst_trajectories=worst,
+        text=text,
+    )
+    cases(spec)  # draws the random axes once to check their values (cheap next to the sweep)
+    return spec
+
+
+def load(path: str | Path) -> Spec:
+    """Read and validate a spec file (import paths are looked up next to it first)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) else "not a text file"
+        raise InvalidInput(f"cannot read spec {path}: {why}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InvalidInput(f"{path} is not valid TOML: {exc}") from None
+    return parse(data, name=path.stem, text=text, base_dir=path.resolve().parent)
+
+
+def cases(spec: Spec) -> pd.DataFrame:
+    """The cases of a spec: the grid's cartesian product, ``samples`` random draws per point.
+
+    Row ``g * samples + s`` is draw ``s`` at grid point ``g`` (grid axes in file order, the last
+    varying fastest). The draws depend only on ``seed``, so a spec always gives the same cases.
+    """
+    sizes = [len(a.values) for a in spec.grid]
+    n = math.prod(sizes) * spec.samples
+    cols: dict[str, np.ndarray] = {}
+    for j, axis in enumerate(spec.grid):
+        inner = math.prod(sizes[j + 1 :]) * spec.samples
+        outer = math.prod(sizes[:j])
+        values = np.asarray(axis.values, dtype=object if axis.name == CONTROLLER else np.float64)
+        cols[axis.name] = np.tile(np.repeat(values, inner), outer)
+    rng = np.random.default_rng(spec.seed)
+    systems = spec.systems
+    for axis in spec.random:
+        draw = rng.uniform if axis.dist == "uniform" else rng.normal
+        cols[axis.name] = draw(axis.a, axis.b, n)
+        try:
+            _validate("[random]", axis.name, cols[axis.name], systems)
+        except InvalidInput as exc:
+            raise InvalidInput(f"{exc} (drawn from {axis.dist} [{axis.a}, {axis.b}])") from None
+    return pd.DataFrame(cols, index=pd.RangeIndex(n))
+
+
+def stressed(spec: Spec) -> list[str]:
+    """The stressor inputs a spec sets."""
+    names = [*spec.base, *(a.name for a in spec.grid), *(a.name for a in spec.random)]
+    return sorted(n for n in names if n in STRESSOR_NAMES)

@@ -1,0 +1,109 @@
+"""The trajectory of any case of a sweep, stressors included: re-run with the sweep's own System,
+step and dtype, saved, and drawn like the paper's Figures 3-6."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from pathlib import Path
+
+import jax
+import numpy as np
+import pandas as pd
+
+from ..sim import engine
+from ..sim.engine import CONTROLLER
+from ..sim.integrate import Trajectory
+from ..viz import plots
+from .paper import timeseries
+from .spec import Spec, cases
+
+
+def every_for(spec: Spec, every: int | None = None) -> int:
+    """The saving stride: ``every`` (or the spec's ``traj_every``) if it divides the steps, else 1."""
+    n = spec.sim.steps[0]
+    k = every or spec.traj_every
+    return k if n % k == 0 else 1
+
+
+def _case_columns(spec: Spec, system, cases_df: pd.DataFrame, rows: np.ndarray) -> dict:
+    cols = {n: v for n, v in spec.base.items() if n in system.schema}
+    cols.update({c: cases_df[c].to_numpy()[rows] for c in cases_df if c in system.schema})
+    return cols
+
+
+def run_cases(spec: Spec, ids: Iterable[int], cases_df: pd.DataFrame | None = None, every: int | None = None):
+    """``{case: time series}`` of the given cases (columns of :data:`auvjax.studies.paper.COLUMNS`).
+
+    Each case runs with its own controller's System at the sweep's step and dtype, with its index
+    as the key of its random draws: the trajectory its row's metrics were reduced from.
+    """
+    cases_df = cases(spec) if cases_df is None else cases_df
+    ids = np.asarray(sorted(set(int(i) for i in ids)), dtype=np.int64)
+    if not len(ids):
+        return {}
+    if ids.min() < 0 or ids.max() >= len(cases_df):
+        from ..systems.schema import InvalidInput
+
+        bad = ids[(ids < 0) | (ids >= len(cases_df))][0]
+        raise InvalidInput(f"--case must be a case index in [0, {len(cases_df)}), got {bad}")
+    labels = cases_df[CONTROLLER].to_numpy()[ids] if CONTROLLER in cases_df else None
+    out = {}
+    for name, system in spec.systems.items():
+        sel = ids if labels is None else ids[labels == name]
+        if not len(sel):
+            continue
+        traj = engine.simulate(
+            system,
+            _case_columns(spec, system, cases_df, sel),
+            spec.sim,
+            save_every=every_for(spec, every),
+            case_ids=sel,
+        )
+        for j, c in enumerate(sel):
+            out[int(c)] = timeseries(pick(traj, j))
+    return out
+
+
+def pick(traj: Trajectory, j: int) -> Trajectory:
+    """Case ``j`` of a batch of saved trajectories."""
+    return Trajectory(traj.t, *jax.tree.map(lambda a: np.asarray(a)[:, j], (traj.y, traj.controls)))
+
+
+def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
+    """Re-run one case; write ``timeseries.csv``, ``case.json`` (its inputs, its metrics from the
+    engine) and the paper-style figures. Returns the case's record."""
+    cases_df = cases(spec)
+    df = run_cases(spec, [case], cases_df, every)[case]
+    row = cases_df.iloc[[case]].reset_index(drop=True)
+    system = spec.engine_system()
+    base = spec.base
+    table, _ = engine.run(row, base, spec.sim, system)
+    controller = str(row[CONTROLLER].iloc[0]) if CONTROLLER in row else next(iter(spec.systems))
+    inputs = {
+        k: float(v) for k, v in {**base, **row.drop(columns=[CONTROLLER], errors="ignore").iloc[0]}.items()
+    }
+    metrics = {
+        k: (v.item() if hasattr(v, "item") else v) for k, v in table.drop(columns="case").iloc[0].items()
+    }
+    record = {
+        "spec": spec.name,
+        "case": case,
+        "controller": controller,
+        "inputs": inputs,
+        "sim": {
+            "t_final": spec.sim.t_final,
+            "dt": spec.sim.steps[1],
+            "dtype": spec.sim.dtype,
+            "seed": spec.seed,
+        },
+        "metrics": metrics,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "timeseries.csv", index=False, float_format="%.9g")
+    (out / "case.json").write_text(json.dumps(record, indent=2, default=float) + "\n")
+    name = f"{spec.name} case {case} ({controller})"
+    for fname, plot in plots.PAPER_FIGURES.items():
+        fig, _ = plot(df, title=f"{name}: {plots.FIGURE_TITLES[fname]}")
+        plots.save(fig, out / fname)
+    return record

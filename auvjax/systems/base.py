@@ -1,0 +1,200 @@
+"""The System seam: everything the engine needs to know about what it simulates.
+
+A :class:`System` is a frozen, hashable object (passed to ``jax.jit`` as a static argument, like
+hj_reachability's ``Dynamics``). It says which inputs a case takes (:attr:`System.schema`), how a
+batch of cases becomes an initial state and per-case constants (:meth:`System.prepare`), its
+right-hand side returning ``(d state/dt, applied inputs)`` (:meth:`System.rhs`), and what it
+observes for the metrics (:meth:`System.observe`). The integrators and the engine in
+:mod:`auvjax.sim` know nothing else about any controller.
+
+Two kinds ship: the paper's loop in error coordinates (:mod:`auvjax.systems.errorsystem`, the
+fast kernel) and :class:`~auvjax.systems.generic.TwelveState`, built from any :class:`Plant` and
+:class:`Controller` written as plain JAX functions on the 12-state form (vehicle + reference).
+"""
+
+from __future__ import annotations
+
+import inspect
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+from .params import Array, Current, Inputs, Joint, State, Vehicle
+from .schema import InputSpec, InvalidInput, Schema
+
+
+class Observation(NamedTuple):
+    """What the metrics are reduced from, at one state (batch-shaped leaves).
+
+    ``pos2``: ``x_e^2 + y_e^2`` [m^2]; ``err2``: the squared norm of all six tracking errors
+    (mixed units); ``lyap``: a Lyapunov-like value whose rises the metrics record (the paper's
+    ``V3``; NaN for a system that has none).
+    """
+
+    pos2: Array
+    err2: Array
+    lyap: Array
+
+
+class Model(NamedTuple):
+    """What a controller knows: the nominal vehicle and its estimate of the current."""
+
+    vehicle: Vehicle
+    current: Current
+
+
+Law = Callable[[Joint, Model, dict, Any], tuple[Inputs, Any]]
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A tracking controller as plain JAX functions.
+
+    Args:
+        name: how specs and outputs call it.
+        law: ``law(y, model, gains, xc) -> (Inputs, dxc/dt)``: the inputs from the measured
+            closed-loop state ``y`` (:class:`~auvjax.systems.params.Joint`: vehicle and
+            reference), what the controller knows (:class:`Model`), its gains (a dict of
+            scalars or batch arrays) and its own state ``xc`` (``()`` when it has none).
+        gains: ``(name, default)`` pairs; each gain is a sweepable input. A default of None is
+            derived by ``resolve``.
+        init: ``init(y0, model, gains) -> xc0``; None: a stateless controller.
+        lyapunov: ``lyapunov(y, model, gains) -> V``, a Lyapunov-like value (optional).
+        resolve: ``resolve(gains, vehicle) -> gains`` with derived defaults filled in.
+        restrict: ``(input, kind, why)``: inputs whose range this controller narrows.
+        units: ``(gain, unit)`` pairs, for labels.
+        doc: one line for listings.
+    """
+
+    name: str
+    law: Law
+    gains: tuple[tuple[str, float | None], ...] = ()
+    init: Callable | None = None
+    lyapunov: Callable | None = None
+    resolve: Callable | None = None
+    restrict: tuple[tuple[str, str, str], ...] = ()
+    units: tuple[tuple[str, str], ...] = ()
+    doc: str = ""
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        return tuple(n for n, _ in self.gains)
+
+    def gain_specs(self) -> tuple[InputSpec, ...]:
+        units = dict(self.units)
+        return tuple(
+            InputSpec(n, None if d is None else float(d), "real", units.get(n, ""), f"{self.name} gain")
+            for n, d in self.gains
+        )
+
+    def gain_values(self, columns: Mapping[str, Any], vehicle: Vehicle, xp) -> dict:
+        """The gains of a batch of cases, defaults and derived values filled in."""
+        g = {
+            n: None if columns.get(n, d) is None else xp.asarray(columns.get(n, d), dtype=xp.float64)
+            for n, d in self.gains
+        }
+        return self.resolve(g, vehicle) if self.resolve else g
+
+
+def stateless(fn: Callable, name: str | None = None, doc: str = "") -> Controller:
+    """A :class:`Controller` from a plain function ``fn(y, model, **gains) -> Inputs``.
+
+    Every parameter after the first two must have a default: those are the gains (numbers).
+    """
+    params = list(inspect.signature(fn).parameters.values())
+    if len(params) < 2 or any(p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) for p in params):
+        raise InvalidInput(
+            f"controller {getattr(fn, '__name__', fn)!r} must be a function (y, model, *, gain=default, "
+            "...) -> Inputs"
+        )
+    gains = []
+    for p in params[2:]:
+        d = p.default
+        if d is p.empty or isinstance(d, bool) or not isinstance(d, int | float):
+            raise InvalidInput(
+                f"controller {fn.__name__!r}: parameter {p.name!r} needs a numeric default (it is a gain)"
+            )
+        gains.append((p.name, float(d)))
+
+    def law(y, model, g, xc):
+        return fn(y, model, **g), ()
+
+    return Controller(
+        name=name or fn.__name__,
+        law=law,
+        gains=tuple(gains),
+        doc=doc or (inspect.getdoc(fn) or "").split("\n")[0],
+    )
+
+
+@dataclass(frozen=True)
+class Plant:
+    """A vehicle model: ``f(s, F, vehicle, current, **params) -> ds/dt`` (a
+    :class:`~auvjax.systems.params.State`; ``u, v, r`` relative to the water), with extra
+    sweepable ``params`` as ``(name, default)`` pairs beyond the six of
+    :class:`~auvjax.systems.params.Vehicle`."""
+
+    name: str
+    f: Callable[..., State]
+    params: tuple[tuple[str, float], ...] = ()
+    doc: str = ""
+
+    def param_specs(self) -> tuple[InputSpec, ...]:
+        return tuple(InputSpec(n, float(d), "real", "", f"{self.name} parameter") for n, d in self.params)
+
+
+class System(ABC):
+    """What the engine simulates. Subclasses are frozen dataclasses, hence hashable and static.
+
+    State and per-case constants are pytrees whose leaves are batch-shaped arrays or scalars;
+    every method is a pure function of them.
+    """
+
+    #: What is simulated, in outputs (``controller`` column, metadata).
+    name: str
+
+    @property
+    @abstractmethod
+    def schema(self) -> Schema:
+        """The inputs a case of this system takes, with defaults and allowed values."""
+
+    @abstractmethod
+    def prepare(self, columns: Mapping[str, Any], dt: float, xp) -> tuple[Any, Any]:
+        """``(x0, k)``: the initial state and per-case constants of a batch of cases.
+
+        Args:
+            columns: input name -> scalar or array of shape ``(N,)``; missing inputs take their
+                defaults. Already validated against :attr:`schema`.
+            dt: the step [s] (for per-step constants such as the Gauss-Markov decay).
+            xp: ``numpy`` or ``jax.numpy`` (traced, e.g. under ``jax.grad``).
+        """
+
+    @abstractmethod
+    def rhs(self, x: Any, k: Any, d: Any = None) -> tuple[Any, Inputs]:
+        """``(dx/dt, Inputs applied at x)``; ``d``: this step's drive (None without one)."""
+
+    @abstractmethod
+    def observe(self, x: Any, k: Any) -> Observation:
+        """What the metrics need at ``x``."""
+
+    @abstractmethod
+    def joint(self, x: Any, k: Any) -> Joint:
+        """The 12-state closed loop (vehicle, reference) at a state of :meth:`tracking`."""
+
+    def specialise(self, columns: Mapping[str, Any]) -> System:
+        """This system with the features a batch needs compiled in (static); default: itself."""
+        return self
+
+    def drive(self, k: Any, keys: Array):
+        """``(state0, step)`` of what is held over each step, or None (deterministic)."""
+        return None
+
+    def tracking(self) -> System:
+        """A system whose state also carries what :meth:`joint` needs to rebuild the vehicle and
+        the reference; its trajectories of the shared states equal this one's. Default: itself."""
+        return self
+
+    def describe(self) -> dict:
+        """What outputs record about the system."""
+        return {"name": self.name, "kind": type(self).__name__}

@@ -1,0 +1,143 @@
+"""A System from any plant and controller written as plain JAX functions on the 12-state form.
+
+State: the closed loop (vehicle and reference, :class:`~auvjax.systems.params.Joint`) and the
+controller's own state. Per step and stage: what the controller measures (the vehicle's state
+plus sensor noise: position noise drawn in the body frame and rotated into {I}, heading, ``u, v``,
+``r``; the reference exactly), what it knows (the nominal vehicle and the true current, or its
+estimate), its inputs (clipped at the limits under saturation), the plant under the true
+vehicle (nominal times the model-error factors) and the true current (Gauss-Markov when set),
+and the reference under the nominal vehicle. Every stressor of
+:mod:`auvjax.systems.disturbance` works here as in the paper's fast kernel, and with the paper's
+law this system gives the fast kernel's metrics (to the difference of the two RK4
+discretisations, O(dt^4); tested).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import inputs, model
+from .base import Controller, Model, Observation, Plant, System
+from .disturbance import Disturbance, Features, disturbance, drive, features, stress
+from .params import Array, Current, Inputs, Joint, Params, State, Vehicle
+from .schema import Schema
+from .tracking import errors
+
+
+def fossen_3dof(s: State, F: Inputs, vehicle: Vehicle, current: Current) -> State:
+    """The paper's vehicle, eq. (1): Fossen's 3-DOF model with diagonal inertia, linear damping and
+    an irrotational current (:func:`auvjax.systems.model.plant`)."""
+    return model.plant(s, F, Params(vehicle=vehicle, current=current))
+
+
+#: The paper's plant, eq. (1).
+FOSSEN = Plant("fossen-3dof", fossen_3dof, doc="eq. (1): diagonal inertia, linear damping, constant current")
+
+
+class Coeffs(NamedTuple):
+    """Per-case constants of :class:`TwelveState` (leaves: scalars or batch arrays)."""
+
+    vehicle: Vehicle  # nominal: the controller's and the reference's
+    plant: Vehicle  # true: nominal times the model-error factors
+    plant_params: dict  # the plant's extra parameters
+    current: Current  # true (mean) current
+    estimate: Current  # the controller's estimate (the true current when none is given)
+    gains: dict
+    F_u_max: Array
+    F_r_max: Array
+    dist: Disturbance
+
+
+@dataclass(frozen=True)
+class TwelveState(System):
+    """The closed loop of a :class:`~auvjax.systems.base.Plant` and a
+    :class:`~auvjax.systems.base.Controller`, integrated in the 12 absolute states (and the
+    controller's own)."""
+
+    controller: Controller
+    plant: Plant = FOSSEN
+    features: Features = Features()
+
+    @property
+    def name(self) -> str:
+        c = self.controller.name
+        return c if self.plant is FOSSEN else f"{c} on {self.plant.name}"
+
+    @property
+    def schema(self) -> Schema:
+        base = inputs.common_schema((*self.controller.gain_specs(), *self.plant.param_specs()))
+        for name, kind, why in self.controller.restrict:
+            base = base.restrict(name, kind, why)
+        return base
+
+    def specialise(self, columns: Mapping[str, Any]) -> TwelveState:
+        return TwelveState(self.controller, self.plant, features(columns))
+
+    def prepare(self, columns: Mapping[str, Any], dt: float, xp=np):
+        vehicle = inputs.vehicle(columns, xp)
+        y0 = inputs.initial_joint(columns, xp)
+        cur = inputs.current(columns, xp)
+        st = stress(columns, xp)
+        gains = self.controller.gain_values(columns, vehicle, xp)
+        pp = {n: xp.asarray(columns.get(n, d), dtype=xp.float64) for n, d in self.plant.params}
+        est = st.estimate or cur
+        xc0 = self.controller.init(y0, Model(vehicle, est), gains) if self.controller.init else ()
+        k = Coeffs(
+            vehicle, st.plant, pp, cur, est, gains, st.F_u_max, st.F_r_max, disturbance(cur.V_C, st, dt, xp)
+        )
+        return (y0, xc0), k
+
+    def rhs(self, x, k: Coeffs, d=None):
+        y, xc = x
+        f = self.features
+        cur = Current(d.V, k.current.beta_C + d.dbeta) if f.gauss_markov else k.current
+        meas = y
+        if f.noise:
+            s = y.vehicle
+            c, sn = jnp.cos(s.psi), jnp.sin(s.psi)
+            seen = State(
+                s.x + c * d.n_x - sn * d.n_y,
+                s.y + sn * d.n_x + c * d.n_y,
+                s.psi + d.n_psi,
+                s.u + d.n_u,
+                s.v + d.n_v,
+                s.r + d.n_r,
+            )
+            meas = Joint(seen, y.ref)
+        known = k.estimate if f.estimate else cur
+        F, dxc = self.controller.law(meas, Model(k.vehicle, known), k.gains, xc)
+        if f.saturation:
+            F = Inputs(jnp.clip(F.F_u, -k.F_u_max, k.F_u_max), jnp.clip(F.F_r, -k.F_r_max, k.F_r_max))
+        ds = self.plant.f(y.vehicle, F, k.plant, cur, **k.plant_params)
+        dref = model.reference(y.ref, model.reference_inputs(y.ref, k.vehicle), Params(vehicle=k.vehicle))
+        return (Joint(ds, dref), dxc), F
+
+    def observe(self, x, k: Coeffs) -> Observation:
+        y = x[0]
+        e = errors(y)
+        pos2 = e.x_e**2 + e.y_e**2
+        err2 = pos2 + e.psi_e**2 + e.u_e**2 + e.v_e**2 + e.r_e**2
+        if self.controller.lyapunov is None:
+            lyap = jnp.full_like(pos2, jnp.nan)
+        else:
+            lyap = self.controller.lyapunov(y, Model(k.vehicle, k.estimate), k.gains) + 0 * pos2
+        return Observation(pos2, err2, lyap)
+
+    def drive(self, k, keys):
+        return drive(k, keys, self.features)
+
+    def joint(self, x, k) -> Joint:
+        return x[0]
+
+    def describe(self) -> dict:
+        return {
+            **super().describe(),
+            "controller": self.controller.name,
+            "plant": self.plant.name,
+            "gains": list(self.controller.gain_names),
+        }

@@ -1,0 +1,187 @@
+"""Controllers and plants by name: the shipped ones, or ``"module:attribute"`` import paths to the
+user's own, and the System that simulates a pair.
+
+An import path may name a :class:`~auvjax.systems.base.Controller` or a plain function
+``control(y, model, *, gain=default, ...) -> Inputs`` (its keyword defaults are its gains); a plant
+path a :class:`~auvjax.systems.base.Plant` or a function ``plant(s, F, vehicle, current, *,
+param=default, ...) -> State``. A module is looked up first next to the spec that names it, then
+on ``sys.path``. Everything is checked before any compute: a name that is not shipped, a module
+that does not import, an attribute that is missing or of the wrong kind, and a law that fails on
+the paper's case all raise :class:`~auvjax.systems.schema.InvalidInput` with one line.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import sys
+from pathlib import Path
+from typing import Any
+
+from . import ilos, yang_li
+from .base import Controller, Plant, System, stateless
+from .errorsystem import ErrorKernel
+from .generic import FOSSEN, TwelveState
+from .schema import InvalidInput
+
+#: Controllers that ship with auvjax, by the name specs use.
+CONTROLLERS: dict[str, Controller] = {c.name: c for c in (yang_li.CONTROLLER, ilos.CONTROLLER)}
+#: Plants that ship with auvjax.
+PLANTS: dict[str, Plant] = {FOSSEN.name: FOSSEN}
+#: Kernels: "auto" takes the fast error-coordinate kernel where one exists (the paper's law on the
+#: paper's plant), "generic" always the 12-state System.
+KERNELS = ("auto", "generic")
+#: Modules imported from a user's file, by name (the Dask executor ships them to its workers).
+USER_MODULES: set[str] = set()
+_RESOLVED: dict[tuple[str, str, str], Any] = {}
+
+
+def _import(path: str, what: str, base_dir: Path | None) -> Any:
+    if path.count(":") != 1 or not all(path.split(":")):
+        raise InvalidInput(f"{what} {path!r} is not an import path; write 'module:attribute'")
+    module_name, attr = path.split(":")
+    added = base_dir is not None and str(base_dir) not in sys.path
+    if added:
+        sys.path.insert(0, str(base_dir))
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        where = f" (looked next to the spec, in {base_dir}, and on sys.path)" if base_dir else ""
+        raise InvalidInput(f"{what} {path!r}: no module {exc.name!r}{where}") from None
+    except Exception as exc:  # a user's module may fail to import in any way
+        msg = str(exc).splitlines()[0] if str(exc) else ""
+        raise InvalidInput(
+            f"{what} {path!r}: importing {module_name} failed: {type(exc).__name__}: {msg}"
+        ) from None
+    finally:
+        if added:
+            sys.path.remove(str(base_dir))
+    if not hasattr(module, attr):
+        raise InvalidInput(f"{what} {path!r}: module {module_name} has no attribute {attr!r}")
+    top = module_name.split(".")[0]
+    if top not in ("auvjax", "jax", "numpy"):
+        USER_MODULES.add(top)
+    return getattr(module, attr)
+
+
+def resolve_controller(name: str, base_dir: Path | None = None) -> Controller:
+    """The controller a spec names: a shipped name or ``"module:attribute"``."""
+    if not isinstance(name, str) or not name:
+        raise InvalidInput(f"controller must be a name or an import path string, got {name!r}")
+    if name in CONTROLLERS:
+        return CONTROLLERS[name]
+    if ":" not in name:
+        raise InvalidInput(
+            f"unknown controller {name!r}; shipped: {', '.join(CONTROLLERS)}, or an import path "
+            "'module:function' to your own"
+        )
+    key = ("controller", name, str(base_dir))
+    if key not in _RESOLVED:
+        obj = _import(name, "controller", base_dir)
+        if isinstance(obj, Controller):
+            c = obj
+        elif callable(obj):
+            c = stateless(obj, name=name)
+        else:
+            raise InvalidInput(
+                f"controller {name!r} must be a Controller or a function, got {type(obj).__name__}"
+            )
+        _check_gains(c, name)
+        _dry_run(TwelveState(c), name)
+        _RESOLVED[key] = c
+    return _RESOLVED[key]
+
+
+def resolve_plant(name: str, base_dir: Path | None = None) -> Plant:
+    """The plant a spec names: a shipped name or ``"module:attribute"``."""
+    if not isinstance(name, str) or not name:
+        raise InvalidInput(f"plant must be a name or an import path string, got {name!r}")
+    if name in PLANTS:
+        return PLANTS[name]
+    if ":" not in name:
+        raise InvalidInput(f"unknown plant {name!r}; shipped: {', '.join(PLANTS)}, or 'module:function'")
+    key = ("plant", name, str(base_dir))
+    if key not in _RESOLVED:
+        obj = _import(name, "plant", base_dir)
+        if isinstance(obj, Plant):
+            p = obj
+        elif callable(obj):
+            p = _plant_from_function(obj, name)
+        else:
+            raise InvalidInput(f"plant {name!r} must be a Plant or a function, got {type(obj).__name__}")
+        _dry_run(TwelveState(yang_li.CONTROLLER, p), name)
+        _RESOLVED[key] = p
+    return _RESOLVED[key]
+
+
+def _plant_from_function(fn, name: str) -> Plant:
+    params = list(inspect.signature(fn).parameters.values())
+    if len(params) < 4:
+        raise InvalidInput(
+            f"plant {name!r} must be a function (s, F, vehicle, current, *, param=default, ...)"
+        )
+    extra = []
+    for p in params[4:]:
+        if isinstance(p.default, bool) or not isinstance(p.default, int | float):
+            raise InvalidInput(f"plant {name!r}: parameter {p.name!r} needs a numeric default")
+        extra.append((p.name, float(p.default)))
+    return Plant(name, fn, tuple(extra), (inspect.getdoc(fn) or "").split("\n")[0])
+
+
+def _check_gains(c: Controller, name: str) -> None:
+    from .inputs import COMMON
+
+    for gain in c.gain_names:
+        if not gain.isidentifier() or gain in COMMON or gain == "controller":
+            raise InvalidInput(
+                f"controller {name!r}: gain {gain!r} clashes with an input of the loop; rename it"
+            )
+
+
+def _dry_run(system: System, name: str) -> None:
+    """Trace the right-hand side once on the paper's case, so a broken law is refused before any
+    compute rather than failing inside a compiled sweep."""
+    import jax
+    import numpy as np
+
+    try:
+        x0, k = system.prepare({}, 0.01, np)
+        dx, F = jax.eval_shape(lambda x, k_: system.rhs(x, k_), x0, k)
+        jax.eval_shape(lambda x, k_: system.observe(x, k_), x0, k)
+    except InvalidInput:
+        raise
+    except Exception as exc:
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise InvalidInput(f"{name!r} fails on the paper's case: {type(exc).__name__}: {msg}") from None
+    if not (hasattr(F, "F_u") and hasattr(F, "F_r")):
+        raise InvalidInput(f"{name!r} must return Inputs(F_u, F_r), got {type(F).__name__}")
+
+
+def system(c: Controller, plant_: Plant = FOSSEN, kernel: str = "auto") -> System:
+    """The System that simulates ``c`` on ``plant_``: the fast kernel for the paper's law on the
+    paper's plant (unless ``kernel = "generic"``), else :class:`TwelveState`."""
+    if kernel not in KERNELS:
+        raise InvalidInput(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
+    if kernel == "auto" and c is yang_li.CONTROLLER and plant_ is FOSSEN:
+        return ErrorKernel()
+    return TwelveState(c, plant_)
+
+
+def paper() -> System:
+    """The paper's loop, on the fast kernel."""
+    return ErrorKernel()
+
+
+def source_hash(path: str, base_dir: Path | None = None) -> str:
+    """A hash of the source file an import path's module comes from (so a resumed sweep notices
+    an edited controller); empty when it has none."""
+    import hashlib
+
+    module = sys.modules.get(path.split(":")[0])
+    if module is None:
+        _import(path, "import path", base_dir)
+        module = sys.modules[path.split(":")[0]]
+    try:
+        return hashlib.sha256(Path(inspect.getfile(module)).read_bytes()).hexdigest()[:16]
+    except (TypeError, OSError):
+        return ""

@@ -1,0 +1,121 @@
+"""The inputs of a case: names, defaults, units, allowed values; one validation for every caller.
+
+A *case* is one closed-loop run, described by named inputs (``x0``, ``V_C``, ``k1``, ...). Every
+:class:`~auvjax.systems.base.System` publishes a :class:`Schema` of the inputs it takes; sweep
+specs, the engine's library entry point and the command line all validate through
+:meth:`Schema.validate`, so a value is judged by one rule wherever it comes from.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+
+class InvalidInput(ValueError):
+    """A value given by a person (flag, config key, file) is outside what the model allows."""
+
+
+#: Kinds of values an input may take.
+KINDS = ("real", "positive", "nonnegative", "limit")
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """One input: ``kind`` is ``real`` (any finite number), ``positive`` (> 0), ``nonnegative``
+    (>= 0) or ``limit`` (> 0, ``inf`` allowed: no limit). ``default`` None means "derived" (the
+    system resolves it from other inputs, e.g. ``k2`` tied to ``k1``, or the current estimate
+    defaulting to the true current); ``why`` says why the range is what it is."""
+
+    name: str
+    default: float | None
+    kind: str = "real"
+    unit: str = ""
+    doc: str = ""
+    why: str = ""
+
+    def check(self, value: Any) -> None:
+        """Raises :class:`InvalidInput` naming this input when a value is out of its range."""
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidInput(f"{self.name} must be a number, got {value!r}") from None
+        finite = np.isfinite(a) | (np.isposinf(a) if self.kind == "limit" else False)
+        if not np.all(finite):
+            what = "finite (or inf: no limit)" if self.kind == "limit" else "finite"
+            raise InvalidInput(f"{self.name} must be {what}, got a non-finite value")
+        why = f" ({self.why})" if self.why else ""
+        if self.kind in ("positive", "limit") and np.any(a <= 0):
+            raise InvalidInput(f"{self.name} must be > 0{why}, got min {a.min():.6g}")
+        if self.kind == "nonnegative" and np.any(a < 0):
+            raise InvalidInput(f"{self.name} must be >= 0{why}, got min {a.min():.6g}")
+
+
+@dataclass(frozen=True)
+class Schema:
+    """An ordered, immutable set of :class:`InputSpec` (hashable, so a System holding one can be a
+    static argument of ``jax.jit``)."""
+
+    specs: tuple[InputSpec, ...]
+
+    def __post_init__(self):
+        names = [s.name for s in self.specs]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ValueError(f"duplicate input names {sorted(dup)}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.specs)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.names
+
+    def __getitem__(self, name: str) -> InputSpec:
+        for s in self.specs:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+    def defaults(self) -> dict[str, float | None]:
+        return {s.name: s.default for s in self.specs}
+
+    def default(self, name: str) -> float | None:
+        return self[name].default
+
+    def with_specs(self, specs: Iterable[InputSpec]) -> Schema:
+        """This schema with ``specs`` added, or replacing those of the same name (in place)."""
+        new = {s.name: s for s in specs}
+        out = [new.pop(s.name, s) for s in self.specs]
+        return Schema((*out, *new.values()))
+
+    def restrict(self, name: str, kind: str, why: str) -> Schema:
+        """This schema with one input's allowed range narrowed (e.g. ``r_d`` > 0 for a controller
+        that divides by it)."""
+        return self.with_specs([replace(self[name], kind=kind, why=why)])
+
+    def validate(self, columns: Mapping[str, Any]) -> None:
+        """Refuse unknown names and values out of range, before any compute.
+
+        Raises:
+            InvalidInput: one line naming the input and what is allowed.
+        """
+        for name, value in columns.items():
+            if name not in self.names:
+                raise InvalidInput(f"unknown input {name!r}; allowed: {', '.join(self.names)}")
+            if value is None and self[name].default is None:
+                continue  # "derived", as if not given
+            self[name].check(value)
+
+
+def finite_number(where: str, value: Any, *, integer: bool = False) -> float:
+    """``value`` if it is a finite number (an integer when asked), else :class:`InvalidInput`."""
+    ok = isinstance(value, int) if integer else isinstance(value, int | float)
+    if isinstance(value, bool) or not ok or not math.isfinite(value):
+        kind = "an integer" if integer else "a finite number"
+        raise InvalidInput(f"{where} must be {kind}, got {value!r}")
+    return value
