@@ -89,13 +89,13 @@ def precision(dtype: str):
 TRACE_COUNT = 0
 
 
-def _keys(case_ids, seed):
+def _keys(draw_ids, seed):
     base = jax.random.PRNGKey(seed)
-    return jax.vmap(lambda c: jax.random.fold_in(base, c))(case_ids)
+    return jax.vmap(lambda c: jax.random.fold_in(base, c))(draw_ids)
 
 
 @partial(jax.jit, static_argnames=("system", "n_steps", "n_tail"))
-def _kernel(system, x0, k, case_ids, seed, dt, settle_tol, diverge, *, n_steps, n_tail):
+def _kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n_steps, n_tail):
     global TRACE_COUNT
     TRACE_COUNT += 1
     return metrics_run(
@@ -108,7 +108,7 @@ def _kernel(system, x0, k, case_ids, seed, dt, settle_tol, diverge, *, n_steps, 
         n_tail=n_tail,
         settle_tol=settle_tol,
         diverge=diverge,
-        drive=system.drive(k, _keys(case_ids, seed)),
+        drive=system.drive(k, _keys(draw_ids, seed)),
     )
 
 
@@ -145,9 +145,9 @@ class Runner:
         spec = PartitionSpec("case") if a.ndim else PartitionSpec()
         return jax.device_put(a, NamedSharding(self.mesh, spec))
 
-    def submit(self, columns: Mapping[str, Any], case_ids: np.ndarray) -> Metrics:
-        """Start one chunk (``columns`` padded to ``self.chunk`` rows, ``case_ids`` the case index
-        of each row, which keys its random draws); returns device futures."""
+    def submit(self, columns: Mapping[str, Any], draw_ids: np.ndarray) -> Metrics:
+        """Start one chunk (``columns`` padded to ``self.chunk`` rows, ``draw_ids`` the index that
+        keys each row's random draws, by default its case index); returns device futures."""
         x0, k = self.system.prepare(columns, self.dt, np)
         x0 = jax.tree.map(lambda a: self._put(np.broadcast_to(np.asarray(a, self.dtype), (self.chunk,))), x0)
         k = jax.tree.map(lambda a: self._put(np.asarray(a, self.dtype)), k)
@@ -159,7 +159,7 @@ class Runner:
             self.system,
             x0,
             k,
-            self._put(np.asarray(case_ids, np.uint32)),
+            self._put(np.asarray(draw_ids, np.uint32)),
             jnp.uint32(self.sim.seed),
             cast(self.dt),
             cast(self.sim.settle_tol),
@@ -191,6 +191,7 @@ class Chunk:
     columns: dict
     case_ids: np.ndarray  # padded to the chunk size with the last case repeated
     n_valid: int
+    draw_ids: np.ndarray  # the keys of the rows' random draws (padded alike)
 
     @property
     def size(self) -> int:
@@ -256,7 +257,7 @@ def plan(parts: list[Group], chunk: int, n_devices: int) -> list[tuple[int, Grou
     return out
 
 
-def chunk_of(cases: pd.DataFrame, base: Mapping[str, Any], item) -> Chunk:
+def chunk_of(cases: pd.DataFrame, base: Mapping[str, Any], item, draw_ids: np.ndarray | None = None) -> Chunk:
     """The padded inputs of one planned chunk (edge values repeat the last case)."""
     i, g, idx, size = item
     pad = size - len(idx)
@@ -265,7 +266,7 @@ def chunk_of(cases: pd.DataFrame, base: Mapping[str, Any], item) -> Chunk:
         if n in cases:
             cols[n] = np.pad(cases[n].to_numpy(np.float64)[idx], (0, pad), mode="edge")
     ids = np.pad(idx, (0, pad), mode="edge")
-    return Chunk(i, g.system, cols, ids, len(idx))
+    return Chunk(i, g.system, cols, ids, len(idx), ids if draw_ids is None else draw_ids[ids])
 
 
 @dataclass
@@ -295,6 +296,7 @@ def run(
     resume: bool = False,
     progress: Callable[[int], None] | None = None,
     executor=None,
+    draw_ids: np.ndarray | None = None,
 ) -> tuple[pd.DataFrame, RunInfo]:
     """Run every case and return one row of metrics per case, in case order.
 
@@ -310,6 +312,8 @@ def run(
         progress: called with the number of cases of each finished chunk.
         executor: where chunks run (:class:`~auvjax.sim.executors.Local` on ``devices`` by
             default, or :class:`~auvjax.sim.executors.Dask`).
+        draw_ids: per case, the key of its random draws (stochastic stressors); default its
+            index. Cases compared across controllers share theirs.
 
     Returns:
         ``(metrics table with a ``case`` column, RunInfo)``.
@@ -331,7 +335,7 @@ def run(
             progress(len(rows[i]))
 
     t0 = time.perf_counter()
-    todo = (chunk_of(cases, base, item) for item in items if item[0] not in done)
+    todo = (chunk_of(cases, base, item, draw_ids) for item in items if item[0] not in done)
     with precision(sim.dtype):
         for c, df in executor.map(sim, todo):
             if store is not None:
@@ -357,8 +361,8 @@ def run(
 
 
 @partial(jax.jit, static_argnames=("system", "n_steps", "save_every"))
-def _trajectory(system, x0, k, case_ids, seed, dt, *, n_steps, save_every):
-    drive = system.drive(k, _keys(case_ids, seed))
+def _trajectory(system, x0, k, draw_ids, seed, dt, *, n_steps, save_every):
+    drive = system.drive(k, _keys(draw_ids, seed))
     states, inputs = trajectory_scan(system.rhs, x0, k, dt, n_steps, save_every, drive)
     return system.joint(states, k), inputs
 
@@ -369,7 +373,7 @@ def simulate(
     sim: SimConfig = SimConfig(dtype="float64"),
     *,
     save_every: int = 1,
-    case_ids: Any = None,
+    draw_ids: Any = None,
 ) -> Trajectory:
     """Saved trajectories of a batch of cases of a System, stressors included.
 
@@ -382,7 +386,7 @@ def simulate(
         columns: inputs (scalars or arrays of shape ``(N,)``); validated against its schema.
         sim: horizon, step and dtype.
         save_every: keep every this many steps (must divide the number of steps).
-        case_ids: the cases' indices in their sweep (keys of their random draws; default 0..N-1).
+        draw_ids: the keys of the cases' random draws in their sweep (default 0 .. N-1).
 
     Returns:
         :class:`~auvjax.sim.integrate.Trajectory` of NumPy arrays: ``t`` ``(n_saved,)``, ``y`` a
@@ -395,7 +399,7 @@ def simulate(
     n_steps, dt, _ = sim.steps
     if n_steps % save_every:
         raise ValueError(f"save_every ({save_every}) must divide the number of steps ({n_steps})")
-    ids = np.arange(n) if case_ids is None else np.broadcast_to(np.asarray(case_ids), (n,))
+    ids = np.arange(n) if draw_ids is None else np.broadcast_to(np.asarray(draw_ids), (n,))
     system = system.specialise(columns).tracking()
     dtype = DTYPES[sim.dtype]
     with precision(sim.dtype):
@@ -432,8 +436,11 @@ def accuracy_guard(
     seed: int = 0,
     rtol: float = 1e-2,
     atol: float = 1e-3,
+    draw_ids: np.ndarray | None = None,
 ) -> dict:
     """Re-run a random sample of cases at ``dt/2`` in float64 and report the largest changes.
+
+    ``draw_ids``: as in :func:`run`, so the sampled cases keep their random draws.
 
     Returns:
         ``{"samples", "dt_ref", "max_abs_change": {metric: x}, "max_rel_change": {...},
@@ -443,7 +450,8 @@ def accuracy_guard(
     idx = np.sort(rng.choice(len(cases), size=min(samples, len(cases)), replace=False))
     fine = SimConfig(**{**asdict(sim), "dtype": "float64", "dt": sim.steps[1] / 2})
     sub = cases.iloc[idx].reset_index(drop=True)
-    ref, _ = run(sub, base, fine, system, chunk=len(sub), devices=local_devices()[:1])
+    keys = idx if draw_ids is None else np.asarray(draw_ids)[idx]
+    ref, _ = run(sub, base, fine, system, chunk=len(sub), devices=local_devices()[:1], draw_ids=keys)
     got = table.iloc[idx].reset_index(drop=True)
     ok = (got["status"] == "ok") & (ref["status"] == "ok")
     abs_change, rel_change, exceeds = {}, {}, []

@@ -47,7 +47,7 @@ class Local:
     ) -> Iterator[tuple[engine.Chunk, pd.DataFrame]]:
         pending: deque = deque()
         for c in chunks:
-            pending.append((c, self._runner(c.system, sim, c.size).submit(c.columns, c.case_ids)))
+            pending.append((c, self._runner(c.system, sim, c.size).submit(c.columns, c.draw_ids)))
             if len(pending) > 1:  # dispatch is asynchronous: the next chunk computes meanwhile
                 done, futures = pending.popleft()
                 yield done, done.rows(futures)
@@ -60,7 +60,7 @@ def _chunk_task(chunk: engine.Chunk, sim: engine.SimConfig) -> pd.DataFrame:
     """On a worker: one chunk through the engine (compiled once per worker process)."""
     with engine.precision(sim.dtype):
         runner = engine.Runner(chunk.system, sim, chunk.size, engine.local_devices())
-        return chunk.rows(runner.submit(chunk.columns, chunk.case_ids))
+        return chunk.rows(runner.submit(chunk.columns, chunk.draw_ids))
 
 
 class Dask:

@@ -78,6 +78,7 @@ class Plot:
     q: float | None = None
     log: bool = False
     bound_contour: bool = False
+    where: tuple = ()  # (grid axis, value) pairs: the plot shows only those cases
 
     @property
     def reduced(self) -> str:
@@ -90,7 +91,13 @@ class Plot:
     @property
     def stem(self) -> str:
         axes = f"{self.x}_{self.y}" if self.y else self.x
-        return f"{self.kind}_{self.metric}_{self.reduce}_{axes}"
+        sub = "".join(f"_{k}_{v:g}" if isinstance(v, float) else f"_{k}_{v}" for k, v in self.where)
+        return f"{self.kind}_{self.metric}_{self.reduce}_{axes}{sub}"
+
+    @property
+    def subset(self) -> str:
+        """The cases shown, in words ("" for all)."""
+        return ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in self.where)
 
 
 @dataclass(frozen=True)
@@ -195,7 +202,9 @@ def grid_axis(name: str, value: Any) -> GridAxis:
     if kind == "values":
         if not args:
             raise InvalidInput(f"{where}.values is empty; give at least one value")
-        vals = [finite_number(f"{where}.values[{i}]", v) for i, v in enumerate(args)]
+        vals = [_number_or_inf(f"{where}.values[{i}]", v) for i, v in enumerate(args)]
+        if len(set(vals)) != len(vals):
+            raise InvalidInput(f"{where}.values repeats a value")
     else:
         if len(args) != 3:
             raise InvalidInput(f"{where}.{kind} must be [start, stop, n], got {args!r}")
@@ -209,6 +218,13 @@ def grid_axis(name: str, value: Any) -> GridAxis:
         fn = np.linspace if kind == "linspace" else np.geomspace
         vals = fn(start, stop, n).tolist()
     return GridAxis(name, tuple(float(v) for v in vals))
+
+
+def _number_or_inf(where: str, value: Any) -> float:
+    """A number; ``inf`` passes here (a limit may be unlimited) and the input's range decides."""
+    if isinstance(value, float) and math.isinf(value):
+        return value
+    return finite_number(where, value)
 
 
 def _controller_axis(value: Any) -> GridAxis:
@@ -243,10 +259,11 @@ def _random_axis(name: str, value: Any) -> RandomAxis:
     return RandomAxis(name, dist, float(a), float(b) + 0.0)  # + 0.0: numpy refuses std = -0.0
 
 
-def _plot(i: int, value: Any, grid_names: tuple[str, ...]) -> Plot:
+def _plot(i: int, value: Any, grid: tuple[GridAxis, ...]) -> Plot:
+    grid_names = tuple(a.name for a in grid)
     where = f"[[plot]] #{i + 1}"
     d = table(where, value)
-    unknown_keys(f"{where} ", d, ("kind", "metric", "x", "y", "reduce", "q", "log", "bound_contour"))
+    unknown_keys(f"{where} ", d, ("kind", "metric", "x", "y", "reduce", "q", "log", "bound_contour", "where"))
     log = d.get("log", False)
     bound_contour = d.get("bound_contour", False)
     for key, v in (("log", log), ("bound_contour", bound_contour)):
@@ -279,7 +296,18 @@ def _plot(i: int, value: Any, grid_names: tuple[str, ...]) -> Plot:
     elif q is not None:
         raise InvalidInput(f"{where} q is only used with reduce = 'quantile'")
     q = None if q is None else float(q)
-    return Plot(kind, metric, d["x"], d.get("y"), reduce, q, log, bound_contour and kind == "heatmap")
+    subset = []
+    for k, v in table(f"{where} where", d.get("where", {})).items():
+        axis = next((a for a in grid if a.name == k), None)
+        if axis is None or k in (d.get("x"), d.get("y")):
+            raise InvalidInput(f"{where} where.{k} must be a [grid] axis other than the plot's own")
+        if v not in axis.values:
+            shown = ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in axis.values)
+            raise InvalidInput(f"{where} where.{k} = {v!r} is not one of the axis' values ({shown})")
+        subset.append((k, float(v) if k != CONTROLLER else v))
+    return Plot(
+        kind, metric, d["x"], d.get("y"), reduce, q, log, bound_contour and kind == "heatmap", tuple(subset)
+    )
 
 
 def _system(data: Any, grid_d: dict, base_dir: str | None) -> SystemChoice:
@@ -400,7 +428,7 @@ def parse(data: dict, name: str = "sweep", text: str = "", base_dir: str | Path 
     plots_d = data.get("plot", [])
     if not isinstance(plots_d, list):
         raise InvalidInput("plot must be an array of tables: write [[plot]]")
-    plots = tuple(_plot(i, p, tuple(a.name for a in grid)) for i, p in enumerate(plots_d))
+    plots = tuple(_plot(i, p, grid) for i, p in enumerate(plots_d))
     n_cases = math.prod(len(a.values) for a in grid) * samples
     for c in trajectories:
         if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < n_cases:
@@ -446,11 +474,25 @@ def load(path: str | Path) -> Spec:
     return parse(data, name=path.stem, text=text, base_dir=path.resolve().parent)
 
 
+def draw_ids(spec: Spec) -> np.ndarray:
+    """Per case, the index of its draws: its row in the sweep without the controller axis.
+
+    Cases that differ only in their controller get the same random inputs and the same random
+    stressors (Gauss-Markov current, noise), so controllers are compared on identical cases, and
+    a controller's rows equal those of the same spec with that controller alone.
+    """
+    sizes = [len(a.values) for a in spec.grid] + [spec.samples]
+    index = np.indices(sizes).reshape(len(sizes), -1)
+    keep = [j for j, a in enumerate(spec.grid) if a.name != CONTROLLER] + [len(spec.grid)]
+    return np.ravel_multi_index(tuple(index[keep]), tuple(sizes[j] for j in keep)).astype(np.int64)
+
+
 def cases(spec: Spec) -> pd.DataFrame:
     """The cases of a spec: the grid's cartesian product, ``samples`` random draws per point.
 
     Row ``g * samples + s`` is draw ``s`` at grid point ``g`` (grid axes in file order, the last
-    varying fastest). The draws depend only on ``seed``, so a spec always gives the same cases.
+    varying fastest). The draws depend only on ``seed`` (and are shared across the controller
+    axis, :func:`draw_ids`), so a spec always gives the same cases.
     """
     sizes = [len(a.values) for a in spec.grid]
     n = math.prod(sizes) * spec.samples
@@ -462,9 +504,11 @@ def cases(spec: Spec) -> pd.DataFrame:
         cols[axis.name] = np.tile(np.repeat(values, inner), outer)
     rng = np.random.default_rng(spec.seed)
     systems = spec.systems
+    ids = draw_ids(spec)
+    n_draws = int(ids.max()) + 1 if n else 0
     for axis in spec.random:
         draw = rng.uniform if axis.dist == "uniform" else rng.normal
-        cols[axis.name] = draw(axis.a, axis.b, n)
+        cols[axis.name] = draw(axis.a, axis.b, n_draws)[ids]
         try:
             _validate("[random]", axis.name, cols[axis.name], systems)
         except InvalidInput as exc:

@@ -23,7 +23,7 @@ from ..systems import theorem, yang_li
 from ..viz import plots as P
 from ..viz.report import worst_cases
 from . import trajectory
-from .spec import Plot, Spec, cases
+from .spec import Plot, Spec, cases, draw_ids
 
 
 def reduce(table: pd.DataFrame, by: list[str], plot: Plot) -> pd.Series:
@@ -109,13 +109,19 @@ def write_plots(spec: Spec, results: pd.DataFrame, out: Path) -> list[str]:
     controllers are compared and a plot does not use the controller as an axis, it shows one
     panel (heatmap) or one line per controller."""
     written = []
+    everything = results
     for plot in spec.plots:
+        results = everything
+        for k, v in plot.where:
+            results = results[results[k] == v]
         by = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
         facet = CONTROLLER if spec.compared and CONTROLLER not in by else None
         keys = [*by, facet] if facet else by
         values = reduce(results, keys, plot).rename(f"{plot.metric}_{plot.reduce}")
-        per = spec.n_cases // max(len(values), 1)
+        per = len(results) // max(len(values), 1)
         title = f"{spec.name}: {spec.description}" if spec.description else spec.name
+        if plot.where:
+            title += f"\ncases with {plot.subset}"
         if plot.kind == "heatmap":
             contour = None
             if plot.bound_contour:
@@ -238,6 +244,7 @@ def run_sweep(
                 resume=resume,
                 progress=bar.update,
                 executor=executor,
+                draw_ids=draw_ids(spec),
             )
         finally:
             if client is not None:
@@ -259,6 +266,7 @@ def run_sweep(
             seed=spec.seed,
             rtol=spec.guard_rtol,
             atol=spec.guard_atol,
+            draw_ids=draw_ids(spec),
         )
     figures = write_plots(spec, results, out)
     trajectories = write_trajectories(spec, cases_df, results, out)

@@ -16,7 +16,7 @@ from ..sim.engine import CONTROLLER
 from ..sim.integrate import Trajectory
 from ..viz import plots
 from .paper import timeseries
-from .spec import Spec, cases
+from .spec import Spec, cases, draw_ids
 
 
 def every_for(spec: Spec, every: int | None = None) -> int:
@@ -48,6 +48,7 @@ def run_cases(spec: Spec, ids: Iterable[int], cases_df: pd.DataFrame | None = No
         bad = ids[(ids < 0) | (ids >= len(cases_df))][0]
         raise InvalidInput(f"--case must be a case index in [0, {len(cases_df)}), got {bad}")
     labels = cases_df[CONTROLLER].to_numpy()[ids] if CONTROLLER in cases_df else None
+    keys = draw_ids(spec)
     out = {}
     for name, system in spec.systems.items():
         sel = ids if labels is None else ids[labels == name]
@@ -58,7 +59,7 @@ def run_cases(spec: Spec, ids: Iterable[int], cases_df: pd.DataFrame | None = No
             _case_columns(spec, system, cases_df, sel),
             spec.sim,
             save_every=every_for(spec, every),
-            case_ids=sel,
+            draw_ids=keys[sel],
         )
         for j, c in enumerate(sel):
             out[int(c)] = timeseries(pick(traj, j))
@@ -78,7 +79,7 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     row = cases_df.iloc[[case]].reset_index(drop=True)
     system = spec.engine_system()
     base = spec.base
-    table, _ = engine.run(row, base, spec.sim, system)
+    table, _ = engine.run(row, base, spec.sim, system, draw_ids=draw_ids(spec)[[case]])
     controller = str(row[CONTROLLER].iloc[0]) if CONTROLLER in row else next(iter(spec.systems))
     inputs = {
         k: float(v) for k, v in {**base, **row.drop(columns=[CONTROLLER], errors="ignore").iloc[0]}.items()

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from . import ilos, yang_li
-from .base import Controller, Plant, System, stateless
+from .base import Controller, Model, Plant, System, stateless
 from .errorsystem import ErrorKernel
 from .generic import FOSSEN, TwelveState
 from .schema import InvalidInput
@@ -146,15 +146,23 @@ def _dry_run(system: System, name: str) -> None:
 
     try:
         x0, k = system.prepare({}, 0.01, np)
-        dx, F = jax.eval_shape(lambda x, k_: system.rhs(x, k_), x0, k)
+        if isinstance(system, TwelveState):
+            law = system.controller.law
+
+            def first(x, k_):
+                return law(x[0], Model(k_.vehicle, k_.estimate), k_.gains, x[1])
+
+            out = jax.eval_shape(first, x0, k)
+            F = out[0] if isinstance(out, tuple) and len(out) == 2 else out
+            if not (hasattr(F, "F_u") and hasattr(F, "F_r")):
+                raise InvalidInput(f"{name!r} must return Inputs(F_u, F_r), got {type(F).__name__}")
+        jax.eval_shape(lambda x, k_: system.rhs(x, k_), x0, k)
         jax.eval_shape(lambda x, k_: system.observe(x, k_), x0, k)
     except InvalidInput:
         raise
     except Exception as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
         raise InvalidInput(f"{name!r} fails on the paper's case: {type(exc).__name__}: {msg}") from None
-    if not (hasattr(F, "F_u") and hasattr(F, "F_r")):
-        raise InvalidInput(f"{name!r} must return Inputs(F_u, F_r), got {type(F).__name__}")
 
 
 def system(c: Controller, plant_: Plant = FOSSEN, kernel: str = "auto") -> System:

@@ -122,9 +122,10 @@ def _positions(values) -> tuple[np.ndarray, list[str] | None]:
     """Numeric axis values as they are; names (a categorical axis, e.g. controllers) as 0..n-1
     with their labels."""
     v = np.asarray(values)
-    if v.dtype.kind in "fiu":
+    if v.dtype.kind in "fiu" and np.isfinite(v.astype(float)).all():
         return v.astype(float), None
-    return np.arange(len(v), dtype=float), [str(x) for x in v]
+    names = [("inf (none)" if np.isposinf(x) else f"{x:g}") if v.dtype.kind in "fiu" else str(x) for x in v]
+    return np.arange(len(v), dtype=float), names
 
 
 def _draw_heatmap(ax, table: pd.DataFrame, cmap, norm, contour: pd.DataFrame | None):
@@ -132,6 +133,10 @@ def _draw_heatmap(ax, table: pd.DataFrame, cmap, norm, contour: pd.DataFrame | N
     ys, ylab = _positions(table.index.to_numpy())
     z = np.ma.masked_invalid(table.to_numpy(dtype=float))
     mesh = ax.pcolormesh(_edges(xs), _edges(ys), z, cmap=cmap, shading="flat", norm=norm)
+    if z.size <= 16:  # few cells: write the values in them
+        for (j, i), v in np.ndenumerate(table.to_numpy(dtype=float)):
+            colour = "w" if np.isfinite(v) and norm(v) < 0.5 else "k"
+            ax.text(xs[i], ys[j], f"{v:.3g}", ha="center", va="center", fontsize=9, color=colour)
     if xlab:
         ax.set_xticks(xs, xlab)
     if ylab:
