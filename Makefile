@@ -18,7 +18,7 @@ run: $(STAMP)
 	$(BIN)/auvjax sweep sweeps/default.toml --resume
 
 sweeps: $(STAMP)
-	for s in paper current gains default saturation model_error thrust estimate disturbances; do \
+	for s in paper current gains default saturation model_error thrust estimate disturbances compare; do \
 	  $(BIN)/auvjax sweep sweeps/$$s.toml --resume --no-progress || exit 1; done
 	$(BIN)/auvjax report results/saturation
 
@@ -35,6 +35,7 @@ browser:
 test: $(STAMP) browser
 	$(BIN)/ruff check auvjax tests benchmarks
 	$(BIN)/ruff format --check auvjax tests benchmarks
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest
 
 test-all: $(STAMP)

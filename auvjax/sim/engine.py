@@ -17,7 +17,8 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import asdict, dataclass
 from functools import partial
 from typing import Any
@@ -203,6 +204,38 @@ class Chunk:
         return df
 
 
+class Local:
+    """Chunks on the local devices, one in flight while the previous one's rows are collected."""
+
+    def __init__(self, devices: list | None = None):
+        self.devices = devices or local_devices()
+        self._runners: dict = {}
+
+    @property
+    def n_devices(self) -> int:
+        return len(self.devices)
+
+    def describe(self) -> list[str]:
+        return [str(d) for d in self.devices]
+
+    def _runner(self, system, sim, size) -> Runner:
+        key = (system, sim, size)
+        if key not in self._runners:
+            self._runners[key] = Runner(system, sim, size, self.devices)
+        return self._runners[key]
+
+    def map(self, sim: SimConfig, chunks: Iterable[Chunk]) -> Iterator[tuple[Chunk, pd.DataFrame]]:
+        pending: deque = deque()
+        for c in chunks:
+            pending.append((c, self._runner(c.system, sim, c.size).submit(c.columns, c.draw_ids)))
+            if len(pending) > 1:  # dispatch is asynchronous: the next chunk computes meanwhile
+                done, futures = pending.popleft()
+                yield done, done.rows(futures)
+        while pending:
+            done, futures = pending.popleft()
+            yield done, done.rows(futures)
+
+
 @dataclass(frozen=True)
 class Group:
     """The cases of one System in a run."""
@@ -310,16 +343,14 @@ def run(
         devices: JAX devices to shard each chunk over (all local devices by default).
         store: where finished chunks go as they finish; with ``resume`` its chunks are reused.
         progress: called with the number of cases of each finished chunk.
-        executor: where chunks run (:class:`~auvjax.sim.executors.Local` on ``devices`` by
-            default, or :class:`~auvjax.sim.executors.Dask`).
+        executor: where chunks run (:class:`Local` on ``devices`` by default, or
+            :class:`~auvjax.sim.executors.Dask`).
         draw_ids: per case, the key of its random draws (stochastic stressors); default its
             index. Cases compared across controllers share theirs.
 
     Returns:
         ``(metrics table with a ``case`` column, RunInfo)``.
     """
-    from .executors import Local
-
     sim.validate()
     if not len(cases):
         raise InvalidInput("no cases to run")

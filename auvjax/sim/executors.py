@@ -13,7 +13,6 @@ The Dask executor needs the optional extra ``pip install 'auvjax[distributed]'``
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Iterable, Iterator
 
 import pandas as pd
@@ -21,39 +20,8 @@ import pandas as pd
 from ..systems.schema import InvalidInput
 from . import engine
 
-
-class Local:
-    """Chunks on the local devices, one in flight while the previous one's rows are collected."""
-
-    def __init__(self, devices: list | None = None):
-        self.devices = devices or engine.local_devices()
-        self._runners: dict = {}
-
-    @property
-    def n_devices(self) -> int:
-        return len(self.devices)
-
-    def describe(self) -> list[str]:
-        return [str(d) for d in self.devices]
-
-    def _runner(self, system, sim, size) -> engine.Runner:
-        key = (system, sim, size)
-        if key not in self._runners:
-            self._runners[key] = engine.Runner(system, sim, size, self.devices)
-        return self._runners[key]
-
-    def map(
-        self, sim: engine.SimConfig, chunks: Iterable[engine.Chunk]
-    ) -> Iterator[tuple[engine.Chunk, pd.DataFrame]]:
-        pending: deque = deque()
-        for c in chunks:
-            pending.append((c, self._runner(c.system, sim, c.size).submit(c.columns, c.draw_ids)))
-            if len(pending) > 1:  # dispatch is asynchronous: the next chunk computes meanwhile
-                done, futures = pending.popleft()
-                yield done, done.rows(futures)
-        while pending:
-            done, futures = pending.popleft()
-            yield done, done.rows(futures)
+#: Chunks on the local devices (the engine's default executor).
+Local = engine.Local
 
 
 def _chunk_task(chunk: engine.Chunk, sim: engine.SimConfig) -> pd.DataFrame:
