@@ -289,6 +289,7 @@ def _conditions(args: argparse.Namespace) -> int:
     gains = _gains(vehicle, rest)
     v = theorem.verdict(gains, rest["r_d"], vehicle_of(vehicle))
     v["vehicle"] = {k: float(x) for k, x in vehicle_of(vehicle)._asdict().items()}
+    v["vehicle"]["u_d"] = vehicle.get("u_d", 5.0)  # (u_d does not enter the conditions)
     if args.json:
         print(json.dumps(v, indent=2))
         return 0
