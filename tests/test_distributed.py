@@ -172,3 +172,38 @@ def test_bad_scheduler_addresses_are_refused(tmp_path):
         assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1, (
             res.stderr
         )
+
+
+USER_LAW = """
+from auvjax import Current, Gains, Params, control as paper_control
+
+
+def control(y, model, *, k1=1.0, k3=3.0, k4=2.0):
+    gains = Gains(k1, k1 * model.vehicle.m11 / model.vehicle.m22, k3, k4)
+    return paper_control(y, Params(model.vehicle, gains, Current(0.0, 0.0)))
+"""
+
+
+def test_a_users_controller_file_runs_on_workers_that_cannot_import_it(cluster, tmp_path):
+    """The workers run in another folder: the module next to the spec travels by value."""
+    address, _, _ = cluster
+    (tmp_path / "blind_law.py").write_text(USER_LAW)
+    spec = tmp_path / "s.toml"
+    spec.write_text(
+        '[system]\ncontroller = "blind_law:control"\n[sim]\nt_final = 5.0\ndt = 0.02\nguard_samples = 0\n'
+        "worst_trajectories = 0\n[grid]\nV_C = { values = [0.0, 0.5] }\nk1 = { values = [0.8, 1.2] }\n"
+    )
+    args = [sys.executable, "-m", "auvjax", "sweep", str(spec), "--no-progress", "--chunk", "2"]
+    remote = subprocess.run(
+        [*args, "--out", str(tmp_path / "c"), "--scheduler", address],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert remote.returncode == 0, remote.stderr
+    here = subprocess.run([*args, "--out", str(tmp_path / "l")], capture_output=True, text=True, timeout=300)
+    assert here.returncode == 0, here.stderr
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(tmp_path / "c" / "results.parquet"),
+        pd.read_parquet(tmp_path / "l" / "results.parquet"),
+    )
