@@ -188,12 +188,13 @@ def test_any_case_of_a_stressed_sweep_can_be_rerun_and_drawn(tmp_path):
         record = json.loads((tmp_path / f"c{c}" / "case.json").read_text())
         row = table.iloc[c]
         assert record["controller"] == row["controller"] and record["inputs"]["F_u_max"] == 350.0
+        # a float32 sweep: other compiled shapes round differently, to about 1e-6 relative
         for m in ("tail_pos_err", "peak_F_u", "final_pos_err"):
-            assert record["metrics"][m] == pytest.approx(row[m], rel=1e-6), m
+            assert record["metrics"][m] == pytest.approx(row[m], rel=2e-5), m
         ts = pd.read_csv(tmp_path / f"c{c}" / "timeseries.csv")
-        assert np.abs(ts["F_u"]).max() == pytest.approx(row["peak_F_u"], rel=1e-6)
+        assert np.abs(ts["F_u"]).max() == pytest.approx(row["peak_F_u"], rel=2e-5)
         assert row["peak_F_u"] <= 350.0
-        assert np.hypot(ts["x_e"], ts["y_e"]).iloc[-1] == pytest.approx(row["final_pos_err"], rel=1e-5)
+        assert np.hypot(ts["x_e"], ts["y_e"]).iloc[-1] == pytest.approx(row["final_pos_err"], rel=2e-5)
         for name in ("fig3_trajectory", "fig4_position_errors", "fig5_velocity_errors", "fig6_controls"):
             assert (tmp_path / f"c{c}" / f"{name}.png").stat().st_size > 10_000
     saved = pd.read_csv(tmp_path / "sw" / "trajectories" / "case_1.csv")

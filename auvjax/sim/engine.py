@@ -99,7 +99,7 @@ def _keys(draw_ids, seed):
 def _kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n_steps, n_tail):
     global TRACE_COUNT
     TRACE_COUNT += 1
-    return metrics_run(
+    m = metrics_run(
         system.rhs,
         x0,
         k,
@@ -111,6 +111,7 @@ def _kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n_steps, 
         diverge=diverge,
         drive=system.drive(k, _keys(draw_ids, seed)),
     )
+    return jax.tree.map(lambda a: jnp.broadcast_to(a, draw_ids.shape), m)
 
 
 def local_devices(n: int | None = None) -> list:
@@ -150,8 +151,8 @@ class Runner:
         """Start one chunk (``columns`` padded to ``self.chunk`` rows, ``draw_ids`` the index that
         keys each row's random draws, by default its case index); returns device futures."""
         x0, k = self.system.prepare(columns, self.dt, np)
-        x0 = jax.tree.map(lambda a: self._put(np.broadcast_to(np.asarray(a, self.dtype), (self.chunk,))), x0)
-        k = jax.tree.map(lambda a: self._put(np.asarray(a, self.dtype)), k)
+        # scalars stay scalars (replicated), the rest is sharded by case
+        x0, k = jax.tree.map(lambda a: self._put(np.asarray(a, self.dtype)), (x0, k))
 
         def cast(v):
             return jnp.asarray(v, self.dtype)
@@ -395,7 +396,13 @@ def run(
 def _trajectory(system, x0, k, draw_ids, seed, dt, *, n_steps, save_every):
     drive = system.drive(k, _keys(draw_ids, seed))
     states, inputs = trajectory_scan(system.rhs, x0, k, dt, n_steps, save_every, drive)
-    return system.joint(states, k), inputs
+    shape = (n_steps // save_every + 1, *draw_ids.shape)
+
+    def per_case(a):  # a state that stayed a scalar has shape (n_saved,)
+        return jnp.broadcast_to(jnp.reshape(a, a.shape + (1,) * (len(shape) - a.ndim)), shape)
+
+    states, inputs = jax.tree.map(per_case, (states, inputs))
+    return jax.tree.map(per_case, system.joint(states, k)), inputs
 
 
 def simulate(
@@ -435,8 +442,7 @@ def simulate(
     dtype = DTYPES[sim.dtype]
     with precision(sim.dtype):
         x0, k = system.prepare(columns, dt, np)
-        x0 = jax.tree.map(lambda a: jnp.asarray(np.broadcast_to(np.asarray(a, dtype), (n,))), x0)
-        k = jax.tree.map(lambda a: jnp.asarray(np.asarray(a, dtype)), k)
+        x0, k = jax.tree.map(lambda a: jnp.asarray(np.asarray(a, dtype)), (x0, k))
         y, F = _trajectory(
             system,
             x0,

@@ -71,11 +71,33 @@ def require_x64(dtype: Any) -> None:
         )
 
 
+def settle_shapes(f: RHS, x0, k, d=None):
+    """``x0`` with each leaf broadcast to the shape of its rate under ``f``.
+
+    A state whose rate does not depend on anything per case (the reference vehicle of cases that
+    share the reference's inputs) stays a scalar: it is integrated once, not once per case, with
+    the same arithmetic. Shapes are settled at trace time (no compute).
+    """
+    for _ in range(len(jax.tree.leaves(x0)) + 1):
+        rates = jax.eval_shape(lambda x: f(x, k, d)[0], x0)
+        grown = jax.tree.map(
+            lambda a, r: jnp.broadcast_to(a, jnp.broadcast_shapes(jnp.shape(a), r.shape)), x0, rates
+        )
+        if all(
+            jnp.shape(a) == jnp.shape(b)
+            for a, b in zip(jax.tree.leaves(grown), jax.tree.leaves(x0), strict=True)
+        ):
+            return grown
+        x0 = grown
+    return x0
+
+
 def trajectory_scan(f: RHS, x0, k, dt, n_steps: int, save_every: int, drive=None):
     """The saving time loop (traceable; :func:`simulate` jits it): ``(states, inputs)`` with
     ``n_steps // save_every + 1`` samples each. ``drive``: ``(state0, step)`` as in
-    :func:`metrics_run`."""
+    :func:`metrics_run`. States that need not be per case stay scalars (:func:`settle_shapes`)."""
     drive0, stepper = drive if drive is not None else (None, None)
+    x0 = settle_shapes(f, x0, k, stepper(drive0, jnp.int32(0))[0] if stepper is not None else None)
 
     def step(carry, _):
         x, ds, i = carry
@@ -204,7 +226,8 @@ def metrics_run(
 
     Args:
         rhs: ``rhs(x, k, d) -> (dx/dt, Inputs)``; ``d`` is this step's drive (None without one).
-        x0, k: initial state and per-case constants (pytrees of batch-shaped arrays).
+        x0, k: initial state and per-case constants (pytrees of batch-shaped arrays or scalars;
+            a state leaf stays a scalar when its rate does, :func:`settle_shapes`).
         observe: ``observe(x, k) -> (|(x_e, y_e)|^2, |e|^2, V)``, ``V`` a Lyapunov-like value
             whose largest one-step rise is ``max_V3_rise`` (NaN where there is none); a System's
             :meth:`~auvjax.systems.base.System.observe`.
@@ -214,6 +237,7 @@ def metrics_run(
         drive: ``(state0, step)`` with ``step(state, i) -> (d, state')``: what is held over step
             ``i`` (a time-varying current, measurement noise), computed once per step.
     """
+    x0 = settle_shapes(rhs, x0, k, drive[1](drive[0], jnp.int32(0))[0] if drive is not None else None)
     dtype = jax.tree.leaves(x0)[0].dtype
     tol2, bound2 = settle_tol**2, diverge**2
 
@@ -250,7 +274,7 @@ def metrics_run(
 
         return step
 
-    zeros = jnp.zeros_like(jax.tree.leaves(x0)[0])
+    zeros = jnp.zeros(jnp.broadcast_shapes(*(jnp.shape(a) for a in observe(x0, k))), dtype)
     acc0 = _Acc(
         tail_pos2=zeros,
         tail_err2=zeros,

@@ -39,6 +39,14 @@ def fossen_3dof(s: State, F: Inputs, vehicle: Vehicle, current: Current) -> Stat
 FOSSEN = Plant("fossen-3dof", fossen_3dof, doc="eq. (1): diagonal inertia, linear damping, constant current")
 
 
+def _fossen_drift(s: State, F: Inputs, vehicle: Vehicle, drift: tuple) -> State:
+    """:func:`fossen_3dof` with the current's inertial components ``(V_C cos beta_C, V_C sin
+    beta_C)`` given: a per-case constant, computed once per chunk instead of once per stage."""
+    c, sn = jnp.cos(s.psi), jnp.sin(s.psi)
+    du, dv, dr = model._body_dynamics(s, F, vehicle)
+    return State(s.u * c - s.v * sn + drift[0], s.u * sn + s.v * c + drift[1], s.r, du, dv, dr)
+
+
 class Coeffs(NamedTuple):
     """Per-case constants of :class:`TwelveState` (leaves: scalars or batch arrays)."""
 
@@ -51,6 +59,7 @@ class Coeffs(NamedTuple):
     F_u_max: Array
     F_r_max: Array
     dist: Disturbance
+    drift: tuple  # the true mean current in {I}: V_C (cos beta_C, sin beta_C) [m/s]
 
 
 @dataclass(frozen=True)
@@ -87,9 +96,9 @@ class TwelveState(System):
         pp = {n: xp.asarray(columns.get(n, d), dtype=xp.float64) for n, d in self.plant.params}
         est = st.estimate or cur
         xc0 = self.controller.init(y0, Model(vehicle, est), gains) if self.controller.init else ()
-        k = Coeffs(
-            vehicle, st.plant, pp, cur, est, gains, st.F_u_max, st.F_r_max, disturbance(cur.V_C, st, dt, xp)
-        )
+        drift = (cur.V_C * xp.cos(cur.beta_C), cur.V_C * xp.sin(cur.beta_C))
+        dist = disturbance(cur.V_C, st, dt, xp)
+        k = Coeffs(vehicle, st.plant, pp, cur, est, gains, st.F_u_max, st.F_r_max, dist, drift)
         return (y0, xc0), k
 
     def rhs(self, x, k: Coeffs, d=None):
@@ -113,7 +122,10 @@ class TwelveState(System):
         F, dxc = self.controller.law(meas, Model(k.vehicle, known), k.gains, xc)
         if f.saturation:
             F = Inputs(jnp.clip(F.F_u, -k.F_u_max, k.F_u_max), jnp.clip(F.F_r, -k.F_r_max, k.F_r_max))
-        ds = self.plant.f(y.vehicle, F, k.plant, cur, **k.plant_params)
+        if self.plant is FOSSEN and not f.gauss_markov:
+            ds = _fossen_drift(y.vehicle, F, k.plant, k.drift)
+        else:
+            ds = self.plant.f(y.vehicle, F, k.plant, cur, **k.plant_params)
         dref = model.reference(y.ref, model.reference_inputs(y.ref, k.vehicle), Params(vehicle=k.vehicle))
         return (Joint(ds, dref), dxc), F
 
