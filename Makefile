@@ -18,7 +18,7 @@ run: $(STAMP)
 	$(BIN)/auvjax sweep sweeps/default.toml --resume
 
 sweeps: $(STAMP)
-	for s in paper current gains default saturation model_error thrust estimate disturbances compare; do \
+	for s in paper current gains default saturation model_error thrust estimate disturbances compare ilos_saturated; do \
 	  $(BIN)/auvjax sweep sweeps/$$s.toml --resume --no-progress || exit 1; done
 	$(BIN)/auvjax report results/saturation
 

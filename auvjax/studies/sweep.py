@@ -104,16 +104,33 @@ def exceeds_nominal_bound(spec: Spec, results: pd.DataFrame) -> pd.Series:
     return pd.Series(over & np.isfinite(bound), index=results.index)
 
 
-def write_plots(spec: Spec, results: pd.DataFrame, out: Path) -> list[str]:
+def plotted_rows(spec: Spec, plot: Plot, cases_df: pd.DataFrame) -> np.ndarray:
+    """The rows a plot shows: those with its ``where`` values, and of a controller that does not
+    take a grid axis (and so ran once per value of it, the same case each time) one copy."""
+    keep = np.ones(len(cases_df), bool)
+    where = dict(plot.where)
+    for axis in spec.grid:
+        if axis.name == CONTROLLER or axis.name in (plot.x, plot.y):
+            continue
+        grid_value = cases_df[axis.name].to_numpy()
+        if axis.name in where:
+            keep &= grid_value == where[axis.name]
+        elif CONTROLLER in cases_df:
+            keep &= _taken(spec, cases_df, axis.name) | (grid_value == axis.values[0])
+    return keep
+
+
+def write_plots(
+    spec: Spec, results: pd.DataFrame, out: Path, cases_df: pd.DataFrame | None = None
+) -> list[str]:
     """Draw the spec's ``[[plot]]`` entries; each PNG comes with a CSV of the plotted values. When
     controllers are compared and a plot does not use the controller as an axis, it shows one
     panel (heatmap) or one line per controller."""
+    cases_df = cases(spec) if cases_df is None else cases_df
     written = []
     everything = results
     for plot in spec.plots:
-        results = everything
-        for k, v in plot.where:
-            results = results[results[k] == v]
+        results = everything[plotted_rows(spec, plot, cases_df)]
         by = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
         facet = CONTROLLER if spec.compared and CONTROLLER not in by else None
         keys = [*by, facet] if facet else by
@@ -268,7 +285,7 @@ def run_sweep(
             atol=spec.guard_atol,
             draw_ids=draw_ids(spec),
         )
-    figures = write_plots(spec, results, out)
+    figures = write_plots(spec, results, out, cases_df)
     trajectories = write_trajectories(spec, cases_df, results, out)
     computed = info.n_cases - min(info.n_cases, info.chunks_resumed * info.chunk)
     meta = {
