@@ -152,7 +152,7 @@ def test_the_sweeps_bound_hatching_uses_the_specs_vehicle():
 STRESSED = """
 name = "stressed"
 [sim]
-t_final = 15.0
+t_final = 10.0
 dt = 0.02
 tail = 5.0
 guard_samples = 0

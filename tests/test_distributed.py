@@ -126,7 +126,8 @@ def test_sweep_cli_on_a_cluster(cluster, tmp_path):
     address, _, _ = cluster
     spec = tmp_path / "s.toml"
     spec.write_text(
-        "[sim]\nt_final = 5.0\ndt = 0.02\nguard_samples = 0\n[grid]\nV_C = { linspace = [0.0, 1.0, 5] }\n"
+        "[sim]\nt_final = 5.0\ndt = 0.02\nguard_samples = 0\nworst_trajectories = 0\n"
+        "[grid]\nV_C = { linspace = [0.0, 1.0, 5] }\n"
         "[random]\nsamples = 20\nseed = 2\nx0 = { uniform = [-2.0, 2.0] }\n"
     )
     args = [sys.executable, "-m", "auvjax", "sweep", str(spec), "--no-progress", "--chunk", "16"]

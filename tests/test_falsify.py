@@ -19,14 +19,11 @@ def test_gradients_through_the_simulation_match_finite_differences():
     theta = jnp.array([0.3, -0.2, 0.5, 0.1, -0.4, 0.2, 0.7, 1.0])
     for metric in ("tail_pos_err", "peak_F_u", "iae_pos"):
         c = falsify.SearchConfig(**{**cfg.__dict__, "metric": metric})
-        g = np.asarray(jax.grad(lambda t, c=c: falsify.objective(t, c))(theta))
+        f = jax.jit(lambda t, c=c: falsify.objective(t, c))  # one compilation for all evaluations
+        g = np.asarray(jax.grad(f)(theta))
         eps = 1e-6
         fd = np.array(
-            [
-                (falsify.objective(theta.at[i].add(eps), c) - falsify.objective(theta.at[i].add(-eps), c))
-                / (2 * eps)
-                for i in range(len(theta))
-            ]
+            [(f(theta.at[i].add(eps)) - f(theta.at[i].add(-eps))) / (2 * eps) for i in range(len(theta))]
         )
         np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max(), err_msg=metric)
 

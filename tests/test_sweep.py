@@ -23,6 +23,7 @@ name = "tiny"
 t_final = 4.0
 dt = 0.02
 tail = 1.0
+worst_trajectories = 0
 [base]
 V_C = 0.3
 [grid]
@@ -234,6 +235,7 @@ name = "killme"
 t_final = 30.0
 dt = 0.01
 guard_samples = 0
+worst_trajectories = 0
 [grid]
 V_C = { linspace = [0.0, 1.0, 64] }
 [random]

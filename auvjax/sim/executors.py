@@ -87,7 +87,30 @@ def connect(scheduler: str):
             n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
         )
         return Client(cluster)
+    _reachable(scheduler)
     try:
         return Client(scheduler, timeout=30)
     except (OSError, TimeoutError, ValueError) as exc:
         raise InvalidInput(f"cannot reach the dask scheduler at {scheduler!r}: {exc}") from None
+
+
+def _reachable(scheduler: str, timeout: float = 5.0) -> None:
+    """Fail fast when nothing listens at a tcp:// address (the client would retry for 30 s)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    if not scheduler.startswith("tcp://"):
+        return
+    try:
+        parts = urlsplit(scheduler)
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host, port = None, None
+    if not host or port is None:
+        raise InvalidInput(f"--scheduler must be tcp://HOST:PORT or local:N, got {scheduler!r}")
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        raise InvalidInput(
+            f"cannot reach the dask scheduler at {scheduler!r}: {exc.strerror or exc}"
+        ) from None

@@ -81,9 +81,8 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     base = spec.base
     table, _ = engine.run(row, base, spec.sim, system, draw_ids=draw_ids(spec)[[case]])
     controller = str(row[CONTROLLER].iloc[0]) if CONTROLLER in row else next(iter(spec.systems))
-    inputs = {
-        k: float(v) for k, v in {**base, **row.drop(columns=[CONTROLLER], errors="ignore").iloc[0]}.items()
-    }
+    given = {**base, **row.drop(columns=[CONTROLLER], errors="ignore").iloc[0]}
+    inputs = {k: float(v) for k, v in given.items() if k in spec.systems[controller].schema}
     metrics = {
         k: (v.item() if hasattr(v, "item") else v) for k, v in table.drop(columns="case").iloc[0].items()
     }

@@ -64,54 +64,53 @@ def _import(path: str, what: str, base_dir: Path | None) -> Any:
     return getattr(module, attr)
 
 
-def resolve_controller(name: str, base_dir: Path | None = None) -> Controller:
-    """The controller a spec names: a shipped name or ``"module:attribute"``."""
+def _resolve(kind: str, name: str, base_dir: Path | None, shipped: dict, cls: type, from_function, check):
+    """A shipped object by name, or the object an import path names (made from a function if it
+    is one), checked once and cached so that every resolution returns the same (jit-static) object."""
     if not isinstance(name, str) or not name:
-        raise InvalidInput(f"controller must be a name or an import path string, got {name!r}")
-    if name in CONTROLLERS:
-        return CONTROLLERS[name]
+        raise InvalidInput(f"{kind} must be a name or an import path string, got {name!r}")
+    if name in shipped:
+        return shipped[name]
     if ":" not in name:
         raise InvalidInput(
-            f"unknown controller {name!r}; shipped: {', '.join(CONTROLLERS)}, or an import path "
+            f"unknown {kind} {name!r}; shipped: {', '.join(shipped)}, or an import path "
             "'module:function' to your own"
         )
-    key = ("controller", name, str(base_dir))
+    key = (kind, name, str(base_dir))
     if key not in _RESOLVED:
-        obj = _import(name, "controller", base_dir)
-        if isinstance(obj, Controller):
-            c = obj
+        obj = _import(name, kind, base_dir)
+        if isinstance(obj, cls):
+            made = obj
         elif callable(obj):
-            c = stateless(obj, name=name)
+            made = from_function(obj, name)
         else:
             raise InvalidInput(
-                f"controller {name!r} must be a Controller or a function, got {type(obj).__name__}"
+                f"{kind} {name!r} must be a {cls.__name__} or a function, got {type(obj).__name__}"
             )
+        check(made)
+        _RESOLVED[key] = made
+    return _RESOLVED[key]
+
+
+def resolve_controller(name: str, base_dir: Path | None = None) -> Controller:
+    """The controller a spec names: a shipped name or ``"module:attribute"``."""
+
+    def check(c: Controller) -> None:
         _check_gains(c, name)
         _dry_run(TwelveState(c), name)
-        _RESOLVED[key] = c
-    return _RESOLVED[key]
+
+    return _resolve(
+        "controller", name, base_dir, CONTROLLERS, Controller, lambda f, n: stateless(f, n), check
+    )
 
 
 def resolve_plant(name: str, base_dir: Path | None = None) -> Plant:
     """The plant a spec names: a shipped name or ``"module:attribute"``."""
-    if not isinstance(name, str) or not name:
-        raise InvalidInput(f"plant must be a name or an import path string, got {name!r}")
-    if name in PLANTS:
-        return PLANTS[name]
-    if ":" not in name:
-        raise InvalidInput(f"unknown plant {name!r}; shipped: {', '.join(PLANTS)}, or 'module:function'")
-    key = ("plant", name, str(base_dir))
-    if key not in _RESOLVED:
-        obj = _import(name, "plant", base_dir)
-        if isinstance(obj, Plant):
-            p = obj
-        elif callable(obj):
-            p = _plant_from_function(obj, name)
-        else:
-            raise InvalidInput(f"plant {name!r} must be a Plant or a function, got {type(obj).__name__}")
+
+    def check(p: Plant) -> None:
         _dry_run(TwelveState(yang_li.CONTROLLER, p), name)
-        _RESOLVED[key] = p
-    return _RESOLVED[key]
+
+    return _resolve("plant", name, base_dir, PLANTS, Plant, _plant_from_function, check)
 
 
 def _plant_from_function(fn, name: str) -> Plant:
