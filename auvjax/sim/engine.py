@@ -275,7 +275,8 @@ def groups(
         idx = np.arange(len(cases)) if labels is None else np.flatnonzero(labels == label)
         if not len(idx) and labels is not None:
             continue
-        mine = {n: (v[idx] if n in cases else v) for n, v in columns.items() if n in s.schema}
+        pick = slice(None) if labels is None else idx  # (a slice: no copy of a huge table)
+        mine = {n: (v[pick] if n in cases else v) for n, v in columns.items() if n in s.schema}
         s.schema.validate(mine)
         out.append(Group(s.specialise(mine), idx, tuple(mine)))
     return out
@@ -291,14 +292,19 @@ def plan(parts: list[Group], chunk: int, n_devices: int) -> list[tuple[int, Grou
     return out
 
 
-def chunk_of(cases: pd.DataFrame, base: Mapping[str, Any], item, draw_ids: np.ndarray | None = None) -> Chunk:
-    """The padded inputs of one planned chunk (edge values repeat the last case)."""
+def chunk_of(
+    arrays: Mapping[str, np.ndarray], base: Mapping[str, Any], item, draw_ids: np.ndarray | None = None
+) -> Chunk:
+    """The padded inputs of one planned chunk (edge values repeat the last case); ``arrays``: the
+    varying inputs, one array per input over all cases."""
     i, g, idx, size = item
     pad = size - len(idx)
-    cols = {n: base[n] for n in g.inputs if n in base and n not in cases}
+    contiguous = len(idx) and idx[-1] - idx[0] == len(idx) - 1
+    rows = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
+    cols = {n: base[n] for n in g.inputs if n in base and n not in arrays}
     for n in g.inputs:
-        if n in cases:
-            cols[n] = np.pad(cases[n].to_numpy(np.float64)[idx], (0, pad), mode="edge")
+        if n in arrays:
+            cols[n] = np.pad(np.asarray(arrays[n][rows], np.float64), (0, pad), mode="edge")
     ids = np.pad(idx, (0, pad), mode="edge")
     return Chunk(i, g.system, cols, ids, len(idx), ids if draw_ids is None else draw_ids[ids])
 
@@ -367,7 +373,8 @@ def run(
             progress(len(rows[i]))
 
     t0 = time.perf_counter()
-    todo = (chunk_of(cases, base, item, draw_ids) for item in items if item[0] not in done)
+    arrays = {c: cases[c].to_numpy() for c in cases if c != CONTROLLER}
+    todo = (chunk_of(arrays, base, item, draw_ids) for item in items if item[0] not in done)
     with precision(sim.dtype):
         for c, df in executor.map(sim, todo):
             if store is not None:
