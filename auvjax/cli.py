@@ -8,6 +8,7 @@ cast explicitly); importing the library does not.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -120,12 +121,17 @@ def _positive(name: str, value: float, unit: str = "") -> None:
         raise InvalidInput(f"{name} must be a finite number > 0{unit}, got {value}")
 
 
+#: What the running command holds until it ends (the lock on its output folder).
+_HELD = contextlib.ExitStack()
+
+
 def _out(path: str | Path) -> Path:
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InvalidInput(f"cannot create the output folder {out}: {exc.strerror}") from None
+    """The command's output folder: created, checked writable, and locked until the command ends
+    (a second writer into it is refused, naming this one)."""
+    from .sim.store import FolderLock, output_folder
+
+    out = output_folder(path)
+    _HELD.enter_context(FolderLock(out))
     return out
 
 
@@ -194,7 +200,9 @@ def _sweep(args: argparse.Namespace) -> int:
     if args.chunk < 1:
         raise InvalidInput(f"--chunk must be >= 1, got {args.chunk}")
     devices = _configure_devices(args.devices)
-    out = _out(args.out or Path("results") / spec.name)
+    from .sim.store import output_folder
+
+    out = output_folder(args.out or Path("results") / spec.name)  # run_sweep locks it
     where = f"the dask cluster {args.scheduler}" if args.scheduler else f"{len(devices)} device(s)"
     systems = ", ".join(f"{c} ({type(s).__name__})" for c, s in spec.systems.items())
     print(f"sweep {spec.name}: {spec.n_cases:,} cases x {spec.sim.steps[0]:,} steps of {systems} on {where}")
@@ -465,8 +473,11 @@ def _regions(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from .sim.store import FolderLock
     from .viz import report
 
+    if Path(args.dir).is_dir():  # not while a sweep is writing it
+        _HELD.enter_context(FolderLock(args.dir))
     path = report.write(args.dir, args.output)
     print(f"wrote {path}")
     return 0
@@ -751,7 +762,8 @@ def main(argv: list[str] | None = None) -> int:
         import jax
 
         jax.config.update("jax_enable_x64", True)
-        return args.func(args)
+        with _HELD:
+            return args.func(args)
     except InvalidInput as exc:
         msg = str(exc)
         print(msg if msg.startswith("auvjax") else f"auvjax: error: {msg}", file=sys.stderr)

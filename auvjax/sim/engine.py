@@ -309,6 +309,12 @@ def chunk_of(
     return Chunk(i, g.system, cols, ids, len(idx), ids if draw_ids is None else draw_ids[ids])
 
 
+def _warn(message: str) -> None:
+    import warnings
+
+    warnings.warn(message, RuntimeWarning, stacklevel=3)
+
+
 @dataclass
 class RunInfo:
     n_cases: int
@@ -337,6 +343,7 @@ def run(
     progress: Callable[[int], None] | None = None,
     executor=None,
     draw_ids: np.ndarray | None = None,
+    warn: Callable[[str], None] | None = None,
 ) -> tuple[pd.DataFrame, RunInfo]:
     """Run every case and return one row of metrics per case, in case order.
 
@@ -354,6 +361,7 @@ def run(
             :class:`~auvjax.sim.executors.Dask`).
         draw_ids: per case, the key of its random draws (stochastic stressors); default its
             index. Cases compared across controllers share theirs.
+        warn: called with a message when a finished chunk cannot be trusted (a warning by default).
 
     Returns:
         ``(metrics table with a ``case`` column, RunInfo)``.
@@ -368,9 +376,15 @@ def run(
     done = store.open(resume) if store is not None else set()
     rows: dict[int, pd.DataFrame] = {}
     for i in sorted(done):
-        rows[i] = store.read(i)
+        planned = items[i][2] if i < len(items) else np.zeros(0, np.int64)
+        df, why = store.read_checked(i, planned)
+        if df is None:
+            (warn or _warn)(f"finished chunk {i} cannot be trusted ({why}); recomputing it")
+            continue
+        rows[i] = df
         if progress:
-            progress(len(rows[i]))
+            progress(len(df))
+    done = set(rows)
 
     t0 = time.perf_counter()
     arrays = {c: cases[c].to_numpy() for c in cases if c != CONTROLLER}

@@ -1,16 +1,87 @@
-"""Finished chunks of a sweep on disk, written atomically as they finish, so an interrupted run
-keeps its work and ``--resume`` computes only what is missing."""
+"""Outputs on disk: one writer per output folder, and the finished chunks of a sweep, written
+atomically as they finish, so an interrupted run keeps its work and ``--resume`` computes only what
+is missing."""
 
 from __future__ import annotations
 
 import json
 import os
 import shutil
+import socket
+import sys
+import tempfile
+import time
 from pathlib import Path
 
 import pandas as pd
 
 from ..systems.schema import InvalidInput
+
+
+def output_folder(path: str | Path) -> Path:
+    """Create ``path`` if needed and check that files can be written in it.
+
+    Raises:
+        InvalidInput: it cannot be created (a file is in the way, no permission) or written.
+    """
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise InvalidInput(f"cannot write in the output folder {out}: {exc.strerror or exc}") from None
+    return out
+
+
+class FolderLock:
+    """One writer per output folder: an OS file lock (``filelock``) held while a command writes.
+
+    A second writer is refused with one line naming the holder (its PID, host, command and start,
+    from ``.auvjax.writer``). The operating system releases the lock when its holder dies, so a
+    lock left by a killed run never blocks ``--resume``.
+    """
+
+    def __init__(self, folder: str | Path, command: str | None = None):
+        self.folder = Path(folder)
+        self.command = command or " ".join(["auvjax", *sys.argv[1:]])
+        self._lock = None
+
+    @property
+    def holder_file(self) -> Path:
+        return self.folder / ".auvjax.writer"
+
+    def __enter__(self) -> FolderLock:
+        from filelock import FileLock, Timeout
+
+        self._lock = FileLock(self.folder / ".auvjax.lock", timeout=0)
+        try:
+            self._lock.acquire()
+        except Timeout:
+            raise InvalidInput(
+                f"{self.folder} is being written by another auvjax run ({self._holder()}); wait for it "
+                "to finish or write elsewhere (--out)"
+            ) from None
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "command": self.command,
+            "since": time.time(),
+        }
+        self.holder_file.write_text(json.dumps(info))
+        return self
+
+    def _holder(self) -> str:
+        try:
+            h = json.loads(self.holder_file.read_text())
+            since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(h["since"]))
+            return f"pid {h['pid']} on {h['host']}, `{h['command']}`, since {since}"
+        except (OSError, ValueError, KeyError, TypeError):
+            return "holder unknown"
+
+    def __exit__(self, *exc) -> None:
+        self.holder_file.unlink(missing_ok=True)
+        self._lock.release()
 
 
 class ChunkStore:
@@ -59,6 +130,17 @@ class ChunkStore:
 
     def read(self, i: int) -> pd.DataFrame:
         return pd.read_parquet(self._path(i))
+
+    def read_checked(self, i: int, cases) -> tuple[pd.DataFrame | None, str | None]:
+        """A finished chunk if it reads back whole, with exactly the rows of its planned cases;
+        else ``(None, why)``: a truncated or corrupted file is recomputed, never trusted."""
+        try:
+            df = self.read(i)
+        except Exception as exc:  # pyarrow raises several kinds for a damaged file
+            return None, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        if "case" not in df or len(df) != len(cases) or not (df["case"].to_numpy() == cases).all():
+            return None, f"it holds {len(df)} rows, not the {len(cases)} cases planned for it"
+        return df, None
 
     def clear(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)

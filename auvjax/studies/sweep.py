@@ -17,7 +17,7 @@ import pandas as pd
 
 from ..sim import engine
 from ..sim.engine import CONTROLLER
-from ..sim.store import ChunkStore
+from ..sim.store import ChunkStore, FolderLock, output_folder
 from ..systems import inputs as inputs_mod
 from ..systems import theorem, yang_li
 from ..viz import plots as P
@@ -204,6 +204,12 @@ def write_trajectories(spec: Spec, cases_df: pd.DataFrame, results: pd.DataFrame
     return {"saved": saved, "worst": records}
 
 
+def _stderr_warning(message: str) -> None:
+    import sys
+
+    print(f"auvjax: warning: {message}", file=sys.stderr)
+
+
 def vehicle_used(spec: Spec) -> dict:
     """The nominal vehicle and the reference's ``u_d``, ``r_d``: a value, or "varies"."""
     varying = {a.name for a in spec.grid} | {a.name for a in spec.random}
@@ -227,15 +233,21 @@ def run_sweep(
     """Run a validated spec and write ``results.parquet``, ``spec.toml``, ``metadata.json``, figures.
 
     Finished chunks are kept under ``DIR/chunks`` until the table is written, so an interrupted
-    run loses at most the chunks in flight; ``resume=True`` reuses them.
+    run loses at most the chunks in flight; ``resume=True`` reuses them (a chunk that does not read
+    back whole is recomputed, with a warning). The folder is locked while the sweep runs: a second
+    writer is refused.
     """
+    t0 = time.perf_counter()
+    out = output_folder(out)
+    with FolderLock(out):
+        return _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler)
+
+
+def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler) -> dict:
     from tqdm import tqdm
 
     from ..sim import executors
 
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     client = None
     if scheduler:
         client = executors.connect(scheduler)
@@ -262,6 +274,7 @@ def run_sweep(
                 progress=bar.update,
                 executor=executor,
                 draw_ids=draw_ids(spec),
+                warn=_stderr_warning,
             )
         finally:
             if client is not None:
