@@ -147,6 +147,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     vehicle, rest = _study(args, keys=("r_d",))
     inputs = {**vehicle, **rest}
     paper.validate_horizon(args.dt, args.t_final)
+    paper.check_size(args.dt, args.t_final)
     paper.SYSTEM.schema.validate(inputs)
 
     out = _out(args.out)
@@ -180,21 +181,35 @@ def _configure_devices(n: int | None) -> list:
     one per core) so that every core works."""
     import os
 
-    import jax
-
+    cores = os.cpu_count() or 1
     if n is not None and n < 1:
         raise InvalidInput(f"--devices must be >= 1, got {n}")
-    jax.config.update("jax_num_cpu_devices", n or os.cpu_count() or 1)
+    if n is not None and n > cores:
+        raise InvalidInput(
+            f"--devices {n} is more than the {cores} cores here: on a CPU each device is a host thread "
+            "pool, and more of them than cores only adds overhead (an accelerator's devices are its chips)"
+        )
+    _host_devices(n or cores)
     from .sim.engine import local_devices
 
     return local_devices(n)
+
+
+def _host_devices(n: int) -> None:
+    """On a CPU, run ``n`` host devices (must precede the backend's start)."""
+    import jax
+
+    jax.config.update("jax_num_cpu_devices", n)
 
 
 def _sweep(args: argparse.Namespace) -> int:
     from .studies import spec as spec_mod
     from .studies import sweep
 
-    spec = spec_mod.load(args.spec)
+    if args.max_cases < 1:
+        raise InvalidInput(f"--max-cases must be >= 1, got {args.max_cases}")
+    spec = spec_mod.load(args.spec, max_cases=args.max_cases)
+    sweep.feasible(spec)
     if args.resume and args.overwrite:
         raise InvalidInput("--resume and --overwrite exclude each other")
     if args.chunk < 1:
@@ -236,7 +251,7 @@ def _trajectory(args: argparse.Namespace) -> int:
     from .studies import spec as spec_mod
     from .studies import trajectory
 
-    spec = spec_mod.load(args.spec)
+    spec = spec_mod.load(args.spec, max_cases=args.max_cases)
     if args.every is not None and args.every < 1:
         raise InvalidInput(f"--every must be >= 1, got {args.every}")
     if not 0 <= args.case < spec.n_cases:
@@ -553,6 +568,8 @@ def _controllers(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .studies.budget import MAX_CASES
+
     parser = _Parser(prog="auvjax", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -598,6 +615,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--scheduler",
         help="run the chunks on a dask.distributed cluster: ADDRESS (tcp://host:8786) or local:N",
     )
+    sw.add_argument(
+        "--max-cases",
+        type=int,
+        default=MAX_CASES,
+        help="refuse specs with more cases, before enumerating them (default: %(default)s)",
+    )
     sw.set_defaults(func=_sweep)
 
     tr = sub.add_parser(
@@ -610,6 +633,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--case", type=int, required=True, help="case index (the results table's 'case')")
     tr.add_argument("--every", type=int, help="save every this many steps (default: the spec's traj_every)")
     tr.add_argument("--out", help="output folder (default: results/<spec name>/trajectories/case_N)")
+    tr.add_argument("--max-cases", type=int, default=MAX_CASES, help="as for sweep (default: %(default)s)")
     tr.set_defaults(func=_trajectory)
 
     be = sub.add_parser(

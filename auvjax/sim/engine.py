@@ -534,10 +534,17 @@ def accuracy_guard(
         "status_changes": int((got["status"] != ref["status"]).sum()),
         "exceeds": exceeds,
     }
-    report["warning"] = (
-        f"accuracy guard: {', '.join(exceeds)} changed by more than {atol:g} + {rtol:g}|value| "
-        f"when re-run at dt/2 in float64; dt = {fine.dt * 2:g} s is too coarse"
-        if exceeds or report["status_changes"]
-        else None
-    )
+    report["warning"] = guard_warning(exceeds, report["status_changes"], len(idx), atol, rtol, fine.dt * 2)
     return report
+
+
+def guard_warning(exceeds: list[str], status_changes: int, n: int, atol: float, rtol: float, dt: float):
+    """The accuracy guard's verdict in words, or None when nothing moved beyond the tolerance."""
+    what = []
+    if exceeds:
+        what.append(f"{', '.join(exceeds)} changed by more than {atol:g} + {rtol:g}|value|")
+    if status_changes:
+        what.append(f"{status_changes} of {n} cases changed status")
+    if not what:
+        return None
+    return f"accuracy guard: {' and '.join(what)} when re-run at dt/2 in float64; dt = {dt:g} s is too coarse"

@@ -40,6 +40,17 @@ def validate_horizon(dt: float, t_final: float) -> None:
         raise InvalidInput(f"dt ({dt} s) must not exceed t_final ({t_final} s)")
 
 
+def check_size(dt: float, t_final: float) -> None:
+    """Refuse a reproduction whose every-step time series would not fit or not end."""
+    from ..sim.integrate import n_steps_for
+    from . import budget
+
+    n = n_steps_for(t_final, dt)[0]
+    advice = "raise --dt or shorten --t-final"
+    budget.check_steps(n, 1, advice)
+    budget.check_memory(f"the time series of {n + 1:,} samples", (n + 1) * 8 * (21 + 14) * 2, advice)
+
+
 #: The paper's loop in its 12 absolute states.
 SYSTEM = TwelveState(yang_li.CONTROLLER)
 
@@ -58,6 +69,7 @@ def run(
         :class:`~auvjax.sim.integrate.Trajectory` with one-dimensional leaves (NumPy).
     """
     validate_horizon(dt, t_final)
+    check_size(dt, t_final)
     inputs = dict(inputs or {})
     SYSTEM.schema.validate(inputs)
     sim = engine.SimConfig(t_final=t_final, dt=dt, dtype=dtype, tail=0.0)

@@ -29,6 +29,7 @@ from ..systems import registry
 from ..systems.base import System
 from ..systems.inputs import STRESSOR_NAMES
 from ..systems.schema import InvalidInput, finite_number
+from . import budget
 
 TOP_KEYS = ("name", "description", "system", "sim", "base", "grid", "random", "plot")
 SYSTEM_KEYS = ("controller", "plant", "kernel")
@@ -190,8 +191,9 @@ def unknown_keys(where: str, keys, allowed) -> None:
             raise InvalidInput(f"unknown key {where}{k}; allowed: {', '.join(allowed)}")
 
 
-def grid_axis(name: str, value: Any) -> GridAxis:
-    """A ``{linspace | logspace = [start, stop, n]}`` or ``{values = [...]}`` axis."""
+def grid_axis(name: str, value: Any, max_n: int = budget.MAX_CASES) -> GridAxis:
+    """A ``{linspace | logspace = [start, stop, n]}`` or ``{values = [...]}`` axis (at most
+    ``max_n`` values: the cases' limit)."""
     where = f"[grid].{name}"
     d = table(where, value)
     if len(d) != 1 or next(iter(d)) not in GRID_KINDS:
@@ -213,6 +215,10 @@ def grid_axis(name: str, value: Any) -> GridAxis:
         n = finite_number(f"{where}.{kind}[2] (n)", args[2], integer=True)
         if n < 1:
             raise InvalidInput(f"{where}.{kind} has n = {n}; the range is empty, n must be >= 1")
+        if n > max_n:
+            raise InvalidInput(
+                f"{where}.{kind} has n = {n:,}, more than the {max_n:,} cases allowed (--max-cases)"
+            )
         if kind == "logspace" and (start <= 0 or stop <= 0):
             raise InvalidInput(f"{where}.logspace needs start > 0 and stop > 0 (values, not exponents)")
         fn = np.linspace if kind == "linspace" else np.geomspace
@@ -348,10 +354,17 @@ def _validate(where: str, name: str, values: Any, systems: dict[str, System]) ->
             raise InvalidInput(f"{where}.{exc}{also}") from None
 
 
-def parse(data: dict, name: str = "sweep", text: str = "", base_dir: str | Path | None = None) -> Spec:
+def parse(
+    data: dict,
+    name: str = "sweep",
+    text: str = "",
+    base_dir: str | Path | None = None,
+    max_cases: int = budget.MAX_CASES,
+) -> Spec:
     """Validate a spec already read from TOML; raises :class:`InvalidInput` on the first mistake.
 
-    ``base_dir``: where import paths of ``[system]`` are looked up first (the spec's folder).
+    ``base_dir``: where import paths of ``[system]`` are looked up first (the spec's folder);
+    ``max_cases``: more cases are refused before they are enumerated.
     """
     unknown_keys("", data, TOP_KEYS)
     name = data.get("name", name)
@@ -397,10 +410,12 @@ def parse(data: dict, name: str = "sweep", text: str = "", base_dir: str | Path 
         if k == "k2" and v == "tied":
             _validate("[base]", k, None, systems)
             continue
-        base[k] = float(finite_number(f"[base].{k}", v))
+        base[k] = float(_number_or_inf(f"[base].{k}", v))  # inf: an unlimited limit
         _validate("[base]", k, base[k], systems)
 
-    grid = tuple(_controller_axis(v) if k == CONTROLLER else grid_axis(k, v) for k, v in grid_d.items())
+    grid = tuple(
+        _controller_axis(v) if k == CONTROLLER else grid_axis(k, v, max_cases) for k, v in grid_d.items()
+    )
     rnd_d = dict(table("[random]", data.get("random", {})))
     samples = int(finite_number("[random].samples", rnd_d.pop("samples", 1), integer=True))
     seed = int(finite_number("[random].seed", rnd_d.pop("seed", 0), integer=True))
@@ -455,11 +470,13 @@ def parse(data: dict, name: str = "sweep", text: str = "", base_dir: str | Path 
         worst_trajectories=worst,
         text=text,
     )
+    budget.check_cases(spec.n_cases, max_cases)
+    budget.check_steps(spec.sim.steps[0], spec.n_cases, "raise [sim].dt or shorten [sim].t_final")
     cases(spec)  # draws the random axes once to check their values (cheap next to the sweep)
     return spec
 
 
-def load(path: str | Path) -> Spec:
+def load(path: str | Path, max_cases: int = budget.MAX_CASES) -> Spec:
     """Read and validate a spec file (import paths are looked up next to it first)."""
     path = Path(path)
     try:
@@ -471,7 +488,7 @@ def load(path: str | Path) -> Spec:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InvalidInput(f"{path} is not valid TOML: {exc}") from None
-    return parse(data, name=path.stem, text=text, base_dir=path.resolve().parent)
+    return parse(data, name=path.stem, text=text, base_dir=path.resolve().parent, max_cases=max_cases)
 
 
 def draw_ids(spec: Spec) -> np.ndarray:

@@ -22,7 +22,7 @@ from ..systems import inputs as inputs_mod
 from ..systems import theorem, yang_li
 from ..viz import plots as P
 from ..viz.report import worst_cases
-from . import trajectory
+from . import budget, trajectory
 from .spec import Plot, Spec, cases, draw_ids
 
 
@@ -204,6 +204,26 @@ def write_trajectories(spec: Spec, cases_df: pd.DataFrame, results: pd.DataFrame
     return {"saved": saved, "worst": records}
 
 
+def feasible(spec: Spec) -> None:
+    """Refuse, before any compute, a sweep whose results table or saved trajectories would not fit
+    in memory (the cases are checked against ``--max-cases`` when the spec is read)."""
+    n = spec.n_cases
+    columns = len(spec.grid) + len(spec.random) + len(engine.METRIC_NAMES) + 3
+    budget.check_memory(
+        f"the results table of {n:,} cases",
+        3 * 8 * columns * n + 64 * n,
+        "split the sweep into smaller specs",
+    )
+    n_steps = spec.sim.steps[0]
+    every = trajectory.every_for(spec)
+    saved = len(spec.trajectories) + min(spec.worst_trajectories, n)
+    budget.check_memory(
+        f"{saved} saved trajectories of {n_steps // every + 1:,} samples",
+        2 * 21 * 8 * saved * (n_steps // every + 1),
+        "raise [sim].traj_every or save fewer ([sim].trajectories, worst_trajectories)",
+    )
+
+
 def _stderr_warning(message: str) -> None:
     import sys
 
@@ -238,6 +258,7 @@ def run_sweep(
     writer is refused.
     """
     t0 = time.perf_counter()
+    feasible(spec)
     out = output_folder(out)
     with FolderLock(out):
         return _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler)

@@ -49,8 +49,31 @@ def build(out: str | Path) -> str:
         raise InvalidInput(
             f"{out} holds no finished sweep (metadata.json and results.parquet); run auvjax sweep first"
         )
-    meta = json.loads(meta_path.read_text())
-    results = pd.read_parquet(table_path)
+    try:
+        meta = json.loads(meta_path.read_text())
+        if not isinstance(meta, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise InvalidInput(f"{meta_path} is not a sweep's metadata ({type(exc).__name__}: {exc})") from None
+    try:
+        results = pd.read_parquet(table_path)
+    except Exception as exc:  # pyarrow raises several kinds for a damaged file
+        why = str(exc).splitlines()[0] if str(exc) else ""
+        raise InvalidInput(
+            f"{table_path} is not a readable results table ({type(exc).__name__}: {why})"
+        ) from None
+    missing = {"case", "status", "tail_pos_err"} - set(results.columns)
+    if missing:
+        raise InvalidInput(
+            f"{table_path} is not a sweep's results table: no column {', '.join(sorted(missing))}"
+        )
+    try:
+        return _page(out, meta, results)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InvalidInput(f"{meta_path} lacks what a report needs ({type(exc).__name__}: {exc})") from None
+
+
+def _page(out: Path, meta: dict, results: pd.DataFrame) -> str:
     spec = (out / "spec.toml").read_text() if (out / "spec.toml").exists() else ""
 
     figures = [_figure(out, name, name) for name in meta.get("figures", [])]
