@@ -572,6 +572,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = _Parser(prog="auvjax", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=_version())
+    parser.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="do not keep compiled kernels between runs (default: in $AUVJAX_CACHE_DIR or "
+        "~/.cache/auvjax/jax)",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def devices(p):
@@ -773,6 +779,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def cache_dir() -> Path:
+    """Where compiled kernels are kept between runs: ``$AUVJAX_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/auvjax/jax`` (``~/.cache/auvjax/jax``)."""
+    import os
+
+    if os.environ.get("AUVJAX_CACHE_DIR"):
+        return Path(os.environ["AUVJAX_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "auvjax" / "jax"
+
+
+def _compile_cache() -> None:
+    """JAX's persistent compilation cache: a second run of the same sweep skips compiling. A
+    folder that cannot be written just turns it off."""
+    import jax
+
+    folder = cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+
+
 def _version() -> str:
     from . import __version__
 
@@ -786,6 +817,8 @@ def main(argv: list[str] | None = None) -> int:
         import jax
 
         jax.config.update("jax_enable_x64", True)
+        if not args.no_compile_cache:
+            _compile_cache()
         with _HELD:
             return args.func(args)
     except InvalidInput as exc:
@@ -797,5 +830,16 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def entry() -> None:
+    """The console script: :func:`main`, then out without Python's teardown once every file is
+    written and closed (shutting down XLA's thread pools takes about half a second)."""
+    import os
+
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -335,8 +335,8 @@ def table(rows: list[Row]) -> pd.DataFrame:
     )
 
 
-def machine() -> str:
-    """CPU model, core count, JAX devices and version, in one line."""
+def machine(devices: bool = True) -> str:
+    """CPU model, core count, JAX devices (unless ``devices`` is False) and version, in one line."""
     import os
 
     cpu = platform.machine()
@@ -348,6 +348,9 @@ def machine() -> str:
                     break
     except OSError:
         pass
-    devices = jax.local_devices()
-    n = len(devices)
-    return f"{cpu}, {os.cpu_count()} cores, {n} x {devices[0].platform} device(s), jax {jax.__version__}"
+    if not devices:
+        return f"{cpu}, {os.cpu_count()} cores, jax {jax.__version__}"
+    found = jax.local_devices()
+    return (
+        f"{cpu}, {os.cpu_count()} cores, {len(found)} x {found[0].platform} device(s), jax {jax.__version__}"
+    )

@@ -168,8 +168,8 @@ def write_plots(
 
 def write_trajectories(spec: Spec, cases_df: pd.DataFrame, results: pd.DataFrame, out: Path) -> dict:
     """The saved cases' time series (``[sim] trajectories``) and the ``worst_trajectories`` worst
-    cases' (not ok first, then the largest tail error), each as a CSV, the worst with a figure.
-    Every case runs with its own System, step and dtype, stressors included."""
+    cases' (not ok first, then the largest tail error), each as a CSV; ``auvjax report`` draws the
+    worst. Every case runs with its own System, step and dtype, stressors included."""
     worst = worst_cases(results, spec.worst_trajectories)["case"].astype(int).tolist()
     asked = list(spec.trajectories)
     if not asked and not worst:
@@ -183,23 +183,21 @@ def write_trajectories(spec: Spec, cases_df: pd.DataFrame, results: pd.DataFrame
         series[c].to_csv(path, index=False, float_format="%.9g")
         saved.append(str(path.relative_to(out)))
     records = []
-    bounds = nominal_bound(spec, results)
-    for rank, c in enumerate(worst, 1):
+    bounds = nominal_bound(spec, results.iloc[worst]) if worst else []
+    for rank, (c, b) in enumerate(zip(worst, bounds, strict=True), 1):
         row = results.iloc[c]
         who = f", {row[CONTROLLER]}" if CONTROLLER in results else ""
-        b = bounds[c]
-        fig, _ = P.case_figure(
-            series[c],
-            f"{spec.name}: worst case #{rank}: case {c}{who}, status {row['status']}, "
-            f"tail_pos_err {row['tail_pos_err']:.4g} m, peak_F_u {row['peak_F_u']:.4g} N",
-            float(b) if np.isfinite(b) else None,
-        )
-        png = folder / f"worst_{rank}.png"
-        P.save(fig, png)
         csv = folder / f"worst_{rank}.csv"
         series[c].to_csv(csv, index=False, float_format="%.9g")
         records.append(
-            {"rank": rank, "case": c, "png": str(png.relative_to(out)), "csv": str(csv.relative_to(out))}
+            {
+                "rank": rank,
+                "case": c,
+                "csv": str(csv.relative_to(out)),
+                "title": f"{spec.name}: worst case #{rank}: case {c}{who}, status {row['status']}, "
+                f"tail_pos_err {row['tail_pos_err']:.4g} m, peak_F_u {row['peak_F_u']:.4g} N",
+                "lyapunov_bound": float(b) if np.isfinite(b) else None,
+            }
         )
     return {"saved": saved, "worst": records}
 

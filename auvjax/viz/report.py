@@ -15,6 +15,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..systems.schema import InvalidInput
+from . import plots
 
 WORST_COLUMNS = ("status", "tail_pos_err", "final_pos_err", "peak_F_u", "peak_F_r", "settling_time")
 
@@ -26,14 +27,31 @@ def worst_cases(results: pd.DataFrame, n: int = 20) -> pd.DataFrame:
     return order.drop(columns="_bad").head(n)
 
 
-def _figure(out: Path, name: str, caption: str) -> str:
-    png = out / name
-    if not png.exists():
-        return ""
-    data = base64.b64encode(png.read_bytes()).decode()
+def _img(png: bytes, name: str, caption: str) -> str:
+    data = base64.b64encode(png).decode()
     return (
         f'<figure><img alt="{html.escape(name)}" src="data:image/png;base64,{data}">'
         f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+    )
+
+
+def _figure(out: Path, name: str, caption: str) -> str:
+    png = out / name
+    return _img(png.read_bytes(), name, caption) if png.exists() else ""
+
+
+def _trajectory_figure(out: Path, worst: dict) -> str:
+    """A worst case's path and position error, drawn from the time series the sweep saved."""
+    import io
+
+    csv = out / worst["csv"]
+    if not csv.exists():
+        return ""
+    fig, _ = plots.case_figure(pd.read_csv(csv), worst["title"], worst.get("lyapunov_bound"))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    return _img(
+        buf.getvalue(), worst["csv"], f"worst case #{worst['rank']}: case {worst['case']} ({worst['csv']})"
     )
 
 
@@ -78,10 +96,7 @@ def _page(out: Path, meta: dict, results: pd.DataFrame) -> str:
 
     figures = [_figure(out, name, name) for name in meta.get("figures", [])]
     figures = [f for f in figures if f]
-    paths = [
-        _figure(out, w["png"], f"worst case #{w['rank']}: case {w['case']} ({w['csv']})")
-        for w in meta.get("worst_trajectories", [])
-    ]
+    paths = [_trajectory_figure(out, w) for w in meta.get("worst_trajectories", [])]
     paths = [f for f in paths if f]
     inputs = [c for c in meta.get("varying", []) if c in results]
     worst = worst_cases(results)[["case", *inputs, *[c for c in WORST_COLUMNS if c in results]]]
