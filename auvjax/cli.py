@@ -220,6 +220,12 @@ def _sweep(args: argparse.Namespace) -> int:
     out = output_folder(args.out or Path("results") / spec.name)  # run_sweep locks it
     where = f"the dask cluster {args.scheduler}" if args.scheduler else f"{len(devices)} device(s)"
     systems = ", ".join(f"{c} ({type(s).__name__})" for c, s in spec.systems.items())
+    if spec.accuracy is not None:
+        spec, step = sweep.choose_step(spec)
+        print(
+            f"step {spec.sim.dt:g} s: the largest meeting [sim].accuracy = {spec.accuracy:g} m on a pilot of "
+            f"{step['pilot_samples']} cases"
+        )
     print(f"sweep {spec.name}: {spec.n_cases:,} cases x {spec.sim.steps[0]:,} steps of {systems} on {where}")
     meta = sweep.run_sweep(
         spec,

@@ -495,10 +495,13 @@ def accuracy_guard(
     rtol: float = 1e-2,
     atol: float = 1e-3,
     draw_ids: np.ndarray | None = None,
+    judged: tuple[str, ...] = (),
 ) -> dict:
     """Re-run a random sample of cases at ``dt/2`` in float64 and report the largest changes.
 
-    ``draw_ids``: as in :func:`run`, so the sampled cases keep their random draws.
+    ``draw_ids``: as in :func:`run`, so the sampled cases keep their random draws; ``judged``: the
+    metrics whose changes beyond ``atol + rtol |value|`` warn (default: all of :data:`GUARDED`; a
+    sweep whose step was chosen from an accuracy judges the position errors by it).
 
     Returns:
         ``{"samples", "dt_ref", "max_abs_change": {metric: x}, "max_rel_change": {...},
@@ -520,7 +523,7 @@ def accuracy_guard(
         diff = np.abs(a - b)
         abs_change[name] = float(diff.max()) if diff.size else 0.0
         rel_change[name] = float((diff / np.maximum(np.abs(b), atol)).max()) if diff.size else 0.0
-        if name in GUARDED and np.any(diff > atol + rtol * np.abs(b)):
+        if name in (judged or GUARDED) and np.any(diff > atol + rtol * np.abs(b)):
             exceeds.append(name)
     report = {
         "samples": len(idx),
@@ -531,6 +534,7 @@ def accuracy_guard(
         "atol": atol,
         "max_abs_change": abs_change,
         "max_rel_change": rel_change,
+        "judged": list(judged or GUARDED),
         "status_changes": int((got["status"] != ref["status"]).sum()),
         "exceeds": exceeds,
     }

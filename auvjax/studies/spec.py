@@ -46,11 +46,15 @@ SIM_KEYS = (
     "trajectories",
     "traj_every",
     "worst_trajectories",
+    "accuracy",
+    "pilot_samples",
 )
 GRID_KINDS = ("linspace", "logspace", "values")
 RANDOM_KINDS = ("uniform", "normal")
 PLOT_KINDS = ("heatmap", "line")
 REDUCTIONS = ("max", "mean", "min", "median", "quantile")
+#: The steps [s] an ``accuracy`` chooses from, largest first (halvings).
+STEP_LADDER = (0.1, 0.05, 0.025, 0.0125, 0.00625, 0.003125)
 #: Metrics a plot may show: the engine's, and ``success`` (its mean is the success rate).
 PLOT_METRICS = (*METRIC_NAMES, "success")
 
@@ -148,6 +152,9 @@ class Spec:
     trajectories: tuple[int, ...] = ()
     traj_every: int = 10
     worst_trajectories: int = 3
+    accuracy: float | None = None  # [m]: choose the step from it (sweep.choose_step), not dt
+    pilot_samples: int = 64
+    chosen: dict | None = field(default=None, compare=False)  # the pilot's evidence, once chosen
     text: str = field(default="", compare=False)
 
     @property
@@ -173,6 +180,7 @@ class Spec:
         d = asdict(self)
         for k in ("plots", "text", "description", "name", "trajectories", "traj_every", "worst_trajectories"):
             d.pop(k)
+        d.pop("chosen")
         d["system"] = self.system.fingerprint()
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -382,6 +390,17 @@ def parse(
             finite_number(f"[sim].{k}", sim_d[k])
     if "tail" not in sim_d and isinstance(sim_d.get("t_final"), int | float):
         sim_d["tail"] = min(SimConfig.tail, sim_d["t_final"])  # an unset tail fits the horizon
+    accuracy = extra.get("accuracy")
+    if accuracy is not None:
+        accuracy = float(finite_number("[sim].accuracy", accuracy))
+        if accuracy <= 0:
+            raise InvalidInput(f"[sim].accuracy must be > 0 m, got {accuracy}")
+        if "dt" in sim_d:
+            raise InvalidInput("[sim] sets both dt and accuracy; set one (accuracy chooses dt)")
+        sim_d["dt"] = min(STEP_LADDER[0], sim_d.get("t_final", SimConfig.t_final))  # until the pilot chooses
+    pilot_samples = int(finite_number("[sim].pilot_samples", extra.get("pilot_samples", 64), integer=True))
+    if pilot_samples < 1:
+        raise InvalidInput(f"[sim].pilot_samples must be >= 1, got {pilot_samples}")
     sim = SimConfig(**sim_d)
     sim.validate()
     guard_samples = int(finite_number("[sim].guard_samples", extra.get("guard_samples", 64), integer=True))
@@ -468,6 +487,8 @@ def parse(
         trajectories=tuple(trajectories),
         traj_every=traj_every,
         worst_trajectories=worst,
+        accuracy=accuracy,
+        pilot_samples=pilot_samples,
         text=text,
     )
     budget.check_cases(spec.n_cases, max_cases)

@@ -73,8 +73,12 @@ def pick(traj: Trajectory, j: int) -> Trajectory:
 
 def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     """Re-run one case; write ``timeseries.csv``, ``case.json`` (its inputs, its metrics from the
-    engine) and the paper-style figures. Returns the case's record."""
+    engine) and the paper-style figures (at the sweep's step: an ``accuracy`` chooses it again, the
+    same way). Returns the case's record."""
+    from .sweep import choose_step
+
     cases_df = cases(spec)
+    spec, _ = choose_step(spec, cases_df)
     df = run_cases(spec, [case], cases_df, every)[case]
     row = cases_df.iloc[[case]].reset_index(drop=True)
     system = spec.engine_system()
