@@ -205,6 +205,7 @@ def _host_devices(n: int) -> None:
 def _sweep(args: argparse.Namespace) -> int:
     from .studies import spec as spec_mod
     from .studies import sweep
+    from .studies.step import choose_step
 
     if args.max_cases < 1:
         raise InvalidInput(f"--max-cases must be >= 1, got {args.max_cases}")
@@ -221,7 +222,7 @@ def _sweep(args: argparse.Namespace) -> int:
     where = f"the dask cluster {args.scheduler}" if args.scheduler else f"{len(devices)} device(s)"
     systems = ", ".join(f"{c} ({type(s).__name__})" for c, s in spec.systems.items())
     if spec.accuracy is not None:
-        spec, step = sweep.choose_step(spec)
+        spec, step = choose_step(spec)
         print(
             f"step {spec.sim.dt:g} s: the largest meeting [sim].accuracy = {spec.accuracy:g} m on a pilot of "
             f"{step['pilot_samples']} cases"

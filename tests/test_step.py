@@ -10,7 +10,7 @@ from conftest import PAPER
 
 from auvjax.sim import engine
 from auvjax.studies import spec as spec_mod
-from auvjax.studies import sweep
+from auvjax.studies import step, sweep
 from auvjax.systems.schema import InvalidInput
 
 TEXT = """
@@ -30,7 +30,7 @@ psi0 = { uniform = [-3.0, 3.0] }
 
 def test_the_step_is_the_largest_that_meets_the_accuracy_on_the_pilot(tmp_path):
     spec = spec_mod.parse(tomllib.loads(TEXT))
-    chosen, evidence = sweep.choose_step(spec)
+    chosen, evidence = step.choose_step(spec)
     trials = evidence["trials"]
     assert [t["dt"] for t in trials] == list(spec_mod.STEP_LADDER[: len(trials)])
     assert chosen.sim.dt == trials[-1]["dt"] == evidence["dt"]
@@ -44,7 +44,7 @@ def test_the_step_is_the_largest_that_meets_the_accuracy_on_the_pilot(tmp_path):
     def change(dt):
         a, _ = engine.run(cases, {}, dataclasses.replace(spec.sim, dt=dt), PAPER)
         b, _ = engine.run(cases, {}, dataclasses.replace(spec.sim, dt=dt / 2, dtype="float64"), PAPER)
-        return max(float(np.abs(a[m] - b[m]).max()) for m in sweep.POSITION_METRICS)
+        return max(float(np.abs(a[m] - b[m]).max()) for m in step.POSITION_METRICS)
 
     assert change(chosen.sim.dt) <= 2e-4  # the pilot sampled a quarter of the cases
     assert change(trials[-2]["dt"]) > 1e-4
@@ -52,7 +52,7 @@ def test_the_step_is_the_largest_that_meets_the_accuracy_on_the_pilot(tmp_path):
     meta = sweep.run_sweep(spec, tmp_path / "out", progress=False)
     assert meta["dt_used"] == chosen.sim.dt and meta["step_from_accuracy"]["trials"] == trials
     guard = meta["accuracy_guard"]
-    assert guard["judged"] == list(sweep.POSITION_METRICS) and guard["atol"] == 1e-4 and guard["rtol"] == 0
+    assert guard["judged"] == list(step.POSITION_METRICS) and guard["atol"] == 1e-4 and guard["rtol"] == 0
 
 
 @pytest.mark.parametrize(
@@ -73,6 +73,6 @@ def test_an_accuracy_float32_cannot_meet_is_refused_naming_the_finest_change():
     text = TEXT.replace("accuracy = 1e-4", "accuracy = 1e-9").replace("t_final = 20.0", "t_final = 2.0")
     spec = spec_mod.parse(tomllib.loads(text.replace("pilot_samples = 24", "pilot_samples = 8")))
     with pytest.raises(InvalidInput) as exc:
-        sweep.choose_step(spec)
+        step.choose_step(spec)
     msg = str(exc.value)
     assert "no step down to 0.003125 s meets it" in msg and "dtype = 'float64'" in msg and "\n" not in msg

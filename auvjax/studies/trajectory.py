@@ -17,6 +17,7 @@ from ..sim.integrate import Trajectory
 from ..viz import plots
 from .paper import timeseries
 from .spec import Spec, cases, draw_ids
+from .step import choose_step
 
 
 def every_for(spec: Spec, every: int | None = None) -> int:
@@ -75,8 +76,6 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     """Re-run one case; write ``timeseries.csv``, ``case.json`` (its inputs, its metrics from the
     engine) and the paper-style figures (at the sweep's step: an ``accuracy`` chooses it again, the
     same way). Returns the case's record."""
-    from .sweep import choose_step
-
     cases_df = cases(spec)
     spec, _ = choose_step(spec, cases_df)
     df = run_cases(spec, [case], cases_df, every)[case]
