@@ -240,7 +240,7 @@ def _sweep(args: argparse.Namespace) -> int:
     )
     rate = meta["traj_steps_per_s"]
     print(
-        f"wrote {out}/results.parquet ({meta['n_cases']:,} rows), metadata.json, spec.toml"
+        f"wrote {out}/{meta['results']} ({meta['n_cases']:,} rows), metadata.json, spec.toml"
         + (f" and {len(meta['figures'])} figure(s)" if meta["figures"] else "")
     )
     print(

@@ -108,7 +108,7 @@ fixed = { k3 = 3.0, k4 = 2.0 }
     [
         ["iss", "--rd", "0.2", "--vc-max", "0.2"],
         ["check", "--samples", "16"],
-        ["falsify", "--rd", "0.2", "--budget", "48", "--restarts", "8"],
+        pytest.param(["falsify", "--rd", "0.2", "--budget", "48", "--restarts", "8"], marks=pytest.mark.slow),
         ["regions", "REGIONS"],
     ],
     ids=["iss", "check", "falsify", "regions"],
@@ -172,6 +172,7 @@ psi0 = { uniform = [-2.0, 2.0] }
 """
 
 
+@pytest.mark.slow
 def test_any_case_of_a_stressed_sweep_can_be_rerun_and_drawn(tmp_path):
     path = tmp_path / "stressed.toml"
     path.write_text(STRESSED)

@@ -185,6 +185,7 @@ def control(y, model, *, k1=1.0, k3=3.0, k4=2.0):
 """
 
 
+@pytest.mark.slow
 def test_a_users_controller_file_runs_on_workers_that_cannot_import_it(cluster, tmp_path):
     """The workers run in another folder: the module next to the spec travels by value."""
     address, _, _ = cluster

@@ -40,6 +40,7 @@ def test_decode_and_encode_are_inverse_and_stay_in_the_box(rng):
     np.testing.assert_allclose(falsify.encode(values, cfg), theta, rtol=1e-7, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_the_search_finds_a_known_worst_case():
     """From the paper's initial state, the worst tail error over the current's speed (up to
     vc_max) and direction is at the largest speed, any direction, and equals the exact bound."""
@@ -115,6 +116,7 @@ def test_check_with_gradient_search_tests_the_bound_on_the_worst_cases_found():
     assert report["counterexamples"] == []
 
 
+@pytest.mark.slow
 def test_stressor_search_reproduces_in_the_engine_and_the_twelve_state_loop():
     # a fine step: the worst cases found here have errors of 20 m, where the two formulations'
     # discretisations differ by 1% at dt = 0.02 s (both converge to the same value)

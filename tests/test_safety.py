@@ -30,7 +30,7 @@ def sweep(spec, out, *extra):
 
 def wait_for_chunks(proc, out, n):
     deadline = time.monotonic() + 120
-    while len(list((out / "chunks").glob("part-*.parquet"))) < n:
+    while len(list((out / "results").glob("part-*.parquet"))) < n:
         assert proc.poll() is None, "the sweep ended before it could be interrupted"
         assert time.monotonic() < deadline
         time.sleep(0.01)
@@ -51,7 +51,7 @@ def test_a_second_writer_into_a_running_sweeps_folder_is_refused(tmp_path):
             line = second.stderr.strip().splitlines()
             assert len(line) == 1 and "is being written by another auvjax run" in line[0]
             assert f"pid {first.pid}" in line[0] and "auvjax sweep" in line[0], line[0]
-        assert first.poll() is None and len(list((out / "chunks").glob("part-*.parquet"))) >= 1
+        assert first.poll() is None and len(list((out / "results").glob("part-*.parquet"))) >= 1
     finally:
         first.kill()
         first.wait()
@@ -68,7 +68,7 @@ def test_a_killed_run_resumes_and_recomputes_damaged_chunks(tmp_path):
     first.send_signal(signal.SIGKILL)
     first.wait()
     # damage two finished chunks: one truncated, one replaced by another chunk's rows
-    parts = sorted((out / "chunks").glob("part-*.parquet"))
+    parts = sorted((out / "results").glob("part-*.parquet"))
     parts[0].write_bytes(parts[0].read_bytes()[:100])
     parts[2].write_bytes(parts[1].read_bytes())
     resumed = subprocess.run(

@@ -69,6 +69,7 @@ def test_bad_accuracies_are_refused(text, message):
         spec_mod.parse(tomllib.loads(text))
 
 
+@pytest.mark.slow
 def test_an_accuracy_float32_cannot_meet_is_refused_naming_the_finest_change():
     text = TEXT.replace("accuracy = 1e-4", "accuracy = 1e-9").replace("t_final = 20.0", "t_final = 2.0")
     spec = spec_mod.parse(tomllib.loads(text.replace("pilot_samples = 24", "pilot_samples = 8")))

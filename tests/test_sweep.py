@@ -205,7 +205,7 @@ def test_sweep_cli_writes_table_metadata_spec_and_figures(tmp_path):
     ]
     summary = pd.read_csv(out / "heatmap_tail_pos_err_quantile_k1_beta_C.csv")
     assert len(summary) == 6
-    assert not (out / "chunks").exists()
+    assert not (out / "results").exists()
 
 
 @pytest.mark.parametrize(
@@ -245,6 +245,7 @@ x0 = { uniform = [-3.0, 3.0] }
 """
 
 
+@pytest.mark.slow
 def test_resume_after_a_kill_equals_an_uninterrupted_run(tmp_path):
     spec_path = tmp_path / "k.toml"
     spec_path.write_text(KILL_SPEC)
@@ -252,14 +253,14 @@ def test_resume_after_a_kill_equals_an_uninterrupted_run(tmp_path):
     args = [sys.executable, "-m", "auvjax", "sweep", str(spec_path), "--out", str(out), "--chunk", "16"]
     proc = subprocess.Popen([*args, "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
-    while len(list((out / "chunks").glob("part-*.parquet"))) < 5:
+    while len(list((out / "results").glob("part-*.parquet"))) < 5:
         assert proc.poll() is None, "the sweep ended before it could be killed"
         assert time.monotonic() < deadline
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not (out / "results.parquet").exists()
-    kept = len(list((out / "chunks").glob("part-*.parquet")))
+    kept = len(list((out / "results").glob("part-*.parquet")))
     assert 5 <= kept < 256
 
     refused = cli("sweep", str(spec_path), "--out", str(out), "--chunk", "16")

@@ -47,7 +47,14 @@ STRESSORS = [
 
 
 @pytest.mark.parametrize(
-    "stress", STRESSORS, ids=["nominal", "model error", "estimate", "gauss-markov", "noise"]
+    "stress",
+    [
+        *STRESSORS[:2],
+        pytest.param(STRESSORS[2], marks=pytest.mark.slow),
+        STRESSORS[3],
+        pytest.param(STRESSORS[4], marks=pytest.mark.slow),
+    ],
+    ids=["nominal", "model error", "estimate", "gauss-markov", "noise"],
 )
 def test_generic_system_gives_the_fast_kernels_metrics_in_float64(cases, stress):
     """Two RK4 discretisations of one ODE (error coordinates, 12 absolute states): they agree to

@@ -237,76 +237,126 @@ class Local:
             yield done, done.rows(futures)
 
 
+class FrameCases:
+    """Cases held in a table, for :func:`run`: one row per case, one column per input that varies
+    (and ``controller`` when several Systems run). Sweeps pass a source that computes the cases of
+    any rows on demand instead (:class:`auvjax.studies.spec.SpecCases`), with the same methods."""
+
+    def __init__(self, table: pd.DataFrame, draw_ids: np.ndarray | None = None):
+        self._table = table
+        self.n = len(table)
+        self.names = tuple(c for c in table if c != CONTROLLER)
+        self._arrays = {c: table[c].to_numpy() for c in self.names}
+        self._labels = table[CONTROLLER].to_numpy() if CONTROLLER in table else None
+        self._ids = None if draw_ids is None else np.asarray(draw_ids)
+        self._rows: dict = {}
+
+    @property
+    def labels(self) -> np.ndarray | None:
+        return self._labels
+
+    def group_rows(self, label) -> np.ndarray | slice:
+        if self._labels is None:
+            return slice(0, self.n)
+        if label not in self._rows:
+            self._rows[label] = np.flatnonzero(self._labels == label)
+        return self._rows[label]
+
+    def count(self, label) -> int:
+        rows = self.group_rows(label)
+        return self.n if isinstance(rows, slice) else len(rows)
+
+    def rows(self, label, start: int, stop: int) -> np.ndarray:
+        """The case indices (ascending) of the ``start``-th to ``stop``-th cases of ``label``."""
+        rows = self.group_rows(label)
+        return np.arange(start, stop) if isinstance(rows, slice) else rows[start:stop]
+
+    def columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        contiguous = len(rows) and rows[-1] - rows[0] == len(rows) - 1
+        pick = slice(int(rows[0]), int(rows[-1]) + 1) if contiguous else rows
+        return {c: np.asarray(a[pick], np.float64) for c, a in self._arrays.items()}
+
+    def draw_ids(self, rows: np.ndarray) -> np.ndarray:
+        return rows if self._ids is None else self._ids[rows]
+
+    def take(self, rows) -> pd.DataFrame:
+        return self._table.iloc[np.asarray(rows)].reset_index(drop=True)
+
+    def summary(self, label) -> dict[str, np.ndarray]:
+        """Every value a group's inputs take (what validation and ``specialise`` look at)."""
+        pick = self.group_rows(label)
+        return {c: a[pick] for c, a in self._arrays.items()}
+
+
 @dataclass(frozen=True)
 class Group:
     """The cases of one System in a run."""
 
     system: System
-    cases: np.ndarray  # their indices, ascending
+    label: Any  # its value of the controller column (None when one System runs)
+    n: int  # how many cases
     inputs: tuple[str, ...]  # the inputs it takes
 
 
-def groups(
-    cases: pd.DataFrame, base: Mapping[str, Any], system: System | Mapping[str, System]
-) -> list[Group]:
+def groups(cases, base: Mapping[str, Any], system: System | Mapping[str, System]) -> list[Group]:
     """Split a run by System and validate every input against the schema of each System it goes to.
 
     An input must be known to at least one System of the run; each System takes the inputs it
-    knows (``k1`` goes to the paper's law, ``Delta`` to ILOS).
+    knows (``k1`` goes to the paper's law, ``Delta`` to ILOS). ``cases``: a table or a case source.
     """
-    columns = {**base, **{c: cases[c].to_numpy() for c in cases if c != CONTROLLER}}
+    cases = cases if hasattr(cases, "summary") else FrameCases(cases)
+    names = [*base, *(n for n in cases.names if n not in base)]
     if isinstance(system, System):
-        if CONTROLLER in cases:
+        if cases.labels is not None:
             raise InvalidInput("a 'controller' column needs a mapping of controller names to Systems")
         mapping, labels = {system.name: system}, None
     else:
-        if CONTROLLER not in cases:
+        if cases.labels is None:
             raise InvalidInput("several Systems need a 'controller' column naming each case's")
-        mapping, labels = dict(system), cases[CONTROLLER].to_numpy()
+        mapping, labels = dict(system), cases.labels
         unknown = sorted(set(labels) - set(mapping))
         if unknown:
             raise InvalidInput(f"controller {unknown[0]!r} has no System; known: {', '.join(mapping)}")
-    for name in columns:
+    for name in names:
         if not any(name in s.schema for s in mapping.values()):
             allowed = sorted({n for s in mapping.values() for n in s.schema.names})
             raise InvalidInput(f"unknown input {name!r}; allowed: {', '.join(allowed)}")
     out = []
     for label, s in mapping.items():
-        idx = np.arange(len(cases)) if labels is None else np.flatnonzero(labels == label)
-        if not len(idx) and labels is not None:
+        label = None if labels is None else label
+        n = cases.count(label)
+        if not n and labels is not None:
             continue
-        pick = slice(None) if labels is None else idx  # (a slice: no copy of a huge table)
-        mine = {n: (v[pick] if n in cases else v) for n, v in columns.items() if n in s.schema}
+        summary = cases.summary(label)
+        mine = {n: summary.get(n, base.get(n)) for n in names if n in s.schema}
         s.schema.validate(mine)
-        out.append(Group(s.specialise(mine), idx, tuple(mine)))
+        out.append(Group(s.specialise(mine), label, n, tuple(mine)))
     return out
 
 
-def plan(parts: list[Group], chunk: int, n_devices: int) -> list[tuple[int, Group, np.ndarray, int]]:
-    """``(chunk index, group, case indices, padded size)`` of every chunk of a run, in order."""
+def plan(parts: list[Group], chunk: int, n_devices: int) -> list[tuple[int, Group, int, int, int]]:
+    """``(chunk index, group, first, stop, padded size)`` of every chunk of a run, in order: the
+    chunk holds the ``first``-th to ``stop``-th cases of its group."""
     out = []
     for g in parts:
-        size = round_chunk(min(chunk, len(g.cases)), n_devices)
-        for start in range(0, len(g.cases), size):
-            out.append((len(out), g, g.cases[start : start + size], size))
+        size = round_chunk(min(chunk, g.n), n_devices)
+        for start in range(0, g.n, size):
+            out.append((len(out), g, start, min(start + size, g.n), size))
     return out
 
 
-def chunk_of(
-    arrays: Mapping[str, np.ndarray], base: Mapping[str, Any], item, draw_ids: np.ndarray | None = None
-) -> Chunk:
-    """The padded inputs of one planned chunk (edge values repeat the last case); ``arrays``: the
-    varying inputs, one array per input over all cases."""
-    i, g, idx, size = item
+def chunk_of(cases, base: Mapping[str, Any], item) -> Chunk:
+    """The padded inputs of one planned chunk (edge values repeat the last case)."""
+    i, g, start, stop, size = item
+    idx = cases.rows(g.label, start, stop)
     pad = size - len(idx)
-    contiguous = len(idx) and idx[-1] - idx[0] == len(idx) - 1
-    rows = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
+    arrays = cases.columns(idx)
     cols = {n: base[n] for n in g.inputs if n in base and n not in arrays}
     for n in g.inputs:
         if n in arrays:
-            cols[n] = np.pad(np.asarray(arrays[n][rows], np.float64), (0, pad), mode="edge")
+            cols[n] = np.pad(np.asarray(arrays[n], np.float64), (0, pad), mode="edge")
     ids = np.pad(idx, (0, pad), mode="edge")
-    return Chunk(i, g.system, cols, ids, len(idx), ids if draw_ids is None else draw_ids[ids])
+    return Chunk(i, g.system, cols, ids, len(idx), np.pad(cases.draw_ids(idx), (0, pad), mode="edge"))
 
 
 def _warn(message: str) -> None:
@@ -344,12 +394,15 @@ def run(
     executor=None,
     draw_ids: np.ndarray | None = None,
     warn: Callable[[str], None] | None = None,
-) -> tuple[pd.DataFrame, RunInfo]:
+    finish: Callable[[pd.DataFrame], pd.DataFrame] | None = None,
+    collect: bool = True,
+) -> tuple[pd.DataFrame | None, RunInfo]:
     """Run every case and return one row of metrics per case, in case order.
 
     Args:
         cases: one row per case, one column per input that varies (and ``controller`` when
-            ``system`` is a mapping).
+            ``system`` is a mapping); or a case source that computes the cases of any rows
+            (:class:`FrameCases` is the table's), so that no table of all cases is ever held.
         base: inputs shared by every case (scalars).
         sim: horizon, step, dtype and metric settings.
         system: what to simulate, or a mapping from the ``controller`` column's values to Systems.
@@ -362,49 +415,63 @@ def run(
         draw_ids: per case, the key of its random draws (stochastic stressors); default its
             index. Cases compared across controllers share theirs.
         warn: called with a message when a finished chunk cannot be trusted (a warning by default).
+        finish: applied to each finished chunk's rows before they are stored (a sweep adds the
+            cases' inputs, so that its store holds the results table).
+        collect: return the table of all rows; with ``False`` (a store needed) nothing of all
+            cases is held in memory and the table returned is None: the store holds it.
 
     Returns:
-        ``(metrics table with a ``case`` column, RunInfo)``.
+        ``(metrics table with a ``case`` column or None, RunInfo)``.
     """
     sim.validate()
-    if not len(cases):
+    if not collect and store is None:
+        raise ValueError("collect=False needs a store to hold the rows")
+    cases = cases if hasattr(cases, "summary") else FrameCases(cases, draw_ids)
+    if not cases.n:
         raise InvalidInput("no cases to run")
     parts = groups(cases, base, system)
     executor = executor or Local(devices)
-    n = len(cases)
+    n = cases.n
     items = plan(parts, chunk, executor.n_devices)
     done = store.open(resume) if store is not None else set()
     rows: dict[int, pd.DataFrame] = {}
+    kept = set()
     for i in sorted(done):
-        planned = items[i][2] if i < len(items) else np.zeros(0, np.int64)
+        planned = cases.rows(items[i][1].label, *items[i][2:4]) if i < len(items) else np.zeros(0, int)
         df, why = store.read_checked(i, planned)
         if df is None:
             (warn or _warn)(f"finished chunk {i} cannot be trusted ({why}); recomputing it")
             continue
-        rows[i] = df
+        kept.add(i)
+        if collect:
+            rows[i] = df
         if progress:
             progress(len(df))
-    done = set(rows)
+    done = kept
 
     t0 = time.perf_counter()
-    arrays = {c: cases[c].to_numpy() for c in cases if c != CONTROLLER}
-    todo = (chunk_of(arrays, base, item, draw_ids) for item in items if item[0] not in done)
+    todo = (chunk_of(cases, base, item) for item in items if item[0] not in done)
     with precision(sim.dtype):
         for c, df in executor.map(sim, todo):
+            if finish is not None:
+                df = finish(df)
             if store is not None:
                 store.write(c.index, df)
-            rows[c.index] = df
+            if collect:
+                rows[c.index] = df
             if progress:
                 progress(len(df))
     compute_s = time.perf_counter() - t0
 
-    table = pd.concat([rows[i] for i in range(len(items))], ignore_index=True)
-    table = table.sort_values("case", kind="stable").reset_index(drop=True)
+    table = None
+    if collect:
+        table = pd.concat([rows[i] for i in range(len(items))], ignore_index=True)
+        table = table.sort_values("case", kind="stable").reset_index(drop=True)
     info = RunInfo(
         n_cases=n,
         n_chunks=len(items),
         chunks_resumed=len(done),
-        chunk=max(size for *_, size in items),
+        chunk=max(item[-1] for item in items),
         devices=executor.describe(),
         n_steps=sim.steps[0],
         dt_used=sim.steps[1],
@@ -499,7 +566,9 @@ def accuracy_guard(
 ) -> dict:
     """Re-run a random sample of cases at ``dt/2`` in float64 and report the largest changes.
 
-    ``draw_ids``: as in :func:`run`, so the sampled cases keep their random draws; ``judged``: the
+    ``cases``: a table or a case source; ``table``: the run's rows, or a function of case indices
+    that returns theirs (a sweep reads them from its store). ``draw_ids``: as in :func:`run`, so the
+    sampled cases keep their random draws; ``judged``: the
     metrics whose changes beyond ``atol + rtol |value|`` warn (default: all of :data:`GUARDED`; a
     sweep whose step was chosen from an accuracy judges the position errors by it).
 
@@ -507,13 +576,13 @@ def accuracy_guard(
         ``{"samples", "dt_ref", "max_abs_change": {metric: x}, "max_rel_change": {...},
         "status_changes", "exceeds": [metrics over atol + rtol |value|], "warning": str | None}``.
     """
+    source = cases if hasattr(cases, "summary") else FrameCases(cases, draw_ids)
     rng = np.random.default_rng(seed)
-    idx = np.sort(rng.choice(len(cases), size=min(samples, len(cases)), replace=False))
+    idx = np.sort(rng.choice(source.n, size=min(samples, source.n), replace=False))
     fine = SimConfig(**{**asdict(sim), "dtype": "float64", "dt": sim.steps[1] / 2})
-    sub = cases.iloc[idx].reset_index(drop=True)
-    keys = idx if draw_ids is None else np.asarray(draw_ids)[idx]
+    sub, keys = source.take(idx), source.draw_ids(idx)
     ref, _ = run(sub, base, fine, system, chunk=len(sub), devices=local_devices()[:1], draw_ids=keys)
-    got = table.iloc[idx].reset_index(drop=True)
+    got = table(idx) if callable(table) else table.iloc[idx].reset_index(drop=True)
     ok = (got["status"] == "ok") & (ref["status"] == "ok")
     abs_change, rel_change, exceeds = {}, {}, []
     for name in (*GUARDED, "settling_time"):

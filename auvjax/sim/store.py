@@ -13,6 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from ..systems.schema import InvalidInput
@@ -85,14 +86,15 @@ class FolderLock:
 
 
 class ChunkStore:
-    """Finished chunks as parquet files under ``DIR/chunks``, written atomically as they finish.
+    """Finished chunks as parquet files under ``DIR/chunks`` (or ``DIR/<name>``), written
+    atomically as they finish: a partitioned Parquet dataset, one file per chunk.
 
     A manifest ties them to one sweep (its hash, case count and chunk size), so a resumed run can
     only reuse chunks of the same sweep.
     """
 
-    def __init__(self, out: Path, key: str, n_cases: int, chunk: int):
-        self.dir = Path(out) / "chunks"
+    def __init__(self, out: Path, key: str, n_cases: int, chunk: int, name: str = "chunks"):
+        self.dir = Path(out) / name
         self.manifest = {"key": key, "n_cases": n_cases, "chunk": chunk}
 
     def _path(self, i: int) -> Path:
@@ -105,6 +107,8 @@ class ChunkStore:
     def open(self, resume: bool) -> set[int]:
         """Prepare the store; returns the indices of chunks already done (only when resuming)."""
         old = self.existing()
+        if old and old.pop("finished", False) and not resume:
+            old = None  # a finished run's dataset, run again: recomputed (as a results file is)
         done = sorted(self.dir.glob("part-*.parquet")) if old else []
         if old and not resume and done:
             raise InvalidInput(
@@ -122,6 +126,10 @@ class ChunkStore:
             (self.dir / "manifest.json").write_text(json.dumps(self.manifest))
             return set()
         return {int(p.stem.split("-")[1]) for p in done}
+
+    def finish(self) -> None:
+        """Mark the store as a finished run's results (kept as a dataset, not discarded)."""
+        (self.dir / "manifest.json").write_text(json.dumps({**self.manifest, "finished": True}))
 
     def write(self, i: int, df: pd.DataFrame) -> None:
         tmp = self._path(i).with_suffix(".tmp")
@@ -144,3 +152,58 @@ class ChunkStore:
 
     def clear(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+class Results:
+    """A results table on disk, read out of core: one parquet file, or a partitioned dataset (the
+    ``part-*.parquet`` files of a :class:`ChunkStore`). Rows are in no particular order (a
+    dataset's are in chunk order); :meth:`read` and :meth:`rows` sort them by ``case``."""
+
+    def __init__(self, files: list[Path]):
+        self.files = [str(f) for f in files]
+
+    @classmethod
+    def in_folder(cls, out: str | Path) -> Results:
+        """A sweep folder's ``results.parquet``, else its ``results/`` dataset."""
+        out = Path(out)
+        if (out / "results.parquet").exists():
+            return cls([out / "results.parquet"])
+        parts = sorted((out / "results").glob("part-*.parquet"))
+        if not parts:
+            raise InvalidInput(f"{out} holds no results (results.parquet or results/part-*.parquet)")
+        return cls(parts)
+
+    def _dataset(self):
+        import pyarrow.dataset as ds
+
+        return ds.dataset(self.files, format="parquet")
+
+    @property
+    def n_rows(self) -> int:
+        return self._dataset().count_rows()
+
+    @property
+    def columns(self) -> list[str]:
+        return self._dataset().schema.names
+
+    def batches(self, columns: list[str] | None = None, rows: int = 1 << 18):
+        """The table as DataFrames of at most ``rows`` rows (the ``columns`` asked for only)."""
+        for b in self._dataset().to_batches(columns=columns, batch_size=rows):
+            if b.num_rows:
+                yield b.to_pandas()
+
+    def read(self, columns: list[str] | None = None) -> pd.DataFrame:
+        """The whole table in memory, in case order (for small tables)."""
+        df = self._dataset().to_table(columns=columns).to_pandas()
+        return df.sort_values("case", kind="stable").reset_index(drop=True) if "case" in df else df
+
+    def rows(self, cases, columns: list[str] | None = None) -> pd.DataFrame:
+        """The rows of the given case indices, in the order given."""
+        import pyarrow.dataset as ds
+
+        cases = np.asarray(cases, np.int64)
+        if columns is not None and "case" not in columns:
+            columns = ["case", *columns]
+        table = self._dataset().to_table(columns=columns, filter=ds.field("case").isin(cases))
+        df = table.to_pandas().set_index("case", drop=False)
+        return df.loc[cases].reset_index(drop=True)

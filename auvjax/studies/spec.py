@@ -493,7 +493,8 @@ def parse(
     )
     budget.check_cases(spec.n_cases, max_cases)
     budget.check_steps(spec.sim.steps[0], spec.n_cases, "raise [sim].dt or shorten [sim].t_final")
-    cases(spec)  # draws the random axes once to check their values (cheap next to the sweep)
+    # the first block of draws, to refuse a bad distribution at once (every chunk checks its own)
+    SpecCases(spec).random_columns(np.arange(min(spec.n_cases, DRAW_BLOCK)))
     return spec
 
 
@@ -512,46 +513,115 @@ def load(path: str | Path, max_cases: int = budget.MAX_CASES) -> Spec:
     return parse(data, name=path.stem, text=text, base_dir=path.resolve().parent, max_cases=max_cases)
 
 
-def draw_ids(spec: Spec) -> np.ndarray:
-    """Per case, the index of its draws: its row in the sweep without the controller axis.
+#: Random draws are made in blocks of this many draw indices, each from its own generator keyed by
+#: (seed, axis, block): the draws of any rows are computed without those of the rows before them.
+DRAW_BLOCK = 1 << 16
 
-    Cases that differ only in their controller get the same random inputs and the same random
-    stressors (Gauss-Markov current, noise), so controllers are compared on identical cases, and
-    a controller's rows equal those of the same spec with that controller alone.
+
+class SpecCases:
+    """The cases of a spec, computed for any rows on demand (what :func:`auvjax.sim.engine.run`
+    takes from a sweep): no table of all cases is ever built.
+
+    Row ``g * samples + s`` is draw ``s`` at grid point ``g`` (grid axes in file order, the last
+    varying fastest): its grid values are index arithmetic. Its random inputs are keyed by its
+    draw index (:meth:`draw_ids`) through generators per (seed, axis, block of
+    :data:`DRAW_BLOCK` draws) of numpy's ``SeedSequence``, so a spec always gives the same cases
+    whatever the chunking, and cases that differ only in their controller get the same draws.
     """
-    sizes = [len(a.values) for a in spec.grid] + [spec.samples]
-    index = np.indices(sizes).reshape(len(sizes), -1)
-    keep = [j for j, a in enumerate(spec.grid) if a.name != CONTROLLER] + [len(spec.grid)]
-    return np.ravel_multi_index(tuple(index[keep]), tuple(sizes[j] for j in keep)).astype(np.int64)
+
+    def __init__(self, spec: Spec):
+        self.spec = spec
+        self.sizes = (*(len(a.values) for a in spec.grid), spec.samples)
+        self.n = math.prod(self.sizes)
+        self.names = tuple(a.name for a in (*spec.grid, *spec.random) if a.name != CONTROLLER)
+        self._ctrl = next((j for j, a in enumerate(spec.grid) if a.name == CONTROLLER), None)
+        self.labels = None if self._ctrl is None else np.asarray(spec.grid[self._ctrl].values, object)
+        self._cache: dict = {}  # one block per axis: consecutive chunks mostly need the same
+
+    # which rows: a controller's cases are every row with its index on the controller axis
+    def count(self, label) -> int:
+        return self.n if label is None else self.n // len(self.labels)
+
+    def rows(self, label, start: int, stop: int) -> np.ndarray:
+        r = np.arange(start, stop, dtype=np.int64)
+        if label is None:
+            return r
+        c = list(self.labels).index(label)
+        inner = math.prod(self.sizes[self._ctrl + 1 :])
+        return (r // inner) * inner * len(self.labels) + c * inner + r % inner
+
+    def draw_ids(self, rows: np.ndarray) -> np.ndarray:
+        """Per row, the index of its draws: its row in the sweep without the controller axis."""
+        rows = np.asarray(rows, np.int64)
+        if self._ctrl is None:
+            return rows
+        index = np.unravel_index(rows, self.sizes)
+        keep = [j for j in range(len(self.sizes)) if j != self._ctrl]
+        return np.ravel_multi_index(tuple(index[j] for j in keep), tuple(self.sizes[j] for j in keep))
+
+    def grid_columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        index = np.unravel_index(np.asarray(rows, np.int64), self.sizes)
+        out = {}
+        for j, axis in enumerate(self.spec.grid):
+            values = np.asarray(axis.values, dtype=object if axis.name == CONTROLLER else np.float64)
+            out[axis.name] = values[index[j]]
+        return out
+
+    def _block(self, j: int, b: int) -> np.ndarray:
+        key = (j, b)
+        if key not in self._cache:
+            axis = self.spec.random[j]
+            rng = np.random.default_rng([self.spec.seed, j, b])
+            draw = rng.uniform if axis.dist == "uniform" else rng.normal
+            if len(self._cache) >= 4 * max(len(self.spec.random), 1):
+                self._cache.clear()
+            self._cache[key] = draw(axis.a, axis.b, DRAW_BLOCK)
+        return self._cache[key]
+
+    def random_columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        ids = self.draw_ids(rows)
+        blocks, offsets = np.divmod(ids, DRAW_BLOCK)
+        out = {}
+        for j, axis in enumerate(self.spec.random):
+            col = np.empty(len(ids))
+            for b in np.unique(blocks):
+                mine = blocks == b
+                col[mine] = self._block(j, int(b))[offsets[mine]]
+            try:
+                _validate("[random]", axis.name, col, self.spec.systems)
+            except InvalidInput as exc:
+                raise InvalidInput(f"{exc} (drawn from {axis.dist} [{axis.a}, {axis.b}])") from None
+            out[axis.name] = col
+        return out
+
+    def columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """The varying inputs of ``rows`` (not the controller), float64."""
+        grid = {k: v for k, v in self.grid_columns(rows).items() if k != CONTROLLER}
+        return {**grid, **self.random_columns(rows)}
+
+    def take(self, rows: np.ndarray) -> pd.DataFrame:
+        """The cases of ``rows`` as a table (the controller column included)."""
+        rows = np.asarray(rows, np.int64)
+        return pd.DataFrame({**self.grid_columns(rows), **self.random_columns(rows)})
+
+    def summary(self, label) -> dict[str, np.ndarray]:
+        """Every value a grid axis takes, and what a random axis's draws may be: its range (uniform)
+        or mean and mean + std (normal), so that ``specialise`` compiles in what varies."""
+        out = {a.name: np.asarray(a.values, np.float64) for a in self.spec.grid if a.name != CONTROLLER}
+        for a in self.spec.random:
+            out[a.name] = np.array([a.a, a.b] if a.dist == "uniform" else [a.a, a.a + a.b])
+        return out
+
+
+def draw_ids(spec: Spec) -> np.ndarray:
+    """Per case, the index of its draws (:meth:`SpecCases.draw_ids` of every row)."""
+    return SpecCases(spec).draw_ids(np.arange(spec.n_cases))
 
 
 def cases(spec: Spec) -> pd.DataFrame:
-    """The cases of a spec: the grid's cartesian product, ``samples`` random draws per point.
-
-    Row ``g * samples + s`` is draw ``s`` at grid point ``g`` (grid axes in file order, the last
-    varying fastest). The draws depend only on ``seed`` (and are shared across the controller
-    axis, :func:`draw_ids`), so a spec always gives the same cases.
-    """
-    sizes = [len(a.values) for a in spec.grid]
-    n = math.prod(sizes) * spec.samples
-    cols: dict[str, np.ndarray] = {}
-    for j, axis in enumerate(spec.grid):
-        inner = math.prod(sizes[j + 1 :]) * spec.samples
-        outer = math.prod(sizes[:j])
-        values = np.asarray(axis.values, dtype=object if axis.name == CONTROLLER else np.float64)
-        cols[axis.name] = np.tile(np.repeat(values, inner), outer)
-    rng = np.random.default_rng(spec.seed)
-    systems = spec.systems
-    ids = draw_ids(spec)
-    n_draws = int(ids.max()) + 1 if n else 0
-    for axis in spec.random:
-        draw = rng.uniform if axis.dist == "uniform" else rng.normal
-        cols[axis.name] = draw(axis.a, axis.b, n_draws)[ids]
-        try:
-            _validate("[random]", axis.name, cols[axis.name], systems)
-        except InvalidInput as exc:
-            raise InvalidInput(f"{exc} (drawn from {axis.dist} [{axis.a}, {axis.b}])") from None
-    return pd.DataFrame(cols, index=pd.RangeIndex(n))
+    """The cases of a spec as one table (:class:`SpecCases` of every row; for small sweeps and
+    tests: a sweep computes its cases chunk by chunk)."""
+    return SpecCases(spec).take(np.arange(spec.n_cases)).set_axis(pd.RangeIndex(spec.n_cases))
 
 
 def stressed(spec: Spec) -> list[str]:

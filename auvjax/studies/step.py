@@ -5,17 +5,16 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pandas as pd
 
 from ..sim import engine
 from ..systems.schema import InvalidInput
-from .spec import STEP_LADDER, Spec, cases, draw_ids
+from .spec import STEP_LADDER, Spec, SpecCases
 
 #: Metrics an ``accuracy`` is judged on (metres).
 POSITION_METRICS = ("final_pos_err", "tail_pos_err")
 
 
-def choose_step(spec: Spec, cases_df: pd.DataFrame | None = None) -> tuple[Spec, dict | None]:
+def choose_step(spec: Spec) -> tuple[Spec, dict | None]:
     """The spec with its step chosen from ``[sim] accuracy`` (unchanged without one), and the
     evidence: the largest step of :data:`~auvjax.studies.spec.STEP_LADDER` at which a pilot sample
     of the sweep's own cases, run in the sweep's dtype, and re-run at half the step in float64,
@@ -26,11 +25,11 @@ def choose_step(spec: Spec, cases_df: pd.DataFrame | None = None) -> tuple[Spec,
     """
     if spec.accuracy is None or spec.chosen is not None:
         return spec, spec.chosen
-    cases_df = cases(spec) if cases_df is None else cases_df
+    source = SpecCases(spec)
     rng = np.random.default_rng(spec.seed + 1)
-    idx = np.sort(rng.choice(len(cases_df), size=min(spec.pilot_samples, len(cases_df)), replace=False))
-    sub = cases_df.iloc[idx].reset_index(drop=True)
-    keys = draw_ids(spec)[idx]
+    idx = np.sort(rng.choice(source.n, size=min(spec.pilot_samples, source.n), replace=False))
+    sub = source.take(idx)
+    keys = source.draw_ids(idx)
     system = spec.engine_system()
     ladder = [h for h in STEP_LADDER if h <= spec.sim.t_final] or [spec.sim.t_final]
     trials = []

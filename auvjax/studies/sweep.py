@@ -17,13 +17,14 @@ import pandas as pd
 
 from ..sim import engine
 from ..sim.engine import CONTROLLER
-from ..sim.store import ChunkStore, FolderLock, output_folder
+from ..sim.store import ChunkStore, FolderLock, Results, output_folder
 from ..systems import inputs as inputs_mod
 from ..systems import theorem, yang_li
+from ..systems.schema import InvalidInput
 from ..viz import plots as P
-from ..viz.report import worst_cases
+from ..viz.report import WORST_SAVED, worst_cases
 from . import budget, trajectory
-from .spec import Plot, Spec, cases, draw_ids
+from .spec import Plot, Spec, SpecCases
 from .step import POSITION_METRICS, choose_step
 
 
@@ -121,30 +122,82 @@ def plotted_rows(spec: Spec, plot: Plot, cases_df: pd.DataFrame) -> np.ndarray:
     return keep
 
 
-def write_plots(
-    spec: Spec, results: pd.DataFrame, out: Path, cases_df: pd.DataFrame | None = None
-) -> list[str]:
-    """Draw the spec's ``[[plot]]`` entries; each PNG comes with a CSV of the plotted values. When
-    controllers are compared and a plot does not use the controller as an axis, it shows one
-    panel (heatmap) or one line per controller."""
-    cases_df = cases(spec) if cases_df is None else cases_df
+def _merge(parts: list[pd.Series], keys: list[str], how: str) -> pd.Series:
+    """Combine per-batch partial reductions (``max``, ``min``, ``sum``, ``any``) group-wise."""
+    level = list(range(len(keys)))
+    return getattr(pd.concat(parts).groupby(level=level, sort=True), how)()
+
+
+def plot_values(
+    spec: Spec, plot: Plot, results: Results, source: SpecCases, keys: list[str], rows: int = 1 << 18
+) -> tuple[pd.Series, int, pd.Series | None]:
+    """A plot's reduced metric per group of ``keys``, how many cases each group holds, and (for
+    ``bound_contour``) whether any case of the group exceeds the nominal Lyapunov bound.
+
+    Read out of core: the table is scanned in batches of ``rows``; maxima, minima, means (sums
+    and counts) and the contour are merged batch by batch, so memory does not grow with the case
+    count. Medians and quantiles are exact, so they gather the plotted metric and its keys (8
+    bytes each per plotted case). One batch is reduced exactly as :func:`reduce` does.
+    """
+    columns = None if plot.bound_contour else list(dict.fromkeys(["case", *keys, plot.metric]))
+    parts, sums, counts, gathered, contours, n = [], [], [], [], [], 0
+    batches = 0
+    for batch in results.batches(columns, rows):
+        grid = pd.DataFrame(source.grid_columns(batch["case"].to_numpy()))
+        batch = batch[plotted_rows(spec, plot, grid)]
+        batches += 1
+        n += len(batch)
+        if plot.bound_contour:
+            exceeded = exceeds_nominal_bound(spec, batch)
+            contours.append(exceeded.groupby([batch[b] for b in keys], sort=True).any())
+        if plot.reduce in ("median", "quantile"):
+            gathered.append(batch[[*keys, plot.metric]])
+            continue
+        values = batch[plot.metric].astype(float)
+        grouped = values.groupby([batch[b] for b in keys], sort=True)
+        if plot.reduce == "mean":
+            sums.append(grouped.sum())
+            counts.append(grouped.count())
+            parts.append(grouped.mean())
+        else:
+            parts.append(grouped.agg(plot.reduce))
+    if plot.reduce in ("median", "quantile"):
+        values = reduce(pd.concat(gathered, ignore_index=True), keys, plot)
+    elif batches == 1:
+        values = parts[0]
+    elif plot.reduce == "mean":
+        total, count = _merge(sums, keys, "sum"), _merge(counts, keys, "sum")
+        values = (total / count.where(count > 0)).rename(plot.metric)
+    else:
+        values = _merge(parts, keys, plot.reduce)
+    contour = _merge(contours, keys, "any") if plot.bound_contour else None
+    return values, n, contour
+
+
+def write_plots(spec: Spec, results: Results | pd.DataFrame, out: Path, rows: int = 1 << 18) -> list[str]:
+    """Draw the spec's ``[[plot]]`` entries from the results table (read out of core); each PNG
+    comes with a CSV of the plotted values. When controllers are compared and a plot does not use
+    the controller as an axis, it shows one panel (heatmap) or one line per controller."""
+    if isinstance(results, pd.DataFrame):
+        path = out / ".plotted.parquet"
+        results.to_parquet(path, index=False)
+        try:
+            return write_plots(spec, Results([path]), out, rows)
+        finally:
+            path.unlink(missing_ok=True)
+    source = SpecCases(spec)
     written = []
-    everything = results
     for plot in spec.plots:
-        results = everything[plotted_rows(spec, plot, cases_df)]
         by = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
         facet = CONTROLLER if spec.compared and CONTROLLER not in by else None
         keys = [*by, facet] if facet else by
-        values = reduce(results, keys, plot).rename(f"{plot.metric}_{plot.reduce}")
-        per = len(results) // max(len(values), 1)
+        values, n, contour = plot_values(spec, plot, results, source, keys, rows)
+        values = values.rename(f"{plot.metric}_{plot.reduce}")
+        per = n // max(len(values), 1)
         title = f"{spec.name}: {spec.description}" if spec.description else spec.name
         if plot.where:
             title += f"\ncases with {plot.subset}"
         if plot.kind == "heatmap":
-            contour = None
-            if plot.bound_contour:
-                exceeded = exceeds_nominal_bound(spec, results)
-                contour = exceeded.groupby([results[b] for b in keys], sort=False).any()
             fig, _ = P.heatmap(
                 values,
                 plot.x,
@@ -167,27 +220,47 @@ def write_plots(
     return written
 
 
-def write_trajectories(spec: Spec, cases_df: pd.DataFrame, results: pd.DataFrame, out: Path) -> dict:
-    """The saved cases' time series (``[sim] trajectories``) and the ``worst_trajectories`` worst
-    cases' (not ok first, then the largest tail error), each as a CSV; ``auvjax report`` draws the
-    worst. Every case runs with its own System, step and dtype, stressors included."""
-    worst = worst_cases(results, spec.worst_trajectories)["case"].astype(int).tolist()
+def worst_rows(results: Results, n: int, rows: int = 1 << 18) -> pd.DataFrame:
+    """The ``n`` worst cases (:func:`auvjax.viz.report.worst_cases`), read out of core."""
+    parts = [worst_cases(b, n) for b in results.batches(None, rows)]
+    return worst_cases(pd.concat(parts, ignore_index=True), n).reset_index(drop=True)
+
+
+def summary(results: Results, rows: int = 1 << 18) -> tuple[dict[str, int], float]:
+    """Status counts and the success rate of the table, read out of core."""
+    counts: pd.Series | None = None
+    success = n = 0
+    for b in results.batches(["status", "success"], rows):
+        c = b["status"].value_counts()
+        counts = c if counts is None else counts.add(c, fill_value=0)
+        success += int(b["success"].sum())
+        n += len(b)
+    counts = counts.sort_values(ascending=False, kind="stable") if counts is not None else pd.Series()
+    return {k: int(v) for k, v in counts.items()}, success / n if n else float("nan")
+
+
+def write_trajectories(spec: Spec, worst: pd.DataFrame, out: Path) -> dict:
+    """The saved cases' time series (``[sim] trajectories``) and those of the ``worst`` rows (the
+    worst cases, :func:`worst_rows`), each as a CSV; ``auvjax report`` draws the worst. Every case
+    runs with its own System, step and dtype, stressors included."""
+    worst = worst.head(spec.worst_trajectories).reset_index(drop=True)
+    ids = worst["case"].astype(int).tolist()
     asked = list(spec.trajectories)
-    if not asked and not worst:
+    if not asked and not ids:
         return {"saved": [], "worst": []}
     folder = out / "trajectories"
     folder.mkdir(exist_ok=True)
-    series = trajectory.run_cases(spec, [*asked, *worst], cases_df)
+    series = trajectory.run_cases(spec, [*asked, *ids])
     saved = []
     for c in asked:
         path = folder / f"case_{c}.csv"
         series[c].to_csv(path, index=False, float_format="%.9g")
         saved.append(str(path.relative_to(out)))
     records = []
-    bounds = nominal_bound(spec, results.iloc[worst]) if worst else []
-    for rank, (c, b) in enumerate(zip(worst, bounds, strict=True), 1):
-        row = results.iloc[c]
-        who = f", {row[CONTROLLER]}" if CONTROLLER in results else ""
+    bounds = nominal_bound(spec, worst) if ids else []
+    for rank, (c, b) in enumerate(zip(ids, bounds, strict=True), 1):
+        row = worst.iloc[rank - 1]
+        who = f", {row[CONTROLLER]}" if CONTROLLER in worst else ""
         csv = folder / f"worst_{rank}.csv"
         series[c].to_csv(csv, index=False, float_format="%.9g")
         records.append(
@@ -203,16 +276,26 @@ def write_trajectories(spec: Spec, cases_df: pd.DataFrame, results: pd.DataFrame
     return {"saved": saved, "worst": records}
 
 
+#: Up to this many cases, the results table is also written as one ``results.parquet`` (read in
+#: memory by whoever wants it); beyond, it stays the partitioned dataset ``results/``.
+SINGLE_TABLE_MAX = 1_000_000
+#: Bytes a results row takes on disk, at most (float64 columns, before compression).
+ROW_BYTES_PER_COLUMN = 8
+
+
+def _columns(spec: Spec) -> int:
+    return len(spec.grid) + len(spec.random) + len(engine.METRIC_NAMES) + 4
+
+
 def feasible(spec: Spec) -> None:
-    """Refuse, before any compute, a sweep whose results table or saved trajectories would not fit
-    in memory (the cases are checked against ``--max-cases`` when the spec is read)."""
+    """Refuse, before any compute, a sweep whose in-memory outputs would not fit: its one-file
+    results table (up to :data:`SINGLE_TABLE_MAX` cases; beyond, the table is only on disk) and
+    its saved trajectories (the cases are checked against ``--max-cases`` when the spec is read)."""
     n = spec.n_cases
-    columns = len(spec.grid) + len(spec.random) + len(engine.METRIC_NAMES) + 3
-    budget.check_memory(
-        f"the results table of {n:,} cases",
-        3 * 8 * columns * n + 64 * n,
-        "split the sweep into smaller specs",
-    )
+    if n <= SINGLE_TABLE_MAX:
+        budget.check_memory(
+            f"the results table of {n:,} cases", 3 * 8 * _columns(spec) * n + 64 * n, "split the sweep"
+        )
     n_steps = spec.sim.steps[0]
     every = trajectory.every_for(spec)
     saved = len(spec.trajectories) + min(spec.worst_trajectories, n)
@@ -221,6 +304,19 @@ def feasible(spec: Spec) -> None:
         2 * 21 * 8 * saved * (n_steps // every + 1),
         "raise [sim].traj_every or save fewer ([sim].trajectories, worst_trajectories)",
     )
+
+
+def check_disk(spec: Spec, out: Path) -> None:
+    """Refuse a sweep whose results table could not fit on the output folder's disk."""
+    import shutil
+
+    need = ROW_BYTES_PER_COLUMN * _columns(spec) * spec.n_cases
+    free = shutil.disk_usage(out).free
+    if need > free:
+        raise InvalidInput(
+            f"the results of {spec.n_cases:,} cases may take up to {need / 2**30:.3g} GiB and {out} has "
+            f"{free / 2**30:.3g} GiB free; write elsewhere (--out) or split the sweep"
+        )
 
 
 def _stderr_warning(message: str) -> None:
@@ -260,6 +356,7 @@ def run_sweep(
     spec, step = choose_step(spec)
     feasible(spec)
     out = output_folder(out)
+    check_disk(spec, out)
     with FolderLock(out):
         return _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step)
 
@@ -276,16 +373,20 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
     else:
         executor = executors.Local(devices or engine.local_devices())
     chunk = engine.round_chunk(min(chunk, spec.n_cases), executor.n_devices)
-    store = ChunkStore(out, spec.key, spec.n_cases, chunk)
+    store = ChunkStore(out, spec.key, spec.n_cases, chunk, name="results")
     if overwrite:
         store.clear()
-    cases_df = cases(spec)
+    source = SpecCases(spec)
     system = spec.engine_system()
     (out / "spec.toml").write_text(spec.text)
+
+    def finish(metrics: pd.DataFrame) -> pd.DataFrame:
+        return results_table(spec, source.take(metrics["case"].to_numpy()), metrics)
+
     with tqdm(total=spec.n_cases, unit="case", unit_scale=True, disable=None if progress else True) as bar:
         try:
-            metrics, info = engine.run(
-                cases_df,
+            _, info = engine.run(
+                source,
                 spec.base,
                 spec.sim,
                 system,
@@ -294,8 +395,9 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
                 resume=resume,
                 progress=bar.update,
                 executor=executor,
-                draw_ids=draw_ids(spec),
                 warn=_stderr_warning,
+                finish=finish,
+                collect=False,
             )
         finally:
             if client is not None:
@@ -303,25 +405,34 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
                 client.close()
                 if cluster is not None and scheduler.startswith("local:"):
                     cluster.close()
-    results = results_table(spec, cases_df, metrics)
-    results.to_parquet(out / "results.parquet", index=False)
+    store.finish()
+    results = Results(sorted(store.dir.glob("part-*.parquet")))
+    single = spec.n_cases <= SINGLE_TABLE_MAX
+    if single:
+        results.read().to_parquet(out / "results.parquet", index=False)
+        store.clear()
+        results = Results([out / "results.parquet"])
+    else:
+        (out / "results.parquet").unlink(missing_ok=True)  # a smaller earlier run's
     guard = None
     if spec.guard_samples:
         guard = engine.accuracy_guard(
-            cases_df,
+            source,
             spec.base,
             spec.sim,
-            metrics,
+            results.rows,
             system,
             samples=spec.guard_samples,
             seed=spec.seed,
             rtol=0.0 if spec.accuracy else spec.guard_rtol,
             atol=spec.accuracy or spec.guard_atol,
-            draw_ids=draw_ids(spec),
             judged=POSITION_METRICS if spec.accuracy else (),
         )
-    figures = write_plots(spec, results, out, cases_df)
-    trajectories = write_trajectories(spec, cases_df, results, out)
+    figures = write_plots(spec, results, out)
+    worst = worst_rows(results, max(WORST_SAVED, spec.worst_trajectories))
+    worst.to_parquet(out / "worst.parquet", index=False)
+    trajectories = write_trajectories(spec, worst, out)
+    status_counts, success_rate = summary(results)
     computed = info.n_cases - min(info.n_cases, info.chunks_resumed * info.chunk)
     meta = {
         "name": spec.name,
@@ -339,13 +450,14 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
         "controllers": list(spec.systems),
         "vehicle": vehicle_used(spec),
         "base": spec.base,
-        "varying": [c for c in cases_df.columns],
+        "varying": [a.name for a in (*spec.grid, *spec.random)],
         "devices": info.devices,
         "chunk": info.chunk,
         "n_chunks": info.n_chunks,
         "chunks_resumed": info.chunks_resumed,
-        "status_counts": results["status"].value_counts().to_dict(),
-        "success_rate": float(results["success"].mean()),
+        "results": "results.parquet" if single else "results/",
+        "status_counts": status_counts,
+        "success_rate": success_rate,
         "accuracy_guard": guard,
         "figures": figures,
         "trajectories": trajectories["saved"],
@@ -354,5 +466,4 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
         "versions": _versions(),
     }
     (out / "metadata.json").write_text(json.dumps(meta, indent=2, default=float) + "\n")
-    store.clear()
     return meta

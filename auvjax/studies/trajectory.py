@@ -16,7 +16,7 @@ from ..sim.engine import CONTROLLER
 from ..sim.integrate import Trajectory
 from ..viz import plots
 from .paper import timeseries
-from .spec import Spec, cases, draw_ids
+from .spec import Spec, SpecCases
 from .step import choose_step
 
 
@@ -27,42 +27,43 @@ def every_for(spec: Spec, every: int | None = None) -> int:
     return k if n % k == 0 else 1
 
 
-def _case_columns(spec: Spec, system, cases_df: pd.DataFrame, rows: np.ndarray) -> dict:
+def _case_columns(spec: Spec, system, cases_df: pd.DataFrame) -> dict:
     cols = {n: v for n, v in spec.base.items() if n in system.schema}
-    cols.update({c: cases_df[c].to_numpy()[rows] for c in cases_df if c in system.schema})
+    cols.update({c: cases_df[c].to_numpy() for c in cases_df if c in system.schema})
     return cols
 
 
-def run_cases(spec: Spec, ids: Iterable[int], cases_df: pd.DataFrame | None = None, every: int | None = None):
+def run_cases(spec: Spec, ids: Iterable[int], every: int | None = None):
     """``{case: time series}`` of the given cases (columns of :data:`auvjax.studies.paper.COLUMNS`).
 
-    Each case runs with its own controller's System at the sweep's step and dtype, with its index
-    as the key of its random draws: the trajectory its row's metrics were reduced from.
+    Each case runs with its own controller's System at the sweep's step and dtype, with its draw
+    index as the key of its random draws: the trajectory its row's metrics were reduced from.
     """
-    cases_df = cases(spec) if cases_df is None else cases_df
+    source = SpecCases(spec)
     ids = np.asarray(sorted(set(int(i) for i in ids)), dtype=np.int64)
     if not len(ids):
         return {}
-    if ids.min() < 0 or ids.max() >= len(cases_df):
+    if ids.min() < 0 or ids.max() >= source.n:
         from ..systems.schema import InvalidInput
 
-        bad = ids[(ids < 0) | (ids >= len(cases_df))][0]
-        raise InvalidInput(f"--case must be a case index in [0, {len(cases_df)}), got {bad}")
-    labels = cases_df[CONTROLLER].to_numpy()[ids] if CONTROLLER in cases_df else None
-    keys = draw_ids(spec)
+        bad = ids[(ids < 0) | (ids >= source.n)][0]
+        raise InvalidInput(f"--case must be a case index in [0, {source.n}), got {bad}")
+    rows = source.take(ids)
+    labels = rows[CONTROLLER].to_numpy() if CONTROLLER in rows else None
+    keys = source.draw_ids(ids)
     out = {}
     for name, system in spec.systems.items():
-        sel = ids if labels is None else ids[labels == name]
-        if not len(sel):
+        mine = np.ones(len(ids), bool) if labels is None else labels == name
+        if not mine.any():
             continue
         traj = engine.simulate(
             system,
-            _case_columns(spec, system, cases_df, sel),
+            _case_columns(spec, system, rows[mine]),
             spec.sim,
             save_every=every_for(spec, every),
-            draw_ids=keys[sel],
+            draw_ids=keys[mine],
         )
-        for j, c in enumerate(sel):
+        for j, c in enumerate(ids[mine]):
             out[int(c)] = timeseries(pick(traj, j))
     return out
 
@@ -76,13 +77,13 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     """Re-run one case; write ``timeseries.csv``, ``case.json`` (its inputs, its metrics from the
     engine) and the paper-style figures (at the sweep's step: an ``accuracy`` chooses it again, the
     same way). Returns the case's record."""
-    cases_df = cases(spec)
-    spec, _ = choose_step(spec, cases_df)
-    df = run_cases(spec, [case], cases_df, every)[case]
-    row = cases_df.iloc[[case]].reset_index(drop=True)
+    spec, _ = choose_step(spec)
+    df = run_cases(spec, [case], every)[case]
+    source = SpecCases(spec)
+    row = source.take([case])
     system = spec.engine_system()
     base = spec.base
-    table, _ = engine.run(row, base, spec.sim, system, draw_ids=draw_ids(spec)[[case]])
+    table, _ = engine.run(row, base, spec.sim, system, draw_ids=source.draw_ids([case]))
     controller = str(row[CONTROLLER].iloc[0]) if CONTROLLER in row else next(iter(spec.systems))
     given = {**base, **row.drop(columns=[CONTROLLER], errors="ignore").iloc[0]}
     inputs = {k: float(v) for k, v in given.items() if k in spec.systems[controller].schema}

@@ -188,8 +188,7 @@ def heatmap(
         norm = matplotlib.colors.LogNorm(*(pos.min(), pos.max()) if pos.size else (1e-3, 1.0))
     else:
         norm = matplotlib.colors.Normalize(*(finite.min(), finite.max()) if finite.size else (0.0, 1.0))
-    cmap = colormaps["viridis"].copy()
-    cmap.set_bad("black")
+    cmap = colormaps["viridis"].with_extremes(bad="black")
     n = len(panels)
     fig, axes = _figure((6.4 if n == 1 else 4.2 * n + 1.2, 4.8), ncols=n, squeeze=False)
     axes = axes[0]

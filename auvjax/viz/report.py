@@ -20,10 +20,17 @@ from . import plots
 WORST_COLUMNS = ("status", "tail_pos_err", "final_pos_err", "peak_F_u", "peak_F_r", "settling_time")
 
 
-def worst_cases(results: pd.DataFrame, n: int = 20) -> pd.DataFrame:
-    """Cases that are not ok first, then by the largest tail position error."""
+#: How many worst cases a sweep keeps (``worst.parquet``) and a report lists.
+WORST_SAVED = 20
+
+
+def worst_cases(results: pd.DataFrame, n: int = WORST_SAVED) -> pd.DataFrame:
+    """Cases that are not ok first, then by the largest tail position error (ties: the lowest case
+    index first, so that the worst of a table read in batches are those of the whole)."""
     bad = results["status"] != "ok"
-    order = results.assign(_bad=bad).sort_values(["_bad", "tail_pos_err"], ascending=[False, False])
+    order = results.assign(_bad=bad).sort_values(
+        ["_bad", "tail_pos_err", "case"], ascending=[False, False, True], kind="stable"
+    )
     return order.drop(columns="_bad").head(n)
 
 
@@ -62,10 +69,14 @@ def _table(df: pd.DataFrame) -> str:
 def build(out: str | Path) -> str:
     """The HTML page of the sweep written in ``out`` (by ``auvjax sweep``)."""
     out = Path(out)
-    meta_path, table_path = out / "metadata.json", out / "results.parquet"
+    # the sweep's worst cases (worst.parquet), or for a folder without them its one-file table
+    meta_path, table_path = out / "metadata.json", out / "worst.parquet"
+    if not table_path.exists():
+        table_path = out / "results.parquet"
     if not meta_path.exists() or not table_path.exists():
         raise InvalidInput(
-            f"{out} holds no finished sweep (metadata.json and results.parquet); run auvjax sweep first"
+            f"{out} holds no finished sweep (metadata.json and worst.parquet or results.parquet); run "
+            "auvjax sweep first"
         )
     try:
         meta = json.loads(meta_path.read_text())
