@@ -16,6 +16,9 @@ run() {  # $1: label, rest: auvjax sweep arguments
 sed 's/^samples = 100000$/samples = 20000/; s/^name = "ten_million"$/name = "two_million"/' sweeps/ten_million.toml > /tmp/two_million.toml
 run "2,000,000 cases (samples = 20000)" /tmp/two_million.toml --out /tmp/two_million --overwrite
 run "10,000,000 cases (sweeps/ten_million.toml as written)" sweeps/ten_million.toml --out /tmp/ten_million --overwrite
+# the same without its last plot, the quantile line (exact quantiles gather the plotted metric)
+awk '/^\[\[plot\]\]$/ {n++} n < 3' sweeps/ten_million.toml | sed 's/^name = "ten_million"$/name = "ten_million_noq"/' > /tmp/ten_million_noq.toml
+run "10,000,000 cases without the quantile plot" /tmp/ten_million_noq.toml --out /tmp/ten_million_noq --overwrite
 for d in /tmp/two_million /tmp/ten_million; do
   echo "$d/results: $(du -sh $d/results | cut -f1) in $(ls $d/results | grep -c part-) parts" | tee -a "$log"
 done

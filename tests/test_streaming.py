@@ -147,6 +147,8 @@ def test_a_big_sweeps_table_is_a_dataset_equal_to_the_one_file_table(both):
     assert len(parts) == both.dataset["n_chunks"] == 6  # 20 cases of each controller in chunks of 8
     table = pd.read_parquet(single / "results.parquet")
     pd.testing.assert_frame_equal(Results.in_folder(dataset).read(), table)
+    plain = pd.read_parquet(dataset / "results").sort_values("case").reset_index(drop=True)
+    pd.testing.assert_frame_equal(plain, table)  # as the README says to read it
     # the engine's own table of the whole spec, in memory, in the same chunks (float32 rounding
     # depends on the compiled chunk's shape): the same rows
     whole = spec_mod.cases(both.spec)

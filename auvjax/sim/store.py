@@ -101,7 +101,7 @@ class ChunkStore:
         return self.dir / f"part-{i:06d}.parquet"
 
     def existing(self) -> dict | None:
-        path = self.dir / "manifest.json"
+        path = self.dir / "_manifest.json"
         return json.loads(path.read_text()) if path.exists() else None
 
     def open(self, resume: bool) -> set[int]:
@@ -123,16 +123,16 @@ class ChunkStore:
         if not resume or not old:
             shutil.rmtree(self.dir, ignore_errors=True)
             self.dir.mkdir(parents=True)
-            (self.dir / "manifest.json").write_text(json.dumps(self.manifest))
+            (self.dir / "_manifest.json").write_text(json.dumps(self.manifest))
             return set()
         return {int(p.stem.split("-")[1]) for p in done}
 
     def finish(self) -> None:
         """Mark the store as a finished run's results (kept as a dataset, not discarded)."""
-        (self.dir / "manifest.json").write_text(json.dumps({**self.manifest, "finished": True}))
+        (self.dir / "_manifest.json").write_text(json.dumps({**self.manifest, "finished": True}))
 
     def write(self, i: int, df: pd.DataFrame) -> None:
-        tmp = self._path(i).with_suffix(".tmp")
+        tmp = self.dir / f".{self._path(i).name}.tmp"  # hidden: dataset readers skip it
         df.to_parquet(tmp, index=False)
         os.replace(tmp, self._path(i))
 
@@ -187,10 +187,16 @@ class Results:
         return self._dataset().schema.names
 
     def batches(self, columns: list[str] | None = None, rows: int = 1 << 18):
-        """The table as DataFrames of at most ``rows`` rows (the ``columns`` asked for only)."""
-        for b in self._dataset().to_batches(columns=columns, batch_size=rows):
-            if b.num_rows:
-                yield b.to_pandas()
+        """The table as DataFrames of at most ``rows`` rows (the ``columns`` asked for only).
+
+        Files are read one after the other, synchronously: a dataset scanner reads ahead of a
+        slow consumer without a tight bound (measured: 1 GB held on a 10 M-row table)."""
+        import pyarrow.parquet as pq
+
+        for f in self.files:
+            for b in pq.ParquetFile(f).iter_batches(batch_size=rows, columns=columns):
+                if b.num_rows:
+                    yield b.to_pandas()
 
     def read(self, columns: list[str] | None = None) -> pd.DataFrame:
         """The whole table in memory, in case order (for small tables)."""

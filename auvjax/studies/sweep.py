@@ -128,6 +128,17 @@ def _merge(parts: list[pd.Series], keys: list[str], how: str) -> pd.Series:
     return getattr(pd.concat(parts).groupby(level=level, sort=True), how)()
 
 
+def _quantiles(gathered: dict[tuple, list[np.ndarray]], keys: list[str], q: float, name: str) -> pd.Series:
+    """Per group, pandas' quantile (linear interpolation, NaN skipped) of its gathered values."""
+    groups = sorted(gathered)
+    values = [pd.Series(np.concatenate(gathered[g])).quantile(q) for g in groups]
+    if len(keys) > 1:
+        index = pd.MultiIndex.from_tuples(groups, names=keys)
+    else:
+        index = pd.Index([g[0] for g in groups], name=keys[0])
+    return pd.Series(values, index=index, dtype=float, name=name)
+
+
 def plot_values(
     spec: Spec, plot: Plot, results: Results, source: SpecCases, keys: list[str], rows: int = 1 << 18
 ) -> tuple[pd.Series, int, pd.Series | None]:
@@ -136,11 +147,12 @@ def plot_values(
 
     Read out of core: the table is scanned in batches of ``rows``; maxima, minima, means (sums
     and counts) and the contour are merged batch by batch, so memory does not grow with the case
-    count. Medians and quantiles are exact, so they gather the plotted metric and its keys (8
-    bytes each per plotted case). One batch is reduced exactly as :func:`reduce` does.
+    count. Medians and quantiles are exact, so they gather the plotted metric per group (8 bytes
+    per plotted case). Maxima, minima and means of one batch are :func:`reduce`'s.
     """
     columns = None if plot.bound_contour else list(dict.fromkeys(["case", *keys, plot.metric]))
-    parts, sums, counts, gathered, contours, n = [], [], [], [], [], 0
+    parts, sums, counts, contours, n = [], [], [], [], 0
+    gathered: dict[tuple, list[np.ndarray]] = {}
     batches = 0
     for batch in results.batches(columns, rows):
         grid = pd.DataFrame(source.grid_columns(batch["case"].to_numpy()))
@@ -151,7 +163,10 @@ def plot_values(
             exceeded = exceeds_nominal_bound(spec, batch)
             contours.append(exceeded.groupby([batch[b] for b in keys], sort=True).any())
         if plot.reduce in ("median", "quantile"):
-            gathered.append(batch[[*keys, plot.metric]])
+            keyed = batch.dropna(subset=keys)  # (as groupby drops rows with a missing key)
+            values = keyed[plot.metric].to_numpy(np.float64)
+            for key, where in keyed.groupby(keys, sort=False).indices.items():
+                gathered.setdefault(key if len(keys) > 1 else (key,), []).append(values[where])
             continue
         values = batch[plot.metric].astype(float)
         grouped = values.groupby([batch[b] for b in keys], sort=True)
@@ -162,7 +177,7 @@ def plot_values(
         else:
             parts.append(grouped.agg(plot.reduce))
     if plot.reduce in ("median", "quantile"):
-        values = reduce(pd.concat(gathered, ignore_index=True), keys, plot)
+        values = _quantiles(gathered, keys, 0.5 if plot.reduce == "median" else plot.q, plot.metric)
     elif batches == 1:
         values = parts[0]
     elif plot.reduce == "mean":
@@ -222,8 +237,11 @@ def write_plots(spec: Spec, results: Results | pd.DataFrame, out: Path, rows: in
 
 def worst_rows(results: Results, n: int, rows: int = 1 << 18) -> pd.DataFrame:
     """The ``n`` worst cases (:func:`auvjax.viz.report.worst_cases`), read out of core."""
-    parts = [worst_cases(b, n) for b in results.batches(None, rows)]
-    return worst_cases(pd.concat(parts, ignore_index=True), n).reset_index(drop=True)
+    best = None
+    for b in results.batches(["case", "status", "tail_pos_err"], rows):  # merged as they come
+        b = worst_cases(b, n)
+        best = b if best is None else worst_cases(pd.concat([best, b], ignore_index=True), n)
+    return results.rows(best["case"].to_numpy())
 
 
 def summary(results: Results, rows: int = 1 << 18) -> tuple[dict[str, int], float]:

@@ -31,7 +31,7 @@ def worst_cases(results: pd.DataFrame, n: int = WORST_SAVED) -> pd.DataFrame:
     order = results.assign(_bad=bad).sort_values(
         ["_bad", "tail_pos_err", "case"], ascending=[False, False, True], kind="stable"
     )
-    return order.drop(columns="_bad").head(n)
+    return order.drop(columns="_bad").head(n).copy()  # a copy: a head keeps its whole table alive
 
 
 def _img(png: bytes, name: str, caption: str) -> str:
