@@ -214,3 +214,11 @@ def test_a_sweep_that_would_not_fit_on_the_disk_is_refused(monkeypatch, tmp_path
     monkeypatch.setattr("shutil.disk_usage", lambda path: Usage(10**9, 10**9 - 1000, 1000))
     with pytest.raises(InvalidInput, match=r"may take up to .* GiB .* free; write elsewhere"):
         sweep.run_sweep(parse(COMPARED), tmp_path / "o", progress=False)
+
+
+def test_a_sweep_with_nothing_varying_is_one_case(tmp_path):
+    spec = parse("[sim]\nt_final = 2.0\ndt = 0.1\nguard_samples = 1\n")
+    assert len(spec_mod.SpecCases(spec).take([0])) == 1  # a row even without columns
+    meta = sweep.run_sweep(spec, tmp_path / "o", progress=False)
+    assert meta["n_cases"] == 1 and meta["accuracy_guard"]["samples"] == 1
+    assert len(pd.read_parquet(tmp_path / "o" / "results.parquet")) == 1

@@ -602,7 +602,8 @@ class SpecCases:
     def take(self, rows: np.ndarray) -> pd.DataFrame:
         """The cases of ``rows`` as a table (the controller column included)."""
         rows = np.asarray(rows, np.int64)
-        return pd.DataFrame({**self.grid_columns(rows), **self.random_columns(rows)})
+        cols = {**self.grid_columns(rows), **self.random_columns(rows)}
+        return pd.DataFrame(cols, index=pd.RangeIndex(len(rows)))  # (rows even without columns)
 
     def summary(self, label) -> dict[str, np.ndarray]:
         """Every value a grid axis takes, and what a random axis's draws may be: its range (uniform)
@@ -621,7 +622,7 @@ def draw_ids(spec: Spec) -> np.ndarray:
 def cases(spec: Spec) -> pd.DataFrame:
     """The cases of a spec as one table (:class:`SpecCases` of every row; for small sweeps and
     tests: a sweep computes its cases chunk by chunk)."""
-    return SpecCases(spec).take(np.arange(spec.n_cases)).set_axis(pd.RangeIndex(spec.n_cases))
+    return SpecCases(spec).take(np.arange(spec.n_cases))
 
 
 def stressed(spec: Spec) -> list[str]:
