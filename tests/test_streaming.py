@@ -170,17 +170,29 @@ def test_figures_read_in_batches_equal_those_of_the_whole_table(both, tmp_path):
         expect = pd.read_csv(single / f"{plot.stem}.csv")
         got = pd.read_csv(both.root / "dataset" / f"{plot.stem}.csv")
         pd.testing.assert_frame_equal(got, expect)
-    # batches of 7 rows: every reduction merged across batches, against pandas on the whole table
+    # batches of 7 rows: every reduction merged across batches, against pandas on the whole table,
+    # also with infinite values planted (a diverged case's metrics are inf)
     source = spec_mod.SpecCases(both.spec)
-    for plot in both.spec.plots:
-        keys = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
-        keys.append("controller")
-        shown = whole[sweep.plotted_rows(both.spec, plot, spec_mod.cases(both.spec))]
-        expect = sweep.reduce(shown, keys, plot)
-        values, n, contour = sweep.plot_values(both.spec, plot, Results.in_folder(single), source, keys, 7)
-        assert n == len(shown) and list(values.index) == list(expect.index)
-        np.testing.assert_allclose(values.to_numpy(), expect.to_numpy(), rtol=1e-12)
-        assert (contour is not None) == plot.bound_contour
+    infinite = whole.copy()
+    for m in ("tail_pos_err", "peak_F_u", "final_pos_err"):
+        infinite.loc[[0, 1, 2, 3, 10, 11, 12, 13, 14, 20], m] = np.inf
+    infinite.to_parquet(tmp_path / "infinite.parquet")
+    for table, results in (
+        (whole, Results.in_folder(single)),
+        (infinite, Results([tmp_path / "infinite.parquet"])),
+    ):
+        for plot in both.spec.plots:
+            keys = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
+            keys.append("controller")
+            shown = table[sweep.plotted_rows(both.spec, plot, spec_mod.cases(both.spec))]
+            expect = sweep.reduce(shown, keys, plot)
+            values, n, contour = sweep.plot_values(both.spec, plot, results, source, keys, 7)
+            assert n == len(shown) and list(values.index) == list(expect.index)
+            np.testing.assert_allclose(values.to_numpy(), expect.to_numpy(), rtol=1e-12)
+            assert not values.isna().any() and (contour is not None) == plot.bound_contour
+    assert np.isinf(
+        sweep.plot_values(both.spec, both.spec.plots[1], results, source, ["V_C", "controller"])[0]
+    ).any()
     # the bound contour, merged across batches: one cell's cases planted above the bound
     plot = both.spec.plots[0]
     keys = [plot.x, plot.y, "controller"]
@@ -194,6 +206,15 @@ def test_figures_read_in_batches_equal_those_of_the_whole_table(both, tmp_path):
     over = sweep.exceeds_nominal_bound(both.spec, shown).groupby([shown[b] for b in keys]).any()
     pd.testing.assert_series_equal(contour, over, check_names=False)
     assert contour.to_dict() == {**dict.fromkeys(contour.index, False), (0.0, 1.0, "yang-li-2016"): True}
+
+
+def test_a_quantile_among_infinite_values_is_infinite():
+    grouped = pd.Series([1.0, np.inf, np.inf, np.inf, 2.0, 3.0]).groupby([0, 0, 0, 0, 1, 1])
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(pd.Series([1.0, np.inf, np.inf, np.inf]).quantile(0.5))  # pandas
+    assert sweep.quantile(grouped, 0.5).tolist() == [np.inf, 2.5]
+    assert sweep.quantile(pd.Series([1.0, np.inf, np.inf, np.inf]), 0.5) == np.inf
+    assert sweep.quantile(pd.Series([1.0, 2.0, np.inf, np.nan]), 0.25) == 1.5  # NaN skipped
 
 
 def test_the_worst_cases_read_in_batches_are_those_of_the_whole_table(both):

@@ -28,11 +28,24 @@ from .spec import Plot, Spec, SpecCases
 from .step import POSITION_METRICS, choose_step
 
 
+def quantile(values, q: float):
+    """Quantile ``q`` of a Series (a float) or of each group of a grouped Series: linear
+    interpolation between the order statistics around it, NaN skipped, and where those two are
+    equal, their value (pandas interpolates inf - inf to NaN: a quantile among infinite values is
+    infinite)."""
+    with np.errstate(invalid="ignore"):  # (inf - inf, replaced below)
+        linear = values.quantile(q)
+    lo, hi = values.quantile(q, interpolation="lower"), values.quantile(q, interpolation="higher")
+    if isinstance(linear, pd.Series):
+        return linear.where(lo != hi, lo)
+    return lo if lo == hi else linear
+
+
 def reduce(table: pd.DataFrame, by: list[str], plot: Plot) -> pd.Series:
     """The plot's metric grouped by ``by`` and reduced as the plot says (NaN-free: inf stays inf)."""
     values = table[plot.metric].astype(float)
     grouped = values.groupby([table[b] for b in by], sort=True)
-    return grouped.quantile(plot.q) if plot.reduce == "quantile" else grouped.agg(plot.reduce)
+    return quantile(grouped, plot.q) if plot.reduce == "quantile" else grouped.agg(plot.reduce)
 
 
 def _versions() -> dict[str, str]:
@@ -128,15 +141,16 @@ def _merge(parts: list[pd.Series], keys: list[str], how: str) -> pd.Series:
     return getattr(pd.concat(parts).groupby(level=level, sort=True), how)()
 
 
-def _quantiles(gathered: dict[tuple, list[np.ndarray]], keys: list[str], q: float, name: str) -> pd.Series:
-    """Per group, pandas' quantile (linear interpolation, NaN skipped) of its gathered values."""
+def _quantiles(gathered: dict[tuple, list[np.ndarray]], keys: list[str], plot: Plot) -> pd.Series:
+    """Per group, the median or :func:`quantile` of its gathered values (as :func:`reduce`)."""
     groups = sorted(gathered)
-    values = [pd.Series(np.concatenate(gathered[g])).quantile(q) for g in groups]
+    series = (pd.Series(np.concatenate(gathered[g])) for g in groups)
+    values = [v.median() if plot.reduce == "median" else quantile(v, plot.q) for v in series]
     if len(keys) > 1:
         index = pd.MultiIndex.from_tuples(groups, names=keys)
     else:
         index = pd.Index([g[0] for g in groups], name=keys[0])
-    return pd.Series(values, index=index, dtype=float, name=name)
+    return pd.Series(values, index=index, dtype=float, name=plot.metric)
 
 
 def plot_values(
@@ -177,7 +191,7 @@ def plot_values(
         else:
             parts.append(grouped.agg(plot.reduce))
     if plot.reduce in ("median", "quantile"):
-        values = _quantiles(gathered, keys, 0.5 if plot.reduce == "median" else plot.q, plot.metric)
+        values = _quantiles(gathered, keys, plot)
     elif batches == 1:
         values = parts[0]
     elif plot.reduce == "mean":
