@@ -161,6 +161,14 @@ def test_a_big_sweeps_table_is_a_dataset_equal_to_the_one_file_table(both):
         pd.read_parquet(dataset / "worst.parquet"), pd.read_parquet(single / "worst.parquet")
     )
     assert both.resumed["chunks_resumed"] == both.resumed["n_chunks"]  # nothing recomputed
+    # a plain rerun would delete a finished dataset before recomputing it: refused
+    limit, sweep.SINGLE_TABLE_MAX = sweep.SINGLE_TABLE_MAX, 10
+    try:
+        with pytest.raises(InvalidInput, match="holds the results of a finished sweep .* --overwrite"):
+            sweep.run_sweep(both.spec, dataset, chunk=8, progress=False)
+    finally:
+        sweep.SINGLE_TABLE_MAX = limit
+    assert len(list((dataset / "results").glob("part-*.parquet"))) == 6
 
 
 def test_figures_read_in_batches_equal_those_of_the_whole_table(both, tmp_path):

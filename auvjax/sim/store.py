@@ -108,7 +108,10 @@ class ChunkStore:
         """Prepare the store; returns the indices of chunks already done (only when resuming)."""
         old = self.existing()
         if old and old.pop("finished", False) and not resume:
-            old = None  # a finished run's dataset, run again: recomputed (as a results file is)
+            raise InvalidInput(
+                f"{self.dir} holds the results of a finished sweep ({old['n_cases']:,} cases); pass "
+                "--resume to keep them (the figures are drawn again) or --overwrite to recompute them"
+            )
         done = sorted(self.dir.glob("part-*.parquet")) if old else []
         if old and not resume and done:
             raise InvalidInput(
