@@ -268,7 +268,7 @@ def test_resume_after_a_kill_equals_an_uninterrupted_run(tmp_path):
     resumed = cli("sweep", str(spec_path), "--out", str(out), "--chunk", "16", "--resume", "--no-progress")
     assert resumed.returncode == 0, resumed.stderr
     meta = json.loads((out / "metadata.json").read_text())
-    assert meta["chunks_resumed"] >= kept
+    assert meta["chunks_resumed"] == kept  # every finished chunk reused, none lost
 
     clean = tmp_path / "clean"
     res = cli("sweep", str(spec_path), "--out", str(clean), "--chunk", "16", "--no-progress")
