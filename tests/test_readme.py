@@ -65,3 +65,18 @@ def test_the_readme_library_example_runs_without_warnings():
         [sys.executable, "-W", "error", "-c", code + check], capture_output=True, text=True, timeout=300
     )
     assert res.returncode == 0, res.stderr
+
+
+def test_every_function_docs_model_names_exists():
+    """docs/model.md names the function implementing each equation; a rename must update it."""
+    import importlib
+
+    text = (README.parent / "docs" / "model.md").read_text()
+    refs = sorted(set(re.findall(r"`([a-z_.]+):([A-Za-z_][A-Za-z_0-9.]*)`", text)))
+    assert len(refs) > 40
+    for mod, name in refs:
+        full = mod if mod.startswith("auvjax") else f"auvjax.systems.{mod}"
+        obj = importlib.import_module(full)
+        for part in name.split("."):
+            assert hasattr(obj, part), f"docs/model.md: {mod}:{name} does not exist"
+            obj = getattr(obj, part)
