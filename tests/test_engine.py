@@ -1,5 +1,7 @@
 """The batch engine: the error-coordinate closed loop, on-the-fly metrics, batching, sharding, chunks."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pandas as pd
@@ -56,6 +58,8 @@ def slow_metrics(y0, params, sim):
     err = np.sqrt((df[["x_e", "y_e", "psi_e", "u_e", "v_e", "r_e"]] ** 2).sum(axis=1)).to_numpy()
     F2 = (df["F_u"] ** 2 + df["F_r"] ** 2).to_numpy()
     settle = paper.settling_time(t, pos, sim.settle_tol)
+    if pos[n - n_tail :].max() >= sim.settle_tol:  # not below the tolerance over the whole tail
+        settle = None
     return {
         "final_pos_err": pos[-1],
         "tail_pos_err": pos[n - n_tail :].max(),
@@ -197,3 +201,18 @@ def test_accuracy_guard_flags_a_coarse_dt(cases):
 def test_bad_inputs_are_refused(columns, message):
     with pytest.raises(InvalidInput, match=message):
         PAPER.schema.validate(columns)
+
+
+def test_success_is_the_tolerance_held_over_the_whole_tail():
+    """A loop under current ends on a bounded orbit; with the tolerance between the orbit's smallest
+    and largest error, success must not depend on where the orbit is at t_final (issue 11)."""
+    sim = engine.SimConfig(t_final=60.0, dt=0.05, dtype="float64", tail=20.0, settle_tol=0.5)
+    cases = pd.DataFrame({"V_C": np.full(24, 0.2), "beta_C": np.linspace(0, 2 * np.pi, 24, endpoint=False)})
+    table, _ = engine.run(cases, {}, sim, PAPER)
+    assert (table["final_pos_err"] < 0.5).any()  # some end inside the tolerance ...
+    assert (table["tail_pos_err"] > 0.5).all()  # ... but every orbit leaves it in the tail
+    assert not table["success"].any() and np.isinf(table["settling_time"]).all()
+    settled = dataclasses.replace(sim, settle_tol=0.7)  # above the orbit: all settle
+    table, _ = engine.run(cases, {}, settled, PAPER)
+    assert table["success"].all() and (table["settling_time"] <= sim.t_final - sim.tail).all()
+    np.testing.assert_array_equal(table["success"], table["tail_pos_err"] < 0.7)

@@ -174,7 +174,8 @@ class Runner:
 def metrics_frame(m: Metrics, n: int) -> pd.DataFrame:
     """The first ``n`` rows of a chunk's metrics as a table with ``status`` strings and ``success``.
 
-    ``success``: status ok and the position error has settled below the tolerance by ``t_final``.
+    ``success``: status ok and the position error below the tolerance over the whole tail window
+    (a finite ``settling_time``; equivalently ``tail_pos_err < settle_tol``).
     """
     host = jax.device_get(m)
     out = {name: np.asarray(getattr(host, name))[:n].astype(np.float64) for name in METRIC_NAMES}

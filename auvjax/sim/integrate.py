@@ -168,7 +168,9 @@ class Metrics(NamedTuple):
     ``final_pos_err`` [m]: ``|(x_e, y_e)|`` at ``t_final``; ``tail_pos_err`` [m]: its max over the
     last ``tail`` seconds (the empirical ultimate bound); ``tail_err``: the same for the norm of all
     six errors; ``peak_F_u`` [N], ``peak_F_r`` [N m]: max ``|F|``; ``settling_time`` [s]: first
-    sample time after which the position error stays below ``settle_tol`` (inf if it never does);
+    sample time after which the position error stays below ``settle_tol`` to the end, finite only
+    when it does so over the whole tail window (inf otherwise: a case still crossing the tolerance
+    in the tail has not settled, whatever its error at ``t_final``);
     ``iae_pos`` [m s]: integral of the position error; ``energy``: integral of
     ``F_u^2 + F_r^2`` (trapezoid rule); ``max_V3_rise``: the largest increase of the system's
     Lyapunov-like value from one step to the next: for the paper's law the heading Lyapunov function
@@ -301,7 +303,10 @@ def metrics_run(
     # trapezoid rule over samples 0 .. n
     iae = (acc.iae - 0.5 * (jnp.sqrt(pos2_0) + jnp.sqrt(pos2_n))) * dt
     energy = (acc.energy - 0.5 * (F_0.F_u**2 + F_0.F_r**2 + F_n.F_u**2 + F_n.F_r**2)) * dt
-    settling = jnp.where(acc.last_above >= n_steps, jnp.inf, (acc.last_above + 1).astype(dtype) * dt)
+    # settled: the position error stays below settle_tol over the whole tail window (samples
+    # n - n_tail .. n), so success does not depend on where a rotating error is at t_final
+    settled = acc.last_above < n_steps - n_tail
+    settling = jnp.where(settled, (acc.last_above + 1).astype(dtype) * dt, jnp.inf)
     finite = jnp.isfinite(err2_n) & jnp.isfinite(acc.tail_err2) & jnp.isfinite(energy)
     status = jnp.where(acc.diverged, 2, jnp.where(finite, 0, 1)).astype(jnp.int8)
     bad = status != 0
