@@ -203,17 +203,10 @@ def plot_values(
     return values, n, contour
 
 
-def write_plots(spec: Spec, results: Results | pd.DataFrame, out: Path, rows: int = 1 << 18) -> list[str]:
+def write_plots(spec: Spec, results: Results, out: Path, rows: int = 1 << 18) -> list[str]:
     """Draw the spec's ``[[plot]]`` entries from the results table (read out of core); each PNG
     comes with a CSV of the plotted values. When controllers are compared and a plot does not use
     the controller as an axis, it shows one panel (heatmap) or one line per controller."""
-    if isinstance(results, pd.DataFrame):
-        path = out / ".plotted.parquet"
-        results.to_parquet(path, index=False)
-        try:
-            return write_plots(spec, Results([path]), out, rows)
-        finally:
-            path.unlink(missing_ok=True)
     source = SpecCases(spec)
     written = []
     for plot in spec.plots:
