@@ -82,3 +82,44 @@ def test_steps_land_on_t_final(t_final, dt):
 def test_save_every_must_divide_n_steps():
     with pytest.raises(ValueError, match="multiple of save_every"):
         simulate(paper_initial_state(), dt=0.01, n_steps=10, save_every=3)
+
+
+def toy_metrics(rate, x0, diverge, t_final=4.0, dt=0.01):
+    """metrics_run on a scalar ODE ``x' = rate(x)`` whose error is ``x`` itself (float64)."""
+    from auvjax.sim.integrate import metrics_run
+    from auvjax.systems.params import Inputs
+
+    def rhs(x, k, d):
+        return rate(x), Inputs(F_u=jnp.zeros_like(x), F_r=jnp.zeros_like(x))
+
+    def observe(x, k):
+        return x**2, x**2, jnp.full_like(x, jnp.nan)
+
+    n, h = n_steps_for(t_final, dt)
+    with jax.enable_x64(True):
+        m = metrics_run(
+            rhs, jnp.asarray(x0, jnp.float64), None, observe, dt=jnp.float64(h), n_steps=n,
+            n_tail=n // 4, settle_tol=jnp.float64(0.1), diverge=jnp.float64(diverge),
+        )  # fmt: skip
+        return jax.tree.map(np.asarray, m)
+
+
+def test_a_transient_past_the_bound_that_comes_back_is_ok_and_its_peak_is_reported():
+    # x' = -x from 5: past the bound 2 for ln(2.5) s, then back; the peak is the initial 5 exactly
+    m = toy_metrics(lambda x: -x, [5.0, -3.0], diverge=2.0)
+    assert m.status.tolist() == [0, 0]
+    np.testing.assert_allclose(m.peak_err, [5.0, 3.0], rtol=1e-15)
+    np.testing.assert_allclose(m.final_pos_err, [5 * np.exp(-4), 3 * np.exp(-4)], rtol=1e-9)
+
+
+def test_divergence_is_past_the_bound_at_the_end_or_past_it_before_a_nan():
+    # x' = x from 1: e^4 = 54.6 at the end, past the bound 10 over the whole tail: diverged;
+    # from 1e-3 it ends at 0.055, below the bound: ok, not diverged
+    grow = toy_metrics(lambda x: x, [1.0, 1e-3], diverge=10.0)
+    assert grow.status.tolist() == [2, 0]
+    assert np.isinf(grow.tail_pos_err[0]) and np.isinf(grow.peak_err[0])
+    np.testing.assert_allclose(grow.peak_err[1], 1e-3 * np.exp(4), rtol=1e-9)
+    # x' = x^2 from 1 blows up at t = 1 (inf, then NaN): it passed the bound first, so diverged;
+    # a NaN from the start never passed it: nonfinite
+    blow = toy_metrics(lambda x: x**2, [1.0, np.nan], diverge=10.0)
+    assert blow.status.tolist() == [2, 1]

@@ -285,3 +285,24 @@ def test_found_by_fuzzing_negative_zero_std_and_non_string_dtype():
         sweep.parse({"sim": {"dtype": []}})
     with pytest.raises(InvalidInput, match="must be a finite number"):
         sweep.parse({"sim": {"dt": True}})
+
+
+def test_the_bound_hatching_has_its_one_centimetre_of_slack():
+    from auvjax.studies import sweep as sweep_mod
+    from auvjax.systems import theorem
+    from auvjax.systems.params import Gains
+
+    text = "[grid]\nV_C = { values = [0.0, 0.2] }\nk1 = { values = [1.0, 2.0] }\n[sim]\nt_final = 10.0"
+    spec = sweep.parse(tomllib.loads(text))
+    cases = sweep.cases(spec)
+    # the bound of each case from the theorem module directly (the paper's tied gains, r_d = 0.4)
+    expect = [
+        float(theorem.lyapunov_bound(Gains.tied(k1), 0.4, v))
+        for v, k1 in zip(cases["V_C"], cases["k1"], strict=True)
+    ]
+    np.testing.assert_allclose(sweep_mod.nominal_bound(spec, cases), expect, rtol=1e-12)
+    assert expect[0] == 0 and min(expect[2:]) > 0.1
+    # 5 mm above the bound is within the slack, 15 mm is not; an infinite (diverged) case exceeds
+    for excess, hatched in ((0.005, False), (0.015, True), (np.inf, True), (-0.5, False)):
+        table = cases.assign(tail_pos_err=np.asarray(expect) + excess)
+        assert sweep_mod.exceeds_nominal_bound(spec, table).tolist() == [hatched] * len(cases)

@@ -172,11 +172,16 @@ class Metrics(NamedTuple):
     when it does so over the whole tail window (inf otherwise: a case still crossing the tolerance
     in the tail has not settled, whatever its error at ``t_final``);
     ``iae_pos`` [m s]: integral of the position error; ``energy``: integral of
-    ``F_u^2 + F_r^2`` (trapezoid rule); ``max_V3_rise``: the largest increase of the system's
-    Lyapunov-like value from one step to the next: for the paper's law the heading Lyapunov function
+    ``F_u^2 + F_r^2`` (trapezoid rule); ``peak_err``: the largest norm of all six errors over the
+    whole run (a transient's size: a case may pass ``diverge`` and come back); ``max_V3_rise``:
+    the largest increase of the system's Lyapunov-like value from one step to the next: for the
+    paper's law the heading Lyapunov function
     ``V3 = psi_e^2/2 + r_e^2/2`` (Theorem 1 says V3 never increases: this is <= 0 up to the
     integrator's error), NaN for a controller that has none; ``status``: 0 ok, 1 nonfinite,
-    2 diverged (the error norm passed ``diverge``). Error metrics of a case that is not ok are +inf.
+    2 diverged: the error norm is above ``diverge`` in the tail window (still there at the end of
+    the run), or it passed ``diverge`` before the state became non-finite. A transient above
+    ``diverge`` that comes back is ok (its size is ``peak_err``). Error metrics of a case that is
+    not ok are +inf.
     """
 
     final_pos_err: Array
@@ -187,6 +192,7 @@ class Metrics(NamedTuple):
     settling_time: Array
     iae_pos: Array
     energy: Array
+    peak_err: Array
     max_V3_rise: Array
     status: Array
 
@@ -204,7 +210,7 @@ class _Acc(NamedTuple):
     energy: Array
     v3_prev: Array
     v3_rise: Array
-    diverged: Array
+    peak_err2: Array
 
 
 def metrics_run(
@@ -262,7 +268,7 @@ def metrics_run(
             energy=acc.energy + (F.F_u**2 + F.F_r**2),
             v3_prev=v3,
             v3_rise=jnp.maximum(acc.v3_rise, v3 - acc.v3_prev),
-            diverged=acc.diverged | (err2 > bound2),
+            peak_err2=jnp.fmax(acc.peak_err2, err2),  # fmax: the largest value before a NaN
         )
 
     def body(in_tail):
@@ -287,7 +293,7 @@ def metrics_run(
         energy=zeros,
         v3_prev=observe(x0, k)[2],
         v3_rise=jnp.full(zeros.shape, -jnp.inf, zeros.dtype),
-        diverged=jnp.zeros(zeros.shape, bool),
+        peak_err2=zeros,
     )
     ds0 = drive[0] if drive is not None else None
     carry = (x0, acc0, jnp.int32(0), ds0)
@@ -308,7 +314,10 @@ def metrics_run(
     settled = acc.last_above < n_steps - n_tail
     settling = jnp.where(settled, (acc.last_above + 1).astype(dtype) * dt, jnp.inf)
     finite = jnp.isfinite(err2_n) & jnp.isfinite(acc.tail_err2) & jnp.isfinite(energy)
-    status = jnp.where(acc.diverged, 2, jnp.where(finite, 0, 1)).astype(jnp.int8)
+    # diverged: still past the bound in the tail (inf included), or past it before a NaN; a
+    # transient past the bound that came back is ok
+    diverged = (acc.tail_err2 > bound2) | (~finite & (acc.peak_err2 > bound2))
+    status = jnp.where(diverged, 2, jnp.where(finite, 0, 1)).astype(jnp.int8)
     bad = status != 0
     inf = jnp.asarray(jnp.inf, dtype)
     return Metrics(
@@ -320,6 +329,7 @@ def metrics_run(
         settling_time=jnp.where(bad, inf, settling),
         iae_pos=jnp.where(bad, inf, iae),
         energy=energy,
+        peak_err=jnp.where(bad, inf, jnp.sqrt(acc.peak_err2)),
         max_V3_rise=acc.v3_rise,
         status=status,
     )

@@ -109,13 +109,17 @@ def nominal_bound(spec: Spec, results: pd.DataFrame) -> np.ndarray:
     return out
 
 
+#: Slack [m] above the nominal Lyapunov bound before a case counts as exceeding it.
+BOUND_SLACK = 0.01
+
+
 def exceeds_nominal_bound(spec: Spec, results: pd.DataFrame) -> pd.Series:
-    """Per case: is the simulated ultimate bound above the nominal theorem's Lyapunov bound?
-    1 cm of slack keeps what is left of a slow transient (the bound is 0 without current) out;
-    False for cases of controllers the theorem is not about."""
+    """Per case: is the simulated ultimate bound above the nominal theorem's Lyapunov bound by
+    more than :data:`BOUND_SLACK`? 1 cm of slack keeps what is left of a slow transient (the
+    bound is 0 without current) out; False for cases of controllers the theorem is not about."""
     bound = nominal_bound(spec, results)
     with np.errstate(invalid="ignore"):
-        over = results["tail_pos_err"].to_numpy() > bound + 0.01
+        over = results["tail_pos_err"].to_numpy() > bound + BOUND_SLACK
     return pd.Series(over & np.isfinite(bound), index=results.index)
 
 

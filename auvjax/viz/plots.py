@@ -101,7 +101,7 @@ UNITS = {
     **{s.name: s.unit for s in COMMON.specs if s.unit},
     **{n: u for c in CONTROLLERS.values() for n, u in c.units},
     **dict.fromkeys(("final_pos_err", "tail_pos_err"), "m"),
-    "tail_err": "mixed units",
+    **dict.fromkeys(("tail_err", "peak_err"), "mixed units"),
     "peak_F_u": "N",
     "peak_F_r": "N m",
     "settling_time": "s",
