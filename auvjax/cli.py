@@ -435,14 +435,27 @@ def _iss(args: argparse.Namespace) -> int:
     from .systems import theorem
     from .viz import plots
 
+    for flag, value in (("--t-final", args.t_final), ("--tail", args.tail)):
+        if value is not None:
+            _positive(flag, value, " s")
+    if args.t_final is not None and args.tail is not None and args.tail >= args.t_final:
+        raise InvalidInput(f"--tail must be shorter than --t-final, got {args.tail} >= {args.t_final}")
     v = theorem.verdict(gains, r_d, vehicle_of(vehicle))
-    df = iss.iss_table(gains, r_d=r_d, vc_max=args.vc_max, base=vehicle, system=system)
+    t_final, tail, warning = iss.horizon(gains, r_d, vehicle_of(vehicle), args.t_final, args.tail)
+    if warning:
+        print(warning, file=sys.stderr)
+    df = iss.iss_table(
+        gains, r_d=r_d, vc_max=args.vc_max, base=vehicle, system=system, t_final=t_final, tail=tail
+    )
     s, c = iss.slope(df)
     out = _out(args.out)
     df.to_csv(out / "iss.csv", index=False, float_format="%.6g")
     g = ", ".join(f"{k}={val:.3g}" for k, val in gains._asdict().items())
     verdict = "conditions hold" if v["holds"] else "conditions fail: " + ", ".join(v["failed"])
-    title = f"ISS bounds for {g}, r_d={r_d:g} ({verdict})\n{_vehicle_line(vehicle)}"
+    title = (
+        f"ISS bounds for {g}, r_d={r_d:g} ({verdict})\n{_vehicle_line(vehicle)}; "
+        f"max over the last {tail:.3g} s of {t_final:.3g} s"
+    )
     fig, _ = plots.iss_curves(df, s, c, title=title)
     plots.save(fig, out / "iss.png")
     last = df.iloc[-1]
@@ -452,7 +465,7 @@ def _iss(args: argparse.Namespace) -> int:
         f"{last['analytic_bound']:.4g} m, Lyapunov {last['lyapunov_bound']:.4g} m; "
         f"empirical slope {s:.4g} m per m/s"
     )
-    print(f"wrote {out}/iss.csv and iss.png")
+    print(f"horizon {t_final:.4g} s, tail window {tail:.4g} s; wrote {out}/iss.csv and iss.png")
     return 0
 
 
@@ -717,6 +730,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_vehicle_flags(iss_p, gains=True, rd=True)
     iss_p.add_argument(
         "--vc-max", type=float, default=1.0, help="largest current [m/s] (default: %(default)s)"
+    )
+    iss_p.add_argument(
+        "--t-final",
+        type=float,
+        help="horizon [s] (default: long enough for the slowest linear mode to decay by e^-12 "
+        "before the tail window; a shorter one is warned about)",
+    )
+    iss_p.add_argument(
+        "--tail",
+        type=float,
+        help="window [s] at the end for the empirical bound (default: 30 s or a period 2 pi / r_d)",
     )
     devices(iss_p)
     iss_p.add_argument("--out", default="results/iss", help="output folder (default: %(default)s)")

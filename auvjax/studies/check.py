@@ -114,17 +114,6 @@ def draw_cases(rng: np.random.Generator, gains: pd.DataFrame, cfg: CheckConfig) 
     return cases
 
 
-def settle_time_linear(gains: Gains, r_d: np.ndarray, decades: float = 8.0, vehicle=None) -> np.ndarray:
-    """Time [s] for the slowest linear mode to decay by ``e^-decades``: the reduced position
-    subsystem's and the heading loop's (``r_e' = -psi_e - k4 r_e``, roots of ``s^2 + k4 s + 1``)."""
-    sigma_pos = -theorem.max_real_eig(theorem.reduced_system(gains, r_d, vehicle)[0])
-    k4 = np.asarray(gains.k4, float)
-    sigma_head = np.where(k4 >= 2, (k4 - np.sqrt(np.maximum(k4**2 - 4, 0))) / 2, k4 / 2)
-    sigma = np.minimum(sigma_pos, sigma_head)
-    with np.errstate(divide="ignore"):
-        return np.where(sigma > 0, decades / sigma, np.inf)
-
-
 def sim_config(cfg: CheckConfig) -> engine.SimConfig:
     return engine.SimConfig(
         t_final=cfg.t_final, dt=cfg.dt, dtype="float64", tail=cfg.tail, diverge=cfg.diverge
@@ -142,7 +131,7 @@ def evaluate(cases: pd.DataFrame, cfg: CheckConfig, system: System | None = None
         gains, out["r_d"].to_numpy(), out["V_C"].to_numpy(), vehicle
     )
     v3_0 = 0.5 * ((out["psi0"] - inputs.COMMON.default("psi_d0")) ** 2 + (out["r0"] - out["r_d"]) ** 2)
-    out["settle_time_linear"] = settle_time_linear(gains, out["r_d"].to_numpy(), cfg.decades, vehicle)
+    out["settle_time_linear"] = theorem.settle_time_linear(gains, out["r_d"].to_numpy(), cfg.decades, vehicle)
     decided = out["settle_time_linear"] <= cfg.t_final - cfg.tail
     out["decided"] = decided
     out["bounded"] = out["status"] == "ok"

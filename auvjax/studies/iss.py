@@ -13,6 +13,56 @@ from .scenarios import BOX, vehicle_of
 
 COLUMNS = ("V_C", "empirical_bound", "lyapunov_bound", "analytic_bound")
 
+#: The horizon chosen when none is given: at least this long a tail window [s] ...
+MIN_TAIL = 30.0
+#: ... at least this long before it [s] ...
+MIN_SETTLE = 50.0
+#: ... and long enough for the slowest linear mode to decay by e^-DECADES before the tail: the
+#: transient excites that mode far above the initial error (with r_d = 0.1 it is still 6 cm
+#: after e^-8, about 1 mm after e^-12)
+DECADES = 12.0
+
+
+def horizon(
+    gains: Gains, r_d: float, vehicle=None, t_final: float | None = None, tail: float | None = None
+) -> tuple[float, float, str | None]:
+    """``(t_final, tail, warning)``: a horizon long enough for an ultimate bound.
+
+    Two things make a horizon short: the transient must have decayed before the tail window starts
+    (the slowest linear mode of the reduced system and of the heading loop, by ``e^-DECADES``,
+    :func:`auvjax.systems.theorem.settle_time_linear`), and the tail window must cover a period
+    ``2 pi / r_d`` of the reference's circle, over which the error under a current rotates (its
+    maximum over a shorter window depends on the phase). ``t_final`` or ``tail`` left None are
+    chosen to meet both; given ones are kept and ``warning`` says what they miss (None if nothing).
+    """
+    settle = float(theorem.settle_time_linear(gains, r_d, DECADES, vehicle or vehicle_of({})))
+    period = 2 * np.pi / r_d
+    need_tail = max(MIN_TAIL, period)
+    tail_ = need_tail if tail is None else tail
+    if t_final is None:
+        t_final = tail_ + max(MIN_SETTLE, settle if np.isfinite(settle) else 0.0)
+    if tail_ >= t_final:
+        tail_ = t_final / 2 if tail is None else tail_
+    short = []
+    if np.isfinite(settle) and t_final - tail_ < settle * (1 - 1e-9):
+        short.append(
+            f"{t_final - tail_:.3g} s before the tail window, where the slowest linear mode needs "
+            f"{settle:.3g} s to decay by e^-{DECADES:g}"
+        )
+    if tail_ < period * (1 - 1e-9):
+        short.append(f"a tail window of {tail_:.3g} s, shorter than the period 2 pi / r_d = {period:.3g} s")
+    if not short:
+        return t_final, tail_, None
+    fix = max(need_tail, tail_) + max(MIN_SETTLE, settle if np.isfinite(settle) else 0.0)
+    warning = (
+        f"warning: the horizon t_final = {t_final:g} s is short for an ultimate bound: "
+        + "; ".join(short)
+        + f" (the empirical bound may be a transient's or a phase's); use --t-final {np.ceil(fix):g}"
+        + (f" --tail {np.ceil(need_tail):g}" if tail_ < period * (1 - 1e-9) else "")
+        + ", or leave --t-final out to have it chosen"
+    )
+    return t_final, tail_, warning
+
 
 def iss_table(
     gains: Gains,
@@ -21,8 +71,8 @@ def iss_table(
     n_vc: int = 11,
     samples: int = 32,
     directions: int = 8,
-    t_final: float = 80.0,
-    tail: float = 30.0,
+    t_final: float | None = None,
+    tail: float | None = None,
     dt: float = 0.02,
     seed: int = 0,
     base: dict | None = None,
@@ -31,9 +81,11 @@ def iss_table(
     """Per current speed: the empirical ultimate bound (max ``tail_pos_err`` over ``directions``
     current directions x ``samples`` initial states from :data:`auvjax.studies.scenarios.BOX`,
     float64, simulated by ``system``, the paper's fast kernel by default) and the two bounds of
-    :mod:`auvjax.systems.theorem` for the vehicle of ``base`` (``m11 ... d33, u_d``)."""
+    :mod:`auvjax.systems.theorem` for the vehicle of ``base`` (``m11 ... d33, u_d``). A horizon
+    left None is chosen by :func:`horizon`."""
     base = dict(base or {})
     vehicle = vehicle_of(base)
+    t_final, tail, _ = horizon(gains, r_d, vehicle, t_final, tail)
     rng = np.random.default_rng(seed)
     vcs = np.linspace(0.0, vc_max, n_vc)
     betas = np.linspace(0.0, 2 * np.pi, directions, endpoint=False)

@@ -133,6 +133,20 @@ def is_hurwitz(gains: Gains, r_d: Array, vehicle: Vehicle = Vehicle()) -> np.nda
     return max_real_eig(reduced_system(gains, r_d, vehicle)[0]) < 0
 
 
+def settle_time_linear(
+    gains: Gains, r_d: Array, decades: float = 8.0, vehicle: Vehicle = Vehicle()
+) -> np.ndarray:
+    """Time [s] for the slowest linear mode to decay by ``e^-decades``: the reduced position
+    subsystem's and the heading loop's (``r_e' = -psi_e - k4 r_e``, roots of ``s^2 + k4 s + 1``);
+    inf where one does not decay."""
+    sigma_pos = -max_real_eig(reduced_system(gains, r_d, vehicle)[0])
+    k4 = np.asarray(gains.k4, float)
+    sigma_head = np.where(k4 >= 2, (k4 - np.sqrt(np.maximum(k4**2 - 4, 0))) / 2, k4 / 2)
+    sigma = np.minimum(sigma_pos, sigma_head)
+    with np.errstate(divide="ignore"):
+        return np.where(sigma > 0, decades / sigma, np.inf)
+
+
 def decay_form(gains: Gains, r_d: Array, vehicle: Vehicle = Vehicle()) -> np.ndarray:
     """``Q = -(P A + A^T P)/2``: ``V2' = -x^T Q x + 2 z u_c`` for any gains (not only on (10))."""
     A, _ = reduced_system(gains, r_d, vehicle)

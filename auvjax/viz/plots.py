@@ -7,9 +7,12 @@ writes them (PNG through Agg).
 
 from __future__ import annotations
 
+import textwrap
+
 import matplotlib.colors
 import matplotlib.lines
 import matplotlib.patches
+import matplotlib.ticker
 import numpy as np
 import pandas as pd
 from matplotlib import colormaps
@@ -27,6 +30,25 @@ def _figure(figsize=_FIGSIZE, ncols: int = 1, **kw):
     return fig, axes
 
 
+def _wrap(text: str, width_in: float, fontsize: float) -> str:
+    """``text`` with each line wrapped to ``width_in`` inches at ``fontsize`` points (a character
+    of DejaVu Sans is at most about 0.62 em wide on average), so that no title is cut."""
+    chars = max(20, int(width_in * 72 / (0.62 * fontsize)))
+    return "\n".join(textwrap.fill(line, chars) if line else line for line in text.split("\n"))
+
+
+def _set_title(target, text: str, fontsize: float = 9) -> None:
+    """A title that fits: ``fig.suptitle`` for a figure, ``ax.set_title`` for an axes (wrapped to
+    its share of the figure's width)."""
+    if isinstance(target, Figure):
+        target.suptitle(_wrap(text, 0.95 * target.get_figwidth(), fontsize), fontsize=fontsize)
+        return
+    fig = target.get_figure()
+    share = target.get_subplotspec().colspan.stop - target.get_subplotspec().colspan.start
+    ncols = target.get_subplotspec().get_gridspec().ncols
+    target.set_title(_wrap(text, 0.8 * fig.get_figwidth() * share / ncols, fontsize), fontsize=fontsize)
+
+
 def _time_axes(df: pd.DataFrame, columns: dict[str, str], ylabel: str, title: str):
     fig, ax = _figure()
     for col, label in columns.items():
@@ -35,7 +57,7 @@ def _time_axes(df: pd.DataFrame, columns: dict[str, str], ylabel: str, title: st
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
     ax.set_xlim(df["t"].iloc[0], df["t"].iloc[-1])
-    ax.set_title(title)
+    _set_title(ax, title, 12)
     ax.grid(alpha=0.3)
     ax.legend()
     return fig, ax
@@ -51,7 +73,7 @@ def trajectory(df: pd.DataFrame, title: str = "Fig. 3: reference and actual path
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(title)
+    _set_title(ax, title, 12)
     ax.grid(alpha=0.3)
     ax.legend(loc="center")
     return fig, ax
@@ -118,35 +140,85 @@ def label(name: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
 
-def _positions(values) -> tuple[np.ndarray, list[str] | None]:
-    """Numeric axis values as they are; names (a categorical axis, e.g. controllers) as 0..n-1
-    with their labels."""
+#: Inputs for which ``inf`` means "no limit" (written ``inf`` in TOML, "unlimited" on an axis).
+LIMITS = frozenset(sp.name for sp in COMMON.specs if sp.kind == "limit")
+
+
+def _is_log_spaced(v: np.ndarray) -> bool:
+    """Positive values spanning at least a decade and closer to evenly spaced in ``log`` than in
+    value (a ``logspace`` axis, not a ``linspace`` one that happens to span a decade)."""
+    if len(v) < 3 or not (v > 0).all() or v.max() < 10 * v.min():
+        return False
+    lin, geo = np.diff(np.sort(v)), np.diff(np.log(np.sort(v)))
+    return np.std(geo) / np.mean(geo) < np.std(lin) / np.mean(lin)
+
+
+def _positions(values, name: str | None = None) -> tuple[np.ndarray, list[str] | None]:
+    """Numeric axis values as they are; names (a categorical axis, e.g. controllers), or numbers
+    with ``inf`` among them ("unlimited" for a limit such as ``F_u_max``), as 0..n-1 with their
+    labels."""
     v = np.asarray(values)
     if v.dtype.kind in "fiu" and np.isfinite(v.astype(float)).all():
         return v.astype(float), None
-    names = [("inf (none)" if np.isposinf(x) else f"{x:g}") if v.dtype.kind in "fiu" else str(x) for x in v]
+    inf = "unlimited" if name in LIMITS else "inf"
+    names = [(inf if np.isposinf(x) else f"{x:g}") if v.dtype.kind in "fiu" else str(x) for x in v]
     return np.arange(len(v), dtype=float), names
 
 
-def _draw_heatmap(ax, table: pd.DataFrame, cmap, norm, contour: pd.DataFrame | None):
-    xs, xlab = _positions(table.columns.to_numpy())
-    ys, ylab = _positions(table.index.to_numpy())
-    z = np.ma.masked_invalid(table.to_numpy(dtype=float))
-    mesh = ax.pcolormesh(_edges(xs), _edges(ys), z, cmap=cmap, shading="flat", norm=norm)
-    if z.size <= 16:  # few cells: write the values in them
-        for (j, i), v in np.ndenumerate(table.to_numpy(dtype=float)):
-            colour = "w" if np.isfinite(v) and norm(v) < 0.5 else "k"
+def _scale(positions: np.ndarray, labels) -> str:
+    """``"log"`` for a numeric axis of log-spaced values spanning decades, else ``"linear"``."""
+    return "log" if labels is None and _is_log_spaced(positions) else "linear"
+
+
+def _cell_edges(centres: np.ndarray, scale: str) -> np.ndarray:
+    """:func:`_edges` in the axis's scale (geometric midpoints on a log axis)."""
+    return np.exp(_edges(np.log(centres))) if scale == "log" else _edges(centres)
+
+
+def _tick(value: float) -> str:
+    """A grid value to 3 significant digits, without an exponent below a million (1430, not 1.43e+03)."""
+    return f"{float(f'{value:.3g}'):g}" if abs(value) < 1e6 else f"{value:.3g}"
+
+
+def inf_meaning(metric: str) -> str:
+    """What an infinite value of ``metric`` (or of a reduction over it) means."""
+    if metric == "settling_time":
+        return "never settled within settle_tol, or not ok"
+    return "a case not ok: diverged or non-finite"
+
+
+def _draw_heatmap(ax, table: pd.DataFrame, cmap, norm, contour: pd.DataFrame | None, x=None, y=None):
+    xs, xlab = _positions(table.columns.to_numpy(), x)
+    ys, ylab = _positions(table.index.to_numpy(), y)
+    xscale, yscale = _scale(xs, xlab), _scale(ys, ylab)
+    xe, ye = _cell_edges(xs, xscale), _cell_edges(ys, yscale)
+    values = table.to_numpy(dtype=float)
+    mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(values), cmap=cmap, shading="flat", norm=norm)
+    if np.isinf(values).any():  # inf black over the NaN grey of the colour map's "bad"
+        black = matplotlib.colors.ListedColormap(["black"])
+        inf = np.ma.masked_where(~np.isinf(values), np.zeros_like(values))
+        ax.pcolormesh(xe, ye, inf, cmap=black, vmin=0.0, vmax=1.0, shading="flat")
+    ax.set_xscale(xscale)
+    ax.set_yscale(yscale)
+    if values.size <= 16:  # few cells: write the values in them
+        for (j, i), v in np.ndenumerate(values):
+            colour = "w" if not np.isfinite(v) or norm(v) < 0.5 else "k"
             ax.text(xs[i], ys[j], f"{v:.3g}", ha="center", va="center", fontsize=9, color=colour)
     if xlab:
         ax.set_xticks(xs, xlab)
     if ylab:
         ax.set_yticks(ys, ylab)
+    for axis, scale, centres in ((ax.xaxis, xscale, xs), (ax.yaxis, yscale, ys)):
+        if scale == "log":  # the grid's own values as ticks
+            axis.set_major_locator(matplotlib.ticker.FixedLocator(centres))
+            axis.set_major_formatter(matplotlib.ticker.FixedFormatter([_tick(c) for c in centres]))
+            axis.set_minor_locator(matplotlib.ticker.NullLocator())
     hatched = 0
     if contour is not None:
         mask = contour.reindex(index=table.index, columns=table.columns).fillna(False).to_numpy(dtype=float)
         hatched = int(mask.sum())
         for j, i in zip(*np.nonzero(mask), strict=True):
-            (x0, x1), (y0, y1) = _edges(xs)[i : i + 2], _edges(ys)[j : j + 2]
+            (x0, x1), (y0, y1) = xe[i : i + 2], ye[j : j + 2]
             ax.add_patch(
                 matplotlib.patches.Rectangle(
                     (x0, y0), x1 - x0, y1 - y0, fill=False, hatch="//", ec="red", lw=0
@@ -173,9 +245,11 @@ def heatmap(
     by ``by`` too when given: then one panel per value of ``by`` (e.g. per controller), on one
     colour scale.
 
-    Cells whose value is infinite (a case diverged or never settled) are drawn black. ``contour``
-    (booleans on the same index) is hatched in red: the cells where the nominal theorem's bound
-    is exceeded. Categorical axes (names) are drawn at equal spacing with their labels.
+    Cells whose value is infinite (:func:`inf_meaning`) are drawn black, NaN cells (no value)
+    grey, and the note under the title counts both and says what they mean. ``contour`` (booleans
+    on the same index) is hatched in red: the cells where the nominal theorem's bound is exceeded.
+    Categorical axes (names, or numbers with ``inf``: "unlimited" for a limit) are drawn at equal
+    spacing with their labels; numeric axes of log-spaced values spanning decades on a log scale.
     """
     panels = (
         {None: values}
@@ -188,33 +262,35 @@ def heatmap(
         norm = matplotlib.colors.LogNorm(*(pos.min(), pos.max()) if pos.size else (1e-3, 1.0))
     else:
         norm = matplotlib.colors.Normalize(*(finite.min(), finite.max()) if finite.size else (0.0, 1.0))
-    cmap = colormaps["viridis"].with_extremes(bad="black")
+    cmap = colormaps["viridis"].with_extremes(bad="0.8")
     n = len(panels)
     fig, axes = _figure((6.4 if n == 1 else 4.2 * n + 1.2, 4.8), ncols=n, squeeze=False)
     axes = axes[0]
-    hatched, bad = 0, 0
+    hatched, n_inf, n_nan = 0, 0, 0
     for ax, (name, v) in zip(axes, panels.items(), strict=True):
         table = v.unstack(level=x).sort_index()  # rows: y, columns: x
         c = None
         if contour is not None:
             cv = contour if by is None else contour.xs(name, level=by)
             c = cv.unstack(level=x)
-        mesh, h = _draw_heatmap(ax, table, cmap, norm, c)
+        mesh, h = _draw_heatmap(ax, table, cmap, norm, c, x, y)
         hatched += h
-        bad += int(np.isinf(table.to_numpy(dtype=float)).sum())
+        n_inf += int(np.isinf(table.to_numpy(dtype=float)).sum())
+        n_nan += int(np.isnan(table.to_numpy(dtype=float)).sum())
         ax.set_xlabel(label(x))
         ax.set_ylabel(label(y))
         if name is not None:
-            ax.set_title(f"{by} = {name}", fontsize=9)
+            _set_title(ax, f"{by} = {name}")
     cbar = fig.colorbar(mesh, ax=list(axes))
     cbar.set_label(f"{label(metric)}, {reduced}")
-    note = f"; black: {bad} cells inf (diverged or never settled)" if bad else ""
+    notes = [f"{reduced} of {metric} over {n_per_cell} cases per cell"]
+    if n_inf:
+        notes.append(f"black: {n_inf} cells inf ({inf_meaning(metric)} in the cell)")
+    if n_nan:
+        notes.append(f"grey: {n_nan} cells NaN (no value: {metric} is not defined for these cases)")
     if contour is not None:
-        note += f";\nred hatching: nominal Lyapunov bound exceeded ({hatched} cells)"
-    fig.suptitle(
-        (title + "\n" if title else "") + f"{reduced} of {metric} over {n_per_cell} cases per cell{note}",
-        fontsize=9,
-    )
+        notes.append(f"red hatching: nominal Lyapunov bound exceeded ({hatched} cells)")
+    _set_title(fig, (title + "\n" if title else "") + ";\n".join(notes))
     return fig, axes[0] if n == 1 else axes
 
 
@@ -229,7 +305,8 @@ def line(
     by: str | None = None,
 ):
     """A metric over one grid axis, one line per value of ``by`` when given (e.g. per
-    controller); infinite points are marked on the top edge in red."""
+    controller); infinite points are marked on the top edge in red, and a line (or a figure) whose
+    values are all infinite or NaN says so in words instead of drawing markers at no level."""
     series = (
         {None: values}
         if by is None
@@ -237,34 +314,46 @@ def line(
     )
     fig, ax = _figure()
     all_y = values.to_numpy(float)
-    top = all_y[np.isfinite(all_y)].max() if np.isfinite(all_y).any() else 1.0
-    labels = None
-    marked = False
+    top = all_y[np.isfinite(all_y)].max() if np.isfinite(all_y).any() else None
+    labels, xs = None, None
+    marked, empty = False, []
     for name, v in series.items():
-        xs, labels = _positions(v.index.to_numpy())
+        xs, labels = _positions(v.index.to_numpy(), x)
         ys = v.to_numpy(float)
         finite = np.isfinite(ys)
-        ax.plot(xs[finite], ys[finite], "o-", lw=1.6, ms=4, label=None if name is None else f"{by} = {name}")
-        if (~finite).any():
+        who = "" if name is None else f"{by} = {name}"
+        if not finite.any():
+            what = "inf" if np.isinf(ys).all() else "NaN" if np.isnan(ys).all() else "inf or NaN"
+            empty.append(f"{who + ': ' if who else ''}all {len(ys)} points {what}")
+            continue
+        ax.plot(xs[finite], ys[finite], "o-", lw=1.6, ms=4, label=who or None)
+        if np.isinf(ys).any():
             ax.plot(
-                xs[~finite],
-                np.full((~finite).sum(), top),
+                xs[np.isinf(ys)],
+                np.full(np.isinf(ys).sum(), top),
                 "v",
                 color="tab:red",
-                label=None if marked else "inf (diverged / never settled)",
+                label=None if marked else f"inf ({inf_meaning(metric)}), drawn at the top",
             )
             marked = True
+    if empty:
+        meaning = f" (inf: {inf_meaning(metric)})" if np.isinf(all_y).any() else ""
+        ax.text(
+            0.5, 0.5, _wrap("\n".join(empty) + meaning, 5.0, 10), transform=ax.transAxes,
+            ha="center", va="center", fontsize=10, color="tab:red",
+        )  # fmt: skip
     if labels:
         ax.set_xticks(xs, labels)
-    if by is not None or marked:
+    elif xs is not None:
+        ax.set_xscale(_scale(xs, labels))
+    if by is not None and top is not None or marked:
         ax.legend(fontsize=8)
-    if log:
+    if log and top is not None:
         ax.set_yscale("log")
     ax.set_xlabel(label(x))
     ax.set_ylabel(f"{label(metric)}, {reduced}")
-    ax.set_title(
-        (title + "\n" if title else "") + f"{reduced} of {metric} over {n_per_point} cases per point",
-        fontsize=9,
+    _set_title(
+        ax, (title + "\n" if title else "") + f"{reduced} of {metric} over {n_per_point} cases per point"
     )
     ax.grid(alpha=0.3)
     return fig, ax
@@ -297,7 +386,7 @@ def case_figure(df: pd.DataFrame, title: str, bound: float | None = None):
     a2.set_ylabel("position error [m]")
     a2.legend(fontsize=8)
     a2.grid(alpha=0.3, which="both")
-    fig.suptitle(title, fontsize=9)
+    _set_title(fig, title)
     return fig, (a1, a2)
 
 
@@ -320,7 +409,7 @@ def iss_curves(df: pd.DataFrame, slope: float, intercept: float, title: str = ""
     )
     ax.set_xlabel(label("V_C"))
     ax.set_ylabel("ultimate bound on |(x_e, y_e)| [m]")
-    ax.set_title(title or "ISS: the position error's ultimate bound as the current grows", fontsize=9)
+    _set_title(ax, title or "ISS: the position error's ultimate bound as the current grows")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return fig, ax
@@ -375,7 +464,7 @@ def regions(df: pd.DataFrame, x: str, y: str, title: str = "", tie_line: tuple |
         )
     ax.set_xlabel(label(x))
     ax.set_ylabel(label(y))
-    ax.set_title(title, fontsize=9)
+    _set_title(ax, title)
     ax.legend(handles=handles, fontsize=8, loc="upper right", framealpha=0.9)
     return fig, ax
 
@@ -389,7 +478,7 @@ def convergence(histories: dict, metric: str, title: str = ""):
             ax.plot(n, best, "-", lw=2, label=name)
     ax.set_xlabel("simulations spent")
     ax.set_ylabel(f"best {label(metric)} found")
-    ax.set_title(title or f"worst-case search: {metric}", fontsize=9)
+    _set_title(ax, title or f"worst-case search: {metric}")
     ax.grid(alpha=0.3)
     ax.legend()
     return fig, ax
