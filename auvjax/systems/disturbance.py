@@ -10,6 +10,7 @@ on the seed and its index, never on the chunking.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax
@@ -140,11 +141,14 @@ def drive_step(ds: DriveState, i: Array, k: Any, features: Features) -> tuple[Dr
     ``V+ = V_mean + a (V - V_mean) + sigma sqrt(1 - a^2) w`` with ``a = exp(-dt/tau)``, the same
     for the direction's deviation; the speed used is ``max(V, 0)``. Noise: Gaussian, std
     ``noise_pos`` on each body-frame component of the position, ``noise_psi`` on the heading,
-    ``noise_vel`` on ``u`` and ``v``, ``noise_r`` on ``r``.
+    ``noise_vel`` on ``u`` and ``v``, ``noise_r`` on ``r``. The standard normal draws are
+    float32 in either precision (the same realisation for a float32 run and its float64 re-run).
     """
     g = k.dist
-    dtype = ds.V.dtype
-    draws = jax.vmap(lambda key: jax.random.normal(jax.random.fold_in(key, i), (8,), dtype))(ds.key)
+    # drawn in float32 whatever the state's precision, so that a float64 re-run (the accuracy
+    # guard's) sees the same realisation of the noise, not another one
+    normal = partial(jax.random.normal, shape=(8,), dtype=jnp.float32)
+    draws = jax.vmap(lambda key: normal(jax.random.fold_in(key, i)))(ds.key).astype(ds.V.dtype)
     w = [draws[:, j] for j in range(8)]
     zero = jnp.zeros_like(ds.V)
     if features.gauss_markov:

@@ -129,9 +129,11 @@ def _page(out: Path, meta: dict, results: pd.DataFrame) -> str:
     guard = meta.get("accuracy_guard")
     guard_html = "<p>accuracy guard off</p>"
     if guard:
-        g = pd.DataFrame(
-            {"max abs change": guard["max_abs_change"], "max rel change": guard["max_rel_change"]}
-        )
+        columns = {"max abs change": guard["max_abs_change"], "max rel change": guard["max_rel_change"]}
+        for key, name in (("precision", "float32's effect"), ("step", "the step's effect")):
+            if guard.get(key):  # split only when the run and its reference disagree
+                columns[f"{name} (abs)"] = guard[key]["max_abs_change"]
+        g = pd.DataFrame(columns)
         verdict = (
             html.escape(guard["warning"]) if guard["warning"] else "no metric moved beyond the tolerance"
         )
