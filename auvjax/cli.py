@@ -154,7 +154,18 @@ def _reproduce(args: argparse.Namespace) -> int:
     df = paper.timeseries(paper.run(inputs, dt=args.dt, t_final=args.t_final))
     every = max(1, round(args.csv_dt / float(df["t"].iloc[1])))
     df.iloc[::every].to_csv(out / "timeseries.csv", index=False, float_format="%.9g")
-    summary = paper.summary(df)
+    # the summary's tail window covers a period 2 pi / r_d of the circle where the horizon allows
+    r_d = inputs.get("r_d", 0.4)
+    period = 2 * math.pi / r_d
+    tail = min(max(10.0, period), args.t_final / 2)
+    if tail < period * (1 - 1e-9):
+        print(
+            f"auvjax: warning: the summary's tail window ({tail:.3g} s, half of --t-final) is shorter "
+            f"than the period 2 pi / r_d = {period:.3g} s: its tail errors depend on the phase; "
+            f"use --t-final {math.ceil(2 * period)} or more",
+            file=sys.stderr,
+        )
+    summary = paper.summary(df, tail=tail)
     summary["csv_every_n_steps"] = every
     summary["inputs"] = inputs
     summary["vehicle"] = _vehicle_line(vehicle)
@@ -534,7 +545,20 @@ def _falsify(args: argparse.Namespace) -> int:
     fixed.update({k: v for k, v in _spec_base(args).items() if k in system.schema and k not in fixed})
     system.schema.validate(fixed)
     _configure_devices(args.devices)
+    # the horizon adapts: the tail window covers a period 2 pi / r_d of the circle, and before it
+    # at least 24 s and, for the paper's law, the time its slowest linear mode needs (e^-8)
+    from .studies import horizon as horizon_mod
+    from .studies.scenarios import vehicle_of
+
+    tail = float(max(10, math.ceil(2 * math.pi / fixed["r_d"])))
+    pre = 24.0
+    if takes_k:
+        gains = _gains(vehicle, rest)
+        settle = float(horizon_mod.needs(gains, fixed["r_d"], vehicle_of(vehicle))[0])
+        pre = max(pre, float(math.ceil(settle)) if math.isfinite(settle) else pre)
     cfg = falsify.SearchConfig(
+        t_final=tail + pre,
+        tail=tail,
         metric=args.metric,
         vc_max=args.vc_max,
         budget=args.budget,
@@ -571,7 +595,8 @@ def _falsify(args: argparse.Namespace) -> int:
     g, r = result["gradient"]["best"], result["random"]["best"]
     print(
         f"{cfg.metric} of {system.name}: gradient ascent {g:.6g}, random sampling {r:.6g} "
-        f"({result['simulations']:,} simulations each; {_vehicle_line(vehicle)})"
+        f"({result['simulations']:,} simulations each; {_vehicle_line(vehicle)}; horizon "
+        f"{cfg.t_final:g} s, tail window {cfg.tail:g} s)"
     )
     print(f"wrote {out}/falsify.json, convergence.png and worst_case.png")
     return 0

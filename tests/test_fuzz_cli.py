@@ -156,6 +156,7 @@ def test_every_command_refuses_bad_input_in_one_line_or_runs(data, files):
         ):
             mp.setattr(target, name, ran)
         mp.setattr(executors, "connect", connect)
+        mp.chdir(files)  # default output folders (results/<name>) go under the test's folder
         mp.setattr(cli, "_host_devices", lambda n: None)  # the backend has started in this process
         mp.setattr(cli, "_compile_cache", lambda: None)  # (leave this process's JAX settings alone)
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

@@ -55,7 +55,7 @@ class SearchConfig:
     lr: float = 0.3
     t_final: float = 40.0
     dt: float = 0.02
-    tail: float = 10.0
+    tail: float = 16.0  # a period 2 pi / r_d of the circle at r_d = 0.4 (the CLI adapts it to r_d)
     fixed: tuple = PAPER_FIXED  # (input, value) pairs held fixed: gains, r_d, vehicle, u_d, ...
     search: tuple = (*BOXED, "V_C", "beta_C")  # the inputs searched (others at their defaults)
 

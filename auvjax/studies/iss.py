@@ -9,6 +9,7 @@ from ..sim import engine
 from ..systems import registry, theorem
 from ..systems.base import System
 from ..systems.params import Gains
+from . import horizon as horizon_mod
 from .scenarios import BOX, vehicle_of
 
 COLUMNS = ("V_C", "empirical_bound", "lyapunov_bound", "analytic_bound")
@@ -28,37 +29,28 @@ def horizon(
 ) -> tuple[float, float, str | None]:
     """``(t_final, tail, warning)``: a horizon long enough for an ultimate bound.
 
-    Two things make a horizon short: the transient must have decayed before the tail window starts
-    (the slowest linear mode of the reduced system and of the heading loop, by ``e^-DECADES``,
-    :func:`auvjax.systems.theorem.settle_time_linear`), and the tail window must cover a period
-    ``2 pi / r_d`` of the reference's circle, over which the error under a current rotates (its
-    maximum over a shorter window depends on the phase). ``t_final`` or ``tail`` left None are
-    chosen to meet both; given ones are kept and ``warning`` says what they miss (None if nothing).
+    The tail window must cover a period ``2 pi / r_d`` and the slowest linear mode must decay by
+    ``e^-DECADES`` before it (:mod:`auvjax.studies.horizon`). ``t_final`` or ``tail`` left None are
+    chosen to meet both (with at least :data:`MIN_TAIL` and :data:`MIN_SETTLE`); given ones are
+    kept and ``warning`` says what they miss (None if nothing).
     """
-    settle = float(theorem.settle_time_linear(gains, r_d, DECADES, vehicle or vehicle_of({})))
-    period = 2 * np.pi / r_d
-    need_tail = max(MIN_TAIL, period)
-    tail_ = need_tail if tail is None else tail
+    settle, period = horizon_mod.needs(gains, r_d, vehicle or vehicle_of({}), DECADES)
+    t_need, tail_need = horizon_mod.enough(settle, period, MIN_TAIL, MIN_SETTLE)
+    tail_ = tail_need if tail is None else tail
     if t_final is None:
-        t_final = tail_ + max(MIN_SETTLE, settle if np.isfinite(settle) else 0.0)
+        t_final = tail_ + (t_need - tail_need)
     if tail_ >= t_final:
         tail_ = t_final / 2 if tail is None else tail_
-    short = []
-    if np.isfinite(settle) and t_final - tail_ < settle * (1 - 1e-9):
-        short.append(
-            f"{t_final - tail_:.3g} s before the tail window, where the slowest linear mode needs "
-            f"{settle:.3g} s to decay by e^-{DECADES:g}"
-        )
-    if tail_ < period * (1 - 1e-9):
-        short.append(f"a tail window of {tail_:.3g} s, shorter than the period 2 pi / r_d = {period:.3g} s")
+    short = horizon_mod.shortfalls(settle, period, t_final, tail_, DECADES)
     if not short:
         return t_final, tail_, None
-    fix = max(need_tail, tail_) + max(MIN_SETTLE, settle if np.isfinite(settle) else 0.0)
+    narrow = tail_ < float(period) * (1 - 1e-9)
+    fix = max(tail_need, tail_) + (t_need - tail_need)
     warning = (
         f"warning: the horizon t_final = {t_final:g} s is short for an ultimate bound: "
         + "; ".join(short)
         + f" (the empirical bound may be a transient's or a phase's); use --t-final {np.ceil(fix):g}"
-        + (f" --tail {np.ceil(need_tail):g}" if tail_ < period * (1 - 1e-9) else "")
+        + (f" --tail {np.ceil(tail_need):g}" if narrow else "")
         + ", or leave --t-final out to have it chosen"
     )
     return t_final, tail_, warning

@@ -24,6 +24,7 @@ from ..systems.schema import InvalidInput
 from ..viz import plots as P
 from ..viz.report import WORST_SAVED, worst_cases
 from . import budget, trajectory
+from . import horizon as horizon_mod
 from .spec import Plot, Spec, SpecCases
 from .step import POSITION_METRICS, choose_step
 
@@ -348,6 +349,49 @@ def check_disk(spec: Spec, out: Path) -> None:
         )
 
 
+def horizon_check(spec: Spec, sample: int = 4096) -> dict | None:
+    """Is the spec's horizon long enough for its tail metrics (and ``success``, judged over the
+    tail window)? Judged on up to ``sample`` cases spread over the sweep, for the paper's law
+    (:mod:`auvjax.studies.horizon`); None when no case runs it."""
+    if yang_li.NAME not in spec.systems:
+        return None
+    rows = np.unique(np.linspace(0, spec.n_cases - 1, min(spec.n_cases, sample)).astype(np.int64))
+    cases = SpecCases(spec).take(rows)
+    sub = cases[_taken(spec, cases, "k1")]
+    if not len(sub):
+        return None
+    schema = spec.systems[yang_li.NAME].schema
+    cols = {
+        **{k: v for k, v in spec.base.items() if k in schema},
+        **{c: sub[c].to_numpy() for c in sub if c in schema},
+    }
+    vehicle = inputs_mod.vehicle(cols)
+    g = yang_li.CONTROLLER.gain_values(cols, vehicle, np)
+    gains = yang_li.Gains(g["k1"], g["k2"], g["k3"], g["k4"])
+    settle, period = (
+        np.broadcast_to(a, len(sub)) for a in horizon_mod.needs(gains, inputs_mod.value(cols, "r_d"), vehicle)
+    )
+    t_final, tail = spec.sim.t_final, spec.sim.tail
+    short = horizon_mod.shortfalls(settle, period, t_final, tail)
+    need_t, need_tail = horizon_mod.enough(settle, period)
+    fix_tail = float(np.ceil(max(tail, need_tail)))
+    fix_t = max(t_final, fix_tail + float(np.ceil(need_t - need_tail)))
+    warning = None
+    if short:
+        warning = (
+            f"the horizon (t_final = {t_final:g} s, tail = {tail:g} s) is short for the tail metrics and "
+            f"success of the paper's law: {'; '.join(short)}; set [sim] t_final = {np.ceil(fix_t):g} "
+            f"and tail = {np.ceil(fix_tail):g} or more"
+        )
+    return {
+        "judged_cases": int(len(sub)),
+        "decades": horizon_mod.DECADES,
+        "settle_s_max": float(settle[np.isfinite(settle)].max()) if np.isfinite(settle).any() else None,
+        "period_s_max": float(period.max()),
+        "warning": warning,
+    }
+
+
 def _stderr_warning(message: str) -> None:
     import sys
 
@@ -395,6 +439,9 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
 
     from ..sim import executors
 
+    horizon = horizon_check(spec)
+    if horizon and horizon["warning"]:
+        _stderr_warning(horizon["warning"])
     client = None
     if scheduler:
         client = executors.connect(scheduler)
@@ -475,6 +522,7 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
         "n_steps": info.n_steps,
         "dt_used": info.dt_used,
         "step_from_accuracy": step,
+        "horizon": horizon,
         "systems": {c: s.describe() for c, s in spec.systems.items()},
         "controllers": list(spec.systems),
         "vehicle": vehicle_used(spec),
