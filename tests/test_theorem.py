@@ -23,24 +23,49 @@ def test_the_paper_gains_satisfy_every_condition():
     assert v["margins"]["(12) C>0"] > 0 and v["margins"]["(10) k2=k1*m11/m22"] == 0.0
 
 
-@pytest.mark.parametrize(
-    ("gains", "r_d", "fails"),
-    [
-        (Gains.tied(k1=-1.0), 0.4, "k1>0"),
-        (Gains.tied(k1=1.0)._replace(k2=2.0), 0.4, "(10) k2=k1*m11/m22"),
-        (Gains(k1=3.0, k2=0.5, k3=3.0, k4=2.0), 0.4, "k2>k1*r_d"),
-        (Gains.tied(k1=3.0), 0.4, "(12) C>0"),  # C < 0 above k1 of about 2.4 at r_d = 0.4
-        (Gains.tied(k1=0.05), 0.4, "(12) C>0"),  # and below about 0.076
-        (Gains.tied(k3=0.0), 0.4, "k3>0"),
-        (Gains.tied(k4=-2.0), 0.4, "k4>0"),
-        (Gains.tied(), -0.1, "r_d>0"),
-        (Gains.tied(), 1.7, "r_d<m11/m22"),
-    ],
-)
-def test_each_condition_fails_where_it_should(gains, r_d, fails):
+# The exact set of failed conditions per case, derived by hand from docs/model.md's table and (12)
+# with the paper's vehicle (m11 = 50, m22 = 31.43, d22 = 262, so m11/m22 = 1.5908,
+# 4 m22 d22 = 32938.6, 2 m22^2 d22 = 517631; C(k1, r_d) = 32938.6 a k1 - 517631 r_d k1^3 - 2500 a with
+# a = m11 - m22 r_d, a = 37.428 at r_d = 0.4). Each case is chosen so that its target condition
+# fails with as few companions as the formulas allow: on the line (10),
+# k2 - k1 r_d = k1 (m11/m22 - r_d), so k1 < 0 or r_d > m11/m22 also fails k2>k1*r_d, and off (10)
+# the tie itself fails; nothing else does.
+CONDITION_CASES = [
+    # (10) holds, k2 - k1 r_d = -3 (1.19) < 0, C(-3, 0.4) = -3.70e6 + 5.59e6 - 9.4e4 = +1.80e6 > 0:
+    # the cubic term wins for k1 < 0, so only k1>0 (and its consequence) rejects these gains
+    (Gains.tied(k1=-3.0), 0.4, {"k1>0", "k2>k1*r_d"}),
+    # k2 - k1 r_d = 1.6 > 0, C(1, 0.4) = 1.233e6 - 2.07e5 - 9.36e4 = +9.32e5 > 0
+    (Gains.tied(k1=1.0)._replace(k2=2.0), 0.4, {"(10) k2=k1*m11/m22"}),
+    # 0.3 - 0.4 < 0 needs k2 off (10); C(1, 0.4) > 0 as above. (The former case k1 = 3, k2 = 0.5
+    # also failed (12): C(3, 0.4) = -1.99e6.)
+    (Gains(k1=1.0, k2=0.3, k3=3.0, k4=2.0), 0.4, {"(10) k2=k1*m11/m22", "k2>k1*r_d"}),
+    # C(3, 0.4) = 3.70e6 - 5.59e6 - 9.4e4 = -1.99e6 < 0 (C < 0 above k1 of about 2.4 at r_d = 0.4);
+    # k2 - k1 r_d = 3 (1.19) > 0
+    (Gains.tied(k1=3.0), 0.4, {"(12) C>0"}),
+    # and below about 0.076: C(0.05, 0.4) = 6.16e4 - 26 - 9.36e4 = -3.2e4 < 0
+    (Gains.tied(k1=0.05), 0.4, {"(12) C>0"}),
+    (Gains.tied(k3=0.0), 0.4, {"k3>0"}),  # margin 0 is not > 0; k1 = 1: C > 0 as above
+    # at r_d = 1.0, inside 0 < r_d < m11/m22 = 1.59 but above m22/m11 = 0.63 (so a swapped ratio
+    # shows): a = 18.57, C(1, 1) = 6.12e5 - 5.18e5 - 4.64e4 = +4.76e4 > 0; k2 - k1 r_d = 0.59 > 0
+    (Gains.tied(k4=-2.0), 1.0, {"k4>0"}),
+    # a = 53.14: C(1, -0.1) = 1.750e6 + 5.2e4 - 1.33e5 = +1.67e6 > 0; k2 - k1 r_d = 1.69 > 0
+    (Gains.tied(), -0.1, {"r_d>0"}),
+    # on (10), r_d > m11/m22 fails k2>k1*r_d as well; a = -3.431: C(0.01, 1.7) = -1130 - 0.9 + 8577
+    # = +7446 > 0. (The former case k1 = 1 also failed (12): C(1, 1.7) = -1.13e5 - 8.80e5 + 8577.)
+    (Gains.tied(k1=0.01), 1.7, {"k2>k1*r_d", "r_d<m11/m22"}),
+]
+
+
+@pytest.mark.parametrize(("gains", "r_d", "failed"), CONDITION_CASES)
+def test_each_condition_fails_where_it_should(gains, r_d, failed):
     v = theorem.verdict(gains, r_d)
-    assert not v["holds"] and fails in v["failed"]
-    assert v["margins"][fails] <= 0
+    assert v["holds"] is False and set(v["failed"]) == failed
+    assert v["failed"] == [c for c in theorem.CONDITIONS if c in failed]  # reported in order
+    tie = "(10) k2=k1*m11/m22"
+    tol = theorem.TIE_RTOL * max(abs(gains.k1 * 50.0 / 31.43), 1.0)
+    for name, margin in v["margins"].items():  # the margins say the same, condition by condition
+        inside = -margin <= tol if name == tie else margin > 0
+        assert inside == (name not in failed), (name, margin)
 
 
 def test_margins_are_vectorised_and_broadcast():
