@@ -111,12 +111,33 @@ def test_conditions_imply_the_certificate_and_the_certificate_implies_hurwitz(rn
     n = 4000
     k = {name: rng.uniform(0.02, 5, n) for name in ("k1", "k2", "k3", "k4")}
     r_d = rng.uniform(0.02, 1.6, n)
-    gains = Gains(**k)
-    tied = Gains.tied(k1=k["k1"], k3=k["k3"], k4=k["k4"])
-    for g in (gains, tied):
-        cond, cert, hur = theorem.all_hold(g, r_d), theorem.v2_certifies(g, r_d), theorem.is_hurwitz(g, r_d)
-        assert np.all(~cond | cert) and np.all(~cert | hur)
+    # random vehicles too (theorem is vectorised over them), each with its own tie (10)
+    vehicle = Vehicle(*(v * rng.uniform(0.7, 1.3, n) for v in Vehicle()))
+    tied_k2 = k["k1"] * vehicle.m11 / vehicle.m22
+    # Gains with independent k2 never meet (10), so on them the implication is vacuous; the
+    # conditions hold off the paper's exact tie only within TIE_RTOL of it: draw k2 there, a
+    # relative 0.9e-9 at most (inside the tolerance for every k1), and just outside it, 1e-6 off
+    near = tied_k2 * (1 + rng.uniform(-0.9e-9, 0.9e-9, n))
+    off = tied_k2 * (1 + rng.choice([-1e-6, 1e-6], n))
+    sets = {
+        "independent k2": Gains(**k),
+        "tied": Gains.tied(k1=k["k1"], k3=k["k3"], k4=k["k4"], vehicle=vehicle),
+        "near the tie": Gains(k["k1"], near, k["k3"], k["k4"]),
+        "just off the tie": Gains(k["k1"], off, k["k3"], k["k4"]),
+    }
+    cond = {}
+    for what, g in sets.items():
+        cond[what] = theorem.all_hold(g, r_d, vehicle)
+        cert, hur = theorem.v2_certifies(g, r_d, vehicle), theorem.is_hurwitz(g, r_d, vehicle)
+        assert np.all(~cond[what] | cert) and np.all(~cert | hur), what
+    # not vacuous: many cases where every condition holds with a k2 that is not the exact tie
+    untied = sets["near the tie"].k2 != tied_k2
+    assert (cond["near the tie"] & untied).sum() > 0.25 * n
+    assert not cond["independent k2"].any() and not cond["just off the tie"].any()
+    # the near-tie cases are the tied ones, decided the same way
+    np.testing.assert_array_equal(cond["near the tie"], cond["tied"])
     # and the certificate reaches beyond the conditions (the squares give away half of c z^2)
+    tied = Gains.tied(k1=k["k1"], k3=k["k3"], k4=k["k4"])
     cert = theorem.v2_certifies(tied, r_d)
     assert (cert & ~theorem.all_hold(tied, r_d)).sum() > 0.05 * n
 
