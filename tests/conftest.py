@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pandas as pd
 import pytest
 
 # two host devices, so that sharded runs can be compared with unsharded ones on a CPU
@@ -42,3 +43,39 @@ def random_params(rng, n):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20161)
+
+
+def judge_claims(rows, *, tol_zero, v3_tol, decades, t_final, tail, vehicle=Vehicle()):
+    """Theorem 1's claims on simulated cases, judged anew from each case's inputs and raw engine
+    metrics as docs/model.md states them (independently of ``auvjax.studies.check.evaluate``):
+    ``bounded`` (status ok), ``converges`` (V_C = 0: final position error <= tol_zero),
+    ``within_lyapunov_bound`` (V_C > 0: tail error <= Lyapunov bound + tol_zero), both only where
+    the slowest linear mode (reduced position system; heading loop s^2 + k4 s + 1) has decayed by
+    e^-decades before the tail window, and ``V3_nonincreasing`` (no step rise above
+    v3_tol (1 + V3(0)), V3(0) with the paper's psi_d(0) = pi/6). Returns a frame of booleans
+    (True: the claim holds), with ``decided`` and the recomputed ``lyapunov_bound``."""
+    from auvjax.systems import theorem
+
+    col = {k: np.asarray(rows[k], float) for k in ("k1", "k2", "k3", "k4", "r_d", "V_C", "psi0", "r0")}
+    gains = Gains(col["k1"], col["k2"], col["k3"], col["k4"])
+    A, _ = theorem.reduced_system(gains, col["r_d"], vehicle)
+    heading = np.zeros((len(col["k4"]), 2, 2))
+    heading[:, 0, 1], heading[:, 1, 0], heading[:, 1, 1] = 1.0, -1.0, -col["k4"]
+    rate = np.minimum(-np.linalg.eigvals(A).real.max(-1), -np.linalg.eigvals(heading).real.max(-1))
+    with np.errstate(divide="ignore"):
+        decided = (rate > 0) & (decades / np.where(rate > 0, rate, 1.0) <= t_final - tail)
+    bound = theorem.lyapunov_bound(gains, col["r_d"], col["V_C"], vehicle)
+    v3_0 = 0.5 * ((col["psi0"] - np.pi / 6) ** 2 + (col["r0"] - col["r_d"]) ** 2)
+    status = np.asarray(rows["status"])
+    final, tail_err = np.asarray(rows["final_pos_err"], float), np.asarray(rows["tail_pos_err"], float)
+    current = col["V_C"] > 0
+    return pd.DataFrame(
+        {
+            "bounded": status == "ok",
+            "converges": ~decided | current | (final <= tol_zero),
+            "within_lyapunov_bound": ~decided | ~current | (tail_err <= bound + tol_zero),
+            "V3_nonincreasing": np.asarray(rows["max_V3_rise"], float) <= v3_tol * (1 + v3_0),
+            "decided": decided,
+            "lyapunov_bound": bound,
+        }
+    )

@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import PAPER, random_joint, random_params
+from conftest import PAPER, judge_claims, random_joint, random_params
 
 from auvjax import Gains, Joint, Vehicle, backstepping, closed_loop, errors
 from auvjax.sim import engine
@@ -199,7 +199,9 @@ def test_vehicle_parameters_enter_the_conditions():
     assert not theorem.all_hold(Gains.tied(vehicle=heavy), 1.2, heavy)  # m11/m22 = 1.11 < 1.2
 
 
-def test_iss_and_regions_cli_write_their_tables_and_figures(tmp_path):
+def test_iss_and_regions_cli_write_their_tables_and_figures(tmp_path, monkeypatch):
+    from auvjax.studies import regions
+
     res = subprocess.run(
         [sys.executable, "-m", "auvjax", "iss", "--vc-max", "0.5", "--out", str(tmp_path / "iss")],
         capture_output=True,
@@ -225,16 +227,115 @@ def test_iss_and_regions_cli_write_their_tables_and_figures(tmp_path):
     assert res.returncode == 0, res.stderr
     areas = pd.read_csv(tmp_path / "rg" / "areas.csv")
     assert set(areas["plane"]) == {"k1_rd", "k1_k2"}
-    cells = pd.read_csv(tmp_path / "rg" / "k1_rd.csv")
-    assert len(cells) == 25 and {
-        "conditions",
-        "V2_certifies",
-        "hurwitz",
-        "converge_rate",
-        "counterexample",
-    } <= set(cells)
+    spec = regions.load(small)
+    for plane in spec.planes:
+        cells = pd.read_csv(tmp_path / "rg" / f"{plane.name}.csv")
+        assert len(cells) == 25 and {
+            "conditions",
+            "V2_certifies",
+            "hurwitz",
+            "converge_rate",
+            "counterexample",
+        } <= set(cells)
+        assert_region_cells(cells, plane, spec, monkeypatch)
+        # areas.csv is the cells' table summarised: the share of each region, which contains which
+        mine = areas[areas["plane"] == plane.name].set_index("region")
+        for a in regions.REGIONS:
+            assert mine.loc[a, "share_of_plane"] == pytest.approx(cells[a].mean(), rel=1e-3)
+            for b in regions.REGIONS:
+                inside = bool((~cells[a] | cells[b]).all()) if cells[a].any() else None
+                got = mine.loc[a, f"inside_{b}"]
+                assert pd.isna(got) if inside is None else bool(got) == inside, (plane.name, a, b)
     for name in ("k1_rd.png", "k1_k2.png"):
         assert (tmp_path / "rg" / name).stat().st_size > 10_000
+
+
+def assert_region_cells(cells, plane, spec, monkeypatch):
+    """One regions table against the theory, cell by cell, and against the cases behind it.
+
+    Per cell: the theory columns are theorem's on the cell's exact gains (the CSV holds 6
+    digits, too few for the tie (10)), conditions => V2 certificate => Hurwitz, a counterexample
+    is a cell where the conditions hold and a claim failed (and there is none), ``converges`` is
+    ``converge_rate >= 1``. Per case (the same cells rerun in this process, the check's per-case
+    table captured): the claims judged anew from the raw metrics give the cell's
+    ``any_claim_failed``, its ``converge_rate`` and ``undecided_share``; the Lyapunov bound is
+    finite exactly in certified cells; in every certified cell (not only where the conditions hold)
+    a decided case under a current ends within its Lyapunov bound + tol_zero, and in every Hurwitz
+    cell within the exact asymptotic bound + 0.1 % + tol_zero (the tail starts after the slowest
+    linear mode has decayed by e^-8; tol_zero covers what is left of the transient).
+    """
+    from auvjax.studies import check, regions
+
+    # the grid by hand: y outer, x inner; k2 not on the plane is tied to k1 for the paper's vehicle
+    ys, xs = np.meshgrid(plane.ys, plane.xs, indexing="ij")
+    exact = pd.DataFrame({plane.y: ys.ravel(), plane.x: xs.ravel(), **plane.fixed})
+    if "k2" not in exact:
+        exact["k2"] = exact["k1"] * 50.0 / 31.43
+    names = ["k1", "k2", "k3", "k4", "r_d"]
+    np.testing.assert_allclose(cells[names], exact[names], rtol=1e-5)
+    gains = Gains(*(exact[k].to_numpy() for k in ("k1", "k2", "k3", "k4")))
+    r_d = exact["r_d"].to_numpy()
+    cond, cert = theorem.all_hold(gains, r_d), theorem.v2_certifies(gains, r_d)
+    hur = theorem.is_hurwitz(gains, r_d)
+    np.testing.assert_array_equal(cells["conditions"], cond)
+    np.testing.assert_array_equal(cells["V2_certifies"], cert)
+    np.testing.assert_array_equal(cells["hurwitz"], hur)
+    assert np.all(~cond | cert) and np.all(~cert | hur)
+    if "k2" in (plane.x, plane.y):  # no cell of the (k1, k2) grid lies on the line (10)
+        assert not cond.any()
+    else:
+        assert cond.sum() >= 5
+    assert (cert & ~cond).sum() >= 1  # the certificate reaches beyond the conditions
+    np.testing.assert_array_equal(cells["counterexample"], cells["conditions"] & cells["any_claim_failed"])
+    assert not cells["counterexample"].any()
+    np.testing.assert_array_equal(cells["converges"], cells["converge_rate"].fillna(0) >= 1.0)
+
+    captured = []
+
+    def spy(cases, cfg, system=None):
+        captured.append((check_evaluate(cases, cfg, system), cfg))
+        return captured[-1][0]
+
+    check_evaluate = check.evaluate
+    monkeypatch.setattr(check, "evaluate", spy)
+    again = regions.evaluate_plane(plane, samples=spec.samples, vc_max=spec.vc_max, seed=spec.seed)
+    monkeypatch.undo()
+    ((table, cfg),) = captured
+    for c in cells:  # the rerun is the CLI's table
+        if cells[c].dtype == bool:
+            np.testing.assert_array_equal(again[c], cells[c], err_msg=c)
+        else:
+            np.testing.assert_allclose(again[c], cells[c], rtol=1e-5, err_msg=c)
+    cell = np.repeat(np.arange(len(cells)), spec.samples)
+    assert len(table) == len(cell)
+    judged = judge_claims(
+        table,
+        tol_zero=cfg.tol_zero,
+        v3_tol=cfg.v3_tol,
+        decades=cfg.decades,
+        t_final=cfg.t_final,
+        tail=cfg.tail,
+    )
+    failed = ~judged[list(check.CLAIMS)].all(axis=1)
+    np.testing.assert_array_equal(failed.groupby(cell).any(), cells["any_claim_failed"])
+    np.testing.assert_allclose((~judged["decided"]).groupby(cell).mean(), cells["undecided_share"], rtol=1e-5)
+    zero = (table["V_C"] == 0).to_numpy()
+    converged = (table["status"] == "ok") & (table["final_pos_err"] <= cfg.tol_zero)
+    rate = converged[zero].groupby(cell[zero]).mean().reindex(range(len(cells)))
+    np.testing.assert_allclose(rate, cells["converge_rate"], rtol=1e-5)  # NaN: no current-free case
+
+    c_cert, c_hur, c_cond = cert[cell], hur[cell], cond[cell]
+    bound = judged["lyapunov_bound"].to_numpy()
+    np.testing.assert_array_equal(np.isfinite(bound), c_cert)
+    np.testing.assert_allclose(table["lyapunov_bound"][c_cert], bound[c_cert], rtol=1e-12)
+    tail_err, final = table["tail_pos_err"].to_numpy(), table["final_pos_err"].to_numpy()
+    current = judged["decided"].to_numpy() & ~zero
+    assert (current & c_cert).sum() >= 3
+    assert np.all(tail_err[current & c_cert] <= bound[current & c_cert] + cfg.tol_zero)
+    exact_bound = theorem.analytic_bound(gains, r_d, 1.0)[cell] * table["V_C"].to_numpy()
+    assert np.all(tail_err[current & c_hur] <= exact_bound[current & c_hur] * 1.001 + cfg.tol_zero)
+    at_rest = judged["decided"].to_numpy() & zero & c_cond
+    assert at_rest.sum() >= (3 if cond.any() else 0) and np.all(final[at_rest] <= cfg.tol_zero)
 
 
 @pytest.mark.parametrize(
