@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import PAPER, random_joint, random_params
+from conftest import PAPER, judge_claims, random_joint, random_params
 
 from auvjax import Gains, Joint, Vehicle, backstepping, closed_loop, errors
 from auvjax.sim import engine
@@ -23,24 +23,49 @@ def test_the_paper_gains_satisfy_every_condition():
     assert v["margins"]["(12) C>0"] > 0 and v["margins"]["(10) k2=k1*m11/m22"] == 0.0
 
 
-@pytest.mark.parametrize(
-    ("gains", "r_d", "fails"),
-    [
-        (Gains.tied(k1=-1.0), 0.4, "k1>0"),
-        (Gains.tied(k1=1.0)._replace(k2=2.0), 0.4, "(10) k2=k1*m11/m22"),
-        (Gains(k1=3.0, k2=0.5, k3=3.0, k4=2.0), 0.4, "k2>k1*r_d"),
-        (Gains.tied(k1=3.0), 0.4, "(12) C>0"),  # C < 0 above k1 of about 2.4 at r_d = 0.4
-        (Gains.tied(k1=0.05), 0.4, "(12) C>0"),  # and below about 0.076
-        (Gains.tied(k3=0.0), 0.4, "k3>0"),
-        (Gains.tied(k4=-2.0), 0.4, "k4>0"),
-        (Gains.tied(), -0.1, "r_d>0"),
-        (Gains.tied(), 1.7, "r_d<m11/m22"),
-    ],
-)
-def test_each_condition_fails_where_it_should(gains, r_d, fails):
+# The exact set of failed conditions per case, derived by hand from docs/model.md's table and (12)
+# with the paper's vehicle (m11 = 50, m22 = 31.43, d22 = 262, so m11/m22 = 1.5908,
+# 4 m22 d22 = 32938.6, 2 m22^2 d22 = 517631; C(k1, r_d) = 32938.6 a k1 - 517631 r_d k1^3 - 2500 a with
+# a = m11 - m22 r_d, a = 37.428 at r_d = 0.4). Each case is chosen so that its target condition
+# fails with as few companions as the formulas allow: on the line (10),
+# k2 - k1 r_d = k1 (m11/m22 - r_d), so k1 < 0 or r_d > m11/m22 also fails k2>k1*r_d, and off (10)
+# the tie itself fails; nothing else does.
+CONDITION_CASES = [
+    # (10) holds, k2 - k1 r_d = -3 (1.19) < 0, C(-3, 0.4) = -3.70e6 + 5.59e6 - 9.4e4 = +1.80e6 > 0:
+    # the cubic term wins for k1 < 0, so only k1>0 (and its consequence) rejects these gains
+    (Gains.tied(k1=-3.0), 0.4, {"k1>0", "k2>k1*r_d"}),
+    # k2 - k1 r_d = 1.6 > 0, C(1, 0.4) = 1.233e6 - 2.07e5 - 9.36e4 = +9.32e5 > 0
+    (Gains.tied(k1=1.0)._replace(k2=2.0), 0.4, {"(10) k2=k1*m11/m22"}),
+    # 0.3 - 0.4 < 0 needs k2 off (10); C(1, 0.4) > 0 as above. (The former case k1 = 3, k2 = 0.5
+    # also failed (12): C(3, 0.4) = -1.99e6.)
+    (Gains(k1=1.0, k2=0.3, k3=3.0, k4=2.0), 0.4, {"(10) k2=k1*m11/m22", "k2>k1*r_d"}),
+    # C(3, 0.4) = 3.70e6 - 5.59e6 - 9.4e4 = -1.99e6 < 0 (C < 0 above k1 of about 2.4 at r_d = 0.4);
+    # k2 - k1 r_d = 3 (1.19) > 0
+    (Gains.tied(k1=3.0), 0.4, {"(12) C>0"}),
+    # and below about 0.076: C(0.05, 0.4) = 6.16e4 - 26 - 9.36e4 = -3.2e4 < 0
+    (Gains.tied(k1=0.05), 0.4, {"(12) C>0"}),
+    (Gains.tied(k3=0.0), 0.4, {"k3>0"}),  # margin 0 is not > 0; k1 = 1: C > 0 as above
+    # at r_d = 1.0, inside 0 < r_d < m11/m22 = 1.59 but above m22/m11 = 0.63 (so a swapped ratio
+    # shows): a = 18.57, C(1, 1) = 6.12e5 - 5.18e5 - 4.64e4 = +4.76e4 > 0; k2 - k1 r_d = 0.59 > 0
+    (Gains.tied(k4=-2.0), 1.0, {"k4>0"}),
+    # a = 53.14: C(1, -0.1) = 1.750e6 + 5.2e4 - 1.33e5 = +1.67e6 > 0; k2 - k1 r_d = 1.69 > 0
+    (Gains.tied(), -0.1, {"r_d>0"}),
+    # on (10), r_d > m11/m22 fails k2>k1*r_d as well; a = -3.431: C(0.01, 1.7) = -1130 - 0.9 + 8577
+    # = +7446 > 0. (The former case k1 = 1 also failed (12): C(1, 1.7) = -1.13e5 - 8.80e5 + 8577.)
+    (Gains.tied(k1=0.01), 1.7, {"k2>k1*r_d", "r_d<m11/m22"}),
+]
+
+
+@pytest.mark.parametrize(("gains", "r_d", "failed"), CONDITION_CASES)
+def test_each_condition_fails_where_it_should(gains, r_d, failed):
     v = theorem.verdict(gains, r_d)
-    assert not v["holds"] and fails in v["failed"]
-    assert v["margins"][fails] <= 0
+    assert v["holds"] is False and set(v["failed"]) == failed
+    assert v["failed"] == [c for c in theorem.CONDITIONS if c in failed]  # reported in order
+    tie = "(10) k2=k1*m11/m22"
+    tol = theorem.TIE_RTOL * max(abs(gains.k1 * 50.0 / 31.43), 1.0)
+    for name, margin in v["margins"].items():  # the margins say the same, condition by condition
+        inside = -margin <= tol if name == tie else margin > 0
+        assert inside == (name not in failed), (name, margin)
 
 
 def test_margins_are_vectorised_and_broadcast():
@@ -86,12 +111,33 @@ def test_conditions_imply_the_certificate_and_the_certificate_implies_hurwitz(rn
     n = 4000
     k = {name: rng.uniform(0.02, 5, n) for name in ("k1", "k2", "k3", "k4")}
     r_d = rng.uniform(0.02, 1.6, n)
-    gains = Gains(**k)
-    tied = Gains.tied(k1=k["k1"], k3=k["k3"], k4=k["k4"])
-    for g in (gains, tied):
-        cond, cert, hur = theorem.all_hold(g, r_d), theorem.v2_certifies(g, r_d), theorem.is_hurwitz(g, r_d)
-        assert np.all(~cond | cert) and np.all(~cert | hur)
+    # random vehicles too (theorem is vectorised over them), each with its own tie (10)
+    vehicle = Vehicle(*(v * rng.uniform(0.7, 1.3, n) for v in Vehicle()))
+    tied_k2 = k["k1"] * vehicle.m11 / vehicle.m22
+    # Gains with independent k2 never meet (10), so on them the implication is vacuous; the
+    # conditions hold off the paper's exact tie only within TIE_RTOL of it: draw k2 there, a
+    # relative 0.9e-9 at most (inside the tolerance for every k1), and just outside it, 1e-6 off
+    near = tied_k2 * (1 + rng.uniform(-0.9e-9, 0.9e-9, n))
+    off = tied_k2 * (1 + rng.choice([-1e-6, 1e-6], n))
+    sets = {
+        "independent k2": Gains(**k),
+        "tied": Gains.tied(k1=k["k1"], k3=k["k3"], k4=k["k4"], vehicle=vehicle),
+        "near the tie": Gains(k["k1"], near, k["k3"], k["k4"]),
+        "just off the tie": Gains(k["k1"], off, k["k3"], k["k4"]),
+    }
+    cond = {}
+    for what, g in sets.items():
+        cond[what] = theorem.all_hold(g, r_d, vehicle)
+        cert, hur = theorem.v2_certifies(g, r_d, vehicle), theorem.is_hurwitz(g, r_d, vehicle)
+        assert np.all(~cond[what] | cert) and np.all(~cert | hur), what
+    # not vacuous: many cases where every condition holds with a k2 that is not the exact tie
+    untied = sets["near the tie"].k2 != tied_k2
+    assert (cond["near the tie"] & untied).sum() > 0.25 * n
+    assert not cond["independent k2"].any() and not cond["just off the tie"].any()
+    # the near-tie cases are the tied ones, decided the same way
+    np.testing.assert_array_equal(cond["near the tie"], cond["tied"])
     # and the certificate reaches beyond the conditions (the squares give away half of c z^2)
+    tied = Gains.tied(k1=k["k1"], k3=k["k3"], k4=k["k4"])
     cert = theorem.v2_certifies(tied, r_d)
     assert (cert & ~theorem.all_hold(tied, r_d)).sum() > 0.05 * n
 
@@ -153,7 +199,9 @@ def test_vehicle_parameters_enter_the_conditions():
     assert not theorem.all_hold(Gains.tied(vehicle=heavy), 1.2, heavy)  # m11/m22 = 1.11 < 1.2
 
 
-def test_iss_and_regions_cli_write_their_tables_and_figures(tmp_path):
+def test_iss_and_regions_cli_write_their_tables_and_figures(tmp_path, monkeypatch):
+    from auvjax.studies import regions
+
     res = subprocess.run(
         [sys.executable, "-m", "auvjax", "iss", "--vc-max", "0.5", "--out", str(tmp_path / "iss")],
         capture_output=True,
@@ -179,16 +227,115 @@ def test_iss_and_regions_cli_write_their_tables_and_figures(tmp_path):
     assert res.returncode == 0, res.stderr
     areas = pd.read_csv(tmp_path / "rg" / "areas.csv")
     assert set(areas["plane"]) == {"k1_rd", "k1_k2"}
-    cells = pd.read_csv(tmp_path / "rg" / "k1_rd.csv")
-    assert len(cells) == 25 and {
-        "conditions",
-        "V2_certifies",
-        "hurwitz",
-        "converge_rate",
-        "counterexample",
-    } <= set(cells)
+    spec = regions.load(small)
+    for plane in spec.planes:
+        cells = pd.read_csv(tmp_path / "rg" / f"{plane.name}.csv")
+        assert len(cells) == 25 and {
+            "conditions",
+            "V2_certifies",
+            "hurwitz",
+            "converge_rate",
+            "counterexample",
+        } <= set(cells)
+        assert_region_cells(cells, plane, spec, monkeypatch)
+        # areas.csv is the cells' table summarised: the share of each region, which contains which
+        mine = areas[areas["plane"] == plane.name].set_index("region")
+        for a in regions.REGIONS:
+            assert mine.loc[a, "share_of_plane"] == pytest.approx(cells[a].mean(), rel=1e-3)
+            for b in regions.REGIONS:
+                inside = bool((~cells[a] | cells[b]).all()) if cells[a].any() else None
+                got = mine.loc[a, f"inside_{b}"]
+                assert pd.isna(got) if inside is None else bool(got) == inside, (plane.name, a, b)
     for name in ("k1_rd.png", "k1_k2.png"):
         assert (tmp_path / "rg" / name).stat().st_size > 10_000
+
+
+def assert_region_cells(cells, plane, spec, monkeypatch):
+    """One regions table against the theory, cell by cell, and against the cases behind it.
+
+    Per cell: the theory columns are theorem's on the cell's exact gains (the CSV holds 6
+    digits, too few for the tie (10)), conditions => V2 certificate => Hurwitz, a counterexample
+    is a cell where the conditions hold and a claim failed (and there is none), ``converges`` is
+    ``converge_rate >= 1``. Per case (the same cells rerun in this process, the check's per-case
+    table captured): the claims judged anew from the raw metrics give the cell's
+    ``any_claim_failed``, its ``converge_rate`` and ``undecided_share``; the Lyapunov bound is
+    finite exactly in certified cells; in every certified cell (not only where the conditions hold)
+    a decided case under a current ends within its Lyapunov bound + tol_zero, and in every Hurwitz
+    cell within the exact asymptotic bound + 0.1 % + tol_zero (the tail starts after the slowest
+    linear mode has decayed by e^-8; tol_zero covers what is left of the transient).
+    """
+    from auvjax.studies import check, regions
+
+    # the grid by hand: y outer, x inner; k2 not on the plane is tied to k1 for the paper's vehicle
+    ys, xs = np.meshgrid(plane.ys, plane.xs, indexing="ij")
+    exact = pd.DataFrame({plane.y: ys.ravel(), plane.x: xs.ravel(), **plane.fixed})
+    if "k2" not in exact:
+        exact["k2"] = exact["k1"] * 50.0 / 31.43
+    names = ["k1", "k2", "k3", "k4", "r_d"]
+    np.testing.assert_allclose(cells[names], exact[names], rtol=1e-5)
+    gains = Gains(*(exact[k].to_numpy() for k in ("k1", "k2", "k3", "k4")))
+    r_d = exact["r_d"].to_numpy()
+    cond, cert = theorem.all_hold(gains, r_d), theorem.v2_certifies(gains, r_d)
+    hur = theorem.is_hurwitz(gains, r_d)
+    np.testing.assert_array_equal(cells["conditions"], cond)
+    np.testing.assert_array_equal(cells["V2_certifies"], cert)
+    np.testing.assert_array_equal(cells["hurwitz"], hur)
+    assert np.all(~cond | cert) and np.all(~cert | hur)
+    if "k2" in (plane.x, plane.y):  # no cell of the (k1, k2) grid lies on the line (10)
+        assert not cond.any()
+    else:
+        assert cond.sum() >= 5
+    assert (cert & ~cond).sum() >= 1  # the certificate reaches beyond the conditions
+    np.testing.assert_array_equal(cells["counterexample"], cells["conditions"] & cells["any_claim_failed"])
+    assert not cells["counterexample"].any()
+    np.testing.assert_array_equal(cells["converges"], cells["converge_rate"].fillna(0) >= 1.0)
+
+    captured = []
+
+    def spy(cases, cfg, system=None):
+        captured.append((check_evaluate(cases, cfg, system), cfg))
+        return captured[-1][0]
+
+    check_evaluate = check.evaluate
+    monkeypatch.setattr(check, "evaluate", spy)
+    again = regions.evaluate_plane(plane, samples=spec.samples, vc_max=spec.vc_max, seed=spec.seed)
+    monkeypatch.undo()
+    ((table, cfg),) = captured
+    for c in cells:  # the rerun is the CLI's table
+        if cells[c].dtype == bool:
+            np.testing.assert_array_equal(again[c], cells[c], err_msg=c)
+        else:
+            np.testing.assert_allclose(again[c], cells[c], rtol=1e-5, err_msg=c)
+    cell = np.repeat(np.arange(len(cells)), spec.samples)
+    assert len(table) == len(cell)
+    judged = judge_claims(
+        table,
+        tol_zero=cfg.tol_zero,
+        v3_tol=cfg.v3_tol,
+        decades=cfg.decades,
+        t_final=cfg.t_final,
+        tail=cfg.tail,
+    )
+    failed = ~judged[list(check.CLAIMS)].all(axis=1)
+    np.testing.assert_array_equal(failed.groupby(cell).any(), cells["any_claim_failed"])
+    np.testing.assert_allclose((~judged["decided"]).groupby(cell).mean(), cells["undecided_share"], rtol=1e-5)
+    zero = (table["V_C"] == 0).to_numpy()
+    converged = (table["status"] == "ok") & (table["final_pos_err"] <= cfg.tol_zero)
+    rate = converged[zero].groupby(cell[zero]).mean().reindex(range(len(cells)))
+    np.testing.assert_allclose(rate, cells["converge_rate"], rtol=1e-5)  # NaN: no current-free case
+
+    c_cert, c_hur, c_cond = cert[cell], hur[cell], cond[cell]
+    bound = judged["lyapunov_bound"].to_numpy()
+    np.testing.assert_array_equal(np.isfinite(bound), c_cert)
+    np.testing.assert_allclose(table["lyapunov_bound"][c_cert], bound[c_cert], rtol=1e-12)
+    tail_err, final = table["tail_pos_err"].to_numpy(), table["final_pos_err"].to_numpy()
+    current = judged["decided"].to_numpy() & ~zero
+    assert (current & c_cert).sum() >= 3
+    assert np.all(tail_err[current & c_cert] <= bound[current & c_cert] + cfg.tol_zero)
+    exact_bound = theorem.analytic_bound(gains, r_d, 1.0)[cell] * table["V_C"].to_numpy()
+    assert np.all(tail_err[current & c_hur] <= exact_bound[current & c_hur] * 1.001 + cfg.tol_zero)
+    at_rest = judged["decided"].to_numpy() & zero & c_cond
+    assert at_rest.sum() >= (3 if cond.any() else 0) and np.all(final[at_rest] <= cfg.tol_zero)
 
 
 @pytest.mark.parametrize(
