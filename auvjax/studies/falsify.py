@@ -241,7 +241,7 @@ def reproducer(result: dict, cfg: SearchConfig, system: System | None = None) ->
         "failed": [f"worst {cfg.metric}"],
         "found_by": best,
         "inputs": inputs,
-        "sim": {"t_final": cfg.t_final, "dt": cfg.dt, "dtype": "float64", "tail": cfg.tail},
+        "sim": {k: getattr(cfg.sim, k) for k in ("t_final", "dt", "dtype", "tail", "diverge")},
         "seed": cfg.seed,
         "metrics": {k: float(row[k]) for k in METRICS},
         "status": str(row["status"]),

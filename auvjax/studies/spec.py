@@ -185,6 +185,11 @@ class Spec:
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+#: A spec's horizon and tail window [s] when its [sim] sets none.
+SPEC_T_FINAL = 36.0
+SPEC_TAIL = 16.0
+
+
 def table(where: str, value: Any) -> dict:
     """``value`` if it is a TOML table, else :class:`InvalidInput`."""
     if not isinstance(value, dict):
@@ -388,8 +393,11 @@ def parse(
     for k in ("t_final", "dt", "tail", "settle_tol", "diverge"):
         if k in sim_d:
             finite_number(f"[sim].{k}", sim_d[k])
-    if "tail" not in sim_d and isinstance(sim_d.get("t_final"), int | float):
-        sim_d["tail"] = min(SimConfig.tail, sim_d["t_final"])  # an unset tail fits the horizon
+    # unset: a horizon whose tail window covers a period 2 pi / r_d of the paper's circle (15.7 s)
+    # with 20 s before it for the transient (the engine's own defaults are the paper's 30 s and 10 s)
+    sim_d.setdefault("t_final", SPEC_T_FINAL)
+    if "tail" not in sim_d and isinstance(sim_d["t_final"], int | float):
+        sim_d["tail"] = min(SPEC_TAIL, sim_d["t_final"])  # an unset tail fits the horizon
     accuracy = extra.get("accuracy")
     if accuracy is not None:
         accuracy = float(finite_number("[sim].accuracy", accuracy))
@@ -397,7 +405,7 @@ def parse(
             raise InvalidInput(f"[sim].accuracy must be > 0 m, got {accuracy}")
         if "dt" in sim_d:
             raise InvalidInput("[sim] sets both dt and accuracy; set one (accuracy chooses dt)")
-        sim_d["dt"] = min(STEP_LADDER[0], sim_d.get("t_final", SimConfig.t_final))  # until the pilot chooses
+        sim_d["dt"] = min(STEP_LADDER[0], sim_d["t_final"])  # until the pilot chooses
     pilot_samples = int(finite_number("[sim].pilot_samples", extra.get("pilot_samples", 64), integer=True))
     if pilot_samples < 1:
         raise InvalidInput(f"[sim].pilot_samples must be >= 1, got {pilot_samples}")

@@ -163,11 +163,6 @@ LARGE_TRANSIENT = {
 }
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: a reproducer's sim omits the check's diverge (1e12), so engine.run on it uses the "
-    "default 1e3 and a large but bounded transient reruns as diverged",
-)
 def test_a_reproducer_reruns_a_case_with_a_large_transient(monkeypatch):
     cfg = check.CheckConfig()
     table = check.evaluate(pd.DataFrame([LARGE_TRANSIENT]), cfg)
