@@ -155,14 +155,21 @@ def _reproduce(args: argparse.Namespace) -> int:
     every = max(1, round(args.csv_dt / float(df["t"].iloc[1])))
     df.iloc[::every].to_csv(out / "timeseries.csv", index=False, float_format="%.9g")
     # the summary's tail window covers a period 2 pi / r_d of the circle where the horizon allows
+    # it after the slowest linear mode has decayed by e^-8 (at least half the horizon before it)
+    from .studies import horizon as horizon_mod
+    from .studies.scenarios import vehicle_of
+    from .systems.params import Gains
+
+    v = vehicle_of(vehicle)
     r_d = inputs.get("r_d", 0.4)
-    period = 2 * math.pi / r_d
-    tail = min(max(10.0, period), args.t_final / 2)
+    settle, period = (float(a) for a in horizon_mod.needs(Gains.tied(vehicle=v), r_d, v))
+    room = args.t_final - min(settle if math.isfinite(settle) else 0.0, args.t_final / 2)
+    tail = min(max(10.0, period), room)
     if tail < period * (1 - 1e-9):
         print(
-            f"auvjax: warning: the summary's tail window ({tail:.3g} s, half of --t-final) is shorter "
-            f"than the period 2 pi / r_d = {period:.3g} s: its tail errors depend on the phase; "
-            f"use --t-final {math.ceil(2 * period)} or more",
+            f"auvjax: warning: the summary's tail window ({tail:.3g} s) is shorter than the period "
+            f"2 pi / r_d = {period:.3g} s: its tail errors depend on the phase; use --t-final "
+            f"{math.ceil(period + (settle if math.isfinite(settle) else period))} or more",
             file=sys.stderr,
         )
     summary = paper.summary(df, tail=tail)
@@ -179,7 +186,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     print(f"wrote {out}/timeseries.csv, summary.json and {len(plots.PAPER_FIGURES)} figures")
     print(
         f"final position error {summary['final_pos_err']:.4g} m, "
-        f"max over last {summary['tail_window_s']:g} s {summary['tail_pos_err']:.4g} m, "
+        f"max over last {summary['tail_window_s']:.3g} s {summary['tail_pos_err']:.4g} m, "
         f"below {summary['settling_threshold_m']:g} m after "
         + (f"{settle:.2f} s" if settle is not None else "never")
         + f"; peak |F_u| {summary['peak_abs_F_u']:.1f} N, |F_r| {summary['peak_abs_F_r']:.1f} N m"
