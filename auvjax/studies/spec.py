@@ -27,7 +27,7 @@ import pandas as pd
 from ..sim.engine import CONTROLLER, METRIC_NAMES, SimConfig
 from ..systems import registry
 from ..systems.base import System
-from ..systems.inputs import STRESSOR_NAMES
+from ..systems.inputs import COMMON, STRESSOR_NAMES
 from ..systems.schema import InvalidInput, finite_number
 from . import budget
 
@@ -101,8 +101,14 @@ class Plot:
 
     @property
     def subset(self) -> str:
-        """The cases shown, in words ("" for all)."""
-        return ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in self.where)
+        """The cases shown, in words ("" for all; an infinite limit is "unlimited")."""
+
+        def word(k, v):
+            if isinstance(v, float):
+                return "unlimited" if v == math.inf and k in LIMITS else f"{v:g}"
+            return str(v)
+
+        return ", ".join(f"{k} = {word(k, v)}" for k, v in self.where)
 
 
 @dataclass(frozen=True)
@@ -186,6 +192,9 @@ class Spec:
 
 
 #: A spec's horizon and tail window [s] when its [sim] sets none.
+#: Inputs whose inf means no limit (shown as "unlimited").
+LIMITS = frozenset(sp.name for sp in COMMON.specs if sp.kind == "limit")
+
 SPEC_T_FINAL = 36.0
 SPEC_TAIL = 16.0
 

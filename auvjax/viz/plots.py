@@ -13,6 +13,7 @@ import matplotlib.colors
 import matplotlib.lines
 import matplotlib.patches
 import matplotlib.ticker
+import matplotlib.transforms
 import numpy as np
 import pandas as pd
 from matplotlib import colormaps
@@ -32,8 +33,8 @@ def _figure(figsize=_FIGSIZE, ncols: int = 1, **kw):
 
 def _wrap(text: str, width_in: float, fontsize: float) -> str:
     """``text`` with each line wrapped to ``width_in`` inches at ``fontsize`` points (a character
-    of DejaVu Sans is at most about 0.62 em wide on average), so that no title is cut."""
-    chars = max(20, int(width_in * 72 / (0.62 * fontsize)))
+    of DejaVu Sans is about 0.55 em wide on average, 0.58 with a margin), so that no title is cut."""
+    chars = max(20, int(width_in * 72 / (0.58 * fontsize)))
     return "\n".join(textwrap.fill(line, chars) if line else line for line in text.split("\n"))
 
 
@@ -316,7 +317,7 @@ def line(
     all_y = values.to_numpy(float)
     top = all_y[np.isfinite(all_y)].max() if np.isfinite(all_y).any() else None
     labels, xs = None, None
-    marked, empty = False, []
+    marked, empty, n_marked = False, [], 0
     for name, v in series.items():
         xs, labels = _positions(v.index.to_numpy(), x)
         ys = v.to_numpy(float)
@@ -326,16 +327,21 @@ def line(
             what = "inf" if np.isinf(ys).all() else "NaN" if np.isnan(ys).all() else "inf or NaN"
             empty.append(f"{who + ': ' if who else ''}all {len(ys)} points {what}")
             continue
-        ax.plot(xs[finite], ys[finite], "o-", lw=1.6, ms=4, label=who or None)
-        if np.isinf(ys).any():
+        (drawn,) = ax.plot(xs[finite], ys[finite], "o-", lw=1.6, ms=4, label=who or None)
+        if np.isinf(ys).any():  # near the top edge of the axes, above every finite value, in the
+            # line's colour and one row per line so that lines inf at the same x stay apart
+            row = 0.97 - 0.04 * n_marked
             ax.plot(
                 xs[np.isinf(ys)],
-                np.full(np.isinf(ys).sum(), top),
+                np.full(np.isinf(ys).sum(), row),
                 "v",
-                color="tab:red",
-                label=None if marked else f"inf ({inf_meaning(metric)}), drawn at the top",
+                color=drawn.get_color(),
+                ms=7,
+                transform=matplotlib.transforms.blended_transform_factory(ax.transData, ax.transAxes),
+                label=f"inf ({inf_meaning(metric)}), near the top edge" if not marked else None,
             )
             marked = True
+            n_marked += 1
     if empty:
         meaning = f" (inf: {inf_meaning(metric)})" if np.isinf(all_y).any() else ""
         ax.text(
