@@ -284,7 +284,7 @@ def heatmap(
             _set_title(ax, f"{by} = {name}")
     cbar = fig.colorbar(mesh, ax=list(axes))
     cbar.set_label(f"{label(metric)}, {reduced}")
-    notes = [f"{reduced} of {metric} over {n_per_cell} cases per cell"]
+    notes = [f"{reduced} of {metric} over {n_per_cell:,} cases per cell"]
     if n_inf:
         notes.append(f"black: {n_inf} cells inf ({inf_meaning(metric)} in the cell)")
     if n_nan:
@@ -359,7 +359,7 @@ def line(
     ax.set_xlabel(label(x))
     ax.set_ylabel(f"{label(metric)}, {reduced}")
     _set_title(
-        ax, (title + "\n" if title else "") + f"{reduced} of {metric} over {n_per_point} cases per point"
+        ax, (title + "\n" if title else "") + f"{reduced} of {metric} over {n_per_point:,} cases per point"
     )
     ax.grid(alpha=0.3)
     return fig, ax
