@@ -266,6 +266,9 @@ def _sweep(args: argparse.Namespace) -> int:
         + (f", {rate / 1e6:.3g} M trajectory-steps/s (compilation included)" if rate else "")
         + f", success rate {meta['success_rate']:.1%}, status {meta['status_counts']}"
     )
+    horizon = meta.get("horizon")
+    if horizon and horizon["warning"]:
+        print(f"warning: {horizon['warning']}", file=sys.stderr)
     guard = meta["accuracy_guard"]
     if guard and guard["warning"]:
         print(f"warning: {guard['warning']}", file=sys.stderr)

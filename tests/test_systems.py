@@ -58,8 +58,8 @@ STRESSORS = [
 )
 def test_generic_system_gives_the_fast_kernels_metrics_in_float64(cases, stress):
     """Two RK4 discretisations of one ODE (error coordinates, 12 absolute states): they agree to
-    1e-8 at dt = 2.5 ms, and their difference falls with order 4 in dt (so it is the
-    discretisation, not the model). The random stressors draw the same numbers in both; their
+    1e-8 at dt = 2.5 ms (1e-7 with a random drive), and their difference falls with order 4 in dt
+    (so it is the discretisation, not the model). The random stressors draw the same numbers in both; their
     processes are drawn per step, so another dt is another realisation and only the level at each
     dt is compared."""
     stochastic = any(k.startswith(("gm_", "noise_")) for k in stress)
@@ -72,7 +72,10 @@ def test_generic_system_gives_the_fast_kernels_metrics_in_float64(cases, stress)
             fast["settling_time"] == gen["settling_time"]
         ).all()
         diffs.append(rel_diff(fast, gen))
-    assert diffs[-1] < 1e-8
+    # 1e-8 for the deterministic loops; a random drive's level depends on its realisation (from
+    # 8e-10 to 1.7e-8 over seeds 0-3 with the Gauss-Markov current), so 1e-7 there: still five
+    # orders below any difference of model (a wrong term moves a metric by > 1e-3)
+    assert diffs[-1] < (1e-7 if stochastic else 1e-8)
     if not stochastic:
         assert diffs[0] / diffs[2] > 50  # a quarter of the step: 256 at order 4; > 50 is order > 2.8
 

@@ -439,9 +439,7 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
 
     from ..sim import executors
 
-    horizon = horizon_check(spec)
-    if horizon and horizon["warning"]:
-        _stderr_warning(horizon["warning"])
+    horizon = horizon_check(spec)  # warned of with the results (after every input is validated)
     client = None
     if scheduler:
         client = executors.connect(scheduler)
