@@ -356,7 +356,31 @@ def _conditions(args: argparse.Namespace) -> int:
     return 0
 
 
+#: With --epsilon, the share of a claim's cases assumed judgeable (the horizon leaves about 5% of
+#: the check's cases undecided); a shortfall is reported, never hidden.
+UNDECIDED_MARGIN = 0.9
+
+
 def _check(args: argparse.Namespace) -> int:
+    from .studies import confidence
+
+    if not (math.isfinite(args.confidence) and 0 < args.confidence < 1):
+        raise InvalidInput(f"--confidence must be a number in (0, 1), e.g. 0.99, got {args.confidence}")
+    if args.epsilon is not None:
+        if not (math.isfinite(args.epsilon) and 0 < args.epsilon < 1):
+            raise InvalidInput(f"--epsilon must be a probability in (0, 1), e.g. 1e-3, got {args.epsilon}")
+        if args.samples is not None:
+            raise InvalidInput("give --samples or --epsilon (which chooses the samples), not both")
+        if args.gains:
+            raise InvalidInput("--epsilon chooses how many gain sets to draw; with --gains they are given")
+    if args.samples is None:
+        args.samples = 512
+        if args.epsilon is not None:  # enough cases for the claim judged on the fewest of them
+            from .studies.check import CLAIMS, CheckConfig
+
+            need = confidence.samples_for(args.epsilon, args.confidence, len(CLAIMS))
+            share = min(CheckConfig.zero_current_share, 1 - CheckConfig.zero_current_share)
+            args.samples = math.ceil(need / (share * UNDECIDED_MARGIN))
     if args.samples < 1:
         raise InvalidInput(f"--samples must be >= 1, got {args.samples}")
     if not (math.isfinite(args.vc_max) and args.vc_max >= 0):
@@ -370,7 +394,9 @@ def _check(args: argparse.Namespace) -> int:
     from .systems.params import Gains
     from .viz import plots
 
-    cfg = check.CheckConfig(samples=args.samples, seed=args.seed, vc_max=args.vc_max, base=vehicle)
+    cfg = check.CheckConfig(
+        samples=args.samples, seed=args.seed, vc_max=args.vc_max, base=vehicle, confidence=args.confidence
+    )
     gains = None
     if args.gains:
         gains = _read_gains(args.gains)
@@ -397,6 +423,23 @@ def _check(args: argparse.Namespace) -> int:
         f"{report['undecided']} too slow for the horizon to judge convergence"
     )
     print(f"claims failed: {report['claims']}")
+    g = report["guarantee"]
+    print(
+        f"what the sampled cases license, with confidence {g['confidence']:g} for the "
+        f"{g['bonferroni_claims']} claims together (Bonferroni; one-sided Clopper-Pearson), about the "
+        "check's sampling distribution, not a worst case over the box:"
+    )
+    for c, v in g["claims"].items():
+        print(
+            f"  P({c} fails) <= {v['epsilon']:.3g}  ({v['counterexamples']} of {v['n_cases']:,} cases: "
+            f"{v['judged_on']})"
+        )
+    if args.epsilon is not None:
+        short = [c for c, v in g["claims"].items() if v["epsilon"] > args.epsilon]
+        if short:
+            print(
+                f"warning: --epsilon {args.epsilon:g} not certified for {', '.join(short)}", file=sys.stderr
+            )
     ratio = report["max_tail_over_lyapunov_bound"]
     if ratio is not None:
         print(f"largest empirical ultimate bound / Lyapunov bound: {ratio:.3g}")
@@ -734,7 +777,19 @@ def build_parser() -> argparse.ArgumentParser:
         "to --vc-max and initial states in a box, simulate them, and test the theorem's claims. "
         "Exit code 0: no counterexample; 1: at least one, written to check.json with a reproducer.",
     )
-    ch.add_argument("--samples", type=int, default=512, help="gain sets / cases (default: %(default)s)")
+    ch.add_argument("--samples", type=int, help="gain sets / cases (default: 512, or what --epsilon needs)")
+    ch.add_argument(
+        "--epsilon",
+        type=float,
+        help="draw the fewest cases that certify P(a claim fails) <= EPSILON at --confidence when "
+        "none fails (e.g. 1e-3)",
+    )
+    ch.add_argument(
+        "--confidence",
+        type=float,
+        default=0.99,
+        help="confidence shared by the claims' bounds (Bonferroni; default: %(default)s)",
+    )
     ch.add_argument("--seed", type=int, default=0, help="seed of every draw (default: %(default)s)")
     ch.add_argument("--vc-max", type=float, default=0.5, help="largest current [m/s] (default: %(default)s)")
     ch.add_argument(

@@ -31,6 +31,7 @@ from ..systems import inputs, registry, theorem
 from ..systems.base import System
 from ..systems.params import Gains
 from ..systems.schema import InvalidInput
+from . import confidence
 from .scenarios import BOX, GAIN_BOX, describe, vehicle_of
 
 CLAIMS = ("bounded", "converges", "within_lyapunov_bound", "V3_nonincreasing")
@@ -52,6 +53,8 @@ class CheckConfig:
     # 3e8 N are seen on the way back (the same at dt = 2e-4); "bounded" means below this
     diverge: float = 1e12
     decades: float = 8.0
+    # the confidence the claims' bounds share (Bonferroni over CLAIMS; auvjax.studies.confidence)
+    confidence: float = 0.99
     # the vehicle and reference every case shares (m11 ... d33, u_d); the paper's where not given
     base: dict = field(default_factory=dict)
 
@@ -213,8 +216,71 @@ def run_check(
             "converging_anyway": int(converge.sum()),
             "share": float(converge.mean()),
         },
+        "guarantee": guarantee(table, cfg, planted),
     }
     return report, table
+
+
+#: The (conditional) distribution each claim's bound is about.
+JUDGED_ON = {
+    "bounded": "every case",
+    "converges": "cases with V_C = 0 whose slowest linear mode decays within the horizon",
+    "within_lyapunov_bound": "cases with V_C > 0 whose slowest linear mode decays within the horizon",
+    "V3_nonincreasing": "every case",
+}
+
+
+def judged(table: pd.DataFrame) -> dict[str, np.ndarray]:
+    """Per claim, the cases it is judged on: every case for ``bounded`` and ``V3_nonincreasing``;
+    the current-free decided cases for ``converges``, the decided ones under a current for
+    ``within_lyapunov_bound``."""
+    every = np.ones(len(table), bool)
+    decided = table["decided"].to_numpy()
+    zero = (table["V_C"] == 0).to_numpy()
+    return {
+        "bounded": every,
+        "converges": decided & zero,
+        "within_lyapunov_bound": decided & ~zero,
+        "V3_nonincreasing": every,
+    }
+
+
+def guarantee(table: pd.DataFrame, cfg: CheckConfig, planted: bool = False) -> dict:
+    """What the sampled cases license, per claim: with ``n`` i.i.d. cases judged and ``k``
+    violations, the probability of a violation under the sampling distribution is at most
+    ``epsilon`` (one-sided Clopper-Pearson) with confidence ``1 - (1 - confidence) / 4``, so that
+    the four claims hold together with ``confidence`` (Bonferroni). Cases found by a search are not
+    draws from the distribution and are not counted here."""
+    per = 1 - (1 - cfg.confidence) / len(CLAIMS)
+    masks = judged(table)
+    claims = {}
+    for c in CLAIMS:
+        n = int(masks[c].sum())
+        k = int((~table[c].to_numpy() & masks[c]).sum())
+        claims[c] = {
+            "n_cases": n,
+            "counterexamples": k,
+            "epsilon": confidence.upper_bound(k, n, per),
+            "judged_on": JUDGED_ON[c],
+        }
+    gains = (
+        "the given gain sets, each once"
+        if planted
+        else f"(k1, r_d, k3, k4) uniform in {dict(GAIN_BOX)} with k2 = k1 m11/m22, kept where Theorem 1's "
+        "conditions hold (rejection sampling)"
+    )
+    currents = (
+        f"V_C = 0 with probability {cfg.zero_current_share:g}, else uniform on [0, {cfg.vc_max:g}] m/s; "
+        "beta_C uniform on [0, 2 pi)"
+    )
+    return {
+        "confidence": cfg.confidence,
+        "bonferroni_claims": len(CLAIMS),
+        "per_claim_confidence": per,
+        "distribution": f"{gains}; initial states uniform in {dict(BOX)}; {currents}",
+        "claims": claims,
+        "not_counted": "counterexamples found by the gradient search (not draws from the distribution)",
+    }
 
 
 def worst_case_frame(

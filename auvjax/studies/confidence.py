@@ -1,0 +1,43 @@
+"""What sampled claims license: exact binomial bounds (Clopper-Pearson, from scipy.stats).
+
+A claim tested on ``n`` i.i.d. cases drawn from a stated distribution, violated in ``k`` of them,
+bounds the probability ``p`` of a violation under that distribution: ``p <= upper_bound(k, n, C)``
+with confidence ``C`` (the one-sided Clopper-Pearson bound; for ``k = 0`` it is the scenario
+bound ``1 - (1 - C)^(1/n)``). It says nothing about cases the distribution rarely draws: it is
+not a worst case over the box.
+"""
+
+from __future__ import annotations
+
+import math
+
+from scipy import stats
+
+
+def upper_bound(k: int, n: int, confidence: float) -> float:
+    """One-sided exact (Clopper-Pearson) upper confidence bound on a binomial proportion: the
+    largest ``p`` for which ``k`` or fewer violations in ``n`` draws has probability at least
+    ``1 - confidence``. 1 for ``n = 0`` (nothing is known)."""
+    if n == 0:
+        return 1.0
+    test = stats.binomtest(int(k), int(n), alternative="less")
+    return float(test.proportion_ci(confidence_level=confidence, method="exact").high)
+
+
+def interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided exact (Clopper-Pearson) interval on a binomial proportion; (0, 1) for ``n = 0``."""
+    if n == 0:
+        return 0.0, 1.0
+    ci = stats.binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="exact")
+    return float(ci.low), float(ci.high)
+
+
+def samples_for(epsilon: float, confidence: float, claims: int = 1) -> int:
+    """The fewest i.i.d. cases that certify ``p <= epsilon`` for each of ``claims`` claims at a
+    shared ``confidence`` (Bonferroni: each at ``1 - (1 - confidence) / claims``) when no case
+    violates any: the smallest ``n`` with ``(1 - epsilon)^n <= (1 - confidence) / claims``."""
+    if not (0 < epsilon < 1 and 0 < confidence < 1 and claims >= 1):
+        raise ValueError(
+            f"need 0 < epsilon < 1, 0 < confidence < 1, claims >= 1; got {epsilon}, {confidence}, {claims}"
+        )
+    return math.ceil(math.log((1 - confidence) / claims) / math.log1p(-epsilon) - 1e-9)
