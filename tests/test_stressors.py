@@ -3,24 +3,14 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpy_loop
 import pandas as pd
 import pytest
 from conftest import PAPER
 
-from auvjax import (
-    Current,
-    Joint,
-    Params,
-    control,
-    errors,
-    paper_initial_state,
-    plant,
-    reference,
-    reference_inputs,
-)
 from auvjax.sim import engine
-from auvjax.sim.integrate import simulate
-from auvjax.systems import disturbance
+from auvjax.systems import disturbance, registry, yang_li
+from auvjax.systems.inputs import COMMON
 from auvjax.systems.schema import InvalidInput
 
 SIM = engine.SimConfig(t_final=20.0, dt=0.02, dtype="float64", tail=5.0)
@@ -64,40 +54,144 @@ def test_saturation_never_lets_an_input_past_its_limit(cases):
     assert (table["peak_F_u"] == 250.0).any() and (table["peak_F_r"] == 60.0).any()  # and it binds
 
 
-def twelve_state(controller: Params, true: Params, t_final=20.0, dt=0.02):
-    """An independent stressed loop from the core functions: the controller's laws with its
-    parameters and current, the plant with the true ones."""
+# --- every stressor against an independent NumPy loop (tests/numpy_loop.py), every metric ---
 
-    def rhs(y, _, d=None):
-        F = control(y, controller)
-        F_d = reference_inputs(y.ref, controller.vehicle)
-        return Joint(plant(y.vehicle, F, true), reference(y.ref, F_d, controller)), F
+#: ``settle_tol`` such that some cases settle within the horizon and others do not, so that
+#: settling_time is compared finite too.
+REF_SIM = engine.SimConfig(t_final=20.0, dt=0.02, dtype="float64", tail=5.0, settle_tol=1.0)
+BASE = ("V_C", "beta_C", "x0", "y0", "psi0", "u0", "r0", "k1")
+#: Each group's stressors, drawn per case; "all" combines them. Groups with an estimate run in a
+#: batch of their own: an estimate given to a batch is every case's (without one, the controller
+#: knows the Gauss-Markov current).
+GROUPS = {
+    "saturation": {"F_u_max": (150.0, 400.0), "F_r_max": (30.0, 100.0)},
+    "noise": {
+        "noise_pos": (0.02, 0.1),
+        "noise_psi": (0.005, 0.05),
+        "noise_vel": (0.01, 0.05),
+        "noise_r": (0.005, 0.02),
+    },
+    "model_error": {f"{n}_factor": (0.95, 1.05) for n in ("m11", "m22", "m33", "d11", "d22", "d33")},
+    "gauss_markov": {
+        "gm_sigma_V": (0.05, 0.2),
+        "gm_tau_V": (2.0, 10.0),
+        "gm_sigma_beta": (0.1, 0.5),
+        "gm_tau_beta": (5.0, 20.0),
+    },
+}
+GROUPS["all"] = {k: v for g in list(GROUPS.values()) for k, v in g.items()}
+ESTIMATE = {"V_C_hat": (0.0, 0.5), "beta_C_hat": (0.0, 2 * np.pi)}
+EST_GROUPS = {"estimate": ESTIMATE, "estimate_all": {**ESTIMATE, **GROUPS["all"]}}
+PER_CASE = 4
+GENERIC = registry.system(yang_li.CONTROLLER, kernel="generic")
 
-    n = round(t_final / dt)
-    tr = simulate(rhs, paper_initial_state(), controller, dt=dt, n_steps=n)
-    e = errors(tr.y)
-    return float(np.hypot(e.x_e, e.y_e)[-1])
 
-
-@pytest.mark.parametrize("factors", [{"m11": 1.1}, {"d22": 0.7, "m33": 1.3}, {"m22": 0.9, "d11": 1.2}])
-def test_model_error_matches_an_independent_twelve_state_loop(factors):
-    nominal = Params()
-    true = nominal._replace(
-        vehicle=nominal.vehicle._replace(**{k: getattr(nominal.vehicle, k) * v for k, v in factors.items()})
+def stressed_batch(rng, groups):
+    """``PER_CASE`` random cases per group (initial state, current, k1 and the group's stressors),
+    the other groups' stressors at their neutral values (an exact estimate where one is given)."""
+    n = PER_CASE * len(groups)
+    table = pd.DataFrame(
+        {
+            "V_C": rng.uniform(0.0, 0.5, n),
+            "beta_C": rng.uniform(0, 2 * np.pi, n),
+            "x0": rng.uniform(-3, 5, n),
+            "y0": rng.uniform(-2, 8, n),
+            "psi0": rng.uniform(-1, 1, n),
+            "u0": rng.uniform(0, 4, n),
+            "r0": rng.uniform(-0.5, 1, n),
+            "k1": rng.uniform(0.6, 1.6, n),
+        }
     )
-    table, _ = engine.run(
-        pd.DataFrame(index=range(1)), {f"{k}_factor": v for k, v in factors.items()}, SIM, PAPER
+    exact = {"V_C_hat": table["V_C"], "beta_C_hat": table["beta_C"]}
+    for name in sorted({k for g in groups.values() for k in g}):
+        values = np.broadcast_to(exact.get(name, COMMON.default(name)), n).astype(float)
+        for i, ranges in enumerate(groups.values()):
+            if name in ranges:
+                values[i * PER_CASE : (i + 1) * PER_CASE] = rng.uniform(*ranges[name], PER_CASE)
+        table[name] = values
+    return table, np.repeat(list(groups), PER_CASE)
+
+
+def numpy_metrics(batches):
+    """The NumPy loop's metrics of several engine batches in one vectorised run, each case with
+    the engine's draws (its index in its batch, the seed of REF_SIM)."""
+    n_steps, dt, n_tail = REF_SIM.steps
+    table = pd.concat(batches, ignore_index=True)  # inputs a batch lacks are NaN: none given
+    ids = np.concatenate([np.arange(len(b)) for b in batches])
+    draws = numpy_loop.engine_draws(REF_SIM.seed, ids, n_steps)
+    ys, Fs = numpy_loop.Loop({k: table[k].to_numpy() for k in table}, len(table)).simulate(dt, n_steps, draws)
+    return numpy_loop.metrics(ys, Fs, dt, n_tail, REF_SIM.settle_tol)
+
+
+def stressed_results():
+    """The cases (two engine batches, without and with an estimate), their group, the fast
+    kernel's and the generic 12-state System's rows, the NumPy loop's metrics with the engine's
+    draws, and the NumPy loop's metrics of the same cases without stressors."""
+    rng = np.random.default_rng(2016)
+    batches, groups, rows = [], [], {"fast": [], "generic": []}
+    for g in (GROUPS, EST_GROUPS):
+        table, group = stressed_batch(rng, g)
+        batches.append(table)
+        groups.append(group)
+        for name, system in (("fast", PAPER), ("generic", GENERIC)):
+            rows[name].append(engine.run(table, {}, REF_SIM, system)[0])
+    n = sum(len(b) for b in batches)
+    both = numpy_metrics([*batches, *(b[list(BASE)] for b in batches)])
+    ref = {k: v[:n] for k, v in both.items()}
+    nominal = {k: v[n:] for k, v in both.items()}
+    table = pd.concat(batches, ignore_index=True)
+    rows = {k: pd.concat(v, ignore_index=True) for k, v in rows.items()}
+    return table, np.concatenate(groups), rows, ref, nominal
+
+
+stressed = pytest.fixture(scope="module", name="stressed")(stressed_results)
+
+
+#: Tolerances per System. The generic System integrates the same 12 states with the same RK4
+#: stages and the same draws as the NumPy loop, so only round-off separates them: float64 (eps
+#: 2.2e-16) over 1000 steps of a stable loop, measured <= 6e-14 relative (1e-11 for max_V3_rise,
+#: a difference of values near 1e-5, covered by atol); rtol 1e-10, atol 1e-12. The fast kernel
+#: integrates the error coordinates: another RK4 discretisation of the same ODE, so the two differ
+#: by their global truncation errors, O(dt^4) = 1.6e-7 at dt = 0.02 s times constants of order one
+#: (measured <= 5e-7 relative); rtol 2e-6, atol 1e-9. Settling times are sample times: equal for
+#: the generic System, within one step for the fast kernel.
+TOLERANCE = {"generic": (1e-10, 1e-12, 0.0), "fast": (2e-6, 1e-9, REF_SIM.dt)}
+
+
+@pytest.mark.parametrize("kernel", ["generic", "fast"])
+def test_every_stressor_matches_an_independent_numpy_loop_in_every_metric(stressed, kernel):
+    table, groups, rows, ref, _ = stressed
+    rtol, atol, settle_atol = TOLERANCE[kernel]
+    got = rows[kernel]
+    assert (got["status"] == "ok").all()
+    for group in dict.fromkeys(groups):
+        pick = groups == group
+        for name in numpy_loop.METRICS:
+            want = ref[name][pick]
+            if name == "max_V3_rise":
+                # the engine counts sample 0 against itself, so its largest rise is never below 0
+                want = np.maximum(want, 0.0)
+            tol = (0.0, settle_atol) if name == "settling_time" else (rtol, atol)
+            np.testing.assert_allclose(
+                got[name].to_numpy()[pick], want, rtol=tol[0], atol=tol[1], err_msg=f"{group}: {name}"
+            )
+
+
+def test_the_compared_cases_are_stressed_and_varied(stressed):
+    """The comparison above is not vacuous: each group's stressors move the tail error of every
+    case by more than 1e-3 relative, saturation binds where it is set, and some cases settle
+    within the horizon while others do not."""
+    table, groups, _, ref, nominal = stressed
+    change = np.abs(ref["tail_pos_err"] / nominal["tail_pos_err"] - 1)
+    for group in dict.fromkeys(groups):
+        assert (change[groups == group] > 1e-3).all(), (group, change[groups == group])
+    sat = table["F_u_max"].to_numpy() < np.inf
+    binds = (ref["peak_F_u"] == table["F_u_max"].to_numpy()) | (
+        ref["peak_F_r"] == table["F_r_max"].to_numpy()
     )
-    assert table["final_pos_err"][0] == pytest.approx(twelve_state(nominal, true), rel=1e-6)
-
-
-@pytest.mark.parametrize(("V_hat", "b_hat"), [(0.0, 0.0), (0.8, 1.0), (0.3, 2.5)])
-def test_current_estimate_matches_an_independent_twelve_state_loop(V_hat, b_hat):
-    true = Params(current=Current(V_C=0.5, beta_C=1.0))
-    controller = true._replace(current=Current(V_C=V_hat, beta_C=b_hat))
-    base = {"V_C": 0.5, "beta_C": 1.0, "V_C_hat": V_hat, "beta_C_hat": b_hat}
-    table, _ = engine.run(pd.DataFrame(index=range(1)), base, SIM, PAPER)
-    assert table["final_pos_err"][0] == pytest.approx(twelve_state(controller, true), rel=1e-6)
+    assert sat.sum() == 3 * PER_CASE and binds[sat].all()
+    settled = np.isfinite(ref["settling_time"])
+    assert 4 <= settled.sum() <= len(settled) - 4, ref["settling_time"]
 
 
 def test_gauss_markov_current_has_its_stationary_mean_and_variance():
