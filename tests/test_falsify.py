@@ -7,9 +7,12 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
+from conftest import PAPER
 
 from auvjax import Gains, TwelveState
+from auvjax.sim import engine
 from auvjax.studies import check, falsify
 from auvjax.systems import theorem, yang_li
 
@@ -53,13 +56,84 @@ def test_the_search_finds_a_known_worst_case():
     assert result["gradient"]["inputs"]["V_C"] > 0.49
 
 
-def test_gradient_beats_random_sampling_on_a_planted_hard_case():
-    """The peak surge force sits in a corner of the 8-dimensional box: random sampling with the
-    same budget rarely gets there, gradient ascent climbs to it."""
-    cfg = falsify.SearchConfig(metric="peak_F_u", budget=480, restarts=16, t_final=10.0, tail=2.0, seed=3)
-    result = falsify.search(cfg)
-    assert result["gradient"]["best"] >= result["random"]["best"]
-    assert result["gradient"]["best"] > 1.1 * result["random"]["best"]
+#: A box whose worst case is a known corner. Searched: the true current (V_C, beta_C) and the
+#: controller's estimate of it (V_C_hat, beta_C_hat), speeds in [0, 0.5] m/s; objective: the
+#: tail position error once the transient has gone (the slowest mode of the reduced system decays
+#: at 0.57 /s, so by t = 16 s the initial error is below 1e-4 of the tail error) over a tail that
+#: covers one turn of the body frame (2 pi / r_d = 15.7 s).
+HARD = falsify.SearchConfig(
+    search=("V_C", "beta_C", "V_C_hat", "beta_C_hat"),
+    metric="tail_pos_err",
+    vc_max=0.5,
+    budget=288,
+    restarts=3,
+    lr=0.6,
+    t_final=32.0,
+    tail=16.0,
+    dt=0.04,
+    seed=0,
+)
+
+
+@pytest.fixture(scope="module")
+def hard_truth():
+    """The known worst case of HARD, established without the search.
+
+    Once the heading has converged (psi_e = r_e = 0, r = r_d) the loop is linear and
+    time-invariant in (x_e, y_e, u, v), and the true current and the estimate enter it linearly,
+    each as a sinusoid at the rate r_d: the steady position error is Re(W e^{-i r_d t}) with
+    W = p W1 + p_hat W2, p = V_C e^{i beta_C}, p_hat = V_C_hat e^{i beta_C_hat}, and the tail error
+    is the largest singular value of [Re W, Im W], a seminorm of (p, p_hat), hence convex. Its
+    maximum over the discs |p|, |p_hat| <= vc_max is on their boundary: V_C = V_C_hat = vc_max. A
+    common rotation of p and p_hat shifts time only, so what is left is the relative direction
+    beta_C_hat - beta_C: brute force over 720 directions (0.5 degree) at the corner. The convexity
+    is checked on the way: moving either speed inside the box lowers the maximum.
+    """
+    d = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    base = dict(HARD.fixed)
+    corner, _ = engine.run(
+        pd.DataFrame({"V_C": 0.5, "beta_C": 0.0, "V_C_hat": 0.5, "beta_C_hat": d}), base, HARD.sim, PAPER
+    )
+    i = int(corner["tail_pos_err"].idxmax())
+    worst, delta = float(corner["tail_pos_err"][i]), float(d[i])
+    probes = pd.DataFrame(
+        {
+            "V_C": [0.45, 0.5, 0.5, 0.5],
+            "V_C_hat": [0.5, 0.45, 0.5, 0.5],
+            "beta_C": [0.0, 0.0, 1.3, 4.0],
+            "beta_C_hat": [delta, delta, 1.3 + delta, 4.0 + delta],
+        }
+    )
+    probe, _ = engine.run(probes, base, HARD.sim, PAPER)
+    return worst, delta, probe["tail_pos_err"].to_numpy()
+
+
+def test_the_hard_cases_truth_is_a_corner(hard_truth):
+    worst, delta, probe = hard_truth
+    assert (probe[:2] < 0.99 * worst).all()  # inside the box (a smaller speed), smaller
+    np.testing.assert_allclose(probe[2:], worst, rtol=1e-4)  # only the relative direction matters
+    # and it is not the exact estimate's: a wrong estimate makes the error larger than the current
+    # alone does (the exact asymptotic gain at 0.5 m/s)
+    assert worst > 1.5 * float(theorem.analytic_bound(Gains(), 0.4, 0.5))
+
+
+def test_gradient_reaches_the_known_worst_corner_and_random_sampling_does_not(hard_truth):
+    """Gradient ascent ends within 1e-3 of the brute-force worst case, at the corner (both speeds
+    at vc_max) and the worst relative direction; random sampling with the same budget of 288
+    simulations does not get within 1e-3 (in 4 dimensions it would need both speeds within
+    1e-3 of the corner and the direction within about 0.03 rad at once)."""
+    worst, delta, _ = hard_truth
+    result = falsify.search(HARD)
+    assert result["simulations"] == HARD.budget
+    grad, rand = result["gradient"], result["random"]
+    assert grad["best"] == pytest.approx(worst, rel=1e-3)
+    assert grad["best"] <= worst * (1 + 1e-4)  # the brute force is the maximum (to its grid)
+    g = grad["inputs"]
+    assert g["V_C"] > 0.5 * (1 - 1e-3) and g["V_C_hat"] > 0.5 * (1 - 1e-3)
+    off = (g["beta_C_hat"] - g["beta_C"] - delta + np.pi) % (2 * np.pi) - np.pi
+    assert abs(off) < 0.03
+    assert rand["best"] < worst * (1 - 1e-3)
+    assert rand["best"] < grad["best"]
 
 
 def test_falsify_cli_writes_the_reproducer_and_the_figures(tmp_path):
