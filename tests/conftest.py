@@ -1,4 +1,8 @@
-"""Shared helpers: random closed-loop states and parameters in float64."""
+"""Shared helpers: random closed-loop states and parameters in float64, and what a test does when
+an optional dependency (dask.distributed, a Chromium browser) is missing."""
+
+import importlib
+import os
 
 import jax
 import numpy as np
@@ -42,3 +46,35 @@ def random_params(rng, n):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20161)
+
+
+#: Values of the environment variable CI that make a missing optional dependency a failure.
+CI_TRUE = ("1", "true", "yes", "on")
+
+
+def in_ci() -> bool:
+    """Is CI set to a true value (``CI=true``, ``1``, ``yes``, ``on``, any case)?"""
+    return os.environ.get("CI", "").strip().lower() in CI_TRUE
+
+
+def require(available, what: str, how: str, *, module_level: bool = False) -> None:
+    """Skip the test (or, with ``module_level``, the module) when ``what`` is not ``available``,
+    saying so and how to get it; under CI (:func:`in_ci`) fail instead: there the environment is
+    meant to have everything, so a missing dependency must not pass as a skip."""
+    if available:
+        return
+    if in_ci():
+        pytest.fail(f"{what} is missing and CI={os.environ['CI']!r} requires it: {how}", pytrace=False)
+    pytest.skip(f"{what} is missing ({how}); with CI=true this is a failure", allow_module_level=module_level)
+
+
+def require_module(name: str, how: str):
+    """The module ``name``; when it does not import, :func:`require`'s skip of the whole test
+    module, or under CI None, so that the module's tests run and fail (``require(module, ...)``
+    in an autouse fixture) while the rest of the suite still runs."""
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        if in_ci():
+            return None
+        require(False, f"the Python package {name!r}", how, module_level=True)

@@ -1,25 +1,34 @@
 """Sweeps on a real dask.distributed cluster: scheduler and workers as separate processes on
-loopback; the table equals the local run's, also when a worker is killed mid-sweep."""
+loopback; the table equals the local run's, also when a worker is killed mid-sweep, which costs
+only the chunks that worker had (the scheduler's record says which)."""
 
+import contextlib
 import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+from collections import Counter
 
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import PAPER, require, require_module
 
-distributed = pytest.importorskip("distributed")
-
-from conftest import PAPER  # noqa: E402
+HOW = "pip install 'auvjax[distributed]'"
+distributed = require_module("distributed", HOW)
 
 from auvjax.sim import engine, executors  # noqa: E402
 
 BIN = os.path.dirname(sys.executable)
 SIM = engine.SimConfig(t_final=10.0, dt=0.01, dtype="float32", tail=3.0)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _needs_distributed():
+    """Under CI a missing dask.distributed fails every test here (elsewhere the module skips)."""
+    require(distributed, "the Python package 'distributed'", HOW)
 
 
 def free_port():
@@ -28,8 +37,8 @@ def free_port():
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def cluster():
+@contextlib.contextmanager
+def running_cluster():
     """A scheduler and two single-threaded workers, each its own process (no nanny: a killed
     worker stays dead)."""
     port = free_port()
@@ -43,32 +52,42 @@ def cluster():
             env=env,
         )
     ]
-    for _ in range(2):
-        procs.append(
-            subprocess.Popen(
-                [
-                    f"{BIN}/dask",
-                    "worker",
-                    address,
-                    "--nthreads",
-                    "1",
-                    "--no-nanny",
-                    "--no-dashboard",
-                    "--host",
-                    "127.0.0.1",
-                ],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-                env=env,
+    try:
+        for _ in range(2):
+            procs.append(
+                subprocess.Popen(
+                    [
+                        f"{BIN}/dask",
+                        "worker",
+                        address,
+                        "--nthreads",
+                        "1",
+                        "--no-nanny",
+                        "--no-dashboard",
+                        "--host",
+                        "127.0.0.1",
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    env=env,
+                )
             )
-        )
-    client = distributed.Client(address, timeout=60)
-    client.wait_for_workers(2, timeout=120)
-    yield address, client, procs[1:]
-    client.close()
-    for p in procs:
-        p.kill()
-        p.wait()
+        client = distributed.Client(address, timeout=60)
+        try:
+            client.wait_for_workers(2, timeout=120)
+            yield address, client, procs[1:]
+        finally:
+            client.close()
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+@pytest.fixture
+def cluster():
+    with running_cluster() as c:
+        yield c
 
 
 @pytest.fixture(scope="module")
@@ -95,31 +114,118 @@ def test_cluster_run_equals_the_local_run(cluster, cases, tmp_path):
     assert len(list(store.dir.glob("part-*.parquet"))) == 10  # every chunk written as it came
 
 
-def test_a_killed_worker_costs_only_its_chunks(cluster, cases):
-    _, client, workers = cluster
+@pytest.fixture(scope="module")
+def killed(cases):
+    """A sweep of 19 chunks on a cluster of its own, whose worker that computed the first chunk
+    collected is killed (SIGKILL) as soon as the engine has that chunk's rows; with the
+    scheduler's record of it: its transition log (every chunk task assigned to a worker, to
+    ``processing``, and finished, ``processing -> memory``) and its ``remove-worker`` event (the
+    dead worker's ``processing-tasks`` and ``lost-computed-tasks``: the chunks it was running and
+    the finished ones whose only copy it held)."""
+
+    def first_finished(dask_scheduler):
+        """On the scheduler (defined here so that it travels by value): the first chunk task that
+        finished."""
+        for key, start, finish, *_ in dask_scheduler.transition_log:
+            if str(key).startswith("_chunk_task") and (start, finish) == ("processing", "memory"):
+                return str(key)
+
+    def executed(dask_worker):
+        """On a worker: the tasks it has run to the end."""
+        return [str(e[0]) for e in dask_worker.state.log if len(e) > 2 and e[1:3] == ("executing", "memory")]
+
+    def chunk_transitions(dask_scheduler):
+        log = dask_scheduler.transition_log
+        return [(str(k), a, b) for k, a, b, *_ in log if str(k).startswith("_chunk_task")]
+
     local, _ = engine.run(cases, {}, SIM, PAPER, chunk=32)
-    seen = []
+    with running_cluster() as (_, client, workers):
+        pid_of = client.run(os.getpid)  # worker address -> process id
+        process = {p.pid: p for p in workers}
+        seen, victim = [], {}
 
-    def kill_one_after_the_first_chunk(n):
-        seen.append(n)
-        if len(seen) == 1:
-            workers[0].send_signal(signal.SIGKILL)
+        def kill_the_first_chunks_worker(n):
+            seen.append(n)
+            if len(seen) == 1:
+                key = client.run_on_scheduler(first_finished)
+                (address,) = [a for a, keys in client.run(executed).items() if key in keys]
+                victim.update(key=key, address=address, process=process[pid_of[address]])
+                victim["process"].send_signal(signal.SIGKILL)
 
-    remote, _ = engine.run(
-        cases,
-        {},
-        SIM,
-        PAPER,
-        chunk=32,
-        progress=kill_one_after_the_first_chunk,
-        executor=executors.Dask(client),
-    )
-    assert workers[0].wait(timeout=30) == -signal.SIGKILL
-    pd.testing.assert_frame_equal(local, remote)
-    deadline = time.monotonic() + 30
-    while len(client.scheduler_info()["workers"]) != 1 and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert len(client.scheduler_info()["workers"]) == 1
+        remote, info = engine.run(
+            cases,
+            {},
+            SIM,
+            PAPER,
+            chunk=32,
+            progress=kill_the_first_chunks_worker,
+            executor=executors.Dask(client),
+        )
+        returncode = victim["process"].wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while len(client.scheduler_info()["workers"]) != 1 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        n_workers = len(client.scheduler_info()["workers"])
+        removed = [
+            e
+            for _, e in client.get_events("all")
+            if e.get("action") == "remove-worker" and e.get("worker") == victim["address"]
+        ]
+        log = client.run_on_scheduler(chunk_transitions)
+    return {
+        "local": local,
+        "remote": remote,
+        "info": info,
+        "seen": seen,
+        "victim": victim,
+        "returncode": returncode,
+        "n_workers": n_workers,
+        "removed": removed,
+        "log": log,
+    }
+
+
+def test_a_killed_worker_costs_only_its_chunks(killed, cases):
+    k = killed
+    assert k["returncode"] == -signal.SIGKILL and k["n_workers"] == 1
+    pd.testing.assert_frame_equal(k["local"], k["remote"])  # every row, as computed locally
+    n_chunks = k["info"].n_chunks
+    assert n_chunks == 19 and k["info"].chunks_resumed == 0
+    # the engine received each chunk once: 19 progress calls, every case once
+    assert len(k["seen"]) == n_chunks and sum(k["seen"]) == len(cases)
+    # what the scheduler says the dead worker had: the chunks it was running and those it held
+    assert len(k["removed"]) == 1 and k["removed"][0]["expected"] is False
+    running = set(k["removed"][0]["processing-tasks"])
+    held = set(k["removed"][0]["lost-computed-tasks"])
+    its = running | held
+    keys = {key for key, _, _ in k["log"]}
+    assert len(keys) == n_chunks and its <= keys
+    started = Counter(key for key, _, to in k["log"] if to == "processing")
+    finished = Counter(key for key, frm, to in k["log"] if (frm, to) == ("processing", "memory"))
+    # recomputed: exactly its chunks, each once more; a running one finished once, a held one twice
+    assert {key for key in keys if started[key] > 1} == its and its
+    assert all(started[key] == 2 for key in its)
+    assert all(finished[key] == 1 for key in running - held)
+    assert all(finished[key] == 2 for key in held)
+    # kept: every other chunk ran once, on a worker that stayed
+    kept = keys - its
+    assert all(started[key] == 1 and finished[key] == 1 for key in kept)
+    assert len(kept) == n_chunks - len(its) and len(its) <= 4  # one worker's share in flight: a few
+    assert sum(started.values()) == n_chunks + len(its)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="auvjax.sim.executors.Dask.map keeps every chunk's future until the sweep ends, so a "
+    "killed worker's chunks already collected (and stored) are recomputed, and workers hold every "
+    "finished chunk's rows in memory meanwhile",
+)
+def test_a_killed_worker_does_not_cost_the_chunks_already_collected(killed):
+    """The executor's docstring: "a worker that dies loses only the chunks it was running". The
+    chunk whose rows the engine had when its worker was killed is not recomputed."""
+    held = set(killed["removed"][0]["lost-computed-tasks"])
+    assert killed["victim"]["key"] not in held
 
 
 def test_sweep_cli_on_a_cluster(cluster, tmp_path):

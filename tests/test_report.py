@@ -7,6 +7,7 @@ import sys
 import tempfile
 
 import pytest
+from conftest import require
 
 SPEC = """
 name = "rep"
@@ -83,8 +84,8 @@ def test_the_page_is_self_contained(report):
         assert text in page, text
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium: `make test` installs Debian's chromium when root")
 def test_a_real_browser_renders_every_figure(report, tmp_path):
+    require(CHROMIUM, "a Chromium browser", "`make browser` installs Debian's chromium when root")
     profile = tempfile.mkdtemp()
     dom = subprocess.run(
         [CHROMIUM, *FLAGS, f"--user-data-dir={profile}", "--dump-dom", report.as_uri()],
