@@ -214,13 +214,6 @@ def test_a_killed_worker_costs_only_its_chunks(killed, cases):
     assert sum(started.values()) == n_chunks + len(its)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="auvjax.sim.executors.Dask.map keeps every chunk's future until the sweep ends, so a "
-    "killed worker's chunks already collected (and stored) are recomputed, and workers hold every "
-    "finished chunk's rows in memory meanwhile",
-)
 def test_a_killed_worker_does_not_cost_the_chunks_already_collected(killed):
     """The executor's docstring: "a worker that dies loses only the chunks it was running". The
     chunk whose rows the engine had when its worker was killed is not recomputed."""

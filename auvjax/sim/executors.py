@@ -52,8 +52,13 @@ class Dask:
         futures = {}
         for c in chunks:
             futures[self.client.submit(_chunk_task, c, sim, retries=self.retries, pure=False)] = c
-        for fut in as_completed(list(futures)):
-            yield futures[fut], fut.result()
+        for fut in as_completed(futures):
+            # released once collected: a worker that dies later costs none of the chunks already
+            # stored, and workers do not hold finished chunks' rows until the sweep ends
+            chunk, rows = futures.pop(fut), fut.result()
+            fut.release()
+            del fut
+            yield chunk, rows
 
 
 def _ship_user_modules() -> None:
