@@ -272,7 +272,8 @@ def metrics(ys, Fs, dt, n_tail, settle_tol=0.1):
 
 def engine_draws(seed: int, draw_ids, n_steps: int):
     """The standard normals the engine draws, shape (n_steps + 1, N, 8): 8 per case and step from
-    ``fold_in(fold_in(PRNGKey(seed), case), step)`` in float64 (needs JAX's 64-bit mode)."""
+    ``fold_in(fold_in(PRNGKey(seed), case), step)``, drawn in float32 and cast to float64 as the
+    engine does."""
     import jax
     import jax.numpy as jnp
 
@@ -280,6 +281,8 @@ def engine_draws(seed: int, draw_ids, n_steps: int):
     keys = jax.vmap(lambda c: jax.random.fold_in(base, c))(jnp.asarray(draw_ids, jnp.uint32))
 
     def at(i):
-        return jax.vmap(lambda key: jax.random.normal(jax.random.fold_in(key, i), (8,), jnp.float64))(keys)
+        return jax.vmap(lambda key: jax.random.normal(jax.random.fold_in(key, i), (8,), jnp.float32))(
+            keys
+        ).astype(jnp.float64)
 
     return np.asarray(jax.vmap(at)(jnp.arange(n_steps + 1, dtype=jnp.int32)))
