@@ -70,6 +70,7 @@ METRICS = (
     "iae_pos",
     "energy",
     "max_V3_rise",
+    "peak_err",
 )
 
 
@@ -267,6 +268,7 @@ def metrics(ys, Fs, dt, n_tail, settle_tol=0.1):
         "iae_pos": np.trapezoid(pos, dx=dt, axis=0),
         "energy": np.trapezoid(power, dx=dt, axis=0),
         "max_V3_rise": np.diff(v3, axis=0).max(axis=0),
+        "peak_err": err.max(axis=0),
     }
 
 

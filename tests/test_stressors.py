@@ -168,9 +168,6 @@ def test_every_stressor_matches_an_independent_numpy_loop_in_every_metric(stress
         pick = groups == group
         for name in numpy_loop.METRICS:
             want = ref[name][pick]
-            if name == "max_V3_rise":
-                # the engine counts sample 0 against itself, so its largest rise is never below 0
-                want = np.maximum(want, 0.0)
             tol = (0.0, settle_atol) if name == "settling_time" else (rtol, atol)
             np.testing.assert_allclose(
                 got[name].to_numpy()[pick], want, rtol=tol[0], atol=tol[1], err_msg=f"{group}: {name}"

@@ -291,7 +291,7 @@ def metrics_run(
         last_above=jnp.full(zeros.shape, -1, jnp.int32),
         iae=zeros,
         energy=zeros,
-        v3_prev=observe(x0, k)[2],
+        v3_prev=jnp.full(zeros.shape, jnp.inf, zeros.dtype),  # sample 0 has no step before it
         v3_rise=jnp.full(zeros.shape, -jnp.inf, zeros.dtype),
         peak_err2=zeros,
     )
