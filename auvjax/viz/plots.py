@@ -283,6 +283,10 @@ def heatmap(
         if name is not None:
             _set_title(ax, f"{by} = {name}")
     cbar = fig.colorbar(mesh, ax=list(axes))
+    if log and norm.vmax < 10 * norm.vmin:  # less than a decade: plain numbers, not 1.725 x 10^1
+        plain = matplotlib.ticker.FuncFormatter(lambda v, _: _tick(v))
+        cbar.ax.yaxis.set_major_formatter(plain)
+        cbar.ax.yaxis.set_minor_formatter(plain)
     cbar.set_label(f"{label(metric)}, {reduced}")
     notes = [f"{reduced} of {metric} over {n_per_cell:,} cases per cell"]
     if n_inf:
