@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from scipy import stats
 
 
@@ -41,3 +42,32 @@ def samples_for(epsilon: float, confidence: float, claims: int = 1) -> int:
             f"need 0 < epsilon < 1, 0 < confidence < 1, claims >= 1; got {epsilon}, {confidence}, {claims}"
         )
     return math.ceil(math.log((1 - confidence) / claims) / math.log1p(-epsilon) - 1e-9)
+
+
+def intervals(k, n, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`interval` for arrays of counts: the Clopper-Pearson limits as quantiles of the beta
+    distribution (``scipy.stats.beta``; the same as ``binomtest``'s exact interval), 0 and 1 at the
+    ends, NaN where ``n = 0``."""
+    k, n = np.asarray(k, float), np.asarray(n, float)
+    a = (1 - confidence) / 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        low = np.where(k > 0, stats.beta.ppf(a, k, n - k + 1), 0.0)
+        high = np.where(k < n, stats.beta.ppf(1 - a, k + 1, n - k), 1.0)
+    empty = n <= 0
+    return np.where(empty, np.nan, low), np.where(empty, np.nan, high)
+
+
+def quantile_interval(values, q: float, confidence: float = 0.95) -> tuple[float, float]:
+    """Distribution-free interval for the ``q``-quantile of the distribution ``values`` were drawn
+    from (i.i.d.): the order statistics ``x_(l) <= x_(u)`` (1-based) with ``l`` the largest and ``u``
+    the smallest rank such that ``P(B < l) <= a`` and ``P(B >= u) <= a`` for ``B ~ Binomial(n, q)``
+    and ``a = (1 - confidence) / 2`` (``scipy.stats.binom``), so that it covers the quantile with
+    probability at least ``confidence``; -inf / +inf where ``n`` is too small for a rank."""
+    x = np.sort(np.asarray(values, float)[~np.isnan(np.asarray(values, float))])
+    n = len(x)
+    if n == 0:
+        return math.nan, math.nan
+    a = (1 - confidence) / 2
+    lo = int(stats.binom.ppf(a, n, q))  # smallest l with P(B <= l) >= a: P(B < l) < a
+    hi = int(stats.binom.ppf(1 - a, n, q)) + 1  # P(B <= hi - 1) >= 1 - a: P(B >= hi) <= a
+    return (x[lo - 1] if lo >= 1 else -math.inf), (x[hi - 1] if hi <= n else math.inf)

@@ -23,7 +23,7 @@ from ..systems import theorem, yang_li
 from ..systems.schema import InvalidInput
 from ..viz import plots as P
 from ..viz.report import WORST_SAVED, worst_cases
-from . import budget, trajectory
+from . import budget, confidence, trajectory
 from . import horizon as horizon_mod
 from .spec import Plot, Spec, SpecCases
 from .step import POSITION_METRICS, choose_step
@@ -146,21 +146,45 @@ def _merge(parts: list[pd.Series], keys: list[str], how: str) -> pd.Series:
     return getattr(pd.concat(parts).groupby(level=level, sort=True), how)()
 
 
+def _index(groups: list[tuple], keys: list[str]) -> pd.Index:
+    if len(keys) > 1:
+        return pd.MultiIndex.from_tuples(groups, names=keys)
+    return pd.Index([g[0] for g in groups], name=keys[0])
+
+
 def _quantiles(gathered: dict[tuple, list[np.ndarray]], keys: list[str], plot: Plot) -> pd.Series:
     """Per group, the median or :func:`quantile` of its gathered values (as :func:`reduce`)."""
     groups = sorted(gathered)
     series = (pd.Series(np.concatenate(gathered[g])) for g in groups)
     values = [v.median() if plot.reduce == "median" else quantile(v, plot.q) for v in series]
-    if len(keys) > 1:
-        index = pd.MultiIndex.from_tuples(groups, names=keys)
-    else:
-        index = pd.Index([g[0] for g in groups], name=keys[0])
-    return pd.Series(values, index=index, dtype=float, name=plot.metric)
+    return pd.Series(values, index=_index(groups, keys), dtype=float, name=plot.metric)
+
+
+#: Confidence of the intervals in the figures' CSVs.
+CI_LEVEL = 0.95
+#: A proportion's cell is marked uncertain when its interval is wider than this.
+CI_WIDE = 0.2
+
+
+def _quantile_intervals(gathered: dict[tuple, list[np.ndarray]], keys: list[str], q: float) -> pd.DataFrame:
+    """Per group: its case count and the distribution-free order-statistic interval of quantile ``q``."""
+    groups = sorted(gathered)
+    rows = []
+    for g in groups:
+        v = np.concatenate(gathered[g])
+        rows.append((int((~np.isnan(v)).sum()), *confidence.quantile_interval(v, q, CI_LEVEL)))
+    return pd.DataFrame(rows, index=_index(groups, keys), columns=["n", "ci_low", "ci_high"])
 
 
 def plot_values(
-    spec: Spec, plot: Plot, results: Results, source: SpecCases, keys: list[str], rows: int = 1 << 18
-) -> tuple[pd.Series, int, pd.Series | None]:
+    spec: Spec,
+    plot: Plot,
+    results: Results,
+    source: SpecCases,
+    keys: list[str],
+    rows: int = 1 << 18,
+    with_stats: bool = False,
+):
     """A plot's reduced metric per group of ``keys``, how many cases each group holds, and (for
     ``bound_contour``) whether any case of the group exceeds the nominal Lyapunov bound.
 
@@ -168,6 +192,11 @@ def plot_values(
     and counts) and the contour are merged batch by batch, so memory does not grow with the case
     count. Medians and quantiles are exact, so they gather the plotted metric per group (8 bytes
     per plotted case). Maxima, minima and means of one batch are :func:`reduce`'s.
+
+    With ``with_stats`` a fourth item: per group its case count ``n`` and, where the sampling
+    licenses one, a :data:`CI_LEVEL` interval ``ci_low, ci_high``: exact (Clopper-Pearson) for a
+    success rate, distribution-free (order statistics) for a median or quantile; NaN otherwise
+    (a maximum is the largest sampled value, a lower bound of the true one, and has none).
     """
     columns = None if plot.bound_contour else list(dict.fromkeys(["case", *keys, plot.metric]))
     parts, sums, counts, contours, n = [], [], [], [], 0
@@ -189,9 +218,9 @@ def plot_values(
             continue
         values = batch[plot.metric].astype(float)
         grouped = values.groupby([batch[b] for b in keys], sort=True)
+        counts.append(grouped.count())
         if plot.reduce == "mean":
             sums.append(grouped.sum())
-            counts.append(grouped.count())
             parts.append(grouped.mean())
         else:
             parts.append(grouped.agg(plot.reduce))
@@ -205,7 +234,17 @@ def plot_values(
     else:
         values = _merge(parts, keys, plot.reduce)
     contour = _merge(contours, keys, "any") if plot.bound_contour else None
-    return values, n, contour
+    if not with_stats:
+        return values, n, contour
+    if plot.reduce in ("median", "quantile"):
+        stats = _quantile_intervals(gathered, keys, 0.5 if plot.reduce == "median" else plot.q)
+    else:
+        count = _merge(counts, keys, "sum") if counts else values * 0
+        stats = pd.DataFrame({"n": count.astype(int), "ci_low": np.nan, "ci_high": np.nan})
+        if plot.metric == "success" and plot.reduce == "mean":  # a proportion of i.i.d. cases
+            k = np.rint(values.reindex(count.index).to_numpy() * count.to_numpy())
+            stats["ci_low"], stats["ci_high"] = confidence.intervals(k, count.to_numpy(), CI_LEVEL)
+    return values, n, contour, stats.reindex(values.index)
 
 
 def write_plots(spec: Spec, results: Results, out: Path, rows: int = 1 << 18) -> list[str]:
@@ -218,8 +257,13 @@ def write_plots(spec: Spec, results: Results, out: Path, rows: int = 1 << 18) ->
         by = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
         facet = CONTROLLER if spec.compared and CONTROLLER not in by else None
         keys = [*by, facet] if facet else by
-        values, n, contour = plot_values(spec, plot, results, source, keys, rows)
+        values, n, contour, stats = plot_values(spec, plot, results, source, keys, rows, with_stats=True)
         values = values.rename(f"{plot.metric}_{plot.reduce}")
+        interval = plot.metric == "success" and plot.reduce == "mean" or plot.reduce in ("median", "quantile")
+        what = (
+            "exact (Clopper-Pearson)" if plot.metric == "success" else "distribution-free (order statistics)"
+        )
+        ci_note = f"{CI_LEVEL:.0%} {what} interval" if interval else None
         per = n // max(len(values), 1)
         title = f"{spec.name}: {spec.description}" if spec.description else spec.name
         if plot.where:
@@ -236,13 +280,27 @@ def write_plots(spec: Spec, results: Results, out: Path, rows: int = 1 << 18) ->
                 log=plot.log,
                 contour=contour,
                 by=facet,
+                uncertain=(stats["ci_high"] - stats["ci_low"] > CI_WIDE)
+                if plot.metric == "success"
+                else None,
+                uncertain_note=f"{ci_note} wider than {CI_WIDE:g}" if ci_note else "",
             )
         else:
             fig, _ = P.line(
-                values, plot.x, plot.metric, plot.reduced, per, title=title, log=plot.log, by=facet
+                values,
+                plot.x,
+                plot.metric,
+                plot.reduced,
+                per,
+                title=title,
+                log=plot.log,
+                by=facet,
+                ci=stats[["ci_low", "ci_high"]] if interval else None,
+                ci_note=ci_note or "",
             )
         P.save(fig, out / f"{plot.stem}.png")
-        values.reset_index().to_csv(out / f"{plot.stem}.csv", index=False, float_format="%.6g")
+        table = pd.concat([values, stats if interval else stats[["n"]]], axis=1).reset_index()
+        table.to_csv(out / f"{plot.stem}.csv", index=False, float_format="%.6g")
         written.append(f"{plot.stem}.png")
     return written
 

@@ -230,6 +230,29 @@ def _draw_heatmap(ax, table: pd.DataFrame, cmap, norm, contour: pd.DataFrame | N
     return mesh, hatched
 
 
+def _extreme_note(reduced: str) -> str:
+    """What a sampled maximum (minimum) is: a lower (upper) bound of the true one."""
+    big = reduced == "max"
+    return (
+        f"{reduced}: the {'largest' if big else 'smallest'} sampled value, a "
+        f"{'lower' if big else 'upper'} bound of the true one"
+    )
+
+
+def _dot_cells(ax, table: pd.DataFrame, marks: pd.DataFrame, x=None, y=None) -> int:
+    """Dots over the cells of ``table`` where ``marks`` is True; returns how many."""
+    xs, xlab = _positions(table.columns.to_numpy(), x)
+    ys, ylab = _positions(table.index.to_numpy(), y)
+    xe, ye = _cell_edges(xs, _scale(xs, xlab)), _cell_edges(ys, _scale(ys, ylab))
+    mask = marks.reindex(index=table.index, columns=table.columns).fillna(False).to_numpy(dtype=bool)
+    for j, i in zip(*np.nonzero(mask), strict=True):
+        (x0, x1), (y0, y1) = xe[i : i + 2], ye[j : j + 2]
+        ax.add_patch(
+            matplotlib.patches.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, hatch="..", ec="0.5", lw=0)
+        )
+    return int(mask.sum())
+
+
 def heatmap(
     values: pd.Series,
     x: str,
@@ -241,6 +264,8 @@ def heatmap(
     log: bool = False,
     contour: pd.Series | None = None,
     by: str | None = None,
+    uncertain: pd.Series | None = None,
+    uncertain_note: str = "",
 ):
     """A metric over two grid axes; ``values`` is indexed by ``(x, y)`` (or ``(y, x)``) pairs, and
     by ``by`` too when given: then one panel per value of ``by`` (e.g. per controller), on one
@@ -251,6 +276,9 @@ def heatmap(
     on the same index) is hatched in red: the cells where the nominal theorem's bound is exceeded.
     Categorical axes (names, or numbers with ``inf``: "unlimited" for a limit) are drawn at equal
     spacing with their labels; numeric axes of log-spaced values spanning decades on a log scale.
+    ``uncertain`` (booleans on the same index) marks cells with dots, what ``uncertain_note``
+    says they are (e.g. a success rate whose interval is wide). A maximum (minimum) is said to be
+    the largest (smallest) sampled value: a lower (upper) bound of the true one.
     """
     panels = (
         {None: values}
@@ -267,7 +295,7 @@ def heatmap(
     n = len(panels)
     fig, axes = _figure((6.4 if n == 1 else 4.2 * n + 1.2, 4.8), ncols=n, squeeze=False)
     axes = axes[0]
-    hatched, n_inf, n_nan = 0, 0, 0
+    hatched, n_inf, n_nan, n_uncertain = 0, 0, 0, 0
     for ax, (name, v) in zip(axes, panels.items(), strict=True):
         table = v.unstack(level=x).sort_index()  # rows: y, columns: x
         c = None
@@ -275,6 +303,9 @@ def heatmap(
             cv = contour if by is None else contour.xs(name, level=by)
             c = cv.unstack(level=x)
         mesh, h = _draw_heatmap(ax, table, cmap, norm, c, x, y)
+        if uncertain is not None:
+            u = (uncertain if by is None else uncertain.xs(name, level=by)).unstack(level=x)
+            n_uncertain += _dot_cells(ax, table, u, x, y)
         hatched += h
         n_inf += int(np.isinf(table.to_numpy(dtype=float)).sum())
         n_nan += int(np.isnan(table.to_numpy(dtype=float)).sum())
@@ -293,8 +324,12 @@ def heatmap(
         notes.append(f"black: {n_inf} cells inf ({inf_meaning(metric)} in the cell)")
     if n_nan:
         notes.append(f"grey: {n_nan} cells NaN (no value: {metric} is not defined for these cases)")
+    if reduced in ("max", "min"):
+        notes.append(_extreme_note(reduced))
     if contour is not None:
         notes.append(f"red hatching: nominal Lyapunov bound exceeded ({hatched} cells)")
+    if uncertain is not None:
+        notes.append(f"dots: {n_uncertain} cells with a {uncertain_note}")
     _set_title(fig, (title + "\n" if title else "") + ";\n".join(notes))
     return fig, axes[0] if n == 1 else axes
 
@@ -308,9 +343,12 @@ def line(
     title: str = "",
     log: bool = False,
     by: str | None = None,
+    ci: pd.DataFrame | None = None,
+    ci_note: str = "",
 ):
     """A metric over one grid axis, one line per value of ``by`` when given (e.g. per
-    controller); infinite points are marked on the top edge in red, and a line (or a figure) whose
+    controller); ``ci`` (``ci_low``, ``ci_high`` on the same index) is drawn as error bars, what
+    ``ci_note`` says it is; infinite points are marked on the top edge in red, and a line (or a figure) whose
     values are all infinite or NaN says so in words instead of drawing markers at no level."""
     series = (
         {None: values}
@@ -332,6 +370,14 @@ def line(
             empty.append(f"{who + ': ' if who else ''}all {len(ys)} points {what}")
             continue
         (drawn,) = ax.plot(xs[finite], ys[finite], "o-", lw=1.6, ms=4, label=who or None)
+        if ci is not None:
+            c = (ci if by is None else ci.xs(name, level=by)).reindex(v.index)
+            lo, hi = c["ci_low"].to_numpy(float), c["ci_high"].to_numpy(float)
+            bars = finite & np.isfinite(lo) & np.isfinite(hi)
+            ax.errorbar(
+                xs[bars], ys[bars], yerr=[ys[bars] - lo[bars], hi[bars] - ys[bars]],
+                fmt="none", ecolor=drawn.get_color(), elinewidth=1, capsize=3, alpha=0.7,
+            )  # fmt: skip
         if np.isinf(ys).any():  # near the top edge of the axes, above every finite value, in the
             # line's colour and one row per line so that lines inf at the same x stay apart
             row = 0.97 - 0.04 * n_marked
@@ -362,8 +408,14 @@ def line(
         ax.set_yscale("log")
     ax.set_xlabel(label(x))
     ax.set_ylabel(f"{label(metric)}, {reduced}")
+    extra = [f"bars: {ci_note}"] if ci is not None and ci_note else []
+    if reduced in ("max", "min"):
+        extra.append(_extreme_note(reduced))
     _set_title(
-        ax, (title + "\n" if title else "") + f"{reduced} of {metric} over {n_per_point:,} cases per point"
+        ax,
+        (title + "\n" if title else "")
+        + f"{reduced} of {metric} over {n_per_point:,} cases per point"
+        + "".join(f";\n{e}" for e in extra),
     )
     ax.grid(alpha=0.3)
     return fig, ax

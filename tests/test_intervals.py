@@ -1,0 +1,129 @@
+"""Every sampled number in a figure's CSV carries what it licenses: exact intervals on success
+rates, distribution-free ones on quantiles, maxima called lower bounds (issue 12)."""
+
+import tomllib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from auvjax.studies import confidence, sweep
+from auvjax.studies import spec as spec_mod
+
+
+def test_vectorised_intervals_are_binomtests_exact_ones():
+    rng = np.random.default_rng(0)
+    n = rng.integers(1, 400, 200)
+    k = rng.integers(0, n + 1)
+    k[:3], n[:3] = [0, 7, 5], [5, 7, 5]  # the ends: none, all
+    low, high = confidence.intervals(k, n, 0.95)
+    for i in range(len(n)):
+        np.testing.assert_allclose(
+            (low[i], high[i]), confidence.interval(k[i], n[i], 0.95), rtol=1e-9, atol=1e-12
+        )
+    assert np.isnan(confidence.intervals([0], [0])[0]).all()
+
+
+def test_the_quantile_interval_has_its_ranks_and_its_coverage():
+    # n = 10, the median: the order statistics 2 and 9 (coverage 97.9%, a textbook table)
+    assert confidence.quantile_interval(np.arange(10.0, 0.0, -1.0), 0.5) == (2.0, 9.0)
+    # too few cases for an upper rank of the 0.99 quantile: unbounded above, not a made-up number
+    assert confidence.quantile_interval([1.0, 2.0, 3.0], 0.99)[1] == np.inf
+    # coverage over repeated samples of a known distribution: at least 95% (binomial sd 0.5%)
+    rng = np.random.default_rng(1)
+    for q in (0.5, 0.9):
+        hits = [
+            lo <= q <= hi
+            for lo, hi in (confidence.quantile_interval(rng.uniform(size=60), q) for _ in range(2000))
+        ]
+        assert np.mean(hits) >= 0.95 - 3 * np.sqrt(0.95 * 0.05 / 2000)
+    # infinite values (cases not ok) are values: the interval may reach inf
+    assert confidence.quantile_interval([1.0] * 5 + [np.inf] * 5, 0.9)[1] == np.inf
+
+
+SPEC = """
+name = "ci"
+[sim]
+t_final = 20.0
+dt = 0.05
+tail = 16.0
+settle_tol = 0.6
+guard_samples = 0
+[grid]
+V_C = { values = [0.0, 0.2, 0.4] }
+k1 = { values = [0.5, 2.0] }
+[random]
+samples = 10
+seed = 4
+x0 = { uniform = [-4.0, 10.0] }
+psi0 = { uniform = [-3.0, 3.0] }
+[[plot]]
+kind = "heatmap"
+x = "V_C"
+y = "k1"
+metric = "success"
+reduce = "mean"
+[[plot]]
+kind = "line"
+x = "V_C"
+metric = "tail_pos_err"
+reduce = "quantile"
+q = 0.9
+[[plot]]
+kind = "line"
+x = "V_C"
+metric = "tail_pos_err"
+reduce = "max"
+"""
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ci")
+    spec = spec_mod.parse(tomllib.loads(SPEC))
+    sweep.run_sweep(spec, out, progress=False)
+    return out, pd.read_parquet(out / "results.parquet")
+
+
+def test_success_rates_carry_exact_intervals_recomputed_from_the_cases(run):
+    out, table = run
+    csv = pd.read_csv(out / "heatmap_success_mean_V_C_k1.csv")
+    assert list(csv.columns) == ["V_C", "k1", "success_mean", "n", "ci_low", "ci_high"]
+    for _, row in csv.iterrows():
+        cell = table[(table["V_C"] == row["V_C"]) & (table["k1"] == row["k1"])]
+        k, n = int(cell["success"].sum()), len(cell)
+        assert row["n"] == n == 10 and row["success_mean"] == pytest.approx(k / n)
+        assert (row["ci_low"], row["ci_high"]) == pytest.approx(confidence.interval(k, n), abs=1e-6)
+    assert 0 < csv["success_mean"].mean() < 1  # some cells succeed, some do not: not vacuous
+
+
+def test_quantiles_carry_order_statistic_intervals_and_maxima_only_counts(run):
+    out, table = run
+    csv = pd.read_csv(out / "line_tail_pos_err_quantile_V_C.csv")
+    for _, row in csv.iterrows():
+        values = table.loc[table["V_C"] == row["V_C"], "tail_pos_err"].to_numpy()
+        lo, hi = confidence.quantile_interval(values, 0.9)
+        assert row["n"] == len(values) == 20
+        assert (row["ci_low"], row["ci_high"]) == pytest.approx((lo, hi), rel=1e-5)
+        assert lo <= row["tail_pos_err_quantile"] <= hi
+    maxima = pd.read_csv(out / "line_tail_pos_err_max_V_C.csv")
+    assert list(maxima.columns) == ["V_C", "tail_pos_err_max", "n"]
+
+
+def test_the_figures_say_what_their_numbers_license(run):
+    out, table = run
+    spec = spec_mod.parse(tomllib.loads(SPEC))
+    from auvjax.sim.store import Results
+    from auvjax.viz import plots
+
+    source = spec_mod.SpecCases(spec)
+    results = Results([out / "results.parquet"])
+    heat, quant, top = spec.plots
+    values, n, _, stats = sweep.plot_values(spec, heat, results, source, ["V_C", "k1"], with_stats=True)
+    wide = stats["ci_high"] - stats["ci_low"] > sweep.CI_WIDE
+    fig, _ = plots.heatmap(values, "V_C", "k1", "success", "rate", 10, uncertain=wide, uncertain_note="w")
+    assert f"dots: {int(wide.sum())} cells with a w" in fig._suptitle.get_text()
+    assert wide.any()  # ten cases per cell: most intervals are wide
+    values, *_ = sweep.plot_values(spec, top, results, source, ["V_C"])
+    fig, ax = plots.line(values, "V_C", "tail_pos_err", "max", 20)
+    assert "max: the largest sampled value, a lower bound of the true one" in ax.get_title()
