@@ -420,7 +420,9 @@ def _check(args: argparse.Namespace) -> int:
         f"checked {report['n_cases']:,} cases of {system.name} "
         f"({'given gain sets' if report['planted'] else 'gain sets satisfying Theorem 1'}, "
         f"V_C <= {args.vc_max:g} m/s, seed {args.seed}, {_vehicle_line(vehicle)}); "
-        f"{report['undecided']} too slow for the horizon to judge convergence"
+        f"{report['undecided']} too slow for the horizon to judge convergence, "
+        f"{report['bound_not_judged_short_tail']} more under a current whose circle is slower than the "
+        f"{report['config']['tail']:g} s tail window (their bound claim is not judged)"
     )
     print(f"claims failed: {report['claims']}")
     g = report["guarantee"]

@@ -53,9 +53,10 @@ def judge_claims(rows, *, tol_zero, v3_tol, decades, t_final, tail, vehicle=Vehi
     """Theorem 1's claims on simulated cases, judged anew from each case's inputs and raw engine
     metrics as docs/model.md states them (independently of ``auvjax.studies.check.evaluate``):
     ``bounded`` (status ok), ``converges`` (V_C = 0: final position error <= tol_zero),
-    ``within_lyapunov_bound`` (V_C > 0: tail error <= Lyapunov bound + tol_zero), both only where
-    the slowest linear mode (reduced position system; heading loop s^2 + k4 s + 1) has decayed by
-    e^-decades before the tail window, and ``V3_nonincreasing`` (no step rise above
+    ``within_lyapunov_bound`` (V_C > 0: tail error <= Lyapunov bound + tol_zero, only where the
+    tail window covers a period 2 pi / r_d), both only where the slowest linear mode (reduced
+    position system; heading loop s^2 + k4 s + 1) has decayed by e^-decades before the tail
+    window, and ``V3_nonincreasing`` (no step rise above
     v3_tol (1 + V3(0)), V3(0) with the paper's psi_d(0) = pi/6). Returns a frame of booleans
     (True: the claim holds), with ``decided`` and the recomputed ``lyapunov_bound``."""
     from auvjax.systems import theorem
@@ -77,7 +78,9 @@ def judge_claims(rows, *, tol_zero, v3_tol, decades, t_final, tail, vehicle=Vehi
         {
             "bounded": status == "ok",
             "converges": ~decided | current | (final <= tol_zero),
-            "within_lyapunov_bound": ~decided | ~current | (tail_err <= bound + tol_zero),
+            "within_lyapunov_bound": ~(decided & (tail >= 2 * np.pi / col["r_d"] * (1 - 1e-9)))
+            | ~current
+            | (tail_err <= bound + tol_zero),
             "V3_nonincreasing": np.asarray(rows["max_V3_rise"], float) <= v3_tol * (1 + v3_0),
             "decided": decided,
             "lyapunov_bound": bound,

@@ -11,6 +11,9 @@ Claims tested on every sampled case (float64 engine runs):
 The last two are asymptotic. They are judged only where the horizon allows: where the slowest
 linear mode (of the reduced position subsystem and of the heading loop ``s^2 + k4 s + 1``) has
 decayed by ``e^-decades`` before the tail window starts; the other cases are counted as undecided.
+The bound claim needs the tail window to cover a period ``2 pi / r_d`` of the circle too (the
+steady error rotates with it, and its maximum over a shorter window can miss its peak): cases with
+a slower circle are not judged on it (``covers_period`` False).
 - ``V3_nonincreasing``: ``V3 = psi_e^2/2 + r_e^2/2`` never rises by more than ``v3_tol (1 + V3(0))``
   from one step to the next (the integrator's error).
 
@@ -137,11 +140,15 @@ def evaluate(cases: pd.DataFrame, cfg: CheckConfig, system: System | None = None
     out["settle_time_linear"] = theorem.settle_time_linear(gains, out["r_d"].to_numpy(), cfg.decades, vehicle)
     decided = out["settle_time_linear"] <= cfg.t_final - cfg.tail
     out["decided"] = decided
+    covers = cfg.tail >= 2 * np.pi / out["r_d"] * (1 - 1e-9)
+    out["covers_period"] = covers
     out["bounded"] = out["status"] == "ok"
     out["converges"] = ~decided | (out["V_C"] > 0) | (out["final_pos_err"] <= cfg.tol_zero)
     # with V_C = 0 the bound is 0 and the claim is "converges"; the bound is judged under a current
     out["within_lyapunov_bound"] = (
-        ~decided | (out["V_C"] == 0) | (out["tail_pos_err"] <= out["lyapunov_bound"] + cfg.tol_zero)
+        ~(decided & covers)
+        | (out["V_C"] == 0)
+        | (out["tail_pos_err"] <= out["lyapunov_bound"] + cfg.tol_zero)
     )
     out["V3_nonincreasing"] = out["max_V3_rise"] <= cfg.v3_tol * (1 + v3_0)
     return out
@@ -195,10 +202,14 @@ def run_check(
     lcases = draw_cases(rng, loose, CheckConfig(**{**asdict(cfg), "zero_current_share": 1.0}))
     ltable = evaluate(lcases, cfg, system)
     converge = ltable["bounded"] & (ltable["final_pos_err"] <= cfg.tol_zero)
-    ratio = (table["tail_pos_err"] / table["lyapunov_bound"]).where((table["V_C"] > 0) & table["decided"])
+    judged_bound = (table["V_C"] > 0) & table["decided"] & table["covers_period"]
+    ratio = (table["tail_pos_err"] / table["lyapunov_bound"]).where(judged_bound)
     report = {
         "n_cases": len(table),
         "undecided": int((~table["decided"]).sum()),
+        "bound_not_judged_short_tail": int(
+            (table["decided"] & ~table["covers_period"] & (table["V_C"] > 0)).sum()
+        ),
         "largest_transient": {
             "peak_F_u": float(table["peak_F_u"].max()),
             "peak_F_r": float(table["peak_F_r"].max()),
@@ -225,14 +236,16 @@ def run_check(
 JUDGED_ON = {
     "bounded": "every case",
     "converges": "cases with V_C = 0 whose slowest linear mode decays within the horizon",
-    "within_lyapunov_bound": "cases with V_C > 0 whose slowest linear mode decays within the horizon",
+    "within_lyapunov_bound": "cases with V_C > 0 whose slowest linear mode decays within the horizon "
+    "and whose tail window covers a period 2 pi / r_d",
     "V3_nonincreasing": "every case",
 }
 
 
 def judged(table: pd.DataFrame) -> dict[str, np.ndarray]:
     """Per claim, the cases it is judged on: every case for ``bounded`` and ``V3_nonincreasing``;
-    the current-free decided cases for ``converges``, the decided ones under a current for
+    the current-free decided cases for ``converges``, the decided ones under a current whose tail
+    window covers a period ``2 pi / r_d`` for
     ``within_lyapunov_bound``."""
     every = np.ones(len(table), bool)
     decided = table["decided"].to_numpy()
@@ -240,7 +253,7 @@ def judged(table: pd.DataFrame) -> dict[str, np.ndarray]:
     return {
         "bounded": every,
         "converges": decided & zero,
-        "within_lyapunov_bound": decided & ~zero,
+        "within_lyapunov_bound": decided & table["covers_period"].to_numpy() & ~zero,
         "V3_nonincreasing": every,
     }
 
@@ -318,7 +331,8 @@ def gradient_search(
     claim on the worst case found. Adds any counterexample to ``report``."""
     from . import falsify
 
-    ratio = (table["tail_pos_err"] / table["lyapunov_bound"]).where((table["V_C"] > 0) & table["decided"])
+    judged_bound = (table["V_C"] > 0) & table["decided"] & table["covers_period"]
+    ratio = (table["tail_pos_err"] / table["lyapunov_bound"]).where(judged_bound)
     rows = ratio.dropna().sort_values(ascending=False).index[:top]
     found = []
     for i in rows:

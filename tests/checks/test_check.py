@@ -164,7 +164,8 @@ LARGE_TRANSIENT = {
 
 
 def test_a_reproducer_reruns_a_case_with_a_large_transient(monkeypatch):
-    cfg = check.CheckConfig()
+    # its circle's period 2 pi / r_d = 33.2 s: a tail window that covers it, the same 90 s before
+    cfg = check.CheckConfig(t_final=124.0, tail=34.0)
     table = check.evaluate(pd.DataFrame([LARGE_TRANSIENT]), cfg)
     assert table["bounded"].all() and table[list(check.CLAIMS)].all(axis=None)
     # plant a bound 100 times too small: the case becomes a within_lyapunov_bound counterexample

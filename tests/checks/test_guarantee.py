@@ -49,7 +49,13 @@ def test_check_json_states_each_claims_bound_on_the_cases_it_judged(tmp_path):
     assert g["confidence"] == 0.99 and g["bonferroni_claims"] == 4 and g["per_claim_confidence"] == per
     masks = check.judged(table)
     zero = (table["V_C"] == 0).to_numpy()
-    assert masks["converges"].sum() + masks["within_lyapunov_bound"].sum() == table["decided"].sum()
+    covers = table["covers_period"].to_numpy()
+    assert (table["r_d"] < 2 * np.pi / 30.0).any()  # some circles slower than the 30 s tail window
+    assert (
+        masks["converges"].sum() + masks["within_lyapunov_bound"].sum()
+        == (table["decided"] & (zero | covers)).sum()
+    )
+    assert not (masks["within_lyapunov_bound"] & ~covers).any()
     assert not (masks["converges"] & ~zero).any() and not (masks["within_lyapunov_bound"] & zero).any()
     for c in check.CLAIMS:
         v = g["claims"][c]
