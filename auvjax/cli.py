@@ -275,6 +275,40 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _estimate(args: argparse.Namespace) -> int:
+    from .studies import estimate
+    from .studies import spec as spec_mod
+    from .viz import plots
+
+    spec = spec_mod.load(args.spec)
+    if args.budget < 1:
+        raise InvalidInput(f"--budget must be >= 1, got {args.budget}")
+    result = estimate.estimate(spec, args.metric, args.threshold, args.budget, args.seed, args.method)
+    out = _out(args.out or f"results/{spec.name}-estimate")
+    samples = result.pop("samples")
+    samples.to_parquet(out / "samples.parquet", index=False)
+    fig, _ = plots.estimate_figure(result, samples, [a.name for a in spec.random], spec.name)
+    plots.save(fig, out / "estimate.png")
+    (out / "estimate.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    p = result["p"]
+    what = f"P({args.metric} > {args.threshold:g}) under {spec.name}'s [random] inputs"
+    if result["degenerate"]:
+        print(f"{what}: degenerate: {result['degenerate']}")
+    else:
+        extra = ""
+        if result["method"] == "ce":
+            extra = (
+                f"; effective sample size {result['ess']:.3g}, as precise as "
+                f"{result['mc_equivalent_simulations']:,.0f} plain Monte Carlo draws"
+            )
+        print(
+            f"{what}: {p:.3g} (95% [{result['ci_low']:.3g}, {result['ci_high']:.3g}], {result['interval']}; "
+            f"{result['n_simulations']:,} simulations, {result['method']}{extra})"
+        )
+    print(f"wrote {out}/estimate.json, estimate.png and samples.parquet")
+    return 0
+
+
 def _trajectory(args: argparse.Namespace) -> int:
     from .studies import spec as spec_mod
     from .studies import trajectory
@@ -741,6 +775,23 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", help="output folder (default: results/<spec name>/trajectories/case_N)")
     tr.add_argument("--max-cases", type=int, default=MAX_CASES, help="as for sweep (default: %(default)s)")
     tr.set_defaults(func=_trajectory)
+
+    es = sub.add_parser(
+        "estimate",
+        help="probability that a metric exceeds a threshold under a spec's random inputs",
+        description="P(metric > threshold) when the spec's [random] inputs are drawn from their "
+        "distributions (its grid fixed), by cross-entropy importance sampling on the engine (ce) or "
+        "plain Monte Carlo (mc), with a 95% interval; writes estimate.json, estimate.png and the "
+        "final draws with their weights (samples.parquet).",
+    )
+    es.add_argument("spec", help="sweep spec file: its [random] inputs and distributions, [base], [sim]")
+    es.add_argument("--metric", required=True, help="a metric of the results table, e.g. tail_pos_err")
+    es.add_argument("--threshold", type=float, required=True, help="the failure level: metric > threshold")
+    es.add_argument("--budget", type=int, default=10_000, help="simulations in all (default: %(default)s)")
+    es.add_argument("--seed", type=int, default=0, help="seed of the draws (default: %(default)s)")
+    es.add_argument("--method", choices=("ce", "mc"), default="ce", help="(default: %(default)s)")
+    es.add_argument("--out", help="output folder (default: results/<spec name>-estimate)")
+    es.set_defaults(func=_estimate)
 
     be = sub.add_parser(
         "bench",

@@ -544,3 +544,39 @@ def convergence(histories: dict, metric: str, title: str = ""):
     ax.grid(alpha=0.3)
     ax.legend()
     return fig, ax
+
+
+def estimate_figure(result: dict, samples: pd.DataFrame, inputs: list[str], name: str = ""):
+    """A rare-event estimate at a glance: the cross-entropy levels per iteration against the
+    threshold (left) and where the final draws and their failures lie in the first two random
+    inputs (right; one input: against the metric)."""
+    metric, threshold = result["metric"], result["threshold"]
+    fig, (a1, a2) = _figure((11, 4.4), ncols=2)
+    levels = [it["level"] for it in result.get("iterations", [])]
+    if levels:
+        a1.plot(range(1, len(levels) + 1), levels, "o-", label="level (elite quantile)")
+        a1.set_xlabel("cross-entropy iteration")
+        a1.set_xticks(range(1, len(levels) + 1))
+    else:
+        a1.text(0.5, 0.5, "plain Monte Carlo: no iterations", transform=a1.transAxes, ha="center")
+    a1.axhline(threshold, color="tab:red", ls="--", label=f"threshold {threshold:g}")
+    a1.set_ylabel(label(metric))
+    a1.legend(fontsize=8)
+    a1.grid(alpha=0.3)
+    fail = samples[metric].to_numpy() > threshold
+    xs = samples[inputs[0]].to_numpy()
+    ys = samples[inputs[1]].to_numpy() if len(inputs) > 1 else samples[metric].to_numpy()
+    a2.plot(xs[~fail], ys[~fail], ".", color="0.6", ms=3, label="final draws")
+    a2.plot(xs[fail], ys[fail], ".", color="tab:red", ms=4, label=f"failures ({int(fail.sum()):,})")
+    a2.set_xlabel(label(inputs[0]))
+    a2.set_ylabel(label(inputs[1] if len(inputs) > 1 else metric))
+    a2.legend(fontsize=8)
+    a2.grid(alpha=0.3)
+    p = result["p"]
+    head = f"{name}: P({metric} > {threshold:g}), {result['method']}, {result['n_simulations']:,} simulations"
+    if result["degenerate"]:
+        head += f"\ndegenerate: {result['degenerate']}"
+    else:
+        head += f"\np = {p:.3g}, 95% [{result['ci_low']:.3g}, {result['ci_high']:.3g}] ({result['interval']})"
+    _set_title(fig, head)
+    return fig, (a1, a2)
