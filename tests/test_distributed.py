@@ -221,6 +221,7 @@ def test_a_killed_worker_does_not_cost_the_chunks_already_collected(killed):
     assert killed["victim"]["key"] not in held
 
 
+@pytest.mark.slow
 def test_sweep_cli_on_a_cluster(cluster, tmp_path):
     address, _, _ = cluster
     spec = tmp_path / "s.toml"

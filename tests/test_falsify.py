@@ -181,6 +181,7 @@ def test_falsify_cli_writes_the_reproducer_and_the_figures(tmp_path):
     assert bad.returncode == 2 and "--metric must be one of" in bad.stderr
 
 
+@pytest.mark.slow
 def test_check_with_gradient_search_tests_the_bound_on_the_worst_cases_found():
     cfg = check.CheckConfig(samples=32, seed=2)
     report, table = check.run_check(cfg)
