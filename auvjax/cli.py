@@ -264,7 +264,13 @@ def _sweep(args: argparse.Namespace) -> int:
     print(
         f"wall {meta['wall_s']:.1f} s"
         + (f", {rate / 1e6:.3g} M trajectory-steps/s (compilation included)" if rate else "")
-        + f", success rate {meta['success_rate']:.1%}, status {meta['status_counts']}"
+        + f", success rate {meta['success_rate']:.1%}"
+        + (
+            f" (95% [{meta['success_rate_ci'][0]:.1%}, {meta['success_rate_ci'][1]:.1%}])"
+            if meta.get("success_rate_ci")
+            else " (averaged over the grid)"
+        )
+        + f", status {meta['status_counts']}"
     )
     horizon = meta.get("horizon")
     if horizon and horizon["warning"]:

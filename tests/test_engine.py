@@ -177,6 +177,7 @@ def test_interrupted_run_keeps_its_chunks_and_resumes(cases, tmp_path):
         engine.ChunkStore(tmp_path, key="other", n_cases=len(cases), chunk=2).open(resume=True)
 
 
+@pytest.mark.slow  # tests/test_guard.py keeps the coarse and the agreeing step in the default suite
 def test_accuracy_guard_flags_a_coarse_dt(cases):
     coarse = engine.SimConfig(t_final=10.0, dt=0.25, dtype="float32", tail=4.0)
     table, _ = engine.run(cases, {}, coarse, PAPER)

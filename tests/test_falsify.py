@@ -17,18 +17,24 @@ from auvjax.studies import check, falsify
 from auvjax.systems import theorem, yang_li
 
 
-def test_gradients_through_the_simulation_match_finite_differences():
-    cfg = falsify.SearchConfig(t_final=10.0, tail=3.0)
+@pytest.mark.parametrize(
+    "metric",
+    [
+        "tail_pos_err",
+        pytest.param("peak_F_u", marks=pytest.mark.slow),
+        pytest.param("iae_pos", marks=pytest.mark.slow),
+    ],
+)
+def test_gradients_through_the_simulation_match_finite_differences(metric):
+    c = falsify.SearchConfig(t_final=10.0, tail=3.0, metric=metric)
     theta = jnp.array([0.3, -0.2, 0.5, 0.1, -0.4, 0.2, 0.7, 1.0])
-    for metric in ("tail_pos_err", "peak_F_u", "iae_pos"):
-        c = falsify.SearchConfig(**{**cfg.__dict__, "metric": metric})
-        f = jax.jit(lambda t, c=c: falsify.objective(t, c))  # one compilation for all evaluations
-        g = np.asarray(jax.grad(f)(theta))
-        eps = 1e-6
-        fd = np.array(
-            [(f(theta.at[i].add(eps)) - f(theta.at[i].add(-eps))) / (2 * eps) for i in range(len(theta))]
-        )
-        np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max(), err_msg=metric)
+    f = jax.jit(lambda t: falsify.objective(t, c))  # one compilation for all evaluations
+    g = np.asarray(jax.grad(f)(theta))
+    eps = 1e-6
+    fd = np.array(
+        [(f(theta.at[i].add(eps)) - f(theta.at[i].add(-eps))) / (2 * eps) for i in range(len(theta))]
+    )
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max(), err_msg=metric)
 
 
 def test_decode_and_encode_are_inverse_and_stay_in_the_box(rng):

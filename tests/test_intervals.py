@@ -127,3 +127,20 @@ def test_the_figures_say_what_their_numbers_license(run):
     values, *_ = sweep.plot_values(spec, top, results, source, ["V_C"])
     fig, ax = plots.line(values, "V_C", "tail_pos_err", "max", 20)
     assert "max: the largest sampled value, a lower bound of the true one" in ax.get_title()
+
+
+def test_the_overall_success_rate_has_an_interval_only_when_its_cases_are_a_sample(run, tmp_path):
+    import json
+
+    out, _ = run
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["success_rate_ci"] is None and "average over the [grid]" in meta["success_rate_is"]
+    sample = SPEC.replace("[grid]\nV_C = { values = [0.0, 0.2, 0.4] }\nk1 = { values = [0.5, 2.0] }\n", "")
+    sample = sample.replace("samples = 10", "samples = 40").replace("[sim]", "[base]\nV_C = 0.1\n[sim]")
+    spec = spec_mod.parse(tomllib.loads(sample.split("[[plot]]")[0]))
+    meta = sweep.run_sweep(spec, tmp_path / "s", progress=False)
+    table = pd.read_parquet(tmp_path / "s" / "results.parquet")
+    k, n = int(table["success"].sum()), len(table)
+    assert n == 40 and 0 < k < n
+    assert meta["success_rate_ci"] == pytest.approx(list(confidence.interval(k, n)), abs=1e-12)
+    assert "40 i.i.d. cases" in meta["success_rate_is"]

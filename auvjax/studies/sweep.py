@@ -327,6 +327,21 @@ def summary(results: Results, rows: int = 1 << 18) -> tuple[dict[str, int], floa
     return {k: int(v) for k, v in counts.items()}, success / n if n else float("nan")
 
 
+def success_interval(spec: Spec, rate: float) -> dict:
+    """What the sweep's overall success rate licenses: without a varying ``[grid]`` its cases are
+    i.i.d. draws of the ``[random]`` inputs and the rate gets its exact 95% (Clopper-Pearson)
+    interval; with one it is an average over the grid's design, not a sample, and gets none (the
+    figures' cells carry theirs)."""
+    if any(len(a.values) > 1 for a in spec.grid) or not np.isfinite(rate):
+        return {"success_rate_ci": None, "success_rate_is": "an average over the [grid] design (no interval)"}
+    n = spec.n_cases
+    low, high = confidence.interval(round(rate * n), n, CI_LEVEL)
+    return {
+        "success_rate_ci": [low, high],
+        "success_rate_is": f"a proportion of {n:,} i.i.d. cases; {CI_LEVEL:.0%} exact interval",
+    }
+
+
 def write_trajectories(spec: Spec, worst: pd.DataFrame, out: Path) -> dict:
     """The saved cases' time series (``[sim] trajectories``) and those of the ``worst`` rows (the
     worst cases, :func:`worst_rows`), each as a CSV; ``auvjax report`` draws the worst. Every case
@@ -591,6 +606,7 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
         "results": "results.parquet" if single else "results/",
         "status_counts": status_counts,
         "success_rate": success_rate,
+        **success_interval(spec, success_rate),
         "accuracy_guard": guard,
         "figures": figures,
         "trajectories": trajectories["saved"],

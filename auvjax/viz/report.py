@@ -62,6 +62,14 @@ def _trajectory_figure(out: Path, worst: dict) -> str:
     )
 
 
+def _rate_note(meta: dict) -> str:
+    """The overall success rate's interval, or why it has none (older metadata: nothing)."""
+    ci = meta.get("success_rate_ci")
+    if ci:
+        return f" (95% exact interval [{ci[0]:.1%}, {ci[1]:.1%}])"
+    return f" ({meta['success_rate_is']})" if meta.get("success_rate_is") else ""
+
+
 def _table(df: pd.DataFrame) -> str:
     return df.to_html(index=False, float_format=lambda v: f"{v:.4g}", border=0, classes="data")
 
@@ -119,7 +127,7 @@ def _page(out: Path, meta: dict, results: pd.DataFrame) -> str:
         ),
         "cases": f"{meta['n_cases']:,}",
         "status": ", ".join(f"{k}: {v:,}" for k, v in meta["status_counts"].items()),
-        "success rate": f"{meta['success_rate']:.1%}",
+        "success rate": f"{meta['success_rate']:.1%}" + _rate_note(meta),
         "dtype, steps, dt": f"{meta['dtype']}, {meta['n_steps']:,}, {meta['dt_used']:g} s",
         "wall time": f"{meta['wall_s']:.1f} s",
         "throughput": f"{(meta['traj_steps_per_s'] or 0) / 1e6:.3g} M trajectory-steps/s",
