@@ -557,10 +557,14 @@ def estimate_figure(result: dict, samples: pd.DataFrame, inputs: list[str], name
         a1.plot(range(1, len(levels) + 1), levels, "o-", label="level (elite quantile)")
         a1.set_xlabel("cross-entropy iteration")
         a1.set_xticks(range(1, len(levels) + 1))
-    else:
-        a1.text(0.5, 0.5, "plain Monte Carlo: no iterations", transform=a1.transAxes, ha="center")
-    a1.axhline(threshold, color="tab:red", ls="--", label=f"threshold {threshold:g}")
-    a1.set_ylabel(label(metric))
+        a1.axhline(threshold, color="tab:red", ls="--", label=f"threshold {threshold:g}")
+        a1.set_ylabel(label(metric))
+    else:  # plain Monte Carlo: the metric's distribution over the draws
+        values = samples[metric].to_numpy()
+        a1.hist(values[np.isfinite(values)], bins=50, color="0.6", log=True, label="draws")
+        a1.axvline(threshold, color="tab:red", ls="--", label=f"threshold {threshold:g}")
+        a1.set_xlabel(label(metric))
+        a1.set_ylabel("draws (log scale)")
     a1.legend(fontsize=8)
     a1.grid(alpha=0.3)
     fail = samples[metric].to_numpy() > threshold
