@@ -121,9 +121,15 @@ def test_the_figures_say_what_their_numbers_license(run):
     heat, quant, top = spec.plots
     values, n, _, stats = sweep.plot_values(spec, heat, results, source, ["V_C", "k1"], with_stats=True)
     wide = stats["ci_high"] - stats["ci_low"] > sweep.CI_WIDE
+    # ten cases per cell: every interval is wider than 0.2 (at least 0.31), said once, not dotted
+    assert wide.all()
     fig, _ = plots.heatmap(values, "V_C", "k1", "success", "rate", 10, uncertain=wide, uncertain_note="w")
-    assert f"dots: {int(wide.sum())} cells with a w" in fig._suptitle.get_text()
-    assert wide.any()  # ten cases per cell: most intervals are wide
+    assert "every cell has a w (10 cases per cell)" in fig._suptitle.get_text()
+    some = wide & (values.index.get_level_values("V_C") > 0)
+    fig, _ = plots.heatmap(values, "V_C", "k1", "success", "rate", 10, uncertain=some, uncertain_note="w")
+    assert f"dots: {int(some.sum())} cells with a w" in fig._suptitle.get_text() and 0 < some.sum() < len(
+        some
+    )
     values, *_ = sweep.plot_values(spec, top, results, source, ["V_C"])
     fig, ax = plots.line(values, "V_C", "tail_pos_err", "max", 20)
     assert "max: the largest sampled value, a lower bound of the true one" in ax.get_title()

@@ -303,7 +303,7 @@ def heatmap(
             cv = contour if by is None else contour.xs(name, level=by)
             c = cv.unstack(level=x)
         mesh, h = _draw_heatmap(ax, table, cmap, norm, c, x, y)
-        if uncertain is not None:
+        if uncertain is not None and not uncertain.all():  # (all: said in the note, not dotted)
             u = (uncertain if by is None else uncertain.xs(name, level=by)).unstack(level=x)
             n_uncertain += _dot_cells(ax, table, u, x, y)
         hatched += h
@@ -328,7 +328,9 @@ def heatmap(
         notes.append(_extreme_note(reduced))
     if contour is not None:
         notes.append(f"red hatching: nominal Lyapunov bound exceeded ({hatched} cells)")
-    if uncertain is not None:
+    if uncertain is not None and uncertain.all():
+        notes.append(f"every cell has a {uncertain_note} ({n_per_cell:,} cases per cell)")
+    elif uncertain is not None:
         notes.append(f"dots: {n_uncertain} cells with a {uncertain_note}")
     _set_title(fig, (title + "\n" if title else "") + ";\n".join(notes))
     return fig, axes[0] if n == 1 else axes
