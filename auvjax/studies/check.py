@@ -160,13 +160,7 @@ def reproducer(row: pd.Series, cfg: CheckConfig, claims: list[str]) -> dict:
     return {
         "failed": claims,
         "inputs": {**{k: float(v) for k, v in cfg.base.items()}, **{k: float(row[k]) for k in names}},
-        "sim": {
-            "t_final": cfg.t_final,
-            "dt": cfg.dt,
-            "dtype": "float64",
-            "tail": cfg.tail,
-            "diverge": cfg.diverge,
-        },
+        "sim": asdict(sim_config(cfg)),
         "seed": cfg.seed,
         "metrics": {
             k: float(row[k])
@@ -369,13 +363,7 @@ def gradient_search(
                     "failed": ["within_lyapunov_bound"],
                     "found_by": "gradient search",
                     "inputs": inputs,
-                    "sim": {
-                        "t_final": cfg.t_final,
-                        "dt": cfg.dt,
-                        "dtype": "float64",
-                        "tail": cfg.tail,
-                        "diverge": cfg.diverge,
-                    },
+                    "sim": asdict(sim_config(cfg)),
                     "seed": cfg.seed,
                     "metrics": {"tail_pos_err": best["best"], "lyapunov_bound": bound},
                 }

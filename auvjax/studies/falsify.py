@@ -241,7 +241,7 @@ def reproducer(result: dict, cfg: SearchConfig, system: System | None = None) ->
         "failed": [f"worst {cfg.metric}"],
         "found_by": best,
         "inputs": inputs,
-        "sim": {k: getattr(cfg.sim, k) for k in ("t_final", "dt", "dtype", "tail", "diverge")},
+        "sim": asdict(cfg.sim),
         "seed": cfg.seed,
         "metrics": {k: float(row[k]) for k in METRICS},
         "status": str(row["status"]),

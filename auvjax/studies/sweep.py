@@ -87,26 +87,37 @@ def results_table(spec: Spec, cases_df: pd.DataFrame, metrics: pd.DataFrame) -> 
     return pd.concat([metrics[["case"]].reset_index(drop=True), inputs, metrics.drop(columns="case")], axis=1)
 
 
-def nominal_bound(spec: Spec, results: pd.DataFrame) -> np.ndarray:
-    """Per case: the nominal theorem's Lyapunov bound for the case's gains, ``r_d``, ``V_C`` and
-    vehicle (stressors are not in the bound); NaN for cases of other controllers."""
-    out = np.full(len(results), np.nan)
+def _paper_law(spec: Spec, cases: pd.DataFrame):
+    """The rows of ``cases`` that run the paper's law, and their inputs, gains and vehicle (spec
+    base and case columns); None when no row does."""
     if yang_li.NAME not in spec.systems:
-        return out
+        return None
     schema = spec.systems[yang_li.NAME].schema
-    rows = _taken(spec, results, "k1")
-    sub = results[rows]
+    rows = _taken(spec, cases, "k1")
+    sub = cases[rows]
+    if not len(sub):
+        return None
     cols = {
         **{k: v for k, v in spec.base.items() if k in schema},
         **{c: sub[c].to_numpy() for c in sub if c in schema},
     }
     vehicle = inputs_mod.vehicle(cols)
     g = yang_li.CONTROLLER.gain_values(cols, vehicle, np)
-    gains = yang_li.Gains(g["k1"], g["k2"], g["k3"], g["k4"])
+    return rows, cols, yang_li.Gains(g["k1"], g["k2"], g["k3"], g["k4"]), vehicle
+
+
+def nominal_bound(spec: Spec, results: pd.DataFrame) -> np.ndarray:
+    """Per case: the nominal theorem's Lyapunov bound for the case's gains, ``r_d``, ``V_C`` and
+    vehicle (stressors are not in the bound); NaN for cases of other controllers."""
+    out = np.full(len(results), np.nan)
+    law = _paper_law(spec, results)
+    if law is None:
+        return out
+    rows, cols, gains, vehicle = law
     bound = theorem.lyapunov_bound(
         gains, inputs_mod.value(cols, "r_d"), inputs_mod.value(cols, "V_C"), vehicle
     )
-    out[rows] = np.broadcast_to(bound, len(sub))
+    out[rows] = np.broadcast_to(bound, int(rows.sum()))
     return out
 
 
@@ -429,20 +440,13 @@ def horizon_check(spec: Spec, sample: int = 4096) -> dict | None:
     if yang_li.NAME not in spec.systems:
         return None
     rows = np.unique(np.linspace(0, spec.n_cases - 1, min(spec.n_cases, sample)).astype(np.int64))
-    cases = SpecCases(spec).take(rows)
-    sub = cases[_taken(spec, cases, "k1")]
-    if not len(sub):
+    law = _paper_law(spec, SpecCases(spec).take(rows))
+    if law is None:
         return None
-    schema = spec.systems[yang_li.NAME].schema
-    cols = {
-        **{k: v for k, v in spec.base.items() if k in schema},
-        **{c: sub[c].to_numpy() for c in sub if c in schema},
-    }
-    vehicle = inputs_mod.vehicle(cols)
-    g = yang_li.CONTROLLER.gain_values(cols, vehicle, np)
-    gains = yang_li.Gains(g["k1"], g["k2"], g["k3"], g["k4"])
+    taken, cols, gains, vehicle = law
+    n = int(taken.sum())
     settle, period = (
-        np.broadcast_to(a, len(sub)) for a in horizon_mod.needs(gains, inputs_mod.value(cols, "r_d"), vehicle)
+        np.broadcast_to(a, n) for a in horizon_mod.needs(gains, inputs_mod.value(cols, "r_d"), vehicle)
     )
     t_final, tail = spec.sim.t_final, spec.sim.tail
     short = horizon_mod.shortfalls(settle, period, t_final, tail)
@@ -457,7 +461,7 @@ def horizon_check(spec: Spec, sample: int = 4096) -> dict | None:
             f"and tail = {np.ceil(fix_tail):g} or more"
         )
     return {
-        "judged_cases": int(len(sub)),
+        "judged_cases": n,
         "decades": horizon_mod.DECADES,
         "settle_s_max": float(settle[np.isfinite(settle)].max()) if np.isfinite(settle).any() else None,
         "period_s_max": float(period.max()),

@@ -188,7 +188,11 @@ def inf_meaning(metric: str) -> str:
     return "a case not ok: diverged or non-finite"
 
 
-def _draw_heatmap(ax, table: pd.DataFrame, cmap, norm, contour: pd.DataFrame | None, x=None, y=None):
+def _draw_heatmap(
+    ax, table: pd.DataFrame, cmap, norm, contour: pd.DataFrame | None, x=None, y=None, dots=None
+) -> tuple:
+    """Draw one panel; returns the mesh and how many cells were hatched (``contour``) and dotted
+    (``dots``, booleans like ``contour``)."""
     xs, xlab = _positions(table.columns.to_numpy(), x)
     ys, ylab = _positions(table.index.to_numpy(), y)
     xscale, yscale = _scale(xs, xlab), _scale(ys, ylab)
@@ -214,20 +218,23 @@ def _draw_heatmap(ax, table: pd.DataFrame, cmap, norm, contour: pd.DataFrame | N
             axis.set_major_locator(matplotlib.ticker.FixedLocator(centres))
             axis.set_major_formatter(matplotlib.ticker.FixedFormatter([_tick(c) for c in centres]))
             axis.set_minor_locator(matplotlib.ticker.NullLocator())
-    hatched = 0
-    if contour is not None:
-        mask = contour.reindex(index=table.index, columns=table.columns).fillna(False).to_numpy(dtype=float)
-        hatched = int(mask.sum())
+
+    def cells(marks: pd.DataFrame, **style) -> np.ndarray:
+        mask = marks.reindex(index=table.index, columns=table.columns).fillna(False).to_numpy(dtype=bool)
         for j, i in zip(*np.nonzero(mask), strict=True):
             (x0, x1), (y0, y1) = xe[i : i + 2], ye[j : j + 2]
-            ax.add_patch(
-                matplotlib.patches.Rectangle(
-                    (x0, y0), x1 - x0, y1 - y0, fill=False, hatch="//", ec="red", lw=0
-                )
-            )
+            ax.add_patch(matplotlib.patches.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, lw=0, **style))
+        return mask
+
+    hatched = dotted = 0
+    if contour is not None:
+        mask = cells(contour, hatch="//", ec="red")
+        hatched = int(mask.sum())
         if 0 < mask.sum() < mask.size and min(mask.shape) > 1:
-            ax.contour(xs, ys, mask, levels=[0.5], colors="red", linewidths=2)
-    return mesh, hatched
+            ax.contour(xs, ys, mask.astype(float), levels=[0.5], colors="red", linewidths=2)
+    if dots is not None:
+        dotted = int(cells(dots, hatch="..", ec="0.5").sum())
+    return mesh, hatched, dotted
 
 
 def _extreme_note(reduced: str) -> str:
@@ -237,20 +244,6 @@ def _extreme_note(reduced: str) -> str:
         f"{reduced}: the {'largest' if big else 'smallest'} sampled value, a "
         f"{'lower' if big else 'upper'} bound of the true one"
     )
-
-
-def _dot_cells(ax, table: pd.DataFrame, marks: pd.DataFrame, x=None, y=None) -> int:
-    """Dots over the cells of ``table`` where ``marks`` is True; returns how many."""
-    xs, xlab = _positions(table.columns.to_numpy(), x)
-    ys, ylab = _positions(table.index.to_numpy(), y)
-    xe, ye = _cell_edges(xs, _scale(xs, xlab)), _cell_edges(ys, _scale(ys, ylab))
-    mask = marks.reindex(index=table.index, columns=table.columns).fillna(False).to_numpy(dtype=bool)
-    for j, i in zip(*np.nonzero(mask), strict=True):
-        (x0, x1), (y0, y1) = xe[i : i + 2], ye[j : j + 2]
-        ax.add_patch(
-            matplotlib.patches.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, hatch="..", ec="0.5", lw=0)
-        )
-    return int(mask.sum())
 
 
 def heatmap(
@@ -302,10 +295,11 @@ def heatmap(
         if contour is not None:
             cv = contour if by is None else contour.xs(name, level=by)
             c = cv.unstack(level=x)
-        mesh, h = _draw_heatmap(ax, table, cmap, norm, c, x, y)
+        d = None
         if uncertain is not None and not uncertain.all():  # (all: said in the note, not dotted)
-            u = (uncertain if by is None else uncertain.xs(name, level=by)).unstack(level=x)
-            n_uncertain += _dot_cells(ax, table, u, x, y)
+            d = (uncertain if by is None else uncertain.xs(name, level=by)).unstack(level=x)
+        mesh, h, dotted = _draw_heatmap(ax, table, cmap, norm, c, x, y, d)
+        n_uncertain += dotted
         hatched += h
         n_inf += int(np.isinf(table.to_numpy(dtype=float)).sum())
         n_nan += int(np.isnan(table.to_numpy(dtype=float)).sum())
