@@ -38,11 +38,11 @@ def check_spec(spec: Spec) -> None:
     varying = [a.name for a in spec.grid if len(a.values) > 1]
     if varying:
         raise InvalidInput(
-            "auvjax estimate draws the [random] inputs at one point; the [grid] varies "
+            "estimate draws the [random] inputs at one point; the [grid] varies "
             f"{', '.join(varying)}: fix them in [base] (one estimate per point)"
         )
     if not spec.random:
-        raise InvalidInput("auvjax estimate needs [random] inputs to draw (uniform or normal)")
+        raise InvalidInput("estimate needs [random] inputs to draw (uniform or normal); the spec has none")
 
 
 class Proposal:
