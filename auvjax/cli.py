@@ -697,6 +697,116 @@ def _falsify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _box(text: str) -> tuple[str, tuple[float, float]]:
+    name, sep, rng = text.partition("=")
+    lo, sep2, hi = rng.partition(":")
+    try:
+        if not (sep and sep2 and name):
+            raise ValueError
+        return name, (float(lo), float(hi))
+    except ValueError:
+        raise InvalidInput(f"--box must be GAIN=LO:HI (e.g. k1=0.1:5), got {text!r}") from None
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from .studies import spec as spec_mod
+    from .studies import tune
+    from .viz import plots
+
+    spec = spec_mod.load(args.spec) if args.spec else tune.default_spec()
+    if args.controller:
+        spec = tune.with_controller(spec, args.controller)
+    system = next(iter(spec.systems.values()))
+    objective = tune.parse_objective(
+        args.objective,
+        force_limit=args.force_limit,
+        force_weight=args.force_weight,
+        energy_weight=args.energy_weight,
+    )
+    cfg = tune.TuneConfig(
+        objective=objective,
+        theorem=args.theorem,
+        budget=args.budget,
+        restarts=args.restarts,
+        batch=args.batch,
+        seed=args.seed,
+        lr=args.lr,
+        evaluate=args.evaluate,
+        boxes=tuple(_box(b) for b in args.box or ()),
+    )
+    cfg.validate()
+    _configure_devices(args.devices)
+    out = _out(args.out or f"results/tune/{spec.name}")
+    print(
+        f"tuning {system.name}'s gains for {objective.name} over {spec.name}'s operating conditions: "
+        f"{cfg.restarts} restarts x {cfg.batch} cases, {cfg.budget:,} simulations for each search"
+        + (", inside Theorem 1's conditions" if cfg.theorem else "")
+    )
+    result = tune.tune(spec, system, cfg)
+    table = tune.comparison_table(result)
+    table.to_csv(out / "comparison.csv", index=False)
+    (out / "tune.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    fig, _ = plots.convergence(
+        {
+            "gradient descent (Adam, best of the restarts)": result["history"]["gradient"],
+            f"grid search ({result['grid']['per_axis']} per axis)": result["history"]["grid"],
+        },
+        objective.metric,
+        f"tuning {system.name} for {objective.name} ({spec.name}, training sample of {cfg.batch}, "
+        f"seed {cfg.seed})",
+        ylabel=f"best objective found ({objective.name}" + (" + penalties)" if objective.penalised else ")"),
+    )
+    plots.save(fig, out / "convergence.png")
+    ev = result["evaluation"]
+    judged_as = f"{objective.stat} of {ev['metric']}"
+    fig, _ = plots.tune_comparison(
+        table,
+        judged_as,
+        f"{system.name} on {ev['n']:,} fresh cases of {spec.name}'s conditions "
+        "(points: value; error bars: 95% intervals)",
+    )
+    plots.save(fig, out / "comparison.png")
+    parts = []
+    for name in ("default", "grid search", "tuned"):
+        o = ev[name]["objective"]
+        parts.append(f"{name} {o['value']:.4g} [{o['ci_low']:.4g}, {o['ci_high']:.4g}]")
+    print(
+        f"{judged_as} on {ev['n']:,} fresh cases: "
+        + ", ".join(parts)
+        + f" ({ev['tuned']['objective']['interval']})"
+    )
+    gains = ", ".join(f"{k}={v:.4g}" for k, v in result["tuned"]["gains"].items())
+    c = result["conditions"]["tuned"]
+    cert = (
+        "" if c is None else "; Theorem 1 " + ("holds" if c["holds"] else "fails: " + ", ".join(c["failed"]))
+    )
+    print(f"tuned gains: {gains}{cert}")
+    for other, verdict in ev["tuned beats"].items():
+        d = ev["paired"][other]
+        pair = (
+            ""
+            if d is None
+            else (
+                f"; difference {d['difference']:+.4g} [{d['ci_low']:+.4g}, {d['ci_high']:+.4g}], "
+                f"{d['interval']}"
+            )
+        )
+        what = (
+            "yes" if verdict["intervals apart"] else ("yes on the same cases" if verdict["paired"] else "no")
+        )
+        apart = "intervals apart" if verdict["intervals apart"] else "intervals overlap"
+        print(f"tuned beats {other}: {what} ({apart}{pair})")
+    acc = result["accuracy"]
+    if not acc["ok"]:
+        print(
+            f"auvjax: warning: the tuned gains' {acc['metric']} moves by up to {acc['max_change']:.3g} "
+            f"against {acc['against']} on {acc['cases']} fresh cases: set a smaller [sim] dt",
+            file=sys.stderr,
+        )
+    print(f"wrote {out}/tune.json, comparison.csv, convergence.png and comparison.png")
+    return 0
+
+
 def _controllers(args: argparse.Namespace) -> int:
     from .systems import registry
 
@@ -953,6 +1063,58 @@ def build_parser() -> argparse.ArgumentParser:
     devices(fa)
     fa.add_argument("--out", default="results/falsify", help="output folder (default: %(default)s)")
     fa.set_defaults(func=_falsify)
+
+    tu = sub.add_parser(
+        "tune",
+        help="design gains: minimise a robust objective over a spec's operating conditions by gradient",
+        description="Choose a controller's gains that minimise a statistic of a metric over the operating "
+        "conditions of a spec's [random] inputs at its [base] (default: currents up to 0.5 m/s from any "
+        "direction and initial poses in the box), by gradient descent through the simulation (optax Adam, "
+        "restarts batched with vmap, one training sample for every step), and judge them, the default gains "
+        "and a grid search on the same budget on a fresh sample, with intervals. Writes tune.json, "
+        "comparison.csv, convergence.png and comparison.png.",
+    )
+    from .studies.tune import METRICS as TUNE_METRICS
+    from .studies.tune import STATS
+
+    tu.add_argument("spec", nargs="?", help="spec whose [random] and [base] give the operating conditions")
+    tu.add_argument(
+        "--objective",
+        default="q95:tail_pos_err",
+        help=f"STAT:METRIC, STAT {STATS}, METRIC one of {', '.join(TUNE_METRICS)} (default: %(default)s)",
+    )
+    tu.add_argument("--controller", help="shipped name or module:function (default: the spec's)")
+    tu.add_argument(
+        "--theorem",
+        action="store_true",
+        help="search only where Theorem 1's conditions hold (the paper's law)",
+    )
+    tu.add_argument(
+        "--budget", type=int, default=100_000, help="simulations per search (default: %(default)s)"
+    )
+    tu.add_argument("--restarts", type=int, default=4, help="batched restarts (default: %(default)s)")
+    tu.add_argument("--batch", type=int, default=64, help="training conditions (default: %(default)s)")
+    tu.add_argument(
+        "--evaluate", type=int, default=10_000, help="fresh conditions judged on (default: %(default)s)"
+    )
+    tu.add_argument("--seed", type=int, default=0)
+    tu.add_argument(
+        "--lr", type=float, default=0.1, help="Adam's step in the free parameters (default: %(default)s)"
+    )
+    tu.add_argument(
+        "--box",
+        action="append",
+        metavar="GAIN=LO:HI",
+        help="a gain's range (default: default/10 .. 10 default)",
+    )
+    tu.add_argument("--force-limit", type=float, default=math.inf, help="penalise peak |F_u| above this [N]")
+    tu.add_argument("--force-weight", type=float, default=10.0, help="its weight (default: %(default)s)")
+    tu.add_argument(
+        "--energy-weight", type=float, default=0.0, help="weight of the energy (default: %(default)s)"
+    )
+    devices(tu)
+    tu.add_argument("--out", help="output folder (default: results/tune/<spec name>)")
+    tu.set_defaults(func=_tune)
 
     ct = sub.add_parser("controllers", help="list the shipped controllers and their gains")
     ct.set_defaults(func=_controllers)

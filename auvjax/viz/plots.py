@@ -527,7 +527,7 @@ def regions(df: pd.DataFrame, x: str, y: str, title: str = "", tie_line: tuple |
     return fig, ax
 
 
-def convergence(histories: dict, metric: str, title: str = ""):
+def convergence(histories: dict, metric: str, title: str = "", ylabel: str | None = None):
     """Best value found against simulations spent, one line per search method."""
     fig, ax = _figure()
     for name, hist in histories.items():
@@ -535,7 +535,7 @@ def convergence(histories: dict, metric: str, title: str = ""):
             n, best = zip(*hist, strict=True)
             ax.plot(n, best, "-", lw=2, label=name)
     ax.set_xlabel("simulations spent")
-    ax.set_ylabel(f"best {label(metric)} found")
+    ax.set_ylabel(ylabel or f"best {label(metric)} found")
     _set_title(ax, title or f"worst-case search: {metric}")
     ax.grid(alpha=0.3)
     ax.legend()
@@ -580,3 +580,53 @@ def estimate_figure(result: dict, samples: pd.DataFrame, inputs: list[str], name
         head += f"\np = {p:.3g}, 95% [{result['ci_low']:.3g}, {result['ci_high']:.3g}] ({result['interval']})"
     _set_title(fig, head)
     return fig, (a1, a2)
+
+
+def tune_comparison(table: pd.DataFrame, objective: str, title: str = ""):
+    """Designs side by side on a fresh sample: the objective's statistic and what the designs
+    trade off (mean peak surge force and energy, median settling time, success rate), each a point with its
+    interval as an error bar (an open upper end, e.g. of a maximum, drawn as an arrow)."""
+    panels = (
+        ("objective", objective),
+        ("mean peak_F_u", f"mean {label('peak_F_u')}"),
+        ("mean energy", f"mean {label('energy')}"),
+        ("median settling_time", f"median {label('settling_time')}"),
+        ("success_rate", "success rate"),
+    )
+    fig, axes = _figure((15, 4.2), ncols=len(panels))
+    names = list(table["design"])
+    theorem = list(table["theorem 1"]) if "theorem 1" in table else ["n/a"] * len(names)
+    ticks = [
+        n if t == "n/a" else f"{n}\nTheorem 1 {'holds' if t == 'holds' else 'fails'}"
+        for n, t in zip(names, theorem, strict=True)
+    ]
+    colors = ["0.45", "tab:blue", "tab:red", "tab:green", "tab:purple"]
+    for ax, (what, ylabel) in zip(axes, panels, strict=True):
+        v = table[f"{what} value"].to_numpy(float)
+        lo = table[f"{what} ci_low"].to_numpy(float)
+        hi = table[f"{what} ci_high"].to_numpy(float)
+        for i in range(len(names)):
+            c = colors[i % len(colors)]
+            if not np.isfinite(v[i]):
+                ax.text(i, 0.5, "inf", ha="center", transform=ax.get_xaxis_transform(), color=c)
+                continue
+            top = hi[i] if np.isfinite(hi[i]) else v[i]
+            bottom = lo[i] if np.isfinite(lo[i]) else v[i]
+            ax.errorbar(
+                [i], [v[i]], yerr=[[v[i] - bottom], [top - v[i]]], fmt="o", color=c, capsize=6, lw=1.6
+            )
+            if np.isinf(hi[i]):
+                ax.annotate(
+                    "",
+                    (i, 1.0),
+                    (i, v[i]),
+                    xycoords=("data", "axes fraction"),
+                    textcoords="data",
+                    arrowprops={"arrowstyle": "->", "color": c},
+                )
+        ax.set_xticks(range(len(names)), ticks, fontsize=8)
+        ax.set_xlim(-0.5, len(names) - 0.5)
+        _set_title(ax, ylabel)
+        ax.grid(axis="y", alpha=0.3)
+    _set_title(fig, title or "designs on a fresh sample (points: value; error bars: 95% intervals)")
+    return fig, axes

@@ -1,0 +1,809 @@
+"""Gain design (``auvjax tune``): the gains that minimise a robust statistic of a metric over the
+operating conditions a spec describes, by gradient descent through the differentiable simulation,
+judged on a fresh sample against the default gains and a grid search on the same budget.
+
+The operating conditions are the spec's ``[random]`` inputs (their distributions) at its
+``[base]``: currents, initial poses, stressors such as ``F_u_max``. The objective is a statistic
+(``mean``, a quantile ``qNN`` or ``max``) of a metric over them (``tail_pos_err``,
+``final_pos_err``, ``iae_pos``, or ``settling``: the time the position error spends above the
+spec's ``settle_tol``, a smooth surrogate of the settling time), plus optional penalties on the
+peak surge force above a limit and on the energy (both relative to the default gains' objective).
+
+Sample average approximation with common random numbers: one training sample of ``batch``
+conditions is drawn once, and every restart, every step and the grid search are scored on the
+same cases, so objective values compare like with like. The gains are free parameters mapped
+into their box (log-uniformly: ``lo (hi/lo)^sigmoid(theta)``), moved by optax's Adam, restarts
+batched with ``vmap``; the simulation is float64 RK4 at the spec's step, each step rematerialised
+in the backward pass so memory does not grow with the horizon. With ``theorem``, the paper's law
+is searched only where Theorem 1's conditions hold: ``k2 = k1 m11/m22`` (10), ``k1`` inside the
+interval where condition (12) holds at every ``r_d`` of the conditions (``C`` is linear in ``r_d``,
+so its ends suffice), ``k3, k4 > 0``: a reparametrisation onto the certified set, so every point
+the search visits is certified. Without it the search is free and the result says which
+conditions it violates.
+
+The budget counts simulations: a forward-and-backward pass counts as 3, a forward pass as 1; the
+grid search spends the same budget on forward passes (cell centres of the same box, equal
+numbers per axis). The three designs are then run by the batch engine on ``evaluate`` fresh
+conditions drawn independently of the training sample, and each statistic gets its interval.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import time
+import tomllib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+from jax import lax
+from scipy import stats
+
+from ..sim import engine
+from ..sim.integrate import rk4_step
+from ..systems import theorem, yang_li
+from ..systems.base import Controller, System
+from ..systems.errorsystem import ErrorKernel
+from ..systems.params import Gains
+from ..systems.schema import InvalidInput
+from . import confidence
+from .scenarios import vehicle_of
+from .spec import CONTROLLER, Spec, SpecCases, SystemChoice, parse
+
+#: Metrics an objective may be a statistic of; ``settling`` is optimised as the time spent above
+#: the tolerance and judged on the fresh sample as the engine's ``settling_time``.
+METRICS = ("tail_pos_err", "final_pos_err", "iae_pos", "settling")
+JUDGED_AS = {"settling": "settling_time"}
+STATS = "mean, max, or qNN (a quantile, 0 < NN < 100, e.g. q95)"
+CONFIDENCE = 0.95
+#: The default box of a gain with default ``d > 0``: ``[d / SPAN, d * SPAN]``.
+SPAN = 10.0
+#: Largest change of the tuned gains' metric at half the step in float64 that is not reported.
+ACCURACY_RTOL, ACCURACY_ATOL = 1e-2, 1e-3
+#: Draw ids of the fresh sample start here (the training sample's are 0 .. batch - 1).
+FRESH_IDS = 1 << 30
+#: The operating conditions without a spec: the paper's reference, currents up to 0.5 m/s from any
+#: direction, initial poses uniform in the initial-state box of the studies.
+DEFAULT_CONDITIONS = """\
+name = "paper-conditions"
+description = "currents up to 0.5 m/s from any direction, initial poses uniform in the box"
+
+[sim]
+t_final = 36.0
+dt = 0.02
+tail = 16.0
+settle_tol = 0.5
+
+[random]
+samples = 1
+V_C = { uniform = [0.0, 0.5] }
+beta_C = { uniform = [0.0, 6.283185307179586] }
+x0 = { uniform = [-4.0, 10.0] }
+y0 = { uniform = [-2.0, 12.0] }
+psi0 = { uniform = [-3.141592653589793, 3.141592653589793] }
+"""
+
+
+def default_spec() -> Spec:
+    """:data:`DEFAULT_CONDITIONS` as a spec."""
+    return parse(tomllib.loads(DEFAULT_CONDITIONS), text=DEFAULT_CONDITIONS)
+
+
+def with_controller(spec: Spec, name: str) -> Spec:
+    """The spec with another controller (a shipped name, or an import path looked up in the
+    working directory)."""
+    base_dir = str(Path.cwd()) if ":" in name else spec.system.base_dir
+    choice = SystemChoice((name,), spec.system.plant, spec.system.kernel, base_dir)
+    choice.systems()  # refused here if it does not resolve
+    return dataclasses.replace(spec, system=choice)
+
+
+@dataclass(frozen=True)
+class Objective:
+    """``stat(metric)`` over the conditions, plus penalties relative to the default gains'
+    objective ``J0``: ``force_weight J0 mean(relu(peak_F_u / force_limit - 1)^2)`` and
+    ``energy_weight J0 mean(energy) / mean(energy at the default gains)``."""
+
+    metric: str = "tail_pos_err"
+    stat: str = "q95"
+    force_limit: float = math.inf
+    force_weight: float = 10.0
+    energy_weight: float = 0.0
+
+    @property
+    def q(self) -> float | None:
+        return float(self.stat[1:]) / 100 if self.stat.startswith("q") else None
+
+    @property
+    def name(self) -> str:
+        return f"{self.stat}:{self.metric}"
+
+    @property
+    def penalised(self) -> bool:
+        return math.isfinite(self.force_limit) or self.energy_weight > 0
+
+
+def parse_objective(text: str, **penalties) -> Objective:
+    """``"STAT:METRIC"`` (e.g. ``q95:tail_pos_err``) -> :class:`Objective`."""
+    parts = text.split(":") if isinstance(text, str) else []
+    if len(parts) != 2:
+        raise InvalidInput(
+            f"--objective must be STAT:METRIC with STAT {STATS} and METRIC one of "
+            f"{', '.join(METRICS)}; got {text!r}"
+        )
+    stat, metric = parts
+    m = re.fullmatch(r"q(\d+(\.\d+)?)", stat)
+    if stat not in ("mean", "max") and not (m and 0 < float(m.group(1)) < 100):
+        raise InvalidInput(f"--objective statistic must be {STATS}; got {stat!r}")
+    if metric not in METRICS:
+        raise InvalidInput(f"--objective metric must be one of {', '.join(METRICS)}; got {metric!r}")
+    obj = Objective(metric, stat, **penalties)
+    if not (obj.force_limit > 0):
+        raise InvalidInput(f"--force-limit must be > 0 N, got {obj.force_limit}")
+    for name in ("force_weight", "energy_weight"):
+        v = getattr(obj, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise InvalidInput(f"--{name.replace('_', '-')} must be a finite number >= 0, got {v}")
+    return obj
+
+
+def statistic(values, stat: str, xp=jnp):
+    """The objective's statistic of a batch of values (last axis)."""
+    if stat == "mean":
+        return xp.mean(values, axis=-1)
+    if stat == "max":
+        return xp.max(values, axis=-1)
+    return xp.quantile(values, float(stat[1:]) / 100, axis=-1)
+
+
+def _t_interval(v: np.ndarray, level: float) -> tuple[float, float]:
+    """Student-t interval of a mean (a sample without spread: the point itself)."""
+    if len(v) < 2:
+        return -math.inf, math.inf
+    sem = float(stats.sem(v))
+    if sem == 0:
+        return float(v.mean()), float(v.mean())
+    lo, hi = stats.t.interval(level, len(v) - 1, loc=float(v.mean()), scale=sem)
+    return float(lo), float(hi)
+
+
+def judged(values: np.ndarray, stat: str, level: float = CONFIDENCE) -> dict:
+    """A statistic of a fresh sample with what it licenses about the distribution it came from:
+    a mean's Student-t interval (the central limit theorem), a quantile's distribution-free
+    order-statistic interval, a maximum as a lower bound of the true one (no upper bound)."""
+    v = np.asarray(values, float)
+    n = len(v)
+    with np.errstate(invalid="ignore"):
+        value = float(statistic(v, stat, np))
+    out = {"value": value, "n": n}
+    if stat == "max":
+        return {
+            **out,
+            "ci_low": value,
+            "ci_high": math.inf,
+            "interval": "the sample maximum: a lower bound of the true maximum, no upper bound",
+        }
+    if stat == "mean":
+        if not np.all(np.isfinite(v)):
+            return {
+                **out,
+                "ci_low": math.nan,
+                "ci_high": math.nan,
+                "interval": "none: some values are infinite",
+            }
+        lo, hi = _t_interval(v, level)
+        return {
+            **out,
+            "ci_low": lo,
+            "ci_high": hi,
+            "interval": f"{level:.0%} Student t (central limit theorem)",
+        }
+    lo, hi = confidence.quantile_interval(v, float(stat[1:]) / 100, level)
+    return {
+        **out,
+        "ci_low": float(lo),
+        "ci_high": float(hi),
+        "interval": f"{level:.0%} distribution-free (order statistics, binomial)",
+    }
+
+
+def paired(a: np.ndarray, b: np.ndarray, stat: str, level: float = CONFIDENCE, seed: int = 0) -> dict | None:
+    """The difference ``stat(a) - stat(b)`` of two designs on the same cases, with an interval
+    that removes the spread the cases share: for a mean, the paired Student t interval of the mean
+    difference; for a quantile, the paired bootstrap (BCa, ``scipy.stats.bootstrap``, resampling
+    cases). None for a maximum (no interval). Cases where either is infinite count as they are
+    for a quantile and are left out for a mean."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if stat == "max":
+        return None
+    if stat == "mean":
+        both = np.isfinite(a) & np.isfinite(b)
+        d = a[both] - b[both]
+        lo, hi = _t_interval(d, level)
+        return {
+            "difference": float(d.mean()) if len(d) else math.nan,
+            "ci_low": lo,
+            "ci_high": hi,
+            "n": int(both.sum()),
+            "interval": f"{level:.0%} paired Student t",
+        }
+    q = float(stat[1:]) / 100
+
+    def diff(x, y, axis=-1):
+        return np.quantile(x, q, axis=axis) - np.quantile(y, q, axis=axis)
+
+    with np.errstate(invalid="ignore"):
+        value = float(diff(a, b))
+        res = stats.bootstrap(
+            (a, b),
+            diff,
+            paired=True,
+            vectorized=True,
+            confidence_level=level,
+            n_resamples=2000,
+            batch=200,
+            method="BCa",
+            random_state=np.random.default_rng(seed),
+        )
+    ci = res.confidence_interval
+    return {
+        "difference": value,
+        "ci_low": float(ci.low),
+        "ci_high": float(ci.high),
+        "n": len(a),
+        "interval": f"{level:.0%} paired bootstrap (BCa, 2,000 resamples of the cases)",
+    }
+
+
+# --- the gains searched ---------------------------------------------------------------------------
+
+
+def controller_of(system: System) -> Controller:
+    """The controller whose gains a System's cases take (the paper's law on the fast kernel)."""
+    if isinstance(system, ErrorKernel):
+        return yang_li.CONTROLLER
+    c = getattr(system, "controller", None)
+    if not isinstance(c, Controller):
+        raise InvalidInput(f"{system.name} has no controller gains to tune")
+    return c
+
+
+@dataclass(frozen=True)
+class Space:
+    """The searched gains: ``names`` with boxes ``[lo, hi]`` (log-scaled where ``lo > 0``), and
+    ``tied``: ``k2 = ratio k1`` (Theorem 1's (10)) when k2 is not searched but derived."""
+
+    names: tuple[str, ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    tied: float | None = None  # the ratio m11/m22 with which k2 follows k1
+
+    @property
+    def log(self) -> tuple[bool, ...]:
+        return tuple(a > 0 for a in self.lo)
+
+    def decode(self, theta, xp=jnp) -> dict:
+        """Free parameters (last axis) -> the gains, inside their boxes."""
+        out = {}
+        sig = 1 / (1 + xp.exp(-theta))
+        for j, (name, lo, hi, lg) in enumerate(zip(self.names, self.lo, self.hi, self.log, strict=True)):
+            s = sig[..., j]
+            out[name] = lo * (hi / lo) ** s if lg else lo + (hi - lo) * s
+        if self.tied is not None:
+            out["k2"] = self.tied * out["k1"]
+        return out
+
+    def encode(self, gains: dict) -> np.ndarray:
+        """The free parameters of gains strictly inside their boxes (clipped just inside)."""
+        cols = []
+        for name, lo, hi, lg in zip(self.names, self.lo, self.hi, self.log, strict=True):
+            g = float(gains[name])
+            s = math.log(g / lo) / math.log(hi / lo) if lg else (g - lo) / (hi - lo)
+            s = min(max(s, 1e-6), 1 - 1e-6)
+            cols.append(math.log(s) - math.log1p(-s))
+        return np.array(cols)
+
+    def cell_centres(self, per_axis: int) -> np.ndarray:
+        """Free parameters of the centres of ``per_axis`` equal (log-)cells per axis, every
+        combination: strictly inside the box (so on the certified set when it is one)."""
+        s = (np.arange(per_axis) + 0.5) / per_axis
+        axis = np.log(s) - np.log1p(-s)
+        mesh = np.meshgrid(*([axis] * len(self.names)), indexing="ij")
+        return np.stack([m.ravel() for m in mesh], axis=-1)
+
+    def describe(self) -> dict:
+        out = {n: [lo, hi] for n, lo, hi in zip(self.names, self.lo, self.hi, strict=True)}
+        return {"boxes": out, "k2": "k1 m11/m22 (Theorem 1's (10))" if self.tied is not None else "searched"}
+
+
+def default_gains(system: System, base: dict) -> dict[str, float]:
+    """The gains a case of ``system`` runs with unless told: ``base``'s, else the controller's
+    defaults (derived ones, such as k2 tied to k1, resolved)."""
+    c = controller_of(system)
+    given = {n: base[n] for n in c.gain_names if n in base}
+    g = c.gain_values(given, vehicle_of(base), np)
+    return {n: float(g[n]) for n in c.gain_names}
+
+
+def k1_interval(r_d: tuple[float, float], base: dict) -> tuple[float, float]:
+    """The open interval of ``k1`` where Theorem 1's (12) holds (``C(k1, r_d) > 0``) at every
+    ``r_d`` in the closed range: ``C`` is linear in ``r_d`` for each ``k1``, so the two ends decide,
+    and for ``0 < r_d < m11/m22`` it is a cubic in ``k1`` positive between its two positive roots."""
+    v = vehicle_of(base)
+    lo, hi = 0.0, math.inf
+    for r in sorted(set(r_d)):
+        if not 0 < r < v.m11 / v.m22:
+            raise InvalidInput(
+                f"--theorem needs 0 < r_d < m11/m22 = {v.m11 / v.m22:.4g} for every case; r_d takes {r:g}"
+            )
+        a = v.m11 - v.m22 * r
+        roots = np.roots([-2 * r * v.m22**2 * v.d22, 0.0, 4 * v.m22 * v.d22 * a, -(v.m11**2) * a])
+        pos = np.sort(roots[(np.abs(roots.imag) < 1e-9) & (roots.real > 0)].real)
+        if len(pos) < 2:
+            raise InvalidInput(f"--theorem: no k1 satisfies Theorem 1's (12) at r_d = {r:g}")
+        lo, hi = max(lo, pos[0]), min(hi, pos[1])
+    if not lo < hi:
+        raise InvalidInput(f"--theorem: no k1 satisfies (12) at every r_d in [{min(r_d):g}, {max(r_d):g}]")
+    return float(lo), float(hi)
+
+
+def space_for(system: System, base: dict, r_d: tuple[float, float], theorem_: bool, boxes: dict) -> Space:
+    """The searched gains of ``system``: every gain of its controller in ``boxes`` (default
+    ``[d / SPAN, d SPAN]`` around its default ``d``); with ``theorem_``, the paper's law on the
+    set where Theorem 1 holds."""
+    c = controller_of(system)
+    defaults = default_gains(system, base)
+    unknown = sorted(set(boxes) - set(c.gain_names))
+    if unknown:
+        raise InvalidInput(
+            f"--box {unknown[0]}: {c.name} has no gain of that name; its gains: {', '.join(c.gain_names)}"
+        )
+    names = list(c.gain_names)
+    tied = None
+    if theorem_:
+        if c is not yang_li.CONTROLLER:
+            raise InvalidInput(
+                f"--theorem: Theorem 1 is about the paper's law; {c.name} has no such conditions"
+            )
+        if "k2" in boxes:
+            raise InvalidInput("--theorem ties k2 to k1 m11/m22 (10): give no --box for k2")
+        v = vehicle_of(base)
+        tied = v.m11 / v.m22
+        names.remove("k2")
+    lo, hi = [], []
+    for n in names:
+        if n in boxes:
+            a, b = boxes[n]
+        elif defaults[n] > 0:
+            a, b = defaults[n] / SPAN, defaults[n] * SPAN
+        else:
+            raise InvalidInput(f"gain {n} defaults to {defaults[n]:g}: give its range with --box {n}=LO:HI")
+        if not (math.isfinite(a) and math.isfinite(b) and a < b):
+            raise InvalidInput(f"--box {n}={a:g}:{b:g} must be two finite numbers LO < HI")
+        if n == "k1" and theorem_:
+            f_lo, f_hi = k1_interval(r_d, base)
+            a, b = max(a, f_lo), min(b, f_hi)
+            if not a < b:
+                raise InvalidInput(
+                    f"--theorem: k1's box misses the interval ({f_lo:.4g}, {f_hi:.4g}) where (12) holds"
+                )
+        lo.append(float(a))
+        hi.append(float(b))
+    return Space(tuple(names), tuple(lo), tuple(hi), tied)
+
+
+def conditions_of(gains: dict, r_d: tuple[float, float], base: dict) -> dict | None:
+    """Theorem 1's verdict on the paper's law's gains at the ends of the ``r_d`` range (the worse
+    margin of each condition), None for another controller."""
+    if not all(k in gains for k in ("k1", "k2", "k3", "k4")):
+        return None
+    g = Gains(*(gains[k] for k in ("k1", "k2", "k3", "k4")))
+    verdicts = [theorem.verdict(g, r, vehicle_of(base)) for r in sorted(set(r_d))]
+    worst = min(verdicts, key=lambda v: (v["holds"], min(v["margins"].values())))
+    return {
+        "holds": all(v["holds"] for v in verdicts),
+        "failed": sorted({f for v in verdicts for f in v["failed"]}),
+        "margins": {k: min(v["margins"][k] for v in verdicts) for k in worst["margins"]},
+        "r_d": sorted(set(r_d)),
+    }
+
+
+# --- the differentiable objective -----------------------------------------------------------------
+
+
+def loss_metrics(system: System, columns: dict, sim: engine.SimConfig, draw_ids) -> dict:
+    """The metrics an objective can take, as differentiable functions of the inputs (float64 RK4
+    at the spec's step, each step rematerialised in the backward pass): the tail maximum and final
+    value of the position error, its integral, the soft time above ``settle_tol`` (a sigmoid of
+    width ``settle_tol / 10``), the peak ``|F_u|`` and the energy ``int F_u^2 + F_r^2``."""
+    n, dt, n_tail = sim.steps
+    x0, k = system.prepare(columns, dt, jnp)
+    shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in jax.tree.leaves((x0, k))))
+    x0 = jax.tree.map(lambda a: jnp.broadcast_to(a, shape), x0)
+    keys = jax.vmap(lambda c: jax.random.fold_in(jax.random.PRNGKey(sim.seed), c))(
+        jnp.asarray(draw_ids, jnp.uint32)
+    )
+    drive = system.drive(k, keys)
+    tol, width = sim.settle_tol, sim.settle_tol / 10
+
+    @jax.checkpoint
+    def step(carry, i):
+        x, ds, acc = carry
+        d, ds = drive[1](ds, i) if drive is not None else (None, ds)
+        dx, F = system.rhs(x, k, d)
+        pos2 = system.observe(x, k).pos2
+        e = jnp.sqrt(pos2 + 1e-12)
+        tail, iae, above, peak, energy = acc
+        acc = (
+            jnp.where(i >= n - n_tail, jnp.maximum(tail, pos2), tail),
+            iae + e,
+            above + jax.nn.sigmoid((e - tol) / width),
+            jnp.maximum(peak, jnp.abs(F.F_u)),
+            energy + F.F_u**2 + F.F_r**2,
+        )
+        return (rk4_step(lambda y, k_: system.rhs(y, k_, d)[0], x, dt, k, k1=dx), ds, acc), None
+
+    zero = jnp.zeros(shape)
+    acc0 = (zero, zero, zero, zero, zero)
+    ds0 = drive[0] if drive is not None else None
+    (x_n, ds_n, acc), _ = lax.scan(step, (x0, ds0, acc0), jnp.arange(n, dtype=jnp.int32))
+    tail, iae, above, peak, energy = acc
+
+    def at(x, ds, i):  # the position error and the inputs at a sample
+        d = drive[1](ds, jnp.int32(i))[0] if drive is not None else None
+        return jnp.sqrt(system.observe(x, k).pos2 + 1e-12), system.rhs(x, k, d)[1]
+
+    e_0, F_0 = at(x0, ds0, 0)
+    e_n, F_n = at(x_n, ds_n, n)
+    # the trapezoid rule over samples 0 .. n (the loop summed 0 .. n - 1)
+    return {
+        "tail_pos_err": jnp.maximum(jnp.sqrt(tail + 1e-12), e_n),
+        "final_pos_err": e_n,
+        "iae_pos": (iae + (e_n - e_0) / 2) * dt,
+        "settling": above * dt,
+        "peak_F_u": jnp.maximum(peak, jnp.abs(F_n.F_u)),
+        "energy": (energy + (F_n.F_u**2 + F_n.F_r**2 - F_0.F_u**2 - F_0.F_r**2) / 2) * dt,
+    }
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    objective: Objective = Objective()
+    theorem: bool = False
+    budget: int = 100_000
+    restarts: int = 4
+    batch: int = 64
+    seed: int = 0
+    lr: float = 0.1
+    evaluate: int = 2000
+    boxes: tuple = ()  # (gain, (lo, hi)) pairs
+
+    def validate(self) -> None:
+        for name, least in (("restarts", 1), ("batch", 2), ("evaluate", 2)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < least:
+                raise InvalidInput(f"--{name} must be an integer >= {least}, got {v!r}")
+        need = 3 * self.restarts * self.batch + self.batch
+        if self.budget < need:
+            raise InvalidInput(
+                f"--budget must be at least 3 x restarts x batch + batch = {need} simulations (one "
+                f"gradient step of every restart and the default gains' score), got {self.budget}"
+            )
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise InvalidInput(f"--lr must be a finite number > 0, got {self.lr}")
+
+
+def check_spec(spec: Spec, system: System) -> None:
+    """Tuning draws the conditions from ``[random]`` at ``[base]``; the gains are not conditions."""
+    varying = [a.name for a in spec.grid if len(a.values) > 1]
+    if varying:
+        raise InvalidInput(
+            f"tune draws its operating conditions from [random] at [base]; the [grid] varies "
+            f"{', '.join(varying)}: give it a distribution in [random] or fix it in [base]"
+        )
+    gains = set(controller_of(system).gain_names)
+    drawn = sorted(gains & {a.name for a in spec.random})
+    if drawn:
+        raise InvalidInput(f"[random].{drawn[0]} is a gain, which tune chooses: remove it from [random]")
+    if not spec.random:
+        raise InvalidInput("tune needs [random] operating conditions (uniform or normal); the spec has none")
+
+
+def draw(spec: Spec, n: int, stream: int, seed: int) -> dict[str, np.ndarray]:
+    """``n`` i.i.d. operating conditions from the spec's ``[random]`` distributions (stream 0:
+    training, 1: the fresh evaluation sample; independent generators of numpy's SeedSequence)."""
+    rng = np.random.default_rng([seed, stream])
+    return {
+        a.name: rng.uniform(a.a, a.b, n) if a.dist == "uniform" else rng.normal(a.a, a.b, n)
+        for a in spec.random
+    }
+
+
+def _r_d_range(spec: Spec) -> tuple[float, float]:
+    for a in spec.random:
+        if a.name == "r_d":
+            return (a.a, a.b) if a.dist == "uniform" else (-math.inf, math.inf)
+    grid = {a.name: a.values[0] for a in spec.grid}
+    r = float(spec.base.get("r_d", grid.get("r_d", 0.4)))
+    return (r, r)
+
+
+class Problem:
+    """A spec's tuning problem: the System, the searched space, the training sample and the
+    objective as jitted functions of the free parameters."""
+
+    def __init__(self, spec: Spec, system: System, cfg: TuneConfig):
+        check_spec(spec, system)
+        self.spec, self.cfg = spec, cfg
+        gains = set(controller_of(system).gain_names)
+        self.base = {k: v for k, v in spec.base.items() if k != CONTROLLER}
+        self.fixed = {k: v for k, v in self.base.items() if k not in gains}
+        grid = {a.name: a.values[0] for a in spec.grid if a.name != CONTROLLER}
+        self.fixed.update({k: v for k, v in grid.items() if k not in gains})
+        self.r_d = _r_d_range(spec)
+        self.defaults = default_gains(system, {**self.base, **grid})
+        self.space = space_for(system, {**self.base, **grid}, self.r_d, cfg.theorem, dict(cfg.boxes))
+        summary = {**SpecCases(spec).summary(None), **self.fixed}
+        system.schema.validate({**summary, **self.defaults})
+        self.system = system.specialise({**summary, **self.defaults})
+        self.sim = engine.SimConfig(**{**asdict(spec.sim), "dtype": "float64"})
+        self.train = draw(spec, cfg.batch, 0, cfg.seed)
+        self.ids = np.arange(cfg.batch, dtype=np.uint32)
+
+    def metrics(self, theta):
+        """The loss metrics of the training sample at free parameters ``theta`` (one point)."""
+        gains = self.space.decode(theta)
+        cols = {**self.fixed, **{k: jnp.asarray(v) for k, v in self.train.items()}, **gains}
+        return loss_metrics(self.system, cols, self.sim, self.ids)
+
+    def value(self, m: dict, ref: dict):
+        """Objective and its bare statistic from the loss metrics (``ref``: the default gains'
+        objective ``J0`` and mean energy, for the penalties)."""
+        obj = self.cfg.objective
+        bare = statistic(m[obj.metric], obj.stat)
+        total = bare
+        if math.isfinite(obj.force_limit):
+            over = jax.nn.relu(m["peak_F_u"] / obj.force_limit - 1)
+            total = total + obj.force_weight * ref["J0"] * jnp.mean(over**2)
+        if obj.energy_weight > 0:
+            total = total + obj.energy_weight * ref["J0"] * jnp.mean(m["energy"]) / ref["energy"]
+        return total, bare
+
+
+def _finite(a):
+    return jnp.where(jnp.isfinite(a), a, jnp.inf)
+
+
+def tune(spec: Spec, system: System, cfg: TuneConfig, progress=None) -> dict:
+    """Gradient descent from ``cfg.restarts`` starts (the first at the default gains) and a grid
+    search, each within ``cfg.budget`` simulations on the same training sample, then the default,
+    grid and tuned gains judged on a fresh sample by the engine. Returns what ``tune.json`` holds."""
+    import optax
+
+    cfg.validate()
+    t0 = time.perf_counter()
+    with engine.precision("float64"):
+        p = Problem(spec, system, cfg)
+        search = _search(p, optax, progress)
+    result = {
+        "objective": {**asdict(cfg.objective), "name": cfg.objective.name},
+        "controller": p.system.name,
+        "theorem": cfg.theorem,
+        "space": p.space.describe(),
+        "settings": {
+            **{k: v for k, v in asdict(cfg).items() if k not in ("objective", "boxes")},
+            "sim": asdict(spec.sim),
+            "spec": spec.name,
+            "fixed": p.fixed,
+            "conditions": [asdict(a) for a in spec.random],
+        },
+        **search,
+    }
+    designs = {
+        "default": p.defaults,
+        "grid search": search["grid"]["gains"],
+        "tuned": search["tuned"]["gains"],
+    }
+    result["conditions"] = {k: conditions_of(g, p.r_d, {**p.fixed}) for k, g in designs.items()}
+    result["evaluation"] = evaluate(p, designs)
+    result["accuracy"] = accuracy_check(p, search["tuned"]["gains"])
+    result["wall_s"] = time.perf_counter() - t0
+    return result
+
+
+def _search(p: Problem, optax, progress) -> dict:
+    cfg = p.cfg
+    d = len(p.space.names)
+    metrics = jax.jit(jax.vmap(p.metrics))
+    ones = {"J0": 0.0, "energy": 1.0}
+    m0 = metrics(jnp.asarray(p.space.encode(p.defaults))[None])
+    m0 = {k: v[0] for k, v in m0.items()}
+    _, J0 = p.value(m0, ones)  # the bare statistic: the penalties' scale
+    ref = {"J0": float(J0), "energy": float(jnp.mean(m0["energy"]))}
+    if not (math.isfinite(ref["J0"]) and ref["J0"] > 0) and cfg.objective.penalised:
+        raise InvalidInput(
+            f"the default gains' objective is {ref['J0']:g}: penalties relative to it are undefined"
+        )
+    J_default = float(p.value(m0, ref)[0])
+    spent = cfg.batch
+
+    def loss(theta):
+        total, bare = p.value(p.metrics(theta), ref)
+        return total, bare
+
+    value_grad = jax.jit(jax.vmap(jax.value_and_grad(loss, has_aux=True)))
+    rng = np.random.default_rng([cfg.seed, 2])
+    starts = rng.uniform(-2.2, 2.2, (cfg.restarts, d))  # sigmoid 0.1 .. 0.9 of each box
+    starts[0] = p.space.encode(p.defaults)
+    theta = jnp.asarray(starts)
+    opt = optax.adam(cfg.lr)
+    state = opt.init(theta)
+    n_iter = (cfg.budget - spent) // (3 * cfg.restarts * cfg.batch)
+    best = np.full(cfg.restarts, np.inf)
+    best_theta = np.asarray(theta).copy()
+    history, per_restart = [(spent, J_default)], []  # both searches start from the default gains
+    for _ in range(n_iter):
+        (vals, _), grads = value_grad(theta)
+        vals = np.asarray(_finite(vals))
+        ok = np.isfinite(vals) & np.all(np.isfinite(np.asarray(grads)), axis=-1)
+        better = ok & (vals < best)
+        best = np.where(better, vals, best)
+        best_theta[better] = np.asarray(theta)[better]
+        spent += 3 * cfg.restarts * cfg.batch
+        history.append((spent, float(best.min())))
+        per_restart.append([float(v) for v in vals])
+        grads = jnp.where(jnp.asarray(ok)[:, None], grads, 0.0)
+        updates, state = opt.update(grads, state, theta)
+        theta = optax.apply_updates(theta, updates)
+        theta = jnp.where(
+            jnp.asarray(ok)[:, None], theta, jnp.asarray(best_theta)
+        )  # a failed step restarts from its best
+        if progress:
+            progress(3 * cfg.restarts * cfg.batch)
+    i = int(np.argmin(best))
+    tuned = {k: float(v) for k, v in p.space.decode(jnp.asarray(best_theta[i])).items()}
+
+    # the grid search: the same budget, forward passes at the cell centres of the same box
+    points = max(1, cfg.budget // cfg.batch)
+    per_axis = max(1, int(math.floor(points ** (1 / d) + 1e-9)))
+    thetas = p.space.cell_centres(per_axis)
+    forward = jax.jit(jax.vmap(lambda t: p.value(p.metrics(t), ref)[0]))
+    gvals = []
+    step = min(len(thetas), max(1, 4096 // cfg.batch))
+    for s in range(0, len(thetas), step):
+        part = thetas[s : s + step]
+        padded = np.concatenate([part, np.repeat(part[-1:], step - len(part), axis=0)])  # one shape
+        gvals.append(np.asarray(_finite(forward(jnp.asarray(padded))))[: len(part)])
+        if progress:
+            progress(len(part) * cfg.batch)
+    gvals = np.concatenate(gvals)
+    g_best = np.minimum.accumulate(gvals)
+    j = int(np.argmin(gvals))
+    g_best = np.minimum(g_best, J_default)
+    grid_hist = [(cfg.batch, J_default)] + [
+        (int((n + 2) * cfg.batch), float(g_best[n])) for n in range(len(gvals))
+    ]
+    return {
+        "default": {"gains": p.defaults, "training_objective": J_default},
+        "tuned": {
+            "gains": tuned,
+            "training_objective": float(best[i]),
+            "restart": i,
+            "restart_objectives": [float(b) for b in best],
+        },
+        "grid": {
+            "gains": {k: float(v) for k, v in p.space.decode(jnp.asarray(thetas[j])).items()},
+            "training_objective": float(gvals[j]),
+            "per_axis": per_axis,
+            "points": len(thetas),
+        },
+        "history": {"gradient": history, "grid": grid_hist, "per_restart": per_restart},
+        "simulations": {"gradient": spent, "grid": len(thetas) * cfg.batch},
+    }
+
+
+def _engine_metrics(
+    p: Problem, gains: dict, fresh: dict, sim: engine.SimConfig, n: int | None = None
+) -> pd.DataFrame:
+    cases = pd.DataFrame({k: v[:n] for k, v in fresh.items()})
+    for k, v in gains.items():
+        cases[k] = v
+    ids = FRESH_IDS + np.arange(len(cases), dtype=np.int64)
+    table, _ = engine.run(cases, p.fixed, sim, p.system, draw_ids=ids)
+    return table
+
+
+def evaluate(p: Problem, designs: dict[str, dict]) -> dict:
+    """Every design on the same fresh sample (``cfg.evaluate`` new draws, the spec's dtype and
+    step, the batch engine): the objective's statistic with its interval, and what the designs
+    trade off (peak force, energy, settling, success), each with its interval."""
+    cfg = p.cfg
+    fresh = draw(p.spec, cfg.evaluate, 1, cfg.seed)
+    metric = JUDGED_AS.get(cfg.objective.metric, cfg.objective.metric)
+    out = {
+        "n": cfg.evaluate,
+        "metric": metric,
+        "stat": cfg.objective.stat,
+        "sample": "fresh draws from the spec's [random] distributions, independent of the training sample",
+    }
+    values = {}
+    for name, gains in designs.items():
+        t = _engine_metrics(p, gains, fresh, p.spec.sim)
+        values[name] = t[metric].to_numpy(float)
+        ok = int(t["success"].sum())
+        lo, hi = confidence.interval(ok, len(t))
+        out[name] = {
+            "gains": gains,
+            "objective": judged(t[metric].to_numpy(float), cfg.objective.stat),
+            "mean peak_F_u": judged(t["peak_F_u"].to_numpy(float), "mean"),
+            "mean energy": judged(t["energy"].to_numpy(float), "mean"),
+            "median settling_time": judged(t["settling_time"].to_numpy(float), "q50"),
+            "success_rate": {
+                "value": ok / len(t),
+                "ci_low": lo,
+                "ci_high": hi,
+                "n": len(t),
+                "interval": "95% Clopper-Pearson",
+            },
+        }
+    tuned = out["tuned"]["objective"]
+    others = [d for d in designs if d != "tuned"]
+    out["paired"] = {o: paired(values["tuned"], values[o], cfg.objective.stat, seed=cfg.seed) for o in others}
+    # beating by more than the intervals: the tuned design's whole interval below the other's, or
+    # the paired difference's whole interval below zero (the same cases: a sharper comparison)
+    out["tuned beats"] = {
+        o: {
+            "intervals apart": bool(tuned["ci_high"] < out[o]["objective"]["ci_low"]),
+            "paired": bool(out["paired"][o] is not None and out["paired"][o]["ci_high"] < 0),
+        }
+        for o in others
+    }
+    return out
+
+
+def accuracy_check(p: Problem, gains: dict, n: int = 256) -> dict:
+    """The tuned gains' metric on the first ``n`` fresh cases at the spec's step and dtype against
+    float64 at half the step: an optimiser may exploit a discretisation error, this shows it."""
+    fresh = draw(p.spec, p.cfg.evaluate, 1, p.cfg.seed)
+    metric = JUDGED_AS.get(p.cfg.objective.metric, p.cfg.objective.metric)
+    sim = p.spec.sim
+    a = _engine_metrics(p, gains, fresh, sim, n)[metric].to_numpy(float)
+    half = engine.SimConfig(**{**asdict(sim), "dt": sim.steps[1] / 2, "dtype": "float64"})
+    b = _engine_metrics(p, gains, fresh, half, n)[metric].to_numpy(float)
+    both = np.isfinite(a) & np.isfinite(b)
+    change = float(np.max(np.abs(a[both] - b[both]))) if both.any() else math.nan
+    scale = float(np.max(np.abs(b[both]))) if both.any() else math.nan
+    return {
+        "cases": int(len(a)),
+        "metric": metric,
+        "max_change": change,
+        "finiteness_changed": int((np.isfinite(a) != np.isfinite(b)).sum()),
+        "ok": bool(
+            change <= ACCURACY_ATOL + ACCURACY_RTOL * scale and (np.isfinite(a) == np.isfinite(b)).all()
+        ),
+        "against": f"float64 at dt = {half.dt:g} s",
+    }
+
+
+def comparison_table(result: dict) -> pd.DataFrame:
+    """One row per design: its gains, the objective on the fresh sample with its interval, and
+    the trade-offs (the rows of ``comparison.csv`` and ``comparison.png``)."""
+    ev = result["evaluation"]
+    rows = []
+    for name in ("default", "grid search", "tuned"):
+        e = ev[name]
+        row = {"design": name, **{f"gain {k}": v for k, v in e["gains"].items()}}
+        for what in ("objective", "mean peak_F_u", "mean energy", "median settling_time", "success_rate"):
+            for k in ("value", "ci_low", "ci_high"):
+                row[f"{what} {k}"] = e[what][k]
+        c = result["conditions"].get(name)
+        row["theorem 1"] = (
+            "n/a" if c is None else ("holds" if c["holds"] else "fails " + ", ".join(c["failed"]))
+        )
+        rows.append(row)
+    return pd.DataFrame(rows)
