@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run sweeps bench browser test test-all lint format clean
+.PHONY: run sweeps designs bench browser test test-all lint format clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,16 @@ sweeps: $(STAMP)
 	for s in paper current gains default saturation model_error thrust estimate disturbances compare ilos_saturated; do \
 	  $(BIN)/auvjax sweep sweeps/$$s.toml --resume --no-progress || exit 1; done
 	$(BIN)/auvjax report results/saturation
+
+# The README's gain designs (auvjax tune): two scenarios, free, inside Theorem 1, with a force
+# limit, and the ILOS baseline tuned on the same conditions.
+designs: $(STAMP)
+	$(BIN)/auvjax tune sweeps/tune_current.toml --objective mean:iae_pos --out results/tune/current_range
+	$(BIN)/auvjax tune sweeps/tune_current.toml --objective mean:iae_pos --theorem --out results/tune/current_range-theorem
+	$(BIN)/auvjax tune sweeps/tune_current.toml --objective mean:iae_pos --force-limit 2000 --out results/tune/current_range-force
+	$(BIN)/auvjax tune sweeps/tune_thrust.toml --out results/tune/thrust_limit
+	$(BIN)/auvjax tune sweeps/tune_thrust.toml --theorem --out results/tune/thrust_limit-theorem
+	$(BIN)/auvjax tune sweeps/tune_thrust.toml --controller ilos --out results/tune/thrust_limit-ilos
 
 bench: $(STAMP)
 	benchmarks/bench.sh

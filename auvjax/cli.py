@@ -738,11 +738,11 @@ def _tune(args: argparse.Namespace) -> int:
     _configure_devices(args.devices)
     out = _out(args.out or f"results/tune/{spec.name}")
     print(
-        f"tuning {system.name}'s gains for {objective.name} over {spec.name}'s operating conditions: "
+        f"tuning {system.name}'s gains for {objective.name} over the operating conditions of {spec.name}: "
         f"{cfg.restarts} restarts x {cfg.batch} cases, {cfg.budget:,} simulations for each search"
         + (", inside Theorem 1's conditions" if cfg.theorem else "")
     )
-    result = tune.tune(spec, system, cfg)
+    result = tune.tune(spec, system, cfg, progress=not args.no_progress)
     table = tune.comparison_table(result)
     table.to_csv(out / "comparison.csv", index=False)
     (out / "tune.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
@@ -776,7 +776,7 @@ def _tune(args: argparse.Namespace) -> int:
         + f" ({ev['tuned']['objective']['interval']})"
     )
     gains = ", ".join(f"{k}={v:.4g}" for k, v in result["tuned"]["gains"].items())
-    c = result["conditions"]["tuned"]
+    c = result["theorem1"]["tuned"]
     cert = (
         "" if c is None else "; Theorem 1 " + ("holds" if c["holds"] else "fails: " + ", ".join(c["failed"]))
     )
@@ -796,6 +796,21 @@ def _tune(args: argparse.Namespace) -> int:
         )
         apart = "intervals apart" if verdict["intervals apart"] else "intervals overlap"
         print(f"tuned beats {other}: {what} ({apart}{pair})")
+    boxes = result["space"]["boxes"]
+    for name, at in result["tuned"]["on_box_face"].items():
+        lo, hi = boxes[name]
+        if at["set by"] == "(12)":
+            print(
+                f"note: tuned {name} is at the {at['face']} end of the interval where Theorem 1's (12) "
+                f"holds [{lo:.4g}, {hi:.4g}]: the certified optimum lies on the theorem's boundary "
+                "(without --theorem the search may go further)"
+            )
+            continue
+        print(
+            f"auvjax: warning: tuned {name} is at the {at['face']} end of its box [{lo:.4g}, {hi:.4g}]: "
+            f"the optimum may lie beyond it; widen it with --box {name}=LO:HI",
+            file=sys.stderr,
+        )
     acc = result["accuracy"]
     if not acc["ok"]:
         print(
@@ -1099,7 +1114,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tu.add_argument("--seed", type=int, default=0)
     tu.add_argument(
-        "--lr", type=float, default=0.1, help="Adam's step in the free parameters (default: %(default)s)"
+        "--lr",
+        type=float,
+        default=0.02,
+        help="Adam's step in the free parameters, each gain's box mapped to [0, 1] (default: %(default)s)",
     )
     tu.add_argument(
         "--box",
@@ -1113,6 +1131,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--energy-weight", type=float, default=0.0, help="weight of the energy (default: %(default)s)"
     )
     devices(tu)
+    tu.add_argument("--no-progress", action="store_true", help="no progress bar")
     tu.add_argument("--out", help="output folder (default: results/tune/<spec name>)")
     tu.set_defaults(func=_tune)
 

@@ -111,7 +111,6 @@ def test_planted_optimum_is_found():
         budget=3 * 2 * 16 * 200 + 16,
         restarts=2,
         batch=16,
-        lr=0.1,
         evaluate=64,
     )
     spec = _spec()
@@ -121,12 +120,50 @@ def test_planted_optimum_is_found():
     assert truth[0] != pytest.approx(truth[1], rel=0.1)  # two different optima, both inside the box
     assert np.all((0.1 < truth) & (truth < 10))
     np.testing.assert_allclose(found, truth, rtol=5e-3)
+    assert result["tuned"]["on_box_face"] == {}
     assert result["tuned"]["training_objective"] <= result["grid"]["training_objective"]
     # the history is the best so far: it never rises, and it ends at the tuned gains' objective
     best = [v for _, v in result["history"]["gradient"]]
     assert all(b <= a for a, b in zip(best, best[1:], strict=False))
     assert best[-1] == pytest.approx(result["tuned"]["training_objective"])
     assert result["simulations"]["gradient"] <= cfg.budget and result["simulations"]["grid"] <= cfg.budget
+
+
+def test_force_penalty_moves_the_optimum_to_the_limit():
+    """mean(iae) falls with both gains, so unpenalised they go to the top of their box; a peak
+    |F_u| = k1 |x0| above a limit is penalised, so k1 stops where the penalty's slope meets the
+    error's: the exact minimiser of the closed form (scipy), while k2 (F_r, not limited) goes to
+    the box's top."""
+    limit, weight = 8.0, 10.0
+    cfg = tune.TuneConfig(
+        objective=tune.parse_objective("mean:iae_pos", force_limit=limit, force_weight=weight),
+        budget=3 * 2 * 16 * 200 + 16,
+        restarts=2,
+        batch=16,
+        evaluate=16,
+    )
+    spec = _spec()
+    result = tune.tune(spec, Decay(), cfg)
+    train = tune.draw(spec, cfg.batch, 0, cfg.seed)
+    ax, ay = np.abs(train["x0"]), np.abs(train["y0"])
+
+    def iae(k1, k2):
+        return np.mean(ax) * -np.expm1(-k1 * T_FINAL) / k1 + np.mean(ay) * -np.expm1(-k2 * T_FINAL) / k2
+
+    J0 = iae(1.0, 1.0)
+
+    def total(k1):
+        return iae(k1, 10.0) + weight * J0 * np.mean(np.maximum(k1 * ax / limit - 1, 0) ** 2)
+
+    truth = optimize.minimize_scalar(total, bounds=(0.1, 10.0), method="bounded", options={"xatol": 1e-10}).x
+    assert limit / ax.max() < truth < 10  # the penalty binds: above where the largest start saturates
+    g = result["tuned"]["gains"]
+    assert g["k1"] == pytest.approx(truth, rel=5e-3)
+    assert g["k2"] == pytest.approx(10.0, rel=1e-4)  # projected onto the box's face, not short of it
+    assert result["tuned"]["on_box_face"] == {"k2": {"face": "high", "set by": "box"}}  # and said so
+    found = iae(g["k1"], g["k2"]) + weight * J0 * np.mean(np.maximum(g["k1"] * ax / limit - 1, 0) ** 2)
+    assert found == pytest.approx(result["tuned"]["training_objective"], rel=1e-3)
+    assert found <= total(truth) * (1 + 1e-5)
 
 
 def test_loss_metrics_match_closed_forms():
@@ -156,12 +193,14 @@ def test_theorem_space_is_certified():
     r_d = (0.2, 0.6)
     space = tune.space_for(registry.paper(), base, r_d, True, {})
     assert space.names == ("k1", "k3", "k4") and space.tied == pytest.approx(Vehicle().m11 / Vehicle().m22)
+    assert space.end("k1", "high") == "(12)" and space.end("k3", "high") == "box"
     lo, hi = tune.k1_interval(r_d, base)
     for r in r_d:  # (12) is tight at the ends of the interval at one end of the r_d range or the other
         assert theorem.condition_12(np.array([lo * 1.001, hi * 0.999]), r).min() > 0
     assert min(theorem.condition_12(lo * 0.999, r) for r in r_d) < 0
     assert min(theorem.condition_12(hi * 1.001, r) for r in r_d) < 0
-    theta = np.random.default_rng(0).normal(0, 4, (2000, 3))
+    theta = np.random.default_rng(0).uniform(tune.EPS, 1 - tune.EPS, (2000, 3))
+    theta[:8] = np.array(np.meshgrid(*[[tune.EPS, 1 - tune.EPS]] * 3)).reshape(3, -1).T  # the corners
     with jax.enable_x64(True):
         g = space.decode(jnp.asarray(theta))
     gains = Gains(*(np.asarray(g[n]) for n in ("k1", "k2", "k3", "k4")))
@@ -170,7 +209,7 @@ def test_theorem_space_is_certified():
     # the same search without the theorem leaves the certified set
     free = tune.space_for(registry.paper(), base, r_d, False, {})
     with jax.enable_x64(True):
-        g = free.decode(jnp.asarray(np.random.default_rng(1).normal(0, 2, (200, 4))))
+        g = free.decode(jnp.asarray(np.random.default_rng(1).uniform(0, 1, (200, 4))))
     assert not theorem.all_hold(Gains(*(np.asarray(g[n]) for n in ("k1", "k2", "k3", "k4"))), 0.4).all()
 
 
@@ -239,6 +278,9 @@ def test_bad_problems_are_refused():
         tune.Problem(_spec(grid), Decay(), tune.TuneConfig(budget=10_000))
     with pytest.raises(InvalidInput, match="Theorem 1 is about the paper's law"):
         tune.space_for(registry.system(registry.CONTROLLERS["ilos"]), {}, (0.4, 0.4), True, {})
+    drawn = SPEC.replace("[random]\n", "[random]\nm22 = { uniform = [30.0, 33.0] }\n")
+    with pytest.raises(InvalidInput, match="fix the vehicle in \\[base\\]"):
+        tune.Problem(_spec(drawn), registry.paper(), tune.TuneConfig(theorem=True))
     with pytest.raises(InvalidInput, match="r_d < m11/m22"):
         tune.k1_interval((0.4, 2.0), {})
     with pytest.raises(InvalidInput, match="--budget must be at least"):
@@ -284,7 +326,7 @@ def test_cli_writes_a_design_and_refuses_in_one_line(tmp_path, monkeypatch, caps
         "comparison.png",
     }
     result = json.loads((out / "tune.json").read_text())
-    assert result["conditions"]["tuned"]["holds"] and result["theorem"]
+    assert result["theorem1"]["tuned"]["holds"] and result["theorem"]
     ev = result["evaluation"]
     assert ev["n"] == 40 and set(ev["tuned beats"]) == {"default", "grid search"}
     assert set(ev["tuned beats"]["default"]) == {"intervals apart", "paired"}

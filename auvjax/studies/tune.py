@@ -12,8 +12,9 @@ peak surge force above a limit and on the energy (both relative to the default g
 Sample average approximation with common random numbers: one training sample of ``batch``
 conditions is drawn once, and every restart, every step and the grid search are scored on the
 same cases, so objective values compare like with like. The gains are free parameters mapped
-into their box (log-uniformly: ``lo (hi/lo)^sigmoid(theta)``), moved by optax's Adam, restarts
-batched with ``vmap``; the simulation is float64 RK4 at the spec's step, each step rematerialised
+into their box (log-uniformly: ``lo (hi/lo)^u``, ``u`` in the unit interval), moved by optax's
+Adam, restarts batched with ``vmap``, projected back into the box after each step; the
+simulation is float64 RK4 at the spec's step, each step rematerialised
 in the backward pass so memory does not grow with the horizon. With ``theorem``, the paper's law
 is searched only where Theorem 1's conditions hold: ``k2 = k1 m11/m22`` (10), ``k1`` inside the
 interval where condition (12) holds at every ``r_d`` of the conditions (``C`` is linear in ``r_d``,
@@ -49,7 +50,7 @@ from ..sim.integrate import rk4_step
 from ..systems import theorem, yang_li
 from ..systems.base import Controller, System
 from ..systems.errorsystem import ErrorKernel
-from ..systems.params import Gains
+from ..systems.params import Gains, Vehicle
 from ..systems.schema import InvalidInput
 from . import confidence
 from .scenarios import vehicle_of
@@ -273,52 +274,68 @@ def controller_of(system: System) -> Controller:
     return c
 
 
+#: A tuned gain this close to a face of its box (in the unit free parameter) is reported there:
+#: the optimum may lie beyond it.
+FACE = 1e-3
+#: How far inside the unit box the free parameters stay (the ends of an open interval, such as
+#: k1's under (12), are never reached).
+EPS = 1e-6
+
+
 @dataclass(frozen=True)
 class Space:
-    """The searched gains: ``names`` with boxes ``[lo, hi]`` (log-scaled where ``lo > 0``), and
-    ``tied``: ``k2 = ratio k1`` (Theorem 1's (10)) when k2 is not searched but derived."""
+    """The searched gains: ``names`` with boxes ``[lo, hi]``, each the image of a free parameter
+    ``u`` in the unit interval (``lo (hi/lo)^u`` where ``lo > 0``, else ``lo + (hi - lo) u``),
+    kept in ``[EPS, 1 - EPS]`` by projection; and ``tied``: ``k2 = tied k1`` (Theorem 1's (10))
+    when k2 is derived rather than searched."""
 
     names: tuple[str, ...]
     lo: tuple[float, ...]
     hi: tuple[float, ...]
     tied: float | None = None  # the ratio m11/m22 with which k2 follows k1
+    #: per gain, what sets its (low, high) end: "box", or "(12)" where Theorem 1's condition does
+    ends: tuple[tuple[str, str], ...] = ()
+
+    def end(self, name: str, face: str) -> str:
+        """What sets ``name``'s ``"low"`` or ``"high"`` end."""
+        ends = dict(zip(self.names, self.ends, strict=False))
+        return ends.get(name, ("box", "box"))[face == "high"]
 
     @property
     def log(self) -> tuple[bool, ...]:
         return tuple(a > 0 for a in self.lo)
 
-    def decode(self, theta, xp=jnp) -> dict:
-        """Free parameters (last axis) -> the gains, inside their boxes."""
+    def decode(self, u) -> dict:
+        """Free parameters (last axis) -> the gains."""
         out = {}
-        sig = 1 / (1 + xp.exp(-theta))
         for j, (name, lo, hi, lg) in enumerate(zip(self.names, self.lo, self.hi, self.log, strict=True)):
-            s = sig[..., j]
+            s = u[..., j]
             out[name] = lo * (hi / lo) ** s if lg else lo + (hi - lo) * s
         if self.tied is not None:
             out["k2"] = self.tied * out["k1"]
         return out
 
     def encode(self, gains: dict) -> np.ndarray:
-        """The free parameters of gains strictly inside their boxes (clipped just inside)."""
+        """The free parameters of gains, projected into ``[EPS, 1 - EPS]``."""
         cols = []
         for name, lo, hi, lg in zip(self.names, self.lo, self.hi, self.log, strict=True):
             g = float(gains[name])
-            s = math.log(g / lo) / math.log(hi / lo) if lg else (g - lo) / (hi - lo)
-            s = min(max(s, 1e-6), 1 - 1e-6)
-            cols.append(math.log(s) - math.log1p(-s))
+            s = math.log(g / lo) / math.log(hi / lo) if lg and g > 0 else (g - lo) / (hi - lo)
+            cols.append(min(max(s, EPS), 1 - EPS))
         return np.array(cols)
 
     def cell_centres(self, per_axis: int) -> np.ndarray:
         """Free parameters of the centres of ``per_axis`` equal (log-)cells per axis, every
         combination: strictly inside the box (so on the certified set when it is one)."""
-        s = (np.arange(per_axis) + 0.5) / per_axis
-        axis = np.log(s) - np.log1p(-s)
+        axis = (np.arange(per_axis) + 0.5) / per_axis
         mesh = np.meshgrid(*([axis] * len(self.names)), indexing="ij")
         return np.stack([m.ravel() for m in mesh], axis=-1)
 
     def describe(self) -> dict:
         out = {n: [lo, hi] for n, lo, hi in zip(self.names, self.lo, self.hi, strict=True)}
-        return {"boxes": out, "k2": "k1 m11/m22 (Theorem 1's (10))" if self.tied is not None else "searched"}
+        scale = {n: "log" if lg else "linear" for n, lg in zip(self.names, self.log, strict=True)}
+        k2 = "k1 m11/m22 (Theorem 1's (10))" if self.tied is not None else "searched"
+        return {"boxes": out, "scale": scale, "k2": k2}
 
 
 def default_gains(system: System, base: dict) -> dict[str, float]:
@@ -375,8 +392,9 @@ def space_for(system: System, base: dict, r_d: tuple[float, float], theorem_: bo
         v = vehicle_of(base)
         tied = v.m11 / v.m22
         names.remove("k2")
-    lo, hi = [], []
+    lo, hi, ends = [], [], []
     for n in names:
+        end = ("box", "box")
         if n in boxes:
             a, b = boxes[n]
         elif defaults[n] > 0:
@@ -387,6 +405,7 @@ def space_for(system: System, base: dict, r_d: tuple[float, float], theorem_: bo
             raise InvalidInput(f"--box {n}={a:g}:{b:g} must be two finite numbers LO < HI")
         if n == "k1" and theorem_:
             f_lo, f_hi = k1_interval(r_d, base)
+            end = ("(12)" if f_lo > a else "box", "(12)" if f_hi < b else "box")
             a, b = max(a, f_lo), min(b, f_hi)
             if not a < b:
                 raise InvalidInput(
@@ -394,7 +413,8 @@ def space_for(system: System, base: dict, r_d: tuple[float, float], theorem_: bo
                 )
         lo.append(float(a))
         hi.append(float(b))
-    return Space(tuple(names), tuple(lo), tuple(hi), tied)
+        ends.append(end)
+    return Space(tuple(names), tuple(lo), tuple(hi), tied, tuple(ends))
 
 
 def conditions_of(gains: dict, r_d: tuple[float, float], base: dict) -> dict | None:
@@ -479,7 +499,7 @@ class TuneConfig:
     restarts: int = 4
     batch: int = 64
     seed: int = 0
-    lr: float = 0.1
+    lr: float = 0.02
     evaluate: int = 2000
     boxes: tuple = ()  # (gain, (lo, hi)) pairs
 
@@ -546,6 +566,13 @@ class Problem:
         grid = {a.name: a.values[0] for a in spec.grid if a.name != CONTROLLER}
         self.fixed.update({k: v for k, v in grid.items() if k not in gains})
         self.r_d = _r_d_range(spec)
+        drawn_vehicle = [a.name for a in spec.random if a.name in Vehicle._fields]
+        if cfg.theorem and drawn_vehicle:
+            raise InvalidInput(
+                f"--theorem ties k2 to the vehicle's m11/m22 and checks (12) for one vehicle; [random] "
+                f"draws {', '.join(drawn_vehicle)}: fix the vehicle in [base] (for model error, draw "
+                "the *_factor inputs)"
+            )
         self.defaults = default_gains(system, {**self.base, **grid})
         self.space = space_for(system, {**self.base, **grid}, self.r_d, cfg.theorem, dict(cfg.boxes))
         summary = {**SpecCases(spec).summary(None), **self.fixed}
@@ -579,17 +606,26 @@ def _finite(a):
     return jnp.where(jnp.isfinite(a), a, jnp.inf)
 
 
-def tune(spec: Spec, system: System, cfg: TuneConfig, progress=None) -> dict:
+def tune(spec: Spec, system: System, cfg: TuneConfig, progress: bool = False) -> dict:
     """Gradient descent from ``cfg.restarts`` starts (the first at the default gains) and a grid
     search, each within ``cfg.budget`` simulations on the same training sample, then the default,
     grid and tuned gains judged on a fresh sample by the engine. Returns what ``tune.json`` holds."""
     import optax
+    from tqdm import tqdm
+
+    from .step import choose_step
 
     cfg.validate()
     t0 = time.perf_counter()
+    spec, chosen = choose_step(spec)  # [sim] accuracy: the step a pilot of the default gains meets it at
     with engine.precision("float64"):
         p = Problem(spec, system, cfg)
-        search = _search(p, optax, progress)
+        total = (
+            _n_iterations(cfg) * 3 * cfg.restarts * cfg.batch
+            + len(p.space.cell_centres(_per_axis(p))) * cfg.batch
+        )
+        with tqdm(total=total, unit="sim", unit_scale=True, disable=None if progress else True) as bar:
+            search = _search(p, optax, bar.update)
     result = {
         "objective": {**asdict(cfg.objective), "name": cfg.objective.name},
         "controller": p.system.name,
@@ -598,7 +634,9 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress=None) -> dict:
         "settings": {
             **{k: v for k, v in asdict(cfg).items() if k not in ("objective", "boxes")},
             "sim": asdict(spec.sim),
+            "step_chosen": chosen,
             "spec": spec.name,
+            "spec_text": spec.text,
             "fixed": p.fixed,
             "conditions": [asdict(a) for a in spec.random],
         },
@@ -609,11 +647,22 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress=None) -> dict:
         "grid search": search["grid"]["gains"],
         "tuned": search["tuned"]["gains"],
     }
-    result["conditions"] = {k: conditions_of(g, p.r_d, {**p.fixed}) for k, g in designs.items()}
+    result["theorem1"] = {k: conditions_of(g, p.r_d, {**p.fixed}) for k, g in designs.items()}
     result["evaluation"] = evaluate(p, designs)
     result["accuracy"] = accuracy_check(p, search["tuned"]["gains"])
     result["wall_s"] = time.perf_counter() - t0
     return result
+
+
+def _n_iterations(cfg: TuneConfig) -> int:
+    """Gradient steps within the budget, after the default gains' score (one forward pass)."""
+    return (cfg.budget - cfg.batch) // (3 * cfg.restarts * cfg.batch)
+
+
+def _per_axis(p: Problem) -> int:
+    """Grid points per axis: the most whose every combination fits the budget of forward passes."""
+    points = max(1, p.cfg.budget // p.cfg.batch)
+    return max(1, int(math.floor(points ** (1 / len(p.space.names)) + 1e-9)))
 
 
 def _search(p: Problem, optax, progress) -> dict:
@@ -638,12 +687,12 @@ def _search(p: Problem, optax, progress) -> dict:
 
     value_grad = jax.jit(jax.vmap(jax.value_and_grad(loss, has_aux=True)))
     rng = np.random.default_rng([cfg.seed, 2])
-    starts = rng.uniform(-2.2, 2.2, (cfg.restarts, d))  # sigmoid 0.1 .. 0.9 of each box
+    starts = rng.uniform(0.1, 0.9, (cfg.restarts, d))  # away from the box's faces
     starts[0] = p.space.encode(p.defaults)
     theta = jnp.asarray(starts)
     opt = optax.adam(cfg.lr)
     state = opt.init(theta)
-    n_iter = (cfg.budget - spent) // (3 * cfg.restarts * cfg.batch)
+    n_iter = _n_iterations(cfg)
     best = np.full(cfg.restarts, np.inf)
     best_theta = np.asarray(theta).copy()
     history, per_restart = [(spent, J_default)], []  # both searches start from the default gains
@@ -659,18 +708,23 @@ def _search(p: Problem, optax, progress) -> dict:
         per_restart.append([float(v) for v in vals])
         grads = jnp.where(jnp.asarray(ok)[:, None], grads, 0.0)
         updates, state = opt.update(grads, state, theta)
-        theta = optax.apply_updates(theta, updates)
+        theta = optax.projections.projection_box(optax.apply_updates(theta, updates), EPS, 1 - EPS)
         theta = jnp.where(
             jnp.asarray(ok)[:, None], theta, jnp.asarray(best_theta)
         )  # a failed step restarts from its best
-        if progress:
-            progress(3 * cfg.restarts * cfg.batch)
+        progress(3 * cfg.restarts * cfg.batch)
     i = int(np.argmin(best))
     tuned = {k: float(v) for k, v in p.space.decode(jnp.asarray(best_theta[i])).items()}
+    u = best_theta[i]
+    faces = {
+        n: {"face": f, "set by": p.space.end(n, f)}
+        for j, n in enumerate(p.space.names)
+        if min(u[j], 1 - u[j]) < FACE
+        for f in ["low" if u[j] < FACE else "high"]
+    }
 
     # the grid search: the same budget, forward passes at the cell centres of the same box
-    points = max(1, cfg.budget // cfg.batch)
-    per_axis = max(1, int(math.floor(points ** (1 / d) + 1e-9)))
+    per_axis = _per_axis(p)
     thetas = p.space.cell_centres(per_axis)
     forward = jax.jit(jax.vmap(lambda t: p.value(p.metrics(t), ref)[0]))
     gvals = []
@@ -679,8 +733,7 @@ def _search(p: Problem, optax, progress) -> dict:
         part = thetas[s : s + step]
         padded = np.concatenate([part, np.repeat(part[-1:], step - len(part), axis=0)])  # one shape
         gvals.append(np.asarray(_finite(forward(jnp.asarray(padded))))[: len(part)])
-        if progress:
-            progress(len(part) * cfg.batch)
+        progress(len(part) * cfg.batch)
     gvals = np.concatenate(gvals)
     g_best = np.minimum.accumulate(gvals)
     j = int(np.argmin(gvals))
@@ -695,6 +748,7 @@ def _search(p: Problem, optax, progress) -> dict:
             "training_objective": float(best[i]),
             "restart": i,
             "restart_objectives": [float(b) for b in best],
+            "on_box_face": faces,
         },
         "grid": {
             "gains": {k: float(v) for k, v in p.space.decode(jnp.asarray(thetas[j])).items()},
@@ -801,7 +855,7 @@ def comparison_table(result: dict) -> pd.DataFrame:
         for what in ("objective", "mean peak_F_u", "mean energy", "median settling_time", "success_rate"):
             for k in ("value", "ci_low", "ci_high"):
                 row[f"{what} {k}"] = e[what][k]
-        c = result["conditions"].get(name)
+        c = result["theorem1"].get(name)
         row["theorem 1"] = (
             "n/a" if c is None else ("holds" if c["holds"] else "fails " + ", ".join(c["failed"]))
         )
