@@ -733,6 +733,7 @@ def _tune(args: argparse.Namespace) -> int:
         lr=args.lr,
         evaluate=args.evaluate,
         boxes=tuple(_box(b) for b in args.box or ()),
+        validation=not args.no_validation,
     )
     cfg.validate()
     _configure_devices(args.devices)
@@ -749,6 +750,7 @@ def _tune(args: argparse.Namespace) -> int:
     fig, _ = plots.convergence(
         {
             "gradient descent (Adam, best of the restarts)": result["history"]["gradient"],
+            "gradient descent, the chosen gains on the validation sample": result["history"]["validation"],
             f"grid search ({result['grid']['per_axis']} per axis)": result["history"]["grid"],
         },
         objective.metric,
@@ -801,8 +803,8 @@ def _tune(args: argparse.Namespace) -> int:
         lo, hi = boxes[name]
         if at["set by"] == "(12)":
             print(
-                f"note: tuned {name} is at the {at['face']} end of the interval where Theorem 1's (12) "
-                f"holds [{lo:.4g}, {hi:.4g}]: the certified optimum lies on the theorem's boundary "
+                f"note: tuned {name} is at the {at['face']} end of its range [{lo:.4g}, {hi:.4g}], where "
+                "Theorem 1's (12) stops holding: the certified optimum lies on the theorem's boundary "
                 "(without --theorem the search may go further)"
             )
             continue
@@ -1131,6 +1133,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--energy-weight", type=float, default=0.0, help="weight of the energy (default: %(default)s)"
     )
     devices(tu)
+    tu.add_argument(
+        "--no-validation",
+        action="store_true",
+        help="choose the result on the training sample (default: on a validation sample, early stopping)",
+    )
     tu.add_argument("--no-progress", action="store_true", help="no progress bar")
     tu.add_argument("--out", help="output folder (default: results/tune/<spec name>)")
     tu.set_defaults(func=_tune)

@@ -111,6 +111,7 @@ def test_planted_optimum_is_found():
         budget=3 * 2 * 16 * 200 + 16,
         restarts=2,
         batch=16,
+        validation=False,  # the optimiser alone: the result is the training sample's optimum
         evaluate=64,
     )
     spec = _spec()
@@ -140,6 +141,7 @@ def test_force_penalty_moves_the_optimum_to_the_limit():
         budget=3 * 2 * 16 * 200 + 16,
         restarts=2,
         batch=16,
+        validation=False,  # the optimiser alone: the result is the training sample's optimum
         evaluate=16,
     )
     spec = _spec()
@@ -164,6 +166,39 @@ def test_force_penalty_moves_the_optimum_to_the_limit():
     found = iae(g["k1"], g["k2"]) + weight * J0 * np.mean(np.maximum(g["k1"] * ax / limit - 1, 0) ** 2)
     assert found == pytest.approx(result["tuned"]["training_objective"], rel=1e-3)
     assert found <= total(truth) * (1 + 1e-5)
+
+
+def test_validation_chooses_the_best_iterate_on_its_own_sample():
+    """Early stopping: the result is the iterate (of any restart, every few steps) whose objective
+    on a validation sample is smallest; recomputed there it is what was recorded, the record only
+    falls, and the validation sample shares no case with the training and fresh ones."""
+    cfg = tune.TuneConfig(
+        objective=tune.parse_objective("mean:iae_pos", energy_weight=0.3),
+        budget=(3 * tune.VALIDATE_EVERY + 1) * 2 * 16 * 8 + 16,
+        restarts=2,
+        batch=16,
+        evaluate=16,
+    )
+    spec = _spec()
+    result = tune.tune(spec, Decay(), cfg)
+    hist = [v for _, v in result["history"]["validation"]]
+    assert len(hist) == 8 and all(b <= a for a, b in zip(hist, hist[1:], strict=False))
+    assert result["tuned"]["validation_objective"] == pytest.approx(hist[-1])
+    assert result["tuned"]["chosen_by"] == "validation sample"
+    with jax.enable_x64(True):
+        p = tune.Problem(spec, Decay(), cfg)
+        m0 = p.metrics(jnp.asarray(p.space.encode(p.defaults)))
+        ref = {"J0": float(jnp.mean(m0["iae_pos"])), "energy": float(jnp.mean(m0["energy"]))}
+        u = jnp.asarray(p.space.encode(result["tuned"]["gains"]))
+        again = float(p.value(p.metrics(u, "valid"), ref)[0])
+        train = float(p.value(p.metrics(u, "train"), ref)[0])
+    assert again == pytest.approx(result["tuned"]["validation_objective"], rel=1e-9)
+    assert train == pytest.approx(result["tuned"]["training_objective"], rel=1e-9)
+    fresh = tune.draw(spec, 16, 1, 0)
+    for other in (p.train, fresh):
+        assert not np.intersect1d(p.valid["x0"], other["x0"]).size
+    total = result["simulations"]["gradient"]
+    assert total == 16 + 8 * (3 * tune.VALIDATE_EVERY + 1) * 2 * 16 <= cfg.budget
 
 
 def test_loss_metrics_match_closed_forms():
@@ -244,6 +279,8 @@ def test_intervals_come_from_the_libraries():
     own = tune.judged(a, "q90")
     assert pq["ci_high"] - pq["ci_low"] < 0.5 * (own["ci_high"] - own["ci_low"])
     assert tune.paired(a, c, "max") is None
+    never = np.full(50, np.inf)  # cases that never settle: an infinite median, no NaN, no difference
+    assert tune.judged(never, "q50")["value"] == math.inf and tune.paired(never, a[:50], "q50") is None
     q = tune.judged(a, "q90")
     assert q["value"] == pytest.approx(np.quantile(a, 0.9)) and q["ci_low"] < q["value"] < q["ci_high"]
     top = tune.judged(a, "max")
@@ -306,7 +343,7 @@ def test_cli_writes_a_design_and_refuses_in_one_line(tmp_path, monkeypatch, caps
     r = _cli(
         "tune",
         "--budget",
-        "200",
+        "300",
         "--restarts",
         "2",
         "--batch",

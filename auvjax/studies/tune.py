@@ -66,8 +66,12 @@ CONFIDENCE = 0.95
 SPAN = 10.0
 #: Largest change of the tuned gains' metric at half the step in float64 that is not reported.
 ACCURACY_RTOL, ACCURACY_ATOL = 1e-2, 1e-3
-#: Draw ids of the fresh sample start here (the training sample's are 0 .. batch - 1).
-FRESH_IDS = 1 << 30
+#: Draw ids of the fresh sample start here (the training sample's are 0 .. batch - 1), and of
+#: the validation sample.
+FRESH_IDS, VALID_IDS = 1 << 30, 1 << 29
+#: With validation, the restarts' iterates are scored on the validation sample every this many
+#: gradient steps, and the best there is the result (early stopping).
+VALIDATE_EVERY = 5
 #: The operating conditions without a spec: the paper's reference, currents up to 0.5 m/s from any
 #: direction, initial poses uniform in the initial-state box of the studies.
 DEFAULT_CONDITIONS = """\
@@ -181,6 +185,8 @@ def judged(values: np.ndarray, stat: str, level: float = CONFIDENCE) -> dict:
     n = len(v)
     with np.errstate(invalid="ignore"):
         value = float(statistic(v, stat, np))
+    if math.isnan(value) and np.isposinf(v).any() and not np.isnan(v).any():
+        value = math.inf  # a quantile interpolated between infinite values (inf - inf) is inf
     out = {"value": value, "n": n}
     if stat == "max":
         return {
@@ -217,8 +223,8 @@ def paired(a: np.ndarray, b: np.ndarray, stat: str, level: float = CONFIDENCE, s
     """The difference ``stat(a) - stat(b)`` of two designs on the same cases, with an interval
     that removes the spread the cases share: for a mean, the paired Student t interval of the mean
     difference; for a quantile, the paired bootstrap (BCa, ``scipy.stats.bootstrap``, resampling
-    cases). None for a maximum (no interval). Cases where either is infinite count as they are
-    for a quantile and are left out for a mean."""
+    cases). None for a maximum (no interval) and where a quantile is infinite. Cases where either
+    is infinite count as they are for a quantile and are left out for a mean."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     if stat == "max":
         return None
@@ -240,6 +246,8 @@ def paired(a: np.ndarray, b: np.ndarray, stat: str, level: float = CONFIDENCE, s
 
     with np.errstate(invalid="ignore"):
         value = float(diff(a, b))
+        if not math.isfinite(value):  # an infinite quantile (cases that never settle): no difference
+            return None
         res = stats.bootstrap(
             (a, b),
             diff,
@@ -502,18 +510,24 @@ class TuneConfig:
     lr: float = 0.02
     evaluate: int = 2000
     boxes: tuple = ()  # (gain, (lo, hi)) pairs
+    validation: bool = True  # choose the result on a validation sample, not the training one
 
     def validate(self) -> None:
         for name, least in (("restarts", 1), ("batch", 2), ("evaluate", 2)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < least:
                 raise InvalidInput(f"--{name} must be an integer >= {least}, got {v!r}")
-        need = 3 * self.restarts * self.batch + self.batch
+        k = VALIDATE_EVERY if self.validation else 1
+        need = (3 * k + self.validation) * self.restarts * self.batch + self.batch
         if self.budget < need:
-            raise InvalidInput(
-                f"--budget must be at least 3 x restarts x batch + batch = {need} simulations (one "
-                f"gradient step of every restart and the default gains' score), got {self.budget}"
+            what = (
+                f"({3 * k} + 1) x restarts x batch + batch = {need} simulations ({k} gradient steps of "
+                "every restart, their validation and the default gains' score)"
+                if self.validation
+                else f"3 x restarts x batch + batch = {need} simulations (one gradient step of every "
+                "restart and the default gains' score)"
             )
+            raise InvalidInput(f"--budget must be at least {what}, got {self.budget}")
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise InvalidInput(f"--lr must be a finite number > 0, got {self.lr}")
 
@@ -580,13 +594,15 @@ class Problem:
         self.system = system.specialise({**summary, **self.defaults})
         self.sim = engine.SimConfig(**{**asdict(spec.sim), "dtype": "float64"})
         self.train = draw(spec, cfg.batch, 0, cfg.seed)
-        self.ids = np.arange(cfg.batch, dtype=np.uint32)
+        self.valid = draw(spec, cfg.batch, 3, cfg.seed)
 
-    def metrics(self, theta):
-        """The loss metrics of the training sample at free parameters ``theta`` (one point)."""
+    def metrics(self, theta, sample: str = "train"):
+        """The loss metrics of the training (or validation) sample at free parameters ``theta``."""
         gains = self.space.decode(theta)
-        cols = {**self.fixed, **{k: jnp.asarray(v) for k, v in self.train.items()}, **gains}
-        return loss_metrics(self.system, cols, self.sim, self.ids)
+        cases = self.train if sample == "train" else self.valid
+        ids = np.arange(self.cfg.batch, dtype=np.uint32) + (0 if sample == "train" else VALID_IDS)
+        cols = {**self.fixed, **{k: jnp.asarray(v) for k, v in cases.items()}, **gains}
+        return loss_metrics(self.system, cols, self.sim, ids)
 
     def value(self, m: dict, ref: dict):
         """Objective and its bare statistic from the loss metrics (``ref``: the default gains'
@@ -655,13 +671,19 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress: bool = False) ->
 
 
 def _n_iterations(cfg: TuneConfig) -> int:
-    """Gradient steps within the budget, after the default gains' score (one forward pass)."""
-    return (cfg.budget - cfg.batch) // (3 * cfg.restarts * cfg.batch)
+    """Gradient steps within the budget, after the default gains' score (one forward pass), with
+    a validation of every restart each ``VALIDATE_EVERY`` steps (a forward pass each)."""
+    if not cfg.validation:
+        return (cfg.budget - cfg.batch) // (3 * cfg.restarts * cfg.batch)
+    cycle = (3 * VALIDATE_EVERY + 1) * cfg.restarts * cfg.batch
+    return VALIDATE_EVERY * ((cfg.budget - cfg.batch) // cycle)
 
 
 def _per_axis(p: Problem) -> int:
-    """Grid points per axis: the most whose every combination fits the budget of forward passes."""
-    points = max(1, p.cfg.budget // p.cfg.batch)
+    """Grid points per axis: the most whose every combination fits the budget of forward passes
+    (less the validation of its best ``restarts`` points)."""
+    cfg = p.cfg
+    points = max(1, (cfg.budget - cfg.validation * cfg.restarts * cfg.batch) // cfg.batch)
     return max(1, int(math.floor(points ** (1 / len(p.space.names)) + 1e-9)))
 
 
@@ -696,8 +718,23 @@ def _search(p: Problem, optax, progress) -> dict:
     best = np.full(cfg.restarts, np.inf)
     best_theta = np.asarray(theta).copy()
     history, per_restart = [(spent, J_default)], []  # both searches start from the default gains
-    for _ in range(n_iter):
+    checked = jax.jit(jax.vmap(lambda t: p.value(p.metrics(t, "valid"), ref)[0]))
+    chosen = {"validation": np.inf, "training": np.inf, "theta": np.asarray(theta[0]).copy()}
+    validation_history = []
+    for it in range(n_iter):
         (vals, _), grads = value_grad(theta)
+        if cfg.validation and (it + 1) % VALIDATE_EVERY == 0:  # early stopping on fresh-like cases
+            v = np.asarray(_finite(checked(theta)))
+            spent += cfg.restarts * cfg.batch
+            r = int(np.argmin(v))
+            if v[r] < chosen["validation"]:
+                chosen = {
+                    "validation": float(v[r]),
+                    "training": float(vals[r]),
+                    "theta": np.asarray(theta[r]),
+                }
+            validation_history.append((spent + 3 * cfg.restarts * cfg.batch, chosen["validation"]))
+            progress(cfg.restarts * cfg.batch)
         vals = np.asarray(_finite(vals))
         ok = np.isfinite(vals) & np.all(np.isfinite(np.asarray(grads)), axis=-1)
         better = ok & (vals < best)
@@ -714,8 +751,10 @@ def _search(p: Problem, optax, progress) -> dict:
         )  # a failed step restarts from its best
         progress(3 * cfg.restarts * cfg.batch)
     i = int(np.argmin(best))
-    tuned = {k: float(v) for k, v in p.space.decode(jnp.asarray(best_theta[i])).items()}
-    u = best_theta[i]
+    if not cfg.validation:
+        chosen = {"validation": None, "training": float(best[i]), "theta": best_theta[i]}
+    u = chosen["theta"]
+    tuned = {k: float(v) for k, v in p.space.decode(jnp.asarray(u)).items()}
     faces = {
         n: {"face": f, "set by": p.space.end(n, f)}
         for j, n in enumerate(p.space.names)
@@ -737,6 +776,12 @@ def _search(p: Problem, optax, progress) -> dict:
     gvals = np.concatenate(gvals)
     g_best = np.minimum.accumulate(gvals)
     j = int(np.argmin(gvals))
+    g_valid = None
+    if cfg.validation:  # the same protocol: its best `restarts` points, chosen on validation
+        top = np.argsort(gvals, kind="stable")[: cfg.restarts]
+        v = np.asarray(_finite(checked(jnp.asarray(thetas[top]))))
+        j, g_valid = int(top[int(np.argmin(v))]), float(v.min())
+        progress(cfg.restarts * cfg.batch)
     g_best = np.minimum(g_best, J_default)
     grid_hist = [(cfg.batch, J_default)] + [
         (int((n + 2) * cfg.batch), float(g_best[n])) for n in range(len(gvals))
@@ -745,19 +790,30 @@ def _search(p: Problem, optax, progress) -> dict:
         "default": {"gains": p.defaults, "training_objective": J_default},
         "tuned": {
             "gains": tuned,
-            "training_objective": float(best[i]),
-            "restart": i,
+            "training_objective": chosen["training"],
+            "validation_objective": chosen["validation"],
+            "chosen_by": "validation sample" if cfg.validation else "training sample",
+            "best_training_objective": float(best[i]),
             "restart_objectives": [float(b) for b in best],
             "on_box_face": faces,
         },
         "grid": {
             "gains": {k: float(v) for k, v in p.space.decode(jnp.asarray(thetas[j])).items()},
             "training_objective": float(gvals[j]),
+            "validation_objective": g_valid,
             "per_axis": per_axis,
             "points": len(thetas),
         },
-        "history": {"gradient": history, "grid": grid_hist, "per_restart": per_restart},
-        "simulations": {"gradient": spent, "grid": len(thetas) * cfg.batch},
+        "history": {
+            "gradient": history,
+            "validation": validation_history,
+            "grid": grid_hist,
+            "per_restart": per_restart,
+        },
+        "simulations": {
+            "gradient": spent,
+            "grid": (len(thetas) + cfg.validation * cfg.restarts) * cfg.batch,
+        },
     }
 
 

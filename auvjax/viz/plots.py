@@ -584,8 +584,9 @@ def estimate_figure(result: dict, samples: pd.DataFrame, inputs: list[str], name
 
 def tune_comparison(table: pd.DataFrame, objective: str, title: str = ""):
     """Designs side by side on a fresh sample: the objective's statistic and what the designs
-    trade off (mean peak surge force and energy, median settling time, success rate), each a point with its
-    interval as an error bar (an open upper end, e.g. of a maximum, drawn as an arrow)."""
+    trade off (mean peak surge force and energy, median settling time, success rate), each a point
+    with its interval as an error bar (an open upper end, e.g. of a maximum, drawn as an arrow);
+    the trade-offs' axes start at zero."""
     panels = (
         ("objective", objective),
         ("mean peak_F_u", f"mean {label('peak_F_u')}"),
@@ -597,7 +598,7 @@ def tune_comparison(table: pd.DataFrame, objective: str, title: str = ""):
     names = list(table["design"])
     theorem = list(table["theorem 1"]) if "theorem 1" in table else ["n/a"] * len(names)
     ticks = [
-        n if t == "n/a" else f"{n}\nTheorem 1 {'holds' if t == 'holds' else 'fails'}"
+        n if t == "n/a" else f"{n}\nThm 1 {'holds' if t == 'holds' else 'fails'}"
         for n, t in zip(names, theorem, strict=True)
     ]
     colors = ["0.45", "tab:blue", "tab:red", "tab:green", "tab:purple"]
@@ -626,6 +627,10 @@ def tune_comparison(table: pd.DataFrame, objective: str, title: str = ""):
                 )
         ax.set_xticks(range(len(names)), ticks, fontsize=8)
         ax.set_xlim(-0.5, len(names) - 0.5)
+        if what != "objective":  # a trade-off read against zero, not against its own spread
+            tops = np.where(np.isfinite(hi), hi, v)
+            top = np.nanmax(np.where(np.isfinite(tops), tops, np.nan)) if np.isfinite(tops).any() else 1.0
+            ax.set_ylim(0, 1.05 if what == "success_rate" else 1.12 * top if top > 0 else 1.0)
         _set_title(ax, ylabel)
         ax.grid(axis="y", alpha=0.3)
     _set_title(fig, title or "designs on a fresh sample (points: value; error bars: 95% intervals)")
