@@ -711,7 +711,6 @@ def _box(text: str) -> tuple[str, tuple[float, float]]:
 def _tune(args: argparse.Namespace) -> int:
     from .studies import spec as spec_mod
     from .studies import tune
-    from .viz import plots
 
     spec = spec_mod.load(args.spec) if args.spec else tune.default_spec()
     if args.controller:
@@ -744,30 +743,9 @@ def _tune(args: argparse.Namespace) -> int:
         + (", inside Theorem 1's conditions" if cfg.theorem else "")
     )
     result = tune.tune(spec, system, cfg, progress=not args.no_progress)
-    table = tune.comparison_table(result)
-    table.to_csv(out / "comparison.csv", index=False)
-    (out / "tune.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
-    fig, _ = plots.convergence(
-        {
-            "gradient descent (Adam, best of the restarts)": result["history"]["gradient"],
-            "gradient descent, the chosen gains on the validation sample": result["history"]["validation"],
-            f"grid search ({result['grid']['per_axis']} per axis)": result["history"]["grid"],
-        },
-        objective.metric,
-        f"tuning {system.name} for {objective.name} ({spec.name}, training sample of {cfg.batch}, "
-        f"seed {cfg.seed})",
-        ylabel=f"best objective found ({objective.name}" + (" + penalties)" if objective.penalised else ")"),
-    )
-    plots.save(fig, out / "convergence.png")
+    tune.write_outputs(result, out)
     ev = result["evaluation"]
     judged_as = f"{objective.stat} of {ev['metric']}"
-    fig, _ = plots.tune_comparison(
-        table,
-        judged_as,
-        f"{system.name} on {ev['n']:,} fresh cases of {spec.name}'s conditions "
-        "(points: value; error bars: 95% intervals)",
-    )
-    plots.save(fig, out / "comparison.png")
     parts = []
     for name in ("default", "grid search", "tuned"):
         o = ev[name]["objective"]

@@ -31,6 +31,7 @@ conditions drawn independently of the training sample, and each statistic gets i
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import re
 import time
@@ -917,3 +918,35 @@ def comparison_table(result: dict) -> pd.DataFrame:
         )
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def write_outputs(result: dict, out: Path) -> None:
+    """``tune.json``, ``comparison.csv``, ``convergence.png`` and ``comparison.png`` in ``out``."""
+    from ..viz import plots
+
+    obj, ev, settings = result["objective"], result["evaluation"], result["settings"]
+    table = comparison_table(result)
+    table.to_csv(out / "comparison.csv", index=False)
+    (out / "tune.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    validation = "gradient descent, the chosen gains on the validation sample"
+    penalised = math.isfinite(obj["force_limit"]) or obj["energy_weight"] > 0
+    fig, _ = plots.convergence(
+        {
+            "gradient descent (Adam, best of the restarts)": result["history"]["gradient"],
+            validation: result["history"]["validation"],
+            f"grid search ({result['grid']['per_axis']} per axis)": result["history"]["grid"],
+        },
+        obj["metric"],
+        f"tuning {result['controller']} for {obj['name']} ({settings['spec']}, training sample of "
+        f"{settings['batch']}, seed {settings['seed']})",
+        ylabel=f"best objective found ({obj['name']}" + (" + penalties)" if penalised else ")"),
+        dashed=(validation,),
+    )
+    plots.save(fig, out / "convergence.png")
+    fig, _ = plots.tune_comparison(
+        table,
+        f"{ev['stat']} of {ev['metric']}",
+        f"{result['controller']} on {ev['n']:,} fresh cases of {settings['spec']}'s conditions "
+        "(points: value; error bars: 95% intervals)",
+    )
+    plots.save(fig, out / "comparison.png")

@@ -527,13 +527,37 @@ def regions(df: pd.DataFrame, x: str, y: str, title: str = "", tie_line: tuple |
     return fig, ax
 
 
-def convergence(histories: dict, metric: str, title: str = "", ylabel: str | None = None):
-    """Best value found against simulations spent, one line per search method."""
+def convergence(
+    histories: dict, metric: str, title: str = "", ylabel: str | None = None, dashed: tuple[str, ...] = ()
+):
+    """Best value found against simulations spent, one line per search method (those named in
+    ``dashed`` dashed). A starting value far above the rest (more than 3 times their spread) is
+    left off the axis and written at its top, so that the searches' differences stay visible."""
     fig, ax = _figure()
+    starts, rest = [], []
     for name, hist in histories.items():
         if hist:
             n, best = zip(*hist, strict=True)
-            ax.plot(n, best, "-", lw=2, label=name)
+            line = ax.plot(n, best, "--" if name in dashed else "-", lw=2, label=name)[0]
+            starts.append((n[0], best[0], line.get_color()))
+            rest += [b for b in best[1:] if np.isfinite(b)]
+    if rest:
+        lo, hi = min(rest), max(rest)
+        span = max(hi - lo, 1e-12 * max(abs(hi), 1.0))
+        top = hi + 0.15 * span
+        if any(np.isfinite(v) and v > hi + 3 * span for _, v, _ in starts):
+            ax.set_ylim(lo - 0.1 * span, top)
+            for x, v, c in starts:
+                if v > top:
+                    ax.annotate(
+                        f"starts at {v:.4g}",
+                        (x, top),
+                        xytext=(6, -14),
+                        textcoords="offset points",
+                        color=c,
+                        fontsize=8,
+                        arrowprops={"arrowstyle": "->", "color": c},
+                    )
     ax.set_xlabel("simulations spent")
     ax.set_ylabel(ylabel or f"best {label(metric)} found")
     _set_title(ax, title or f"worst-case search: {metric}")
