@@ -794,8 +794,9 @@ def _tune(args: argparse.Namespace) -> int:
     acc = result["accuracy"]
     if not acc["ok"]:
         print(
-            f"auvjax: warning: the tuned gains' {acc['metric']} moves by up to {acc['max_change']:.3g} "
-            f"against {acc['against']} on {acc['cases']} fresh cases: set a smaller [sim] dt",
+            f"auvjax: warning: the tuned gains' {acc['metric']} moves by more than 1e-3 + 1% in "
+            f"{acc['cases_moved'] + acc['finiteness_changed']} of {acc['cases']} fresh cases (up to "
+            f"{acc['max_change']:.3g}) against {acc['against']}: a smaller [sim] dt would judge them better",
             file=sys.stderr,
         )
     print(f"wrote {out}/tune.json, comparison.csv, convergence.png and comparison.png")

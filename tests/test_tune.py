@@ -421,3 +421,15 @@ def test_objective_gradient_matches_finite_differences(controller):
     assert len(g) == len(system.controller.gains if controller == "ilos" else "k1 k2 k3 k4".split())
     assert np.abs(g).max() > 1e-3  # the gains move the objective
     np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-7 * np.abs(fd).max())
+
+
+def test_accuracy_check_flags_a_coarse_step():
+    """The tuned gains re-run at half the step in float64: a step that moves the metric by more
+    than 1e-3 + 1% in some case is flagged, a fine one is not."""
+    for dt, flagged in ((0.6, True), (0.01, False)):
+        text = SPEC.replace(f"dt = {DT}", f"dt = {dt}")
+        cfg = tune.TuneConfig(objective=tune.parse_objective("mean:iae_pos"), batch=4, evaluate=32)
+        with jax.enable_x64(True):
+            p = tune.Problem(_spec(text), Decay(), cfg)
+            acc = tune.accuracy_check(p, {"k1": 3.0, "k2": 1.0}, n=32)
+        assert acc["ok"] is not flagged and (acc["cases_moved"] > 0) is flagged, (dt, acc)

@@ -509,7 +509,7 @@ class TuneConfig:
     batch: int = 64
     seed: int = 0
     lr: float = 0.02
-    evaluate: int = 2000
+    evaluate: int = 10_000
     boxes: tuple = ()  # (gain, (lo, hi)) pairs
     validation: bool = True  # choose the result on a validation sample, not the training one
 
@@ -887,16 +887,16 @@ def accuracy_check(p: Problem, gains: dict, n: int = 256) -> dict:
     half = engine.SimConfig(**{**asdict(sim), "dt": sim.steps[1] / 2, "dtype": "float64"})
     b = _engine_metrics(p, gains, fresh, half, n)[metric].to_numpy(float)
     both = np.isfinite(a) & np.isfinite(b)
-    change = float(np.max(np.abs(a[both] - b[both]))) if both.any() else math.nan
-    scale = float(np.max(np.abs(b[both]))) if both.any() else math.nan
+    change = np.abs(a[both] - b[both])
+    moved = int((change > ACCURACY_ATOL + ACCURACY_RTOL * np.abs(b[both])).sum())
+    flipped = int((np.isfinite(a) != np.isfinite(b)).sum())
     return {
         "cases": int(len(a)),
         "metric": metric,
-        "max_change": change,
-        "finiteness_changed": int((np.isfinite(a) != np.isfinite(b)).sum()),
-        "ok": bool(
-            change <= ACCURACY_ATOL + ACCURACY_RTOL * scale and (np.isfinite(a) == np.isfinite(b)).all()
-        ),
+        "max_change": float(change.max()) if both.any() else math.nan,
+        "cases_moved": moved,  # by more than ACCURACY_ATOL + ACCURACY_RTOL x the value
+        "finiteness_changed": flipped,
+        "ok": moved == 0 and flipped == 0,
         "against": f"float64 at dt = {half.dt:g} s",
     }
 
