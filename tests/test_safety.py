@@ -45,6 +45,9 @@ def test_a_second_writer_into_a_running_sweeps_folder_is_refused(tmp_path):
     )
     try:
         wait_for_chunks(first, out, 1)
+        # paused, it still holds the folder's lock (an OS file lock held while its process lives)
+        # and leaves the CPU to the two refused commands
+        first.send_signal(signal.SIGSTOP)
         for argv in (sweep(spec, out, "--overwrite"), [sys.executable, "-m", "auvjax", "report", str(out)]):
             second = subprocess.run(argv, capture_output=True, text=True, timeout=120)
             assert second.returncode == 2, second.stderr
