@@ -40,16 +40,20 @@ def test_the_step_is_the_largest_that_meets_the_accuracy_on_the_pilot(tmp_path):
     # independently: the whole sweep at the chosen step, and at the next larger one, against float64
     # at half the step: position errors within the accuracy at the chosen, beyond it at the larger
     cases = spec_mod.cases(spec)
+    # in chunks of the pilot's size on its one device: the kernels the pilot compiled for these
+    # steps serve (the engine's rows do not depend on the chunking beyond float32 round-off)
+    same = {"chunk": evidence["pilot_samples"], "devices": engine.local_devices()[:1]}
 
     def change(dt):
-        a, _ = engine.run(cases, {}, dataclasses.replace(spec.sim, dt=dt), PAPER)
-        b, _ = engine.run(cases, {}, dataclasses.replace(spec.sim, dt=dt / 2, dtype="float64"), PAPER)
+        a, _ = engine.run(cases, {}, dataclasses.replace(spec.sim, dt=dt), PAPER, **same)
+        fine = dataclasses.replace(spec.sim, dt=dt / 2, dtype="float64")
+        b, _ = engine.run(cases, {}, fine, PAPER, **same)
         return max(float(np.abs(a[m] - b[m]).max()) for m in step.POSITION_METRICS)
 
     assert change(chosen.sim.dt) <= 2e-4  # the pilot sampled a quarter of the cases
     assert change(trials[-2]["dt"]) > 1e-4
     # the sweep runs at the chosen step and records the pilot; the guard judges positions by it
-    meta = sweep.run_sweep(spec, tmp_path / "out", progress=False)
+    meta = sweep.run_sweep(spec, tmp_path / "out", progress=False, **same)
     assert meta["dt_used"] == chosen.sim.dt and meta["step_from_accuracy"]["trials"] == trials
     guard = meta["accuracy_guard"]
     assert guard["judged"] == list(step.POSITION_METRICS) and guard["atol"] == 1e-4 and guard["rtol"] == 0
