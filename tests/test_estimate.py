@@ -66,10 +66,12 @@ def test_cross_entropy_meets_the_truth_with_ten_times_fewer_simulations(spec):
 
 
 def test_no_failure_is_degenerate_never_a_tight_zero(spec):
-    r = estimate.estimate(spec, "tail_pos_err", 100.0, 1000, seed=2)
+    # the budgets of the test above: its compiled batches (200 and 1,000 for cross-entropy, 2,000
+    # for Monte Carlo) serve
+    r = estimate.estimate(spec, "tail_pos_err", 100.0, 2000, seed=2)
     assert r["p"] is None and r["ci_low"] is None and r["ci_high"] is None and "no failure" in r["degenerate"]
-    mc = estimate.estimate(spec, "tail_pos_err", 100.0, 200, seed=2, method="mc")
-    assert mc["p"] == 0 and mc["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 200)) and mc["degenerate"]
+    mc = estimate.estimate(spec, "tail_pos_err", 100.0, 2000, seed=2, method="mc")
+    assert mc["p"] == 0 and mc["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 2000)) and mc["degenerate"]
 
 
 def test_bad_estimates_are_refused(spec):
