@@ -42,7 +42,7 @@ def test_the_sample_count_is_the_smallest_that_certifies():
 
 
 def test_check_json_states_each_claims_bound_on_the_cases_it_judged(tmp_path):
-    cfg = check.CheckConfig(samples=48, seed=3)
+    cfg = check.CheckConfig(samples=64, seed=3)  # test_check's size: its compiled batches serve
     report, table = check.run_check(cfg)
     g = report["guarantee"]
     per = 1 - (1 - 0.99) / 4
