@@ -1,8 +1,12 @@
-"""Shared helpers: random closed-loop states and parameters in float64, and what a test does when
-an optional dependency (dask.distributed, a Chromium browser) is missing."""
+"""Shared helpers: random closed-loop states and parameters in float64, what a test does when an
+optional dependency (dask.distributed, a Chromium browser) is missing, and independent commands
+run side by side."""
 
 import importlib
 import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import numpy as np
@@ -118,3 +122,32 @@ def require_module(name: str, how: str):
         if in_ci():
             return None
         require(False, f"the Python package {name!r}", how, module_level=True)
+
+
+def run_together(commands, **kwargs):
+    """``subprocess.run(argv, **kwargs)`` of each command, all started at once; their results, in
+    order. A command is an argument list, or a pair of one and its own keyword arguments (e.g.
+    ``(argv, {"cwd": folder})``). For independent commands only, each with its own output folder.
+    Most of a command that refuses its input is starting Python and importing JAX, on one core:
+    side by side (at most two per core) they take the time of a few, not of all."""
+
+    def one(command):
+        argv, own = command if isinstance(command, tuple) else (command, {})
+        return subprocess.run(argv, **{**kwargs, **own})
+
+    commands = list(commands)
+    with ThreadPoolExecutor(max(1, min(len(commands), 2 * (os.cpu_count() or 1)))) as pool:
+        return list(pool.map(one, commands))
+
+
+def auvjax_together(commands, *, timeout=300, **kwargs):
+    """:func:`run_together` of ``python -m auvjax ARGS`` for each of ``commands`` (argument lists,
+    or pairs of one and its own keyword arguments), text captured."""
+
+    def argv(command):
+        args, own = command if isinstance(command, tuple) else (command, {})
+        return [sys.executable, "-m", "auvjax", *map(str, args)], own
+
+    return run_together(
+        [argv(c) for c in commands], capture_output=True, text=True, timeout=timeout, **kwargs
+    )

@@ -9,6 +9,7 @@ import tomllib
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import auvjax_together
 
 from auvjax.studies import spec as spec_mod
 from auvjax.studies import sweep
@@ -24,8 +25,22 @@ def auvjax(*args, cwd=None):
     )
 
 
-def test_conditions_judge_the_given_vehicle_and_name_it(tmp_path):
-    res = auvjax("conditions", "--k1", "1", "--rd", "0.2", *FLAGS, "--json")
+@pytest.fixture(scope="module")
+def by_flags():
+    """The conditions of the vehicle given by flags, as JSON (both tests below read it)."""
+    return auvjax("conditions", "--k1", "1", "--rd", "0.2", *FLAGS, "--json")
+
+
+def test_conditions_judge_the_given_vehicle_and_name_it(by_flags):
+    res = by_flags
+    paper_05, remus_05, text, paper_text = auvjax_together(
+        [
+            ["conditions", "--k1", "1", "--rd", "0.5", "--json"],
+            ["conditions", "--k1", "1", "--rd", "0.5", *FLAGS, "--json"],
+            ["conditions", "--k1", "1", "--rd", "0.2", *FLAGS],
+            ["conditions", "--k1", "1", "--rd", "0.2"],
+        ]
+    )
     assert res.returncode == 0, res.stderr
     v = json.loads(res.stdout)
     vehicle = Vehicle(**REMUS)
@@ -34,23 +49,24 @@ def test_conditions_judge_the_given_vehicle_and_name_it(tmp_path):
     assert v["margins"]["(12) C>0"] == pytest.approx(float(theorem.condition_12(1.0, 0.2, vehicle)))
     assert v["margins"]["r_d<m11/m22"] == pytest.approx(REMUS["m11"] / REMUS["m22"] - 0.2)
     # at r_d = 0.5 the paper's vehicle is inside (m11/m22 = 1.59), this one is not (0.48)
-    assert json.loads(auvjax("conditions", "--k1", "1", "--rd", "0.5", "--json").stdout)["holds"]
-    outside = json.loads(auvjax("conditions", "--k1", "1", "--rd", "0.5", *FLAGS, "--json").stdout)
+    assert json.loads(paper_05.stdout)["holds"]
+    outside = json.loads(remus_05.stdout)
     assert not outside["holds"] and "r_d<m11/m22" in outside["failed"]
-    text = auvjax("conditions", "--k1", "1", "--rd", "0.2", *FLAGS).stdout
-    assert "m22=66" in text.splitlines()[0] and "u_d=1.5" in text.splitlines()[0]
-    assert "(the paper's)" in auvjax("conditions", "--k1", "1", "--rd", "0.2").stdout
+    assert "m22=66" in text.stdout.splitlines()[0] and "u_d=1.5" in text.stdout.splitlines()[0]
+    assert "(the paper's)" in paper_text.stdout
 
 
-def test_a_specs_base_gives_the_vehicle_and_flags_override_it(tmp_path):
+def test_a_specs_base_gives_the_vehicle_and_flags_override_it(tmp_path, by_flags):
     spec = tmp_path / "remus.toml"
     spec.write_text("[base]\n" + "".join(f"{k} = {v}\n" for k, v in REMUS.items()) + "u_d = 1.5\nr_d = 0.2\n")
-    by_flags = json.loads(auvjax("conditions", "--k1", "1", "--rd", "0.2", *FLAGS, "--json").stdout)
-    by_spec = json.loads(auvjax("conditions", "--k1", "1", "--spec", str(spec), "--json").stdout)
-    assert by_spec == by_flags
-    heavier = json.loads(
-        auvjax("conditions", "--k1", "1", "--spec", str(spec), "--m22", "80", "--json").stdout
+    by_spec, heavier = auvjax_together(
+        [
+            ["conditions", "--k1", "1", "--spec", spec, "--json"],
+            ["conditions", "--k1", "1", "--spec", spec, "--m22", "80", "--json"],
+        ]
     )
+    assert json.loads(by_spec.stdout) == json.loads(by_flags.stdout)
+    heavier = json.loads(heavier.stdout)
     assert heavier["vehicle"]["m22"] == 80.0 and heavier["vehicle"]["m11"] == 31.4
 
 
@@ -66,24 +82,33 @@ def test_reproduce_runs_the_given_vehicle(tmp_path):
     assert ts["v_d"].iloc[-1] == pytest.approx(-31.4 * 1.5 * 0.1 / 70.0, rel=1e-3)
 
 
-@pytest.mark.parametrize(
-    ("args", "message"),
-    [
-        (["conditions", "--k1", "1", "--rd", "0.4", "--m22", "-1"], "m22 must be > 0"),
-        (["conditions", "--k1", "1", "--rd", "0.4", "--ud", "nan"], "u_d must be finite"),
-        (["iss", "--d22", "0"], "d22 must be > 0"),
-        (["reproduce", "--m33", "inf"], "m33 must be finite"),
-        (["check", "--spec", "missing.toml"], "cannot read spec"),
-        (["falsify", "--controller", "ilos", "--k1", "2"], "ilos does not take them"),
-        (["conditions", "--rd", "0.4"], "--k1 is required"),
-    ],
-)
-def test_bad_vehicles_are_refused_in_one_line(args, message, tmp_path):
-    res = auvjax(
-        *args,
-        "--out" if args[0] not in ("conditions",) else "--json",
-        *([str(tmp_path / "o")] if args[0] not in ("conditions",) else []),
-    )
+BAD_VEHICLES = [
+    (["conditions", "--k1", "1", "--rd", "0.4", "--m22", "-1"], "m22 must be > 0"),
+    (["conditions", "--k1", "1", "--rd", "0.4", "--ud", "nan"], "u_d must be finite"),
+    (["iss", "--d22", "0"], "d22 must be > 0"),
+    (["reproduce", "--m33", "inf"], "m33 must be finite"),
+    (["check", "--spec", "missing.toml"], "cannot read spec"),
+    (["falsify", "--controller", "ilos", "--k1", "2"], "ilos does not take them"),
+    (["conditions", "--rd", "0.4"], "--k1 is required"),
+]
+
+
+@pytest.fixture(scope="module")
+def refused(tmp_path_factory):
+    """Each command of BAD_VEHICLES, all run at once (conftest.auvjax_together), each with an
+    output folder of its own: its arguments -> its result."""
+    folders = [tmp_path_factory.mktemp("veh") for _ in BAD_VEHICLES]
+    commands = [
+        [*args, *(["--json"] if args[0] == "conditions" else ["--out", d / "o"])]
+        for (args, _), d in zip(BAD_VEHICLES, folders, strict=True)
+    ]
+    results = auvjax_together(commands)
+    return {tuple(args): res for (args, _), res in zip(BAD_VEHICLES, results, strict=True)}
+
+
+@pytest.mark.parametrize(("args", "message"), BAD_VEHICLES)
+def test_bad_vehicles_are_refused_in_one_line(args, message, refused):
+    res = refused[tuple(args)]
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in res.stderr, res.stderr

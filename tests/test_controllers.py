@@ -1,14 +1,12 @@
 """Controllers beyond the paper's: the ILOS baseline does what its integral action is for; users'
 own controllers plug in by import path; controllers are compared in one sweep on identical cases."""
 
-import subprocess
-import sys
 import tomllib
 
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import PAPER
+from conftest import PAPER, auvjax_together
 
 from auvjax.sim import engine
 from auvjax.studies import spec as spec_mod
@@ -137,35 +135,41 @@ BAD_MODULE = {
 }
 
 
-@pytest.mark.parametrize(
-    ("controller", "message"),
-    [
-        ("pid", "unknown controller 'pid'; shipped: yang-li-2016, ilos"),
-        ("nomodule:control", "no module 'nomodule'"),
-        ("json:control", "module json has no attribute 'control'"),
-        ("broken:control", "importing broken failed: RuntimeError: boom at import"),
-        ("wrong:control", "must return Inputs(F_u, F_r)"),
-        ("clash:control", "gain 'V_C' clashes with an input"),
-        ("nodefault:control", "parameter 'k' needs a numeric default"),
-        ("fails:control", "fails on the paper's case: TypeError"),
-        ("a:b:c", "is not an import path"),
-    ],
-)
-def test_bad_controllers_are_refused_before_compute_in_one_line(controller, message, tmp_path):
-    for name, text in BAD_MODULE.items():
-        (tmp_path / name).write_text(text)
-    spec = tmp_path / "s.toml"
-    spec.write_text(f'[system]\ncontroller = "{controller}"\n[sim]\nt_final = 1.0\n')
-    res = subprocess.run(
-        [sys.executable, "-m", "auvjax", "sweep", str(spec), "--out", str(tmp_path / "o")],
-        capture_output=True,
-        text=True,
-        timeout=120,
+BAD_CONTROLLERS = [
+    ("pid", "unknown controller 'pid'; shipped: yang-li-2016, ilos"),
+    ("nomodule:control", "no module 'nomodule'"),
+    ("json:control", "module json has no attribute 'control'"),
+    ("broken:control", "importing broken failed: RuntimeError: boom at import"),
+    ("wrong:control", "must return Inputs(F_u, F_r)"),
+    ("clash:control", "gain 'V_C' clashes with an input"),
+    ("nodefault:control", "parameter 'k' needs a numeric default"),
+    ("fails:control", "fails on the paper's case: TypeError"),
+    ("a:b:c", "is not an import path"),
+]
+
+
+@pytest.fixture(scope="module")
+def refused(tmp_path_factory):
+    """A sweep naming each of BAD_CONTROLLERS, all run at once (conftest.auvjax_together), each in a
+    folder of its own beside the modules of BAD_MODULE: controller -> (its result, its folder)."""
+    folders = {c: tmp_path_factory.mktemp("ctl") for c, _ in BAD_CONTROLLERS}
+    for controller, d in folders.items():
+        for name, text in BAD_MODULE.items():
+            (d / name).write_text(text)
+        (d / "s.toml").write_text(f'[system]\ncontroller = "{controller}"\n[sim]\nt_final = 1.0\n')
+    results = auvjax_together(
+        [["sweep", d / "s.toml", "--out", d / "o"] for d in folders.values()], timeout=120
     )
+    return {c: (res, folders[c]) for c, res in zip(folders, results, strict=True)}
+
+
+@pytest.mark.parametrize(("controller", "message"), BAD_CONTROLLERS)
+def test_bad_controllers_are_refused_before_compute_in_one_line(controller, message, refused):
+    res, folder = refused[controller]
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in res.stderr, res.stderr
-    assert not (tmp_path / "o" / "results.parquet").exists()
+    assert not (folder / "o" / "results.parquet").exists()
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,7 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import auvjax_together
 
 from auvjax import Gains
 from auvjax.studies import paper
@@ -206,22 +207,21 @@ BAD = [
 ]
 
 
+@pytest.fixture(scope="module")
+def refused(tmp_path_factory):
+    """Each command of BAD, all run at once (conftest.auvjax_together), each with an output folder
+    of its own: its arguments -> (its result, its folder)."""
+    folders = {tuple(argv): tmp_path_factory.mktemp("bad") for argv, _ in BAD}
+    commands = [[*a, *(["--out", d / "o"] if a[0] == "reproduce" else [])] for a, d in folders.items()]
+    results = auvjax_together(commands, timeout=120)
+    return {argv: (res, folders[argv]) for argv, res in zip(folders, results, strict=True)}
+
+
 @pytest.mark.parametrize(("argv", "message"), BAD, ids=[" ".join(a) for a, _ in BAD])
-def test_bad_input_is_one_line_and_exit_code_2(argv, message, tmp_path):
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "auvjax",
-            *argv,
-            *(["--out", str(tmp_path / "o")] if argv[0] == "reproduce" else []),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+def test_bad_input_is_one_line_and_exit_code_2(argv, message, refused):
+    res, folder = refused[tuple(argv)]
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], res.stderr
     assert "Traceback" not in res.stderr
-    assert not (tmp_path / "o").exists()  # refused before any compute or output
+    assert not (folder / "o").exists()  # refused before any compute or output

@@ -11,6 +11,7 @@ import tomllib
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import auvjax_together
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -208,22 +209,34 @@ def test_sweep_cli_writes_table_metadata_spec_and_figures(tmp_path):
     assert not (out / "results").exists()
 
 
-@pytest.mark.parametrize(
-    ("args", "message"),
-    [
-        (["sweep", "missing.toml"], "cannot read spec"),
-        (["sweep", "SPEC", "--devices", "0"], "--devices must be >= 1"),
-        (["sweep", "SPEC", "--devices", "two"], "invalid int value"),
-        (["sweep", "SPEC", "--chunk", "0"], "--chunk must be >= 1"),
-        (["sweep", "SPEC", "--resume", "--overwrite"], "exclude each other"),
-        (["sweep", "BAD"], "unknown key [sim].dtt"),
-    ],
-)
-def test_sweep_cli_bad_input_is_one_line_and_exit_code_2(args, message, tmp_path):
-    (tmp_path / "s.toml").write_text(GOOD)
-    (tmp_path / "b.toml").write_text("[sim]\ndtt = 1.0\n")
-    args = [{"SPEC": str(tmp_path / "s.toml"), "BAD": str(tmp_path / "b.toml")}.get(a, a) for a in args]
-    res = cli(*args, "--out", str(tmp_path / "o"))
+BAD_ARGS = [
+    (["sweep", "missing.toml"], "cannot read spec"),
+    (["sweep", "SPEC", "--devices", "0"], "--devices must be >= 1"),
+    (["sweep", "SPEC", "--devices", "two"], "invalid int value"),
+    (["sweep", "SPEC", "--chunk", "0"], "--chunk must be >= 1"),
+    (["sweep", "SPEC", "--resume", "--overwrite"], "exclude each other"),
+    (["sweep", "BAD"], "unknown key [sim].dtt"),
+]
+
+
+@pytest.fixture(scope="module")
+def refused(tmp_path_factory):
+    """Each command of BAD_ARGS, all run at once (conftest.auvjax_together), each in a folder of its
+    own with the good and the bad spec: its arguments -> its result."""
+    commands = []
+    for args, _ in BAD_ARGS:
+        d = tmp_path_factory.mktemp("bad")
+        (d / "s.toml").write_text(GOOD)
+        (d / "b.toml").write_text("[sim]\ndtt = 1.0\n")
+        args = [{"SPEC": str(d / "s.toml"), "BAD": str(d / "b.toml")}.get(a, a) for a in args]
+        commands.append([*args, "--out", d / "o"])
+    results = auvjax_together(commands)
+    return {tuple(args): res for (args, _), res in zip(BAD_ARGS, results, strict=True)}
+
+
+@pytest.mark.parametrize(("args", "message"), BAD_ARGS)
+def test_sweep_cli_bad_input_is_one_line_and_exit_code_2(args, message, refused):
+    res = refused[tuple(args)]
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in res.stderr

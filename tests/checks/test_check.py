@@ -8,7 +8,7 @@ from dataclasses import asdict, replace
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import PAPER, judge_claims
+from conftest import PAPER, auvjax_together, judge_claims
 
 from auvjax.sim import engine
 from auvjax.studies import check
@@ -177,14 +177,23 @@ def test_a_reproducer_reruns_a_case_with_a_large_transient(monkeypatch):
     assert_reproduces(check.reproducer(table.iloc[0], cfg, failed), asdict(cfg))
 
 
-@pytest.mark.parametrize(
-    ("args", "message"),
-    [
-        (["--samples", "0"], "--samples must be >= 1"),
-        (["--vc-max", "-1"], "--vc-max must be"),
-        (["--gains", "nope.csv"], "cannot read --gains"),
-    ],
-)
-def test_bad_check_input(args, message, tmp_path):
-    res = run(*args, "--out", str(tmp_path))
+BAD_CHECKS = [
+    (["--samples", "0"], "--samples must be >= 1"),
+    (["--vc-max", "-1"], "--vc-max must be"),
+    (["--gains", "nope.csv"], "cannot read --gains"),
+]
+
+
+@pytest.fixture(scope="module")
+def refused(tmp_path_factory):
+    """Each check of BAD_CHECKS, all run at once (conftest.auvjax_together), each with an output
+    folder of its own: its arguments -> its result."""
+    commands = [["check", *args, "--out", tmp_path_factory.mktemp("bad")] for args, _ in BAD_CHECKS]
+    results = auvjax_together(commands)
+    return {tuple(args): res for (args, _), res in zip(BAD_CHECKS, results, strict=True)}
+
+
+@pytest.mark.parametrize(("args", "message"), BAD_CHECKS)
+def test_bad_check_input(args, message, refused):
+    res = refused[tuple(args)]
     assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1

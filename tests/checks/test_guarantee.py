@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import auvjax_together
 
 from auvjax.studies import check, confidence
 
@@ -108,15 +109,24 @@ def test_epsilon_chooses_the_samples_and_says_what_it_certified(tmp_path):
     assert np.isclose(report["guarantee"]["confidence"], 0.9)
 
 
-@pytest.mark.parametrize(
-    ("args", "message"),
-    [
-        (["--epsilon", "0"], "--epsilon must be a probability in (0, 1)"),
-        (["--epsilon", "nan"], "--epsilon must be a probability in (0, 1)"),
-        (["--confidence", "1"], "--confidence must be a number in (0, 1)"),
-        (["--epsilon", "0.01", "--samples", "10"], "give --samples or --epsilon"),
-    ],
-)
-def test_bad_guarantee_flags_are_refused(args, message, tmp_path):
-    res = run_check(*args, "--out", str(tmp_path))
+BAD_FLAGS = [
+    (["--epsilon", "0"], "--epsilon must be a probability in (0, 1)"),
+    (["--epsilon", "nan"], "--epsilon must be a probability in (0, 1)"),
+    (["--confidence", "1"], "--confidence must be a number in (0, 1)"),
+    (["--epsilon", "0.01", "--samples", "10"], "give --samples or --epsilon"),
+]
+
+
+@pytest.fixture(scope="module")
+def refused(tmp_path_factory):
+    """Each check of BAD_FLAGS, all run at once (conftest.auvjax_together), each with an output
+    folder of its own: its arguments -> its result."""
+    commands = [["check", *args, "--out", tmp_path_factory.mktemp("bad")] for args, _ in BAD_FLAGS]
+    results = auvjax_together(commands, timeout=600)
+    return {tuple(args): res for (args, _), res in zip(BAD_FLAGS, results, strict=True)}
+
+
+@pytest.mark.parametrize(("args", "message"), BAD_FLAGS)
+def test_bad_guarantee_flags_are_refused(args, message, refused):
+    res = refused[tuple(args)]
     assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1
