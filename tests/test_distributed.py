@@ -14,7 +14,7 @@ from collections import Counter
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import PAPER, require, require_module
+from conftest import PAPER, auvjax_together, require, require_module
 
 HOW = "pip install 'auvjax[distributed]'"
 distributed = require_module("distributed", HOW)
@@ -250,26 +250,12 @@ def test_sweep_cli_on_a_cluster(cluster, tmp_path):
 def test_bad_scheduler_addresses_are_refused(tmp_path):
     spec = tmp_path / "s.toml"
     spec.write_text("[sim]\nt_final = 1.0\n")
-    for sched, message in (
-        ("local:0", "needs N >= 1"),
-        ("tcp://127.0.0.1:1", "cannot reach the dask scheduler"),
-    ):
-        res = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "auvjax",
-                "sweep",
-                str(spec),
-                "--out",
-                str(tmp_path / "o"),
-                "--scheduler",
-                sched,
-            ],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
+    bad = (("local:0", "needs N >= 1"), ("tcp://127.0.0.1:1", "cannot reach the dask scheduler"))
+    results = auvjax_together(  # side by side, each with an output folder of its own
+        [["sweep", spec, "--out", tmp_path / f"o{i}", "--scheduler", s] for i, (s, _) in enumerate(bad)],
+        timeout=120,
+    )
+    for (_, message), res in zip(bad, results, strict=True):
         assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1, (
             res.stderr
         )

@@ -2,12 +2,11 @@
 against plain Monte Carlo on the same budget; degenerate cases said to be degenerate."""
 
 import json
-import subprocess
-import sys
 import tomllib
 
 import numpy as np
 import pytest
+from conftest import auvjax_together
 
 from auvjax.studies import estimate
 from auvjax.studies import spec as spec_mod
@@ -87,17 +86,18 @@ def test_bad_estimates_are_refused(spec):
 def test_the_cli_writes_the_estimate_and_refuses_bad_flags(tmp_path):
     path = tmp_path / "rare.toml"
     path.write_text(SPEC)
-    cmd = [sys.executable, "-m", "auvjax", "estimate", str(path), "--metric", "tail_pos_err"]
-    flags = ["--threshold", str(THRESHOLD), "--budget", "1000", "--out", str(tmp_path / "o")]
-    res = subprocess.run([*cmd, *flags], capture_output=True, text=True, timeout=300)
+    cmd = ["estimate", path, "--metric", "tail_pos_err"]
+    flags = ["--threshold", str(THRESHOLD), "--budget", "1000", "--out", tmp_path / "o"]
+    bad = ((["--threshold", "nan"], "--threshold must be a finite number"),
+           (["--threshold", "1", "--method", "is"], "invalid choice"),
+           (["--threshold", "1", "--budget", "0"], "--budget must be >= 1"))  # fmt: skip
+    # the four side by side (conftest.auvjax_together), each refusal with an output folder of its own
+    res, *refused = auvjax_together(
+        [[*cmd, *flags], *([*cmd, *f, "--out", tmp_path / f"b{i}"] for i, (f, _) in enumerate(bad))]
+    )
     assert res.returncode == 0, res.stderr
     out = json.loads((tmp_path / "o" / "estimate.json").read_text())
     assert {"p", "ci_low", "ci_high", "n_simulations", "method", "metric", "threshold", "ess"} <= set(out)
     assert out["n_simulations"] == 1000 and (tmp_path / "o" / "estimate.png").stat().st_size > 20_000
-    for flags, message in ((["--threshold", "nan"], "--threshold must be a finite number"),
-                           (["--threshold", "1", "--method", "is"], "invalid choice"),
-                           (["--threshold", "1", "--budget", "0"], "--budget must be >= 1")):  # fmt: skip
-        bad = subprocess.run(
-            [*cmd, *flags, "--out", str(tmp_path / "b")], capture_output=True, text=True, timeout=120
-        )
-        assert bad.returncode == 2 and message in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    for (_, message), res in zip(bad, refused, strict=True):
+        assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1

@@ -1,15 +1,13 @@
 """Worst-case search by gradient through the differentiable simulation."""
 
 import json
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import PAPER
+from conftest import PAPER, auvjax_together
 
 from auvjax import Gains, TwelveState
 from auvjax.sim import engine
@@ -143,24 +141,12 @@ def test_gradient_reaches_the_known_worst_corner_and_random_sampling_does_not(ha
 
 
 def test_falsify_cli_writes_the_reproducer_and_the_figures(tmp_path):
-    res = subprocess.run(
+    # a search and a refusal side by side (conftest.auvjax_together), each with a folder of its own
+    res, bad = auvjax_together(
         [
-            sys.executable,
-            "-m",
-            "auvjax",
-            "falsify",
-            "--metric",
-            "peak_F_u",
-            "--budget",
-            "96",
-            "--restarts",
-            "8",
-            "--out",
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
+            ["falsify", "--metric", "peak_F_u", "--budget", "96", "--restarts", "8", "--out", tmp_path],
+            ["falsify", "--metric", "speed", "--out", tmp_path / "bad"],
+        ]
     )
     assert res.returncode == 0, res.stderr
     out = json.loads((tmp_path / "falsify.json").read_text())
@@ -178,12 +164,6 @@ def test_falsify_cli_writes_the_reproducer_and_the_figures(tmp_path):
     )
     for name in ("convergence.png", "worst_case.png"):
         assert (tmp_path / name).stat().st_size > 10_000
-    bad = subprocess.run(
-        [sys.executable, "-m", "auvjax", "falsify", "--metric", "speed", "--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
     assert bad.returncode == 2 and "--metric must be one of" in bad.stderr
 
 

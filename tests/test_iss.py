@@ -1,33 +1,33 @@
 """`auvjax iss` chooses a horizon long enough for an ultimate bound, and warns about a short one."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import auvjax_together
 
 from auvjax.studies import iss
 from auvjax.systems import theorem
 from auvjax.systems.params import Gains
 
 
-def run_iss(tmp_path, *flags):
-    res = subprocess.run(
-        [sys.executable, "-m", "auvjax", "iss", "--rd", "0.1", "--vc-max", "0.2", *flags],
-        capture_output=True, text=True, timeout=300, cwd=tmp_path,
-    )  # fmt: skip
-    assert res.returncode == 0, res.stderr
-    return res, pd.read_csv(tmp_path / "results" / "iss" / "iss.csv")
-
-
 def test_the_chosen_horizon_reaches_the_exact_bound_where_a_fixed_one_does_not(tmp_path):
     # with r_d = 0.1 the slowest linear mode's time constant is 9.3 s and the circle's period
-    # 62.8 s: 80 s with a 30 s tail (the old fixed horizon) is short for both
-    short, fixed = run_iss(tmp_path, "--t-final", "80", "--tail", "30")
+    # 62.8 s: 80 s with a 30 s tail (the old fixed horizon) is short for both; the two runs side by
+    # side (conftest.auvjax_together), each in a folder of its own
+    runs = {"short": ["--t-final", "80", "--tail", "30"], "chosen": []}
+    for name in runs:
+        (tmp_path / name).mkdir()
+    short, chosen = auvjax_together(
+        [
+            (["iss", "--rd", "0.1", "--vc-max", "0.2", *flags], {"cwd": tmp_path / name})
+            for name, flags in runs.items()
+        ]
+    )
+    for res in (short, chosen):
+        assert res.returncode == 0, res.stderr
+    fixed, adapted = (pd.read_csv(tmp_path / name / "results" / "iss" / "iss.csv") for name in runs)
     assert "warning: the horizon t_final = 80 s is short" in short.stderr
     assert "shorter than the period 2 pi / r_d = 62.8 s" in short.stderr
-    chosen, adapted = run_iss(tmp_path)
     assert "warning" not in chosen.stderr and "tail window 62.83 s" in chosen.stdout
     # the analytic bound is the exact asymptotic one (the same for every current direction): the
     # chosen horizon reaches it to what is left of the transient, the short one is 0.9 m off
@@ -52,15 +52,15 @@ def test_the_horizon_covers_the_period_and_the_slowest_mode(r_d):
 
 
 def test_bad_horizons_are_refused(tmp_path):
-    for flags, message in (
+    bad = (
         (["--t-final", "0"], "--t-final must be a finite number > 0"),
         (["--tail", "nan"], "--tail must be a finite number > 0"),
         (["--t-final", "30", "--tail", "40"], "--tail must be shorter than --t-final"),
-    ):
-        res = subprocess.run(
-            [sys.executable, "-m", "auvjax", "iss", *flags, "--out", str(tmp_path / "o")],
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
+    )
+    results = auvjax_together(
+        [["iss", *flags, "--out", tmp_path / f"o{i}"] for i, (flags, _) in enumerate(bad)], timeout=120
+    )
+    for (_, message), res in zip(bad, results, strict=True):
         assert (
             res.returncode == 2
             and res.stderr.strip().splitlines()[-1].endswith(message)

@@ -7,6 +7,7 @@ import sys
 import time
 
 import pandas as pd
+from conftest import auvjax_together, run_together
 
 SPEC = """
 name = "safe"
@@ -74,16 +75,20 @@ def test_a_killed_run_resumes_and_recomputes_damaged_chunks(tmp_path):
     parts = sorted((out / "results").glob("part-*.parquet"))
     parts[0].write_bytes(parts[0].read_bytes()[:100])
     parts[2].write_bytes(parts[1].read_bytes())
-    resumed = subprocess.run(
-        [*sweep(spec, out, "--resume"), "--no-progress"], capture_output=True, text=True, timeout=300
+    # the resumed run and a clean one side by side (conftest.run_together)
+    resumed, clean = run_together(
+        [
+            [*sweep(spec, out, "--resume"), "--no-progress"],
+            [*sweep(spec, tmp_path / "clean"), "--no-progress"],
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert resumed.returncode == 0, resumed.stderr  # the killed run's lock does not block
     warnings = [x for x in resumed.stderr.splitlines() if "cannot be trusted" in x]
     assert len(warnings) == 2 and "chunk 0 " in warnings[0] and "chunk 2 " in warnings[1], resumed.stderr
     assert "auvjax: warning:" in warnings[0]
-    clean = subprocess.run(
-        [*sweep(spec, tmp_path / "clean"), "--no-progress"], capture_output=True, timeout=300
-    )
     assert clean.returncode == 0
     pd.testing.assert_frame_equal(
         pd.read_parquet(out / "results.parquet"), pd.read_parquet(tmp_path / "clean" / "results.parquet")
@@ -94,15 +99,15 @@ def test_a_killed_run_resumes_and_recomputes_damaged_chunks(tmp_path):
 def test_an_output_folder_that_cannot_be_written_is_refused(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    for argv in (
-        ["reproduce", "--out", str(blocker / "paper")],
-        ["sweep", "SPEC", "--out", str(blocker / "x")],
-    ):
-        (tmp_path / "s.toml").write_text("[sim]\nt_final = 1.0\n")
-        argv = [str(tmp_path / "s.toml") if a == "SPEC" else a for a in argv]
-        res = subprocess.run(
-            [sys.executable, "-m", "auvjax", *argv], capture_output=True, text=True, timeout=120
-        )
+    (tmp_path / "s.toml").write_text("[sim]\nt_final = 1.0\n")
+    results = auvjax_together(  # side by side
+        [
+            ["reproduce", "--out", blocker / "paper"],
+            ["sweep", tmp_path / "s.toml", "--out", blocker / "x"],
+        ],
+        timeout=120,
+    )
+    for res in results:
         assert res.returncode == 2, res.stderr
         lines = res.stderr.strip().splitlines()
         assert len(lines) == 1 and "cannot write in the output folder" in lines[0], res.stderr

@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import PAPER, judge_claims, random_joint, random_params
+from conftest import PAPER, auvjax_together, judge_claims, random_joint, random_params
 
 from auvjax import Gains, Joint, Vehicle, backstepping, closed_loop, errors
 from auvjax.sim import engine
@@ -171,25 +171,25 @@ def test_analytic_bound_is_linear_in_the_current_and_infinite_when_unstable():
     assert np.isinf(theorem.lyapunov_bound(g._replace(k3=-3.0), 0.4, 1.0))
 
 
-def conditions(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "auvjax", "conditions", *args], capture_output=True, text=True, timeout=120
-    )
-
-
 def test_conditions_cli_json_and_exit_codes():
-    ok = conditions("--k1", "1", "--rd", "0.4", "--json")
+    refusals = (["--rd", "0.4"], ["--k1", "x", "--rd", "0.4"], ["--k1", "nan", "--rd", "0.4"])
+    ok, bad, text, *refused = auvjax_together(
+        [
+            ["conditions", "--k1", "1", "--rd", "0.4", "--json"],
+            ["conditions", "--k1", "3", "--k2", "0.5", "--rd", "0.4", "--json"],
+            ["conditions", "--k1", "3", "--rd", "0.4"],
+            *(["conditions", *args] for args in refusals),
+        ],
+        timeout=120,
+    )
     assert ok.returncode == 0
     v = json.loads(ok.stdout)
     assert v["holds"] is True and v["failed"] == [] and set(v["margins"]) == set(theorem.CONDITIONS)
-    bad = conditions("--k1", "3", "--k2", "0.5", "--rd", "0.4", "--json")
     assert bad.returncode == 0
     v = json.loads(bad.stdout)
     assert v["holds"] is False and "k2>k1*r_d" in v["failed"] and v["margins"]["k2>k1*r_d"] < 0
-    text = conditions("--k1", "3", "--rd", "0.4")
     assert text.returncode == 0 and "FAILS  (12) C>0" in text.stdout
-    for args in (["--rd", "0.4"], ["--k1", "x", "--rd", "0.4"], ["--k1", "nan", "--rd", "0.4"]):
-        res = conditions(*args)
+    for args, res in zip(refusals, refused, strict=True):
         assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, args
 
 
