@@ -25,7 +25,9 @@ def cases():
 
 
 def guard(cases, base, sim, **kw):
-    table, _ = engine.run(cases, base, sim, PAPER)
+    # on the one device the guard re-runs its sample on: a float64 run at a step another test's
+    # guard re-ran (test_a_run_that_agrees_... at test_float32_...'s) reuses that kernel
+    table, _ = engine.run(cases, base, sim, PAPER, devices=engine.local_devices()[:1])
     return engine.accuracy_guard(cases, base, sim, table, PAPER, samples=len(cases), **kw)
 
 
