@@ -735,6 +735,7 @@ def _tune(args: argparse.Namespace) -> int:
         validation=not args.no_validation,
     )
     cfg.validate()
+    tune.check_spec(spec, system)  # refused before the output folder is made or anything printed
     _configure_devices(args.devices)
     out = _out(args.out or f"results/tune/{spec.name}")
     print(
