@@ -697,6 +697,105 @@ def _falsify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _certify(args: argparse.Namespace) -> int:
+    from .studies import certify
+    from .studies.scenarios import vehicle_of
+    from .viz import plots
+
+    vehicle, rest = _study(args)
+    v = vehicle_of(vehicle)
+    parts = args.partitions
+    if len(parts) not in (1, 2):
+        raise InvalidInput(f"--partitions takes one or two integers (psi_e and r_e cells), got {len(parts)}")
+    r_d = float(rest.get("r_d", 0.4))
+    if args.t_final is None or args.tail is None:
+        from .studies import iss
+
+        t_final, tail, _ = iss.horizon(_gains(vehicle, rest), r_d, v, args.t_final, args.tail)
+    else:
+        t_final, tail = args.t_final, args.tail
+    cfg = certify.CertifyConfig(
+        gains=_gains(vehicle, rest),
+        r_d=r_d,
+        vehicle=v,
+        u_d=float(vehicle.get("u_d", 5.0)),
+        vc_max=args.vc_max,
+        beta_min=args.beta_min,
+        beta_max=args.beta_max,
+        pos_box=args.pos_box,
+        psi_box=args.psi_box,
+        vel_box=args.vel_box,
+        t_final=float(t_final),
+        tail=float(tail),
+        dt=args.dt,
+        partitions=(parts[0], parts[-1]),
+        directions=args.directions,
+        basis=args.basis,
+    )
+    cfg.validate()
+    if args.samples < 1 or args.restarts < 0 or args.search_steps < 0:
+        raise InvalidInput("--samples must be >= 1, --restarts and --search-steps >= 0")
+    speeds = _speeds(args.sandwich) if args.sandwich is not None else tuple(
+        round(f * cfg.vc_max, 6) for f in (0.25, 0.5, 1.0, 2.5, 5.0)
+    )  # fmt: skip
+    if any(not (math.isfinite(s) and s >= 0) for s in speeds):
+        raise InvalidInput(f"--sandwich speeds must be finite and >= 0 m/s, got {args.sandwich}")
+    out = _out(args.out)
+    print(
+        f"certify: {cfg.partitions[0]} x {cfg.partitions[1]} heading cells, {cfg.steps[0]:,} RK4 steps of "
+        f"{cfg.steps[1]:g} s, V_C <= {cfg.vc_max:g} m/s; {_vehicle_line(vehicle)}",
+        flush=True,
+    )
+    result = certify.run(cfg, args.samples, args.restarts, args.search_steps, speeds, args.seed)
+    rec, tb, found = result["record"], result["tube"], result["found"]
+    (out / "certify.json").write_text(json.dumps(rec, indent=2) + "\n")
+    import numpy as np
+
+    cases = certify.draw(cfg, args.samples, args.seed)
+    shown = certify.series(cases[np.linspace(0, len(cases) - 1, 24).astype(int)], cfg)
+    worst = certify.series(np.array([list(found["worst_case"].values())]), cfg)[:, 0]
+    title = (
+        f"certified tube: |x_e|, |y_e| <= {cfg.pos_box:g} m, |psi_e| <= {cfg.psi_box:g} rad, "
+        f"|u_e|, |v_e|, |r_e| <= {cfg.vel_box:g}, V_C <= {cfg.vc_max:g} m/s; ultimate bound "
+        f"{rec['ultimate_bound']:.4g} m, worst found {found['worst']:.4g} m, "
+        f"Lyapunov {rec['lyapunov_bound']:.4g} m"
+    )
+    fig, _ = plots.tube(tb.t, tb.bound, found["peaks"], shown, worst, cfg.tail, rec["lyapunov_bound"], title)
+    plots.save(fig, out / "tube.png")
+    written = "certify.json and tube.png"
+    if rec["sandwich"]:
+        import pandas as pd
+
+        fig, _ = plots.sandwich(
+            pd.DataFrame(rec["sandwich"]),
+            f"ultimate bound over the last {cfg.tail:g} s of {cfg.t_final:g} s across V_C "
+            f"(box as in tube.png; {_vehicle_line(vehicle)})",
+        )
+        plots.save(fig, out / "sandwich.png")
+        written = "certify.json, tube.png and sandwich.png"
+    print(
+        f"ultimate bound over the last {cfg.tail:g} s: certified {rec['ultimate_bound']:.6g} m, worst found "
+        f"{found['worst']:.6g} m (ratio {rec['ratio_to_found']:.3f}), "
+        f"Lyapunov {rec['lyapunov_bound']:.6g} m, "
+        f"analytic {rec['analytic_bound']:.6g} m; {found['samples']:,} samples inside the tube: "
+        f"{'yes' if rec['samples_inside'] else 'NO'}; tube in {tb.seconds:.1f} s"
+    )
+    for row in rec["sandwich"]:
+        print(
+            f"  V_C = {row['V_C']:g}: found {row['found']:.4g} <= certified {row['certified']:.4g} "
+            f"<= Lyapunov {row['lyapunov']:.4g} m (analytic {row['analytic']:.4g})"
+        )
+    print(f"wrote {out}/{written}")
+    return 0
+
+
+def _speeds(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip()) if text.strip() else ()
+    except ValueError:
+        raise InvalidInput(f"--sandwich takes comma-separated speeds in m/s (or ''), got {text!r}") from None
+
+
 def _box(text: str) -> tuple[str, tuple[float, float]]:
     name, sep, rng = text.partition("=")
     lo, sep2, hi = rng.partition(":")
@@ -1060,6 +1159,75 @@ def build_parser() -> argparse.ArgumentParser:
     devices(fa)
     fa.add_argument("--out", default="results/falsify", help="output folder (default: %(default)s)")
     fa.set_defaults(func=_falsify)
+
+    ce = sub.add_parser(
+        "certify",
+        help="a guaranteed bound on the position error over a box of initial errors and currents",
+        description="Certify, for the paper's nominal loop integrated by RK4 at --dt, an upper bound on "
+        "|(x_e, y_e)| at every step for every trajectory starting in the box |x_e|, |y_e| <= --pos-box, "
+        "|psi_e| <= --psi-box, |u_e|, |v - v_d|, |r_e| <= --vel-box (around the reference u_d, v_d(0) = 0, "
+        "r_d) under every constant current of speed in [0, --vc-max] and direction in "
+        "[--beta-min, --beta-max]. Exact in the box and the current (the loop is linear in them given "
+        "the heading), the heading box partitioned with a first-order remainder. Checks the tube "
+        "against sampled trajectories and a gradient search, and compares it with Theorem 1's "
+        "Lyapunov bound across V_C.",
+    )
+    ce.add_argument(
+        "--vc-max", type=float, default=0.2, help="largest current speed V [m/s] (default: %(default)s)"
+    )
+    ce.add_argument("--beta-min", type=float, default=0.0, help="current direction from [rad] (default: 0)")
+    ce.add_argument(
+        "--beta-max",
+        type=float,
+        default=2 * math.pi,
+        help="current direction to [rad] (default: 2 pi, every direction)",
+    )
+    ce.add_argument("--pos-box", type=float, default=0.5, help="|x_e|, |y_e| <= A [m] (default: %(default)s)")
+    ce.add_argument("--psi-box", type=float, default=0.2, help="|psi_e| <= P [rad] (default: %(default)s)")
+    ce.add_argument(
+        "--vel-box",
+        type=float,
+        default=0.2,
+        help="|u_e|, |v - v_d| [m/s], |r_e| [rad/s] <= W (default: %(default)s)",
+    )
+    ce.add_argument(
+        "--t-final", type=float, default=None, help="horizon [s] (default: long enough for an ultimate bound)"
+    )
+    ce.add_argument(
+        "--tail",
+        type=float,
+        default=None,
+        help="the ultimate bound's window [s] (default: chosen with --t-final)",
+    )
+    ce.add_argument("--dt", type=float, default=0.02, help="RK4 step [s] (default: %(default)s)")
+    ce.add_argument(
+        "--partitions", type=int, nargs="+", default=[8], metavar="N",
+        help="heading cells: N (N x N) or NPSI NR (default: 8)",
+    )  # fmt: skip
+    ce.add_argument("--directions", type=int, default=64, help="support directions (default: %(default)s)")
+    ce.add_argument(
+        "--basis",
+        default="modal",
+        help="deviation bound's basis: modal, modal-box or identity (default: %(default)s)",
+    )
+    ce.add_argument(
+        "--samples",
+        type=int,
+        default=2000,
+        help="sampled trajectories checked, corners first (default: %(default)s)",
+    )
+    ce.add_argument("--restarts", type=int, default=8, help="gradient search restarts (default: %(default)s)")
+    ce.add_argument(
+        "--search-steps", type=int, default=40, help="gradient search steps (default: %(default)s)"
+    )
+    ce.add_argument(
+        "--sandwich", default=None,
+        help="comma-separated speeds for sandwich.png ('' for none; default: 0.25, 0.5, 1, 2.5, 5 x vc-max)",
+    )  # fmt: skip
+    ce.add_argument("--seed", type=int, default=0)
+    _add_vehicle_flags(ce, gains=True, rd=True)
+    ce.add_argument("--out", default="results/certify", help="output folder (default: %(default)s)")
+    ce.set_defaults(func=_certify)
 
     tu = sub.add_parser(
         "tune",

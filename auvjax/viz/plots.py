@@ -659,3 +659,68 @@ def tune_comparison(table: pd.DataFrame, objective: str, title: str = ""):
         ax.grid(axis="y", alpha=0.3)
     _set_title(fig, title or "designs on a fresh sample (points: value; error bars: 95% intervals)")
     return fig, axes
+
+
+def tube(
+    t: np.ndarray,
+    bound: np.ndarray,
+    envelope: np.ndarray,
+    samples: np.ndarray,
+    worst: np.ndarray,
+    tail: float,
+    lyapunov: float,
+    title: str = "",
+):
+    """A certified tube: the bound on ``|(x_e, y_e)|`` over time, with the largest of the sampled
+    trajectories at each step, a few of them, and the worst case found.
+
+    Args:
+        t: times (n,); bound, envelope: the certified bound and the samples' largest (n,);
+        samples: a few sampled trajectories (n, m); worst: the worst case found (n,);
+        tail: the tail window [s]; lyapunov: Theorem 1's ultimate bound [m] (drawn over the tail).
+    """
+    fig, axes = _figure((10.0, 4.4), ncols=2)
+    for ax, log in zip(axes, (False, True), strict=True):
+        ax.plot(t, samples, color="0.7", lw=0.6)
+        ax.plot([], [], color="0.7", lw=0.6, label="sampled trajectories")
+        ax.plot(t, envelope, color="tab:blue", lw=1.2, label="largest of the samples at each step")
+        ax.plot(t, worst, color="tab:orange", lw=1.2, ls="--", label="worst case found (gradient search)")
+        ax.plot(t, bound, color="black", lw=1.8, label="certified bound")
+        t0 = t[-1] - tail
+        ax.axvspan(t0, t[-1], color="tab:green", alpha=0.08, label=f"tail window ({tail:g} s)")
+        if np.isfinite(lyapunov):
+            ax.plot(
+                [t0, t[-1]], [lyapunov] * 2, color="tab:red", ls=":", lw=1.5, label="Lyapunov bound (Thm 1)"
+            )
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("|(x_e, y_e)| [m]")
+        ax.set_xlim(t[0], t[-1])
+        ax.grid(alpha=0.3)
+        if log:
+            ax.set_yscale("log")
+            ax.set_ylim(max(1e-3, 0.3 * float(np.min(envelope[t >= t0]))), None)
+            _set_title(ax, "log scale", 9)
+        else:
+            ax.set_ylim(0, None)
+            ax.legend(fontsize=7)
+    _set_title(fig, title or "certified error tube", 10)
+    return fig, axes
+
+
+def sandwich(df: pd.DataFrame, title: str = ""):
+    """Worst case found <= certified bound <= Lyapunov bound across the current's speed, with the
+    analytic asymptotic gain (columns ``V_C, found, certified, lyapunov, analytic``)."""
+    fig, ax = _figure()
+    ax.plot(df["V_C"], df["lyapunov"], "s--", color="tab:red", ms=4, label="Lyapunov bound (Theorem 1)")
+    ax.plot(df["V_C"], df["certified"], "o-", color="black", ms=5, label="certified bound (this tube)")
+    ax.plot(
+        df["V_C"], df["found"], "^", color="tab:orange", ms=6, label="worst case found (samples + gradient)"
+    )
+    ax.plot(df["V_C"], df["analytic"], ":", color="tab:green", lw=2, label="analytic asymptotic gain x V_C")
+    ax.set_xlabel(label("V_C"))
+    ax.set_ylabel("ultimate bound on |(x_e, y_e)| over the tail [m]")
+    ax.set_ylim(0, None)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _set_title(ax, title or "found <= certified <= Lyapunov")
+    return fig, ax

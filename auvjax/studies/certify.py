@@ -1,0 +1,845 @@
+"""Certified error tubes (``auvjax certify``): a guaranteed upper bound on the position error of
+every trajectory from a box of initial errors under every constant current of a set.
+
+The model certified is the engine's: the paper's nominal loop in error coordinates
+(:mod:`auvjax.systems.errorsystem`), integrated by classical RK4 at the step ``dt``. Its structure
+makes most of the problem exact:
+
+1. **The heading and the reference are linear and known.** ``psi_e' = r_e``,
+   ``r_e' = -psi_e - k4 r_e`` and ``v_d' = -(m11/m22) u_d r_d - (d22/m22) v_d`` do not depend on
+   the position loop, so RK4's values of ``r_e`` at every stage of every step are linear in
+   ``(psi_e(0), r_e(0))``, and ``v_d``'s are known (``v_d(0) = 0``).
+2. **Given the heading, the rest is linear.** In
+   ``X = (y_e, z, v_e, z_u, cos psi_e - 1, sin psi_e, u_c, v_c, 1)``, an affine function of the
+   engine's state, the loop is ``X' = A(r_e, v_d) X`` with ``A`` bilinear in ``(r_e, v_d)`` (read
+   off the engine's own right-hand side). RK4 commutes with affine changes of coordinates, so the
+   engine's steps are ``X_{n+1} = P_n X_n``, ``P_n`` the RK4 matrix of the four stage matrices.
+   ``X_0 = L w`` is linear in ``w = (x_e, y_e, u_e, v_e, cos psi_e - 1, sin psi_e, u_c, v_c, 1)(0)``
+   (``u_c, v_c`` the current in the body frame), and the position error ``p_n = (x_e, y_e)_n =
+   C X_n`` (``x_e = z + k1 y_e + v_c / r_d``). So ``p_n = C Phi_n L w`` is linear in every
+   uncertain input except the heading's.
+3. **Exact in w.** For one heading path the largest ``|p_n|`` over the box of initial errors, the
+   arc of ``(cos, sin) psi_e(0)`` and the sector of currents (speed ``[0, V]``, directions
+   ``[B0, B1]``) is ``max_d h(d)`` over unit directions ``d``, ``h`` the support function of that
+   set under the linear map (closed forms for a box, an arc and a sector). With ``D`` directions
+   evenly spaced, ``|p| <= max_i h(d_i) / cos(pi / D)``: no partition of the initial box or of the
+   current is needed.
+4. **The heading by partition and a first-order remainder.** The heading box is split into cells.
+   Per cell, ``Phi_n`` of the centre's path is computed; every path of the cell has step matrices
+   in the interval matrix ``P̂_n +- R_n`` (centre-radius interval arithmetic through the RK4
+   stages, with ``r_e``'s exact stage intervals). The deviation of each column of ``Phi_n L`` from
+   the centre's is bounded block by block in a basis ``T`` (by default the real modal basis of the
+   position loop's linearisation, its modes as blocks, and the two carrier pairs): ``eps_{n+1} =
+   (N̂_n + N^R_n) eps_n + N^R_n psi_n``, ``N̂`` and ``N^R`` the blocks' 2-norms of
+   ``T^-1 P̂_n T`` and ``|T^-1| R_n |T|``, ``psi_n`` the centre's column norms (a comparison
+   system; boxes would wrap, the modal 2-norm contracts as the loop does). The tube at step ``n``
+   is the maximum over cells of ``max_i h_i / cos(pi/D) + sum_j w_j sum_B |C T_B| eps^{B,j}``,
+   ``w_j`` the largest ``|w_j|`` of the cell.
+
+Soundness: for the RK4-discretised model at the step used, at every step, computed in float64
+without outward rounding (a relative margin of :data:`MARGIN` is added for rounding). The ODE
+itself is not enclosed (RK4's truncation error is not bounded here). Saturation is not supported:
+it breaks the linearity of 2.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..sim.integrate import n_steps_for, rk4_step
+from ..systems import registry
+from ..systems.errorsystem import ErrorState, rhs
+from ..systems.params import Gains, Vehicle
+from ..systems.schema import InvalidInput
+
+#: Relative margin added to every bound for floating-point rounding (not outward rounding).
+MARGIN = 1e-9
+#: Coordinates of X; the last is the constant 1.
+X_NAMES = ("y_e", "z", "v_e", "z_u", "cos_psi_e-1", "sin_psi_e", "u_c", "v_c", "1")
+#: The bases of the deviation bound (:func:`basis`).
+BASES = ("modal", "modal-box", "identity")
+TWO_PI = 2 * math.pi
+
+
+@dataclass(frozen=True)
+class CertifyConfig:
+    """What is certified: gains, reference, the box of initial errors, the current set, the
+    horizon, and the method's resolution."""
+
+    gains: Gains = field(default_factory=Gains)
+    r_d: float = 0.4
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    u_d: float = 5.0
+    psi_d0: float = math.pi / 6  # the reference's initial heading (the current's direction is absolute)
+    vc_max: float = 0.2
+    beta_min: float = 0.0
+    beta_max: float = TWO_PI
+    pos_box: float = 0.5  # |x_e|, |y_e| <= A [m]
+    psi_box: float = 0.2  # |psi_e| <= P [rad]
+    vel_box: float = 0.2  # |u_e|, |v - v_d| [m/s], |r_e| [rad/s] <= W
+    t_final: float = 80.0
+    tail: float = 30.0
+    dt: float = 0.02
+    partitions: tuple[int, int] = (8, 8)  # cells of the heading box (psi_e, r_e)
+    directions: int = 64
+    basis: str = "modal"
+
+    def validate(self) -> None:
+        """Raise :class:`InvalidInput` naming the first setting out of its range."""
+        for name in ("k1", "k2", "k3", "k4"):
+            v = float(getattr(self.gains, name))
+            if not (math.isfinite(v) and v > 0):
+                raise InvalidInput(f"--{name} must be a finite gain > 0, got {v:g}")
+        for name, v in self.vehicle._asdict().items():
+            if not (math.isfinite(float(v)) and float(v) > 0):
+                raise InvalidInput(f"--{name} must be finite and > 0, got {float(v):g}")
+        if not (math.isfinite(self.r_d) and 0 < self.r_d):
+            raise InvalidInput(f"--rd must be > 0 rad/s (the controller divides by r_d), got {self.r_d:g}")
+        if not math.isfinite(self.u_d) or not math.isfinite(self.psi_d0):
+            raise InvalidInput("--ud and the reference heading must be finite")
+        for flag, v in (
+            ("--vc-max", self.vc_max),
+            ("--pos-box", self.pos_box),
+            ("--psi-box", self.psi_box),
+            ("--vel-box", self.vel_box),
+        ):
+            if not (math.isfinite(v) and v >= 0):
+                raise InvalidInput(f"{flag} must be a finite value >= 0, got {v:g}")
+        if self.psi_box > math.pi:
+            raise InvalidInput(f"--psi-box must be <= pi (a heading error), got {self.psi_box:g}")
+        if not (
+            math.isfinite(self.beta_min) and math.isfinite(self.beta_max) and self.beta_min <= self.beta_max
+        ):
+            raise InvalidInput(
+                f"--beta-min <= --beta-max, both finite [rad], got {self.beta_min:g}, {self.beta_max:g}"
+            )
+        if not (math.isfinite(self.dt) and 0 < self.dt <= 1):
+            raise InvalidInput(f"--dt must be in (0, 1] s, got {self.dt:g}")
+        if not (math.isfinite(self.t_final) and self.dt <= self.t_final <= 3600):
+            raise InvalidInput(f"--t-final must be between --dt and 3600 s, got {self.t_final:g}")
+        if not (math.isfinite(self.tail) and 0 < self.tail <= self.t_final):
+            raise InvalidInput(f"--tail must be in (0, t_final = {self.t_final:g}] s, got {self.tail:g}")
+        steps = n_steps_for(self.t_final, self.dt)[0]
+        if steps > 200_000:
+            raise InvalidInput(f"--t-final / --dt = {steps:,} steps; at most 200,000 (raise --dt)")
+        if len(self.partitions) != 2 or any(int(p) < 1 or int(p) > 256 for p in self.partitions):
+            raise InvalidInput(f"--partitions must be one or two integers in [1, 256], got {self.partitions}")
+        if not 8 <= self.directions <= 4096:
+            raise InvalidInput(f"--directions must be in [8, 4096], got {self.directions}")
+        if self.basis not in BASES:
+            raise InvalidInput(f"--basis must be one of {', '.join(BASES)}, got {self.basis!r}")
+
+    @property
+    def steps(self) -> tuple[int, float]:
+        return n_steps_for(self.t_final, self.dt)
+
+    @property
+    def full_circle(self) -> bool:
+        return self.beta_max - self.beta_min >= TWO_PI * (1 - 1e-12)
+
+
+# -- the model in X coordinates ------------------------------------------------------------
+
+
+def engine_columns(cfg: CertifyConfig, V_C=1.0, beta_C=0.0) -> dict:
+    """Inputs of the paper's fast kernel for ``cfg`` (the vehicle's initial state at the reference's)."""
+    g = cfg.gains
+    return {
+        **cfg.vehicle._asdict(),
+        "k1": g.k1,
+        "k2": g.k2,
+        "k3": g.k3,
+        "k4": g.k4,
+        "r_d": cfg.r_d,
+        "u_d": cfg.u_d,
+        "psi_d0": cfg.psi_d0,
+        "V_C": V_C,
+        "beta_C": beta_C,
+    }
+
+
+def _coeffs(cfg: CertifyConfig):
+    _, k = registry.paper().prepare(engine_columns(cfg), cfg.dt, jnp)
+    return jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), k)
+
+
+def to_engine(X, psi_e, r_e, v_d, cfg: CertifyConfig) -> ErrorState:
+    """The engine's state (with ``V_C = 1``: its carriers are ``u_c, v_c``) of ``X``."""
+    g = cfg.gains
+    y_e, z, v_e, z_u, ch, s_e, u_c, v_c, one = X
+    return ErrorState(
+        x_e=z + g.k1 * y_e + v_c / cfg.r_d,
+        y_e=y_e,
+        c_e=ch + one,
+        s_e=s_e,
+        psi_e=psi_e,
+        u=z_u - g.k2 * z + cfg.u_d * one,
+        v=v_e + v_d * one,
+        r=cfg.r_d + r_e,
+        v_d=v_d,
+        p_c=u_c,
+        q_c=v_c,
+    )
+
+
+def from_engine(x: ErrorState, cfg: CertifyConfig) -> jnp.ndarray:
+    """``X`` of an engine state of a case with current speed 1 (the inverse of :func:`to_engine`)."""
+    g = cfg.gains
+    z = x.x_e - g.k1 * x.y_e - x.q_c / cfg.r_d
+    one = jnp.ones_like(x.y_e)
+    return jnp.stack([x.y_e, z, x.v - x.v_d, (x.u - cfg.u_d) + g.k2 * z, x.c_e - 1, x.s_e, x.p_c, x.q_c, one])
+
+
+def x_rhs(X, r_e, v_d, cfg: CertifyConfig, k=None) -> jnp.ndarray:
+    """``X'`` by the engine's right-hand side (:func:`auvjax.systems.errorsystem.rhs`)."""
+    k = _coeffs(cfg) if k is None else k
+    x = to_engine(X, 0.0, r_e, v_d, cfg)
+    dx, _ = rhs(x, k)
+    g = cfg.gains
+    dz = dx.x_e - g.k1 * dx.y_e - dx.q_c / cfg.r_d
+    return jnp.stack(
+        [dx.y_e, dz, dx.v - dx.v_d, dx.u + g.k2 * dz, dx.c_e, dx.s_e, dx.p_c, dx.q_c, jnp.zeros_like(dz)]
+    )
+
+
+def system_matrices(cfg: CertifyConfig) -> np.ndarray:
+    """``(A00, Ar, Av, Arv)`` with ``A(r_e, v_d) = A00 + r_e Ar + v_d Av + r_e v_d Arv`` (9 x 9 each).
+
+    Read off the engine's right-hand side: its Jacobian in the first eight coordinates and its
+    value at ``X = (0, ..., 0, 1)`` as the last column (it is affine in X)."""
+    k = _coeffs(cfg)
+    e_one = jnp.zeros(9).at[8].set(1.0)
+
+    def A(r_e, v_d):
+        f = lambda X: x_rhs(X, r_e, v_d, cfg, k)  # noqa: E731
+        J = jax.jacfwd(f)(e_one)
+        return J.at[:, 8].set(f(e_one))
+
+    a00, a10, a01, a11 = (np.asarray(A(r, v)) for r, v in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)))
+    return np.stack([a00, a10 - a00, a01 - a00, a11 - a10 - a01 + a00])
+
+
+def initial_parts(cfg: CertifyConfig) -> np.ndarray:
+    """``(L0, Lc, Ls)`` with ``X_0 = (L0 + cos psi_e(0) Lc + sin psi_e(0) Ls) w``,
+    ``w = (x_e, y_e, u_e, v_e, u_bar, v_bar, 1)(0)``: ``(u_bar, v_bar)`` the current in the
+    reference's initial body frame, ``(u_c, v_c) = R(-psi_e) (u_bar, v_bar)``, ``v_d(0) = 0``."""
+    k1, k2, r_d = float(cfg.gains.k1), float(cfg.gains.k2), cfg.r_d
+    L = np.zeros((3, 9, 7))  # constant, cos, sin parts
+    L[0, 0, 1] = 1.0  # y_e
+    L[0, 1, 0], L[0, 1, 1] = 1.0, -k1  # z = x_e - k1 y_e - v_c / r_d
+    L[1, 1, 5], L[2, 1, 4] = -1.0 / r_d, 1.0 / r_d  # v_c = cos v_bar - sin u_bar
+    L[0, 2, 3] = 1.0  # v_e
+    L[0, 3, 2] = 1.0  # z_u = u_e + k2 z
+    L[:, 3] += k2 * L[:, 1]
+    L[0, 4, 6], L[1, 4, 6] = -1.0, 1.0  # cos psi_e - 1
+    L[2, 5, 6] = 1.0  # sin psi_e
+    L[1, 6, 4], L[2, 6, 5] = 1.0, 1.0  # u_c = cos u_bar + sin v_bar
+    L[1, 7, 5], L[2, 7, 4] = 1.0, -1.0  # v_c
+    L[0, 8, 6] = 1.0
+    return L
+
+
+def position_map(cfg: CertifyConfig) -> np.ndarray:
+    """``C`` with ``(x_e, y_e) = C X``."""
+    C = np.zeros((2, 9))
+    C[0, 0], C[0, 1], C[0, 7] = float(cfg.gains.k1), 1.0, 1.0 / cfg.r_d
+    C[1, 0] = 1.0
+    return C
+
+
+def _rk4_stage_maps(H: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """For ``y' = H y``: the maps ``S_k`` from ``y_n`` to RK4's four stage states, and the step."""
+    eye = np.eye(len(H))
+    S1 = eye
+    S2 = eye + h / 2 * H @ S1
+    S3 = eye + h / 2 * H @ S2
+    S4 = eye + h * H @ S3
+    P = eye + h / 6 * H @ (S1 + 2 * S2 + 2 * S3 + S4)
+    return np.stack([S1, S2, S3, S4]), P
+
+
+def upstream(cfg: CertifyConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The heading's and the reference's RK4 values at every stage of every step.
+
+    Returns ``(a, v_d, heading)``: ``a[n, k]`` (shape ``(n, 4, 2)``) with ``r_e = a[n, k] .
+    (psi_e, r_e)(0)`` at stage ``k`` of step ``n``; ``v_d[n, k]``; and ``heading[n]`` (``(n+1, 2, 2)``),
+    the map from ``(psi_e, r_e)(0)`` to ``(psi_e, r_e)`` at step ``n``.
+    """
+    n, h = cfg.steps
+    k4 = float(cfg.gains.k4)
+    veh = cfg.vehicle
+    S, P = _rk4_stage_maps(np.array([[0.0, 1.0], [-1.0, -k4]]), h)
+    vd_a = -veh.m11 / veh.m22 * cfg.u_d * cfg.r_d
+    Sv, Pv = _rk4_stage_maps(np.array([[-veh.d22 / veh.m22, vd_a], [0.0, 0.0]]), h)
+    heading = np.empty((n + 1, 2, 2))
+    heading[0] = np.eye(2)
+    w = np.empty((n + 1, 2))
+    w[0] = (0.0, 1.0)
+    for i in range(n):
+        heading[i + 1] = P @ heading[i]
+        w[i + 1] = Pv @ w[i]
+    a = np.einsum("kj,njl->nkl", S[:, 1, :], heading[:-1])  # r_e row of each stage map
+    v_d = np.einsum("kj,nj->nk", Sv[:, 0, :], w[:-1])
+    return a, v_d, heading
+
+
+# -- the deviation bound's basis and blocks ---------------------------------------------------
+
+
+def _modal(A: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
+    """A real modal basis of ``A`` (columns), complex pairs as ``[a, b]`` with ``a`` orthogonal to
+    ``b``, and the index groups of its modes."""
+    lam, V = np.linalg.eig(A)
+    cols, groups, done = [], [], set()
+    for i in np.argsort(-lam.real):
+        if i in done:
+            continue
+        if abs(lam[i].imag) < 1e-12 * max(1.0, abs(lam[i])):
+            v = V[:, i].real
+            cols.append(v / np.linalg.norm(v))
+            groups.append([len(cols) - 1])
+            done.add(i)
+            continue
+        j = next(
+            j for j in range(len(lam)) if j not in done and j != i and abs(lam[j] - lam[i].conj()) < 1e-9
+        )
+        v = V[:, i] if lam[i].imag > 0 else V[:, j]
+        a, b = v.real, v.imag
+        theta = 0.5 * math.atan2(-2 * a @ b, a @ a - b @ b)
+        a, b = a * math.cos(theta) - b * math.sin(theta), a * math.sin(theta) + b * math.cos(theta)
+        scale = np.linalg.norm(a)
+        cols += [a / scale, b / scale]
+        groups.append([len(cols) - 2, len(cols) - 1])
+        done |= {i, j}
+    return np.stack(cols, axis=1), groups
+
+
+def basis(cfg: CertifyConfig, A00: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
+    """``(T, blocks)``: the change of basis of X for the deviation bound and its blocks (each of
+    at most two coordinates).
+
+    ``modal``: the position loop's real modal basis at ``r_e = 0`` (its modes as blocks), the
+    carriers ``(cos psi_e - 1, sin psi_e)`` and ``(u_c, v_c)`` as 2-blocks; ``modal-box``: the same
+    basis, every coordinate its own block (boxes); ``identity``: X itself, boxes.
+    """
+    T = np.eye(9)
+    groups: list[list[int]] = [[0], [1], [2], [3]]
+    if cfg.basis != "identity":
+        T4, groups = _modal(A00[:4, :4])
+        T[:4, :4] = T4
+    rest = [[4, 5], [6, 7], [8]]
+    blocks = groups + rest
+    if cfg.basis != "modal":
+        blocks = [[i] for b in blocks for i in b]
+    return T, blocks
+
+
+def _padded_index(blocks: list[list[int]]) -> np.ndarray:
+    """``(n_blocks, 2)`` indices into a 10-vector whose last entry is 0 (the padding)."""
+    return np.array([b + [9] * (2 - len(b)) for b in blocks])
+
+
+def _norm2x2(M):
+    """Spectral norms of a batch of 2 x 2 matrices (closed form)."""
+    a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
+    s = a * a + b * b + c * c + d * d
+    det = a * d - b * c
+    return jnp.sqrt(0.5 * (s + jnp.sqrt(jnp.maximum(s * s - 4 * det * det, 0.0))))
+
+
+def _blocks_of(M, idx):
+    """Block matrix ``(nb, nb, 2, 2)`` of a 9 x 9 matrix (zero-padded)."""
+    Mp = jnp.pad(M, ((0, 1), (0, 1)))
+    return Mp[idx[:, None, :, None], idx[None, :, None, :]]
+
+
+def _col_norms(M, idx):
+    """Per block and column: the 2-norm of a 9 x m matrix's block rows, ``(nb, m)``."""
+    Mp = jnp.pad(M, ((0, 1), (0, 0)))
+    return jnp.sqrt(jnp.sum(Mp[idx] ** 2, axis=1))
+
+
+# -- support functions ------------------------------------------------------------------------
+
+
+def _arc_gap(theta, lo, hi):
+    """Angular distance from ``theta`` to the arc ``[lo, hi]`` (0 inside; ``hi - lo >= 2 pi``: 0)."""
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    delta = jnp.abs(jnp.mod(theta - mid + jnp.pi, TWO_PI) - jnp.pi)
+    return jnp.where(half >= jnp.pi, 0.0, jnp.clip(delta - half, 0.0, jnp.pi))
+
+
+def arc_support(gx, gy, lo, hi):
+    """``max g . (cos phi, sin phi)`` over ``phi`` in ``[lo, hi]``."""
+    return jnp.hypot(gx, gy) * jnp.cos(_arc_gap(jnp.arctan2(gy, gx), lo, hi))
+
+
+def support(g, cfg: CertifyConfig):
+    """Support function of the set of ``w``: ``max g . w`` (last axis of g: 7), over the box
+    ``|x_e|, |y_e| <= A``, ``|u_e|, |v_e| <= W``, the currents ``V (cos phi, sin phi)`` with ``V``
+    in ``[0, vc_max]`` and ``phi = beta - psi_d0``, ``beta`` in ``[beta_min, beta_max]``, and 1."""
+    A, W = cfg.pos_box, cfg.vel_box
+    h = (
+        g[..., 6]
+        + A * (jnp.abs(g[..., 0]) + jnp.abs(g[..., 1]))
+        + W * (jnp.abs(g[..., 2]) + jnp.abs(g[..., 3]))
+    )
+    if cfg.full_circle:
+        cur = jnp.hypot(g[..., 4], g[..., 5])
+    else:
+        lo, hi = cfg.beta_min - cfg.psi_d0, cfg.beta_max - cfg.psi_d0
+        cur = jnp.maximum(arc_support(g[..., 4], g[..., 5], lo, hi), 0.0)
+    return h + cfg.vc_max * cur
+
+
+def weights(cfg: CertifyConfig) -> np.ndarray:
+    """The largest ``|w_j|`` (7,)."""
+    A, W, V = cfg.pos_box, cfg.vel_box, cfg.vc_max
+    return np.array([A, A, W, W, V, V, 1.0])
+
+
+# -- interval RK4 and the per-cell scan --------------------------------------------------------
+
+
+def step_matrix(stage_A, h):
+    """RK4's step matrix for ``X' = A_k X`` with the four stage matrices ``stage_A`` (4, 9, 9):
+    ``k1 = A1 X``, ``k2 = A2 (X + h/2 k1)``, ``k3 = A3 (X + h/2 k2)``, ``k4 = A4 (X + h k3)``."""
+    eye = jnp.eye(stage_A.shape[-1])
+    K1 = stage_A[0]
+    K2 = stage_A[1] @ (eye + h / 2 * K1)
+    K3 = stage_A[2] @ (eye + h / 2 * K2)
+    K4 = stage_A[3] @ (eye + h * K3)
+    return eye + h / 6 * (K1 + 2 * K2 + 2 * K3 + K4)
+
+
+def stage_matrices(r_e, v_d, mats):
+    """``A(r_e, v_d)`` at RK4's four stages (4, 9, 9)."""
+    r, v = r_e[:, None, None], v_d[:, None, None]
+    return mats[0] + r * mats[1] + v * mats[2] + r * v * mats[3]
+
+
+def second_order(r_c, rho, v_d, mats, h):
+    """An entrywise bound on the terms of second and higher order in the stage deviations
+    ``|delta_k| <= rho_k`` of RK4's step matrix about the stage values ``r_c``.
+
+    The step matrix is multilinear in the stage matrices, each affine in its ``r_e``: with every
+    factor replaced by its absolute value and the deviations by ``s rho_k |dA/dr_e|``, the
+    polynomial ``F(s)`` has nonnegative coefficients and the terms of order >= 2 sum to at most
+    ``F''(1) / 2``."""
+    Ac = jnp.abs(stage_matrices(r_c, v_d, mats))
+    B = jnp.abs(mats[1] + v_d[:, None, None] * mats[3]) * rho[:, None, None]
+    F = lambda s: step_matrix(Ac + s * B, h)  # noqa: E731
+    return 0.5 * jax.jacfwd(jax.jacfwd(F))(1.0)
+
+
+def cells(cfg: CertifyConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Centres ``(n_cells, 2)`` of the heading box's cells and their half-widths ``(2,)``."""
+    npsi, nr = (int(p) for p in cfg.partitions)
+    P, W = cfg.psi_box, cfg.vel_box
+    cp = -P + (2 * np.arange(npsi) + 1) * P / npsi
+    cr = -W + (2 * np.arange(nr) + 1) * W / nr
+    centres = np.stack(np.meshgrid(cp, cr, indexing="ij"), axis=-1).reshape(-1, 2)
+    return centres, np.array([P / npsi, W / nr])
+
+
+@dataclass(frozen=True)
+class Tube:
+    """A certified tube: ``bound[n] >= |(x_e, y_e)|`` at ``t[n]`` for every case, and its parts."""
+
+    t: np.ndarray
+    bound: np.ndarray
+    centre: np.ndarray  # the exact-in-w part of the cell that sets the bound
+    deviation: np.ndarray  # its heading remainder
+    cells: int
+    seconds: float
+
+    def ultimate(self, tail: float) -> float:
+        """The bound's maximum over the last ``tail`` seconds."""
+        return float(self.bound[self.t >= self.t[-1] - tail - 1e-9].max())
+
+
+def tube(cfg: CertifyConfig) -> Tube:
+    """The certified tube of ``cfg`` at every RK4 step (see the module's docstring)."""
+    cfg.validate()
+    t0 = time.perf_counter()
+    with jax.enable_x64(True):
+        out = _tube(cfg)
+    return Tube(*out, seconds=time.perf_counter() - t0)
+
+
+def _tube(cfg: CertifyConfig):
+    n, h = cfg.steps
+    mats = jnp.asarray(system_matrices(cfg))
+    T, blocks = basis(cfg, np.asarray(mats[0]))
+    Tinv = np.linalg.inv(T)
+    idx = jnp.asarray(_padded_index(blocks))
+    C, Lp = position_map(cfg), initial_parts(cfg)
+    c_blocks = jnp.asarray([np.linalg.norm(C @ T[:, b], 2) for b in blocks])
+    a, v_d, _ = upstream(cfg)
+    centres, half = cells(cfg)
+    rho = np.abs(a) @ half  # (n, 4): r_e's stage radius, the same for every cell
+    D = cfg.directions
+    ang = 2 * np.pi * np.arange(D) / D
+    dirs = jnp.asarray(np.stack([np.cos(ang), np.sin(ang)], axis=1))
+    corners = jnp.asarray(np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * half)
+    inflate = 1.0 / math.cos(math.pi / D)
+    w = jnp.asarray(weights(cfg))
+    Tj, Tinvj, absT, absTinv, Cj = (jnp.asarray(m) for m in (T, Tinv, np.abs(T), np.abs(Tinv), C))
+    halfj = jnp.asarray(half)
+
+    def blocknorm(M):  # block 2-norms of T^-1 M T
+        return _norm2x2(_blocks_of(Tinvj @ M @ Tj, idx))
+
+    def colnorm(M):  # block 2-norms of the columns of T^-1 M
+        return _col_norms(Tinvj @ M, idx)
+
+    def bound_of(Psi, J, eps):
+        # first-order model in the heading: exact over w for each corner of the cell's dy
+        M = Psi[None] + jnp.einsum("ci,ijk->cjk", corners, J)  # (4, 9, 7)
+        g = jnp.einsum("dp,pj,cjk->cdk", dirs, Cj, M)
+        centre = jnp.max(support(g, cfg)) * inflate
+        dev = jnp.sum(w * (c_blocks @ eps))
+        return centre, dev
+
+    def run_cell(centre):
+        p0 = centre[0]
+        Psi0 = jnp.asarray(Lp[0]) + jnp.cos(p0) * Lp[1] + jnp.sin(p0) * Lp[2]
+        J0 = jnp.stack([-jnp.sin(p0) * Lp[1] + jnp.cos(p0) * Lp[2], jnp.zeros((9, 7))])
+        # |cos(p0 + d) - cos p0 + sin(p0) d| <= d^2 / 2, and likewise for sin
+        E0 = 0.5 * half[0] ** 2 * (np.abs(Lp[1]) + np.abs(Lp[2]))
+        eps0 = _col_norms(absTinv @ E0, idx)
+
+        def step(carry, xs):
+            Psi, J, eps = carry
+            a_n, rho_n, vd_n = xs
+            r_c = a_n @ centre  # (4,) the centre's stage values
+            P = step_matrix(stage_matrices(r_c, vd_n, mats), h)
+            dP = jnp.stack(
+                [
+                    jax.jvp(lambda r: step_matrix(stage_matrices(r, vd_n, mats), h), (r_c,), (a_n[:, i],))[1]
+                    for i in range(2)
+                ]
+            )
+            Q = second_order(r_c, rho_n, vd_n, mats, h)
+            Nc = blocknorm(P)
+            N1 = halfj[0] * blocknorm(dP[0]) + halfj[1] * blocknorm(dP[1])
+            N2 = _norm2x2(_blocks_of(absTinv @ Q @ absT, idx))
+            psi_hat = colnorm(Psi)
+            psi_J = halfj[0] * colnorm(J[0]) + halfj[1] * colnorm(J[1])
+            eps = (Nc + N1 + N2) @ eps + N1 @ psi_J + N2 @ (psi_hat + psi_J)
+            J = jnp.einsum("ab,ibk->iak", P, J) + jnp.einsum("iab,bk->iak", dP, Psi)
+            Psi = P @ Psi
+            return (Psi, J, eps), bound_of(Psi, J, eps)
+
+        first = bound_of(Psi0, J0, eps0)
+        xs = (jnp.asarray(a), jnp.asarray(rho), jnp.asarray(v_d))
+        _, (cen, dev) = jax.lax.scan(step, (Psi0, J0, eps0), xs)
+        return jnp.concatenate([first[0][None], cen]), jnp.concatenate([first[1][None], dev])
+
+    cen, dev = jax.jit(jax.vmap(run_cell))(jnp.asarray(centres))
+    cen, dev = np.asarray(cen), np.asarray(dev)
+    total = (cen + dev) * (1 + MARGIN) + MARGIN
+    worst = np.argmax(total, axis=0)
+    cols = np.arange(total.shape[1])
+    t = np.arange(n + 1) * h
+    return t, total[worst, cols], cen[worst, cols], dev[worst, cols], len(centres)
+
+
+# -- sampled and searched trajectories of the same model ---------------------------------------
+
+#: The uncertain inputs of a case, in this order.
+CASE_NAMES = ("x_e0", "y_e0", "u_e0", "v_e0", "psi_e0", "r_e0", "V_C", "beta_C")
+
+
+def draw(cfg: CertifyConfig, n: int, seed: int = 0, corners: bool = True) -> np.ndarray:
+    """``n`` cases ``(n, 8)`` (:data:`CASE_NAMES`) drawn uniformly from the box and the current set
+    (speed uniform in ``[0, vc_max]``), the first of them, with ``corners``, every corner of the
+    six-dimensional box at the largest speed and 8 directions of the current (5 across its arc
+    when it is not the full circle): 512 or 320 cases, at most ``n``."""
+    rng = np.random.default_rng(seed)
+    A, P, W = cfg.pos_box, cfg.psi_box, cfg.vel_box
+    lim = np.array([A, A, W, W, P, W])
+    beta_n = 8 if cfg.full_circle else 5
+    betas = np.linspace(cfg.beta_min, cfg.beta_max, beta_n, endpoint=not cfg.full_circle)
+    rows = []
+    if corners:
+        signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * 6, indexing="ij")).reshape(6, -1).T
+        for b in betas:
+            rows.append(
+                np.column_stack([signs * lim, np.full(len(signs), cfg.vc_max), np.full(len(signs), b)])
+            )
+    rows = np.concatenate(rows)[:n] if rows else np.zeros((0, 8))
+    m = n - len(rows)
+    rand = np.column_stack(
+        [
+            rng.uniform(-1, 1, (m, 6)) * lim,
+            rng.uniform(0, cfg.vc_max, m),
+            rng.uniform(cfg.beta_min, cfg.beta_max, m),
+        ]
+    )
+    return np.concatenate([rows, rand])
+
+
+def engine_state(cases, cfg: CertifyConfig):
+    """The engine's initial error state and per-case constants of ``cases`` (``(n, 8)``)."""
+    c = jnp.asarray(cases, jnp.float64)
+    x_e, y_e, u_e, v_e, psi_e, r_e, V, beta = (c[:, i] for i in range(8))
+    _, k = registry.paper().prepare(engine_columns(cfg, V_C=V, beta_C=beta), cfg.dt, jnp)
+    k = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), k)
+    phi = beta - cfg.psi_d0 - psi_e
+    x0 = ErrorState(
+        x_e, y_e, jnp.cos(psi_e), jnp.sin(psi_e), psi_e, cfg.u_d + u_e, v_e, cfg.r_d + r_e,
+        jnp.zeros_like(x_e), jnp.cos(phi), jnp.sin(phi),
+    )  # fmt: skip
+    return x0, k
+
+
+def _step(x, k, h):
+    return rk4_step(lambda y, k_: rhs(y, k_)[0], x, h, k)
+
+
+@jax.jit
+def _pos_run(x0, k, h, tail_from, n_steps_arr):
+    def body(carry, i):
+        x, tail = carry
+        x = _step(x, k, h)
+        p = jnp.hypot(x.x_e, x.y_e)
+        tail = jnp.where(i + 1 >= tail_from, jnp.maximum(tail, p), tail)
+        return (x, tail), jnp.max(p)
+
+    p0 = jnp.hypot(x0.x_e, x0.y_e)
+    tail0 = jnp.where(tail_from <= 0, p0, 0.0)
+    (_, tail), peaks = jax.lax.scan(body, (x0, tail0), n_steps_arr)
+    return jnp.concatenate([jnp.max(p0)[None], peaks]), tail
+
+
+def simulate_cases(cases, cfg: CertifyConfig, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
+    """The engine's RK4 (float64, step ``dt``) on ``cases``: the largest ``|(x_e, y_e)|`` over the
+    cases at every step ``(n+1,)``, and each case's largest over the tail window ``(len(cases),)``."""
+    n, h = cfg.steps
+    tail_from = int(round((cfg.t_final - cfg.tail) / h))
+    steps = jnp.arange(n)
+    peaks, tails = np.full(n + 1, -np.inf), []
+    with jax.enable_x64(True):
+        for s in range(0, len(cases), chunk):
+            part = np.asarray(cases[s : s + chunk])
+            pad = chunk - len(part) if len(cases) > chunk else 0
+            part = np.concatenate([part, np.repeat(part[:1], pad, axis=0)]) if pad else part
+            x0, k = engine_state(part, cfg)
+            p, tail = _pos_run(x0, k, jnp.float64(h), tail_from, steps)
+            peaks = np.maximum(peaks, np.asarray(p))
+            tails.append(np.asarray(tail)[: len(part) - pad])
+    return peaks, np.concatenate(tails)
+
+
+def _tail_values(cases, cfg: CertifyConfig):
+    """Each case's largest ``|(x_e, y_e)|`` over the tail window (differentiable)."""
+    n, h = cfg.steps
+    tail_from = int(round((cfg.t_final - cfg.tail) / h))
+    x0, k = engine_state(cases, cfg)
+
+    def body(carry, i):
+        x, tail = carry
+        x = _step(x, k, jnp.float64(h))
+        p = jnp.sqrt(x.x_e**2 + x.y_e**2 + 1e-30)
+        return (x, jnp.where(i + 1 >= tail_from, jnp.maximum(tail, p), tail)), None
+
+    (_, tail), _ = jax.lax.scan(body, (x0, jnp.zeros(len(cases))), jnp.arange(n))
+    return tail
+
+
+def _limits(cfg: CertifyConfig) -> tuple[np.ndarray, np.ndarray]:
+    A, P, W = cfg.pos_box, cfg.psi_box, cfg.vel_box
+    lo = np.array([-A, -A, -W, -W, -P, -W, 0.0, cfg.beta_min])
+    hi = np.array([A, A, W, W, P, W, cfg.vc_max, cfg.beta_max])
+    return lo, hi
+
+
+def worst_case(cfg: CertifyConfig, starts: np.ndarray, steps: int = 60, lr: float = 0.05) -> dict:
+    """Gradient ascent of the tail's largest position error from ``starts`` (``(R, 8)`` cases),
+    in units of the box (Adam, projected back onto the box after each step; the current's
+    direction is periodic when its arc is the full circle). Returns the best case, its value and
+    the best value after each step."""
+    import optax
+
+    lo, hi = _limits(cfg)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    periodic = cfg.full_circle
+    with jax.enable_x64(True):
+        lo_j, span_j = jnp.asarray(lo), jnp.asarray(span)
+        f = jax.jit(lambda u: _tail_values(lo_j + span_j * u, cfg))
+        grad = jax.jit(jax.grad(lambda u: jnp.sum(_tail_values(lo_j + span_j * u, cfg))))
+        u = jnp.asarray((np.asarray(starts) - lo) / span)
+        opt = optax.adam(lr)
+        state = opt.init(u)
+        best_val, best_u, history = -np.inf, np.asarray(u[0]), []
+        for _ in range(steps + 1):
+            vals = np.asarray(f(u))
+            i = int(np.argmax(vals))
+            if vals[i] > best_val:
+                best_val, best_u = float(vals[i]), np.asarray(u[i])
+            history.append(best_val)
+            updates, state = opt.update(-grad(u), state)
+            u = optax.apply_updates(u, updates)
+            u = (
+                jnp.clip(u, 0.0, 1.0)
+                if not periodic
+                else jnp.concatenate([jnp.clip(u[:, :7], 0, 1), u[:, 7:] % 1], 1)
+            )
+    case = lo + span * best_u
+    return {
+        "value": best_val,
+        "case": dict(zip(CASE_NAMES, map(float, case), strict=True)),
+        "history": history[1:],
+    }
+
+
+def falsify(
+    cfg: CertifyConfig, samples: int = 2000, restarts: int = 8, steps: int = 40, seed: int = 0
+) -> dict:
+    """The largest tail position error found: ``samples`` cases (corners first) and gradient
+    ascent from the best ``restarts`` of them. A lower bound on the true worst case."""
+    cases = draw(cfg, samples, seed)
+    peaks, tails = simulate_cases(cases, cfg)
+    order = np.argsort(-tails)[:restarts]
+    search = worst_case(cfg, cases[order], steps) if steps > 0 else {"value": -np.inf}
+    sampled = float(tails.max())
+    best = search if search["value"] > sampled else {
+        "value": sampled, "case": dict(zip(CASE_NAMES, map(float, cases[order[0]]), strict=True))
+    }  # fmt: skip
+    return {
+        "sampled": sampled,
+        "searched": float(search["value"]),
+        "worst": best["value"],
+        "worst_case": best["case"],
+        "history": search.get("history", []),
+        "peaks": peaks,
+        "samples": len(cases),
+    }
+
+
+@jax.jit
+def _series_run(x0, k, h, steps):
+    def body(x, _):
+        x = _step(x, k, h)
+        return x, jnp.hypot(x.x_e, x.y_e)
+
+    _, ps = jax.lax.scan(body, x0, steps)
+    return jnp.concatenate([jnp.hypot(x0.x_e, x0.y_e)[None], ps])
+
+
+def series(cases, cfg: CertifyConfig) -> np.ndarray:
+    """``|(x_e, y_e)|`` of a few cases at every step, ``(n+1, len(cases))``."""
+    n, h = cfg.steps
+    with jax.enable_x64(True):
+        x0, k = engine_state(np.atleast_2d(cases), cfg)
+        return np.asarray(_series_run(x0, k, jnp.float64(h), jnp.arange(n)))
+
+
+def reference_bounds(cfg: CertifyConfig, V_C) -> tuple[np.ndarray, np.ndarray]:
+    """Theorem 1's Lyapunov ultimate bound and the analytic asymptotic gain's bound at ``V_C``."""
+    from ..systems import theorem
+
+    g = Gains(*(float(x) for x in cfg.gains))
+    return (
+        theorem.lyapunov_bound(g, cfg.r_d, V_C, cfg.vehicle),
+        theorem.analytic_bound(g, cfg.r_d, V_C, cfg.vehicle),
+    )
+
+
+SOUNDNESS = (
+    "For every case in the box and current set, |(x_e, y_e)| of the paper's nominal loop integrated "
+    "by the engine's classical RK4 at the step dt is at most pos_err_bound at every step; each entry "
+    "of t stands for the steps since the previous entry (the bound is their largest). Guaranteed for "
+    "the RK4-discretised model, not the ODE (RK4's truncation error is not enclosed), computed in "
+    "float64 without outward rounding (a relative margin of {margin:g} is added for rounding)."
+)
+
+
+def run(
+    cfg: CertifyConfig,
+    samples: int = 2000,
+    restarts: int = 8,
+    search_steps: int = 40,
+    sandwich: tuple[float, ...] = (),
+    seed: int = 0,
+    save_points: int = 1000,
+) -> dict:
+    """The tube of ``cfg``, its check against ``samples`` engine trajectories and a gradient
+    search, and the sandwich (found <= certified <= Lyapunov) at the speeds ``sandwich``."""
+    tb = tube(cfg)
+    found = falsify(cfg, samples, restarts, search_steps, seed)
+    n = len(tb.t) - 1
+    every = max(1, math.ceil(n / save_points))
+    ends = np.arange(0, n + 1, every)
+    ends = ends if ends[-1] == n else np.append(ends, n)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    between = np.array([tb.bound[s : e + 1].max() for s, e in zip(starts, ends, strict=True)])
+    lyap, analytic = reference_bounds(cfg, cfg.vc_max)
+    ultimate = tb.ultimate(cfg.tail)
+    tail = tb.t >= tb.t[-1] - cfg.tail - 1e-9
+    slack = tb.bound - found["peaks"]
+    rows = []
+    for V in sandwich:
+        c = _replace(cfg, vc_max=float(V))
+        t_V = tube(c)
+        f_V = falsify(c, samples, restarts, search_steps, seed)
+        ly, an = reference_bounds(c, V)
+        rows.append(
+            {
+                "V_C": float(V),
+                "found": f_V["worst"],
+                "certified": t_V.ultimate(c.tail),
+                "lyapunov": float(ly),
+                "analytic": float(an),
+                "seconds": t_V.seconds,
+            }
+        )
+    return {
+        "tube": tb,
+        "found": found,
+        "record": {
+            "t": tb.t[ends].tolist(),
+            "pos_err_bound": between.tolist(),
+            "ultimate_bound": ultimate,
+            "tail": cfg.tail,
+            "soundness": SOUNDNESS.format(margin=MARGIN),
+            "found": {k: found[k] for k in ("sampled", "searched", "worst", "worst_case", "samples")},
+            "ratio_to_found": ultimate / found["worst"] if found["worst"] > 0 else math.inf,
+            "lyapunov_bound": float(lyap),
+            "analytic_bound": float(analytic),
+            "tail_parts": {
+                "exact_in_w": float(tb.centre[tail].max()),
+                "heading_remainder": float(tb.deviation[tail].max()),
+            },
+            "samples_inside": bool(np.all(slack >= 0)),
+            "smallest_slack": float(slack.min()),
+            "settings": settings(cfg),
+            "partitions": list(cfg.partitions),
+            "cells": tb.cells,
+            "wall_time_s": tb.seconds,
+            "sandwich": rows,
+        },
+    }
+
+
+def _replace(cfg: CertifyConfig, **kw) -> CertifyConfig:
+    import dataclasses
+
+    return dataclasses.replace(cfg, **kw)
+
+
+def settings(cfg: CertifyConfig) -> dict:
+    """``cfg`` as plain JSON values."""
+    d = asdict(cfg)
+    d["gains"] = {k: float(v) for k, v in cfg.gains._asdict().items()}
+    d["vehicle"] = {k: float(v) for k, v in cfg.vehicle._asdict().items()}
+    d["partitions"] = list(cfg.partitions)
+    d["steps"] = cfg.steps[0]
+    return d
