@@ -708,6 +708,8 @@ def _certify(args: argparse.Namespace) -> int:
     if len(parts) not in (1, 2):
         raise InvalidInput(f"--partitions takes one or two integers (psi_e and r_e cells), got {len(parts)}")
     r_d = float(rest.get("r_d", 0.4))
+    if not r_d > 0:
+        raise InvalidInput(f"--rd must be > 0 rad/s (the controller divides by r_d), got {r_d:g}")
     if args.t_final is None or args.tail is None:
         from .studies import iss
 

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from auvjax import cli
 from auvjax.sim import engine, executors
-from auvjax.studies import bench, falsify, tune
+from auvjax.studies import bench, certify, falsify, tune
 
 
 class Ran(Exception):
@@ -154,6 +154,7 @@ def test_every_command_refuses_bad_input_in_one_line_or_runs(data, files):
             (falsify, "search"),
             (bench, "benchmark"),
             (tune, "tune"),
+            (certify, "run"),
         ):
             mp.setattr(target, name, ran)
         mp.setattr(executors, "connect", connect)

@@ -47,6 +47,8 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from functools import partial
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -132,6 +134,13 @@ class CertifyConfig:
             raise InvalidInput(f"--partitions must be one or two integers in [1, 256], got {self.partitions}")
         if not 8 <= self.directions <= 4096:
             raise InvalidInput(f"--directions must be in [8, 4096], got {self.directions}")
+        cells = int(self.partitions[0]) * int(self.partitions[-1])
+        if cells * steps > MAX_CELL_STEPS:
+            raise InvalidInput(
+                f"--partitions {self.partitions[0]} {self.partitions[-1]} over {steps:,} steps is "
+                f"{cells * steps:,} cell-steps, more than {MAX_CELL_STEPS:,} (about ten minutes here): "
+                "use fewer partitions, a shorter --t-final or a larger --dt"
+            )
         if self.basis not in BASES:
             raise InvalidInput(f"--basis must be one of {', '.join(BASES)}, got {self.basis!r}")
 
@@ -380,10 +389,11 @@ def arc_support(gx, gy, lo, hi):
     return jnp.hypot(gx, gy) * jnp.cos(_arc_gap(jnp.arctan2(gy, gx), lo, hi))
 
 
-def support(g, cfg: CertifyConfig):
+def support(g, cfg: CertifyConfig, speeds=None):
     """Support function of the set of ``w``: ``max g . w`` (last axis of g: 7), over the box
     ``|x_e|, |y_e| <= A``, ``|u_e|, |v_e| <= W``, the currents ``V (cos phi, sin phi)`` with ``V``
-    in ``[0, vc_max]`` and ``phi = beta - psi_d0``, ``beta`` in ``[beta_min, beta_max]``, and 1."""
+    in ``[0, vc_max]`` and ``phi = beta - psi_d0``, ``beta`` in ``[beta_min, beta_max]``, and 1.
+    ``speeds`` (k,): the same for each of these largest speeds instead (a last axis of k)."""
     A, W = cfg.pos_box, cfg.vel_box
     h = (
         g[..., 6]
@@ -395,13 +405,17 @@ def support(g, cfg: CertifyConfig):
     else:
         lo, hi = cfg.beta_min - cfg.psi_d0, cfg.beta_max - cfg.psi_d0
         cur = jnp.maximum(arc_support(g[..., 4], g[..., 5], lo, hi), 0.0)
-    return h + cfg.vc_max * cur
+    if speeds is None:
+        return h + cfg.vc_max * cur
+    return h[..., None] + speeds * cur[..., None]
 
 
-def weights(cfg: CertifyConfig) -> np.ndarray:
-    """The largest ``|w_j|`` (7,)."""
-    A, W, V = cfg.pos_box, cfg.vel_box, cfg.vc_max
-    return np.array([A, A, W, W, V, V, 1.0])
+def weights(cfg: CertifyConfig, speeds=None) -> np.ndarray:
+    """The largest ``|w_j|`` (7,), or ``(k, 7)`` for each of the largest ``speeds``."""
+    A, W = cfg.pos_box, cfg.vel_box
+    V = np.atleast_1d(cfg.vc_max if speeds is None else np.asarray(speeds, float))
+    w = np.stack([np.full_like(V, x) for x in (A, A, W, W)] + [V, V, np.ones_like(V)], axis=-1)
+    return w[0] if speeds is None else w
 
 
 # -- interval RK4 and the per-cell scan --------------------------------------------------------
@@ -466,32 +480,51 @@ class Tube:
 
 def tube(cfg: CertifyConfig) -> Tube:
     """The certified tube of ``cfg`` at every RK4 step (see the module's docstring)."""
+    return tubes(cfg, (cfg.vc_max,))[0]
+
+
+def tubes(cfg: CertifyConfig, speeds) -> list[Tube]:
+    """The tubes of ``cfg`` with each of ``speeds`` as the largest current, in one pass: only the
+    support function and the remainder's weights depend on the speed (the loop is linear in the
+    current), so the propagation is shared. ``seconds`` is the whole pass's."""
     cfg.validate()
+    for V in speeds:
+        _replace(cfg, vc_max=float(V)).validate()
     t0 = time.perf_counter()
     with jax.enable_x64(True):
-        out = _tube(cfg)
-    return Tube(*out, seconds=time.perf_counter() - t0)
+        t, total, cen, dev, n_cells = _tube(cfg, np.asarray(speeds, float))
+    seconds = time.perf_counter() - t0
+    return [Tube(t, total[i], cen[i], dev[i], n_cells, seconds) for i in range(len(speeds))]
 
 
-def _tube(cfg: CertifyConfig):
-    n, h = cfg.steps
-    mats = jnp.asarray(system_matrices(cfg))
-    T, blocks = basis(cfg, np.asarray(mats[0]))
+class Linear(NamedTuple):
+    """A linear system with one uncertain scalar coefficient, ``X' = A(r, v) X``,
+    ``A(r, v) = mats[0] + r mats[1] + v mats[2] + r v mats[3]``, in RK4's discretisation: ``r``
+    at stage ``k`` of step ``n`` is ``a[n, k] . y`` for the cell's parameter ``y`` (2,), ``v``
+    known (``v[n, k]``)."""
+
+    mats: jnp.ndarray  # (4, m, m)
+    a: jnp.ndarray  # (n, 4, 2)
+    v: jnp.ndarray  # (n, 4)
+    h: float
+
+
+def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit):
+    """A first-order Taylor model of ``Phi_n(y) Psi_0(y)`` over the cell ``|y - centre| <= half``.
+
+    Carries the centre's ``Psi_n``, its derivatives ``J_n`` (2, m, k) in ``y`` and a bound
+    ``eps_n`` (blocks x k) on the block 2-norms (in the basis ``T``) of the remainder's columns:
+    ``Psi_n(y) = Psi_n + J_n (y - centre) + E_n``. With ``P_n(y) = P_n + P'_n dy + Q_n`` (``Q_n``
+    bounded by :func:`second_order`), ``E_{n+1} = P_n E_n + P'_n dy (J_n dy + E_n) + Q_n (Psi_n +
+    J_n dy + E_n)``, so ``eps_{n+1} = (N + N1 + N2) eps_n + N1 psi^J_n + N2 (psi_n + psi^J_n)`` with
+    ``N``, ``N1``, ``N2`` the block norms of ``P_n``, ``|P'_n| half`` and ``Q_n``. Returns
+    ``emit(Psi_n, J_n, eps_n)`` stacked over ``n = 0 .. n_steps``.
+    """
     Tinv = np.linalg.inv(T)
     idx = jnp.asarray(_padded_index(blocks))
-    C, Lp = position_map(cfg), initial_parts(cfg)
-    c_blocks = jnp.asarray([np.linalg.norm(C @ T[:, b], 2) for b in blocks])
-    a, v_d, _ = upstream(cfg)
-    centres, half = cells(cfg)
-    rho = np.abs(a) @ half  # (n, 4): r_e's stage radius, the same for every cell
-    D = cfg.directions
-    ang = 2 * np.pi * np.arange(D) / D
-    dirs = jnp.asarray(np.stack([np.cos(ang), np.sin(ang)], axis=1))
-    corners = jnp.asarray(np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * half)
-    inflate = 1.0 / math.cos(math.pi / D)
-    w = jnp.asarray(weights(cfg))
-    Tj, Tinvj, absT, absTinv, Cj = (jnp.asarray(m) for m in (T, Tinv, np.abs(T), np.abs(Tinv), C))
+    Tj, Tinvj, absT, absTinv = (jnp.asarray(m) for m in (T, Tinv, np.abs(T), np.abs(Tinv)))
     halfj = jnp.asarray(half)
+    rho = jnp.abs(sys.a) @ halfj  # (n, 4)
 
     def blocknorm(M):  # block 2-norms of T^-1 M T
         return _norm2x2(_blocks_of(Tinvj @ M @ Tj, idx))
@@ -499,13 +532,64 @@ def _tube(cfg: CertifyConfig):
     def colnorm(M):  # block 2-norms of the columns of T^-1 M
         return _col_norms(Tinvj @ M, idx)
 
-    def bound_of(Psi, J, eps):
-        # first-order model in the heading: exact over w for each corner of the cell's dy
+    def step(carry, xs):
+        Psi, J, eps = carry
+        a_n, rho_n, v_n = xs
+        r_c = a_n @ centre  # (4,) the centre's stage values
+
+        def P_of(r):
+            return step_matrix(stage_matrices(r, v_n, sys.mats), sys.h)
+
+        P = P_of(r_c)
+        dP = jnp.stack([jax.jvp(P_of, (r_c,), (a_n[:, i],))[1] for i in range(2)])
+        Q = second_order(r_c, rho_n, v_n, sys.mats, sys.h)
+        N = blocknorm(P)
+        N1 = halfj[0] * blocknorm(dP[0]) + halfj[1] * blocknorm(dP[1])
+        N2 = _norm2x2(_blocks_of(absTinv @ Q @ absT, idx))
+        psi_hat = colnorm(Psi)
+        psi_J = halfj[0] * colnorm(J[0]) + halfj[1] * colnorm(J[1])
+        eps = (N + N1 + N2) @ eps + N1 @ psi_J + N2 @ (psi_hat + psi_J)
+        J = jnp.einsum("ab,ibk->iak", P, J) + jnp.einsum("iab,bk->iak", dP, Psi)
+        Psi = P @ Psi
+        return (Psi, J, eps), emit(Psi, J, eps)
+
+    first = emit(Psi0, J0, eps0)
+    _, rest = jax.lax.scan(step, (Psi0, J0, eps0), (sys.a, rho, sys.v))
+    return jax.tree.map(lambda f, r: jnp.concatenate([f[None], r]), first, rest)
+
+
+#: Heading cells propagated together (a fixed chunk: one compilation for every partition).
+CELL_CHUNK = 16
+#: The most cell-steps a run may take (about 10 minutes on a 2-core CPU).
+MAX_CELL_STEPS = 20_000_000
+
+
+def _tube(cfg: CertifyConfig, speeds: np.ndarray):
+    n, h = cfg.steps
+    mats = jnp.asarray(system_matrices(cfg))
+    T, blocks = basis(cfg, np.asarray(mats[0]))
+    C, Lp = position_map(cfg), initial_parts(cfg)
+    c_blocks = jnp.asarray([np.linalg.norm(C @ T[:, b], 2) for b in blocks])
+    a, v_d, _ = upstream(cfg)
+    sys = Linear(mats, jnp.asarray(a), jnp.asarray(v_d), h)
+    centres, half = cells(cfg)
+    D = cfg.directions
+    ang = 2 * np.pi * np.arange(D) / D
+    dirs = jnp.asarray(np.stack([np.cos(ang), np.sin(ang)], axis=1))
+    corners = jnp.asarray(np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * half)
+    inflate = 1.0 / math.cos(math.pi / D)
+    w = jnp.asarray(weights(cfg, speeds))  # (k, 7)
+    speeds_j = jnp.asarray(speeds)
+    Cj = jnp.asarray(C)
+    idx = jnp.asarray(_padded_index(blocks))
+    absTinv = jnp.asarray(np.abs(np.linalg.inv(T)))
+
+    def emit(Psi, J, eps):
+        # exact over w for each corner of the cell's dy (the first-order model is bilinear)
         M = Psi[None] + jnp.einsum("ci,ijk->cjk", corners, J)  # (4, 9, 7)
         g = jnp.einsum("dp,pj,cjk->cdk", dirs, Cj, M)
-        centre = jnp.max(support(g, cfg)) * inflate
-        dev = jnp.sum(w * (c_blocks @ eps))
-        return centre, dev
+        h = support(g, cfg, speeds_j)  # (4, D, k)
+        return jnp.max(h, axis=(0, 1)) * inflate, w @ (c_blocks @ eps)
 
     def run_cell(centre):
         p0 = centre[0]
@@ -514,41 +598,24 @@ def _tube(cfg: CertifyConfig):
         # |cos(p0 + d) - cos p0 + sin(p0) d| <= d^2 / 2, and likewise for sin
         E0 = 0.5 * half[0] ** 2 * (np.abs(Lp[1]) + np.abs(Lp[2]))
         eps0 = _col_norms(absTinv @ E0, idx)
+        return propagate(sys, centre, half, Psi0, J0, eps0, T, blocks, emit)
 
-        def step(carry, xs):
-            Psi, J, eps = carry
-            a_n, rho_n, vd_n = xs
-            r_c = a_n @ centre  # (4,) the centre's stage values
-            P = step_matrix(stage_matrices(r_c, vd_n, mats), h)
-            dP = jnp.stack(
-                [
-                    jax.jvp(lambda r: step_matrix(stage_matrices(r, vd_n, mats), h), (r_c,), (a_n[:, i],))[1]
-                    for i in range(2)
-                ]
-            )
-            Q = second_order(r_c, rho_n, vd_n, mats, h)
-            Nc = blocknorm(P)
-            N1 = halfj[0] * blocknorm(dP[0]) + halfj[1] * blocknorm(dP[1])
-            N2 = _norm2x2(_blocks_of(absTinv @ Q @ absT, idx))
-            psi_hat = colnorm(Psi)
-            psi_J = halfj[0] * colnorm(J[0]) + halfj[1] * colnorm(J[1])
-            eps = (Nc + N1 + N2) @ eps + N1 @ psi_J + N2 @ (psi_hat + psi_J)
-            J = jnp.einsum("ab,ibk->iak", P, J) + jnp.einsum("iab,bk->iak", dP, Psi)
-            Psi = P @ Psi
-            return (Psi, J, eps), bound_of(Psi, J, eps)
-
-        first = bound_of(Psi0, J0, eps0)
-        xs = (jnp.asarray(a), jnp.asarray(rho), jnp.asarray(v_d))
-        _, (cen, dev) = jax.lax.scan(step, (Psi0, J0, eps0), xs)
-        return jnp.concatenate([first[0][None], cen]), jnp.concatenate([first[1][None], dev])
-
-    cen, dev = jax.jit(jax.vmap(run_cell))(jnp.asarray(centres))
-    cen, dev = np.asarray(cen), np.asarray(dev)
-    total = (cen + dev) * (1 + MARGIN) + MARGIN
-    worst = np.argmax(total, axis=0)
-    cols = np.arange(total.shape[1])
+    kernel = jax.jit(jax.vmap(run_cell))
+    chunk = min(CELL_CHUNK, len(centres))
+    parts = []
+    for s in range(0, len(centres), chunk):
+        part = centres[s : s + chunk]
+        pad = chunk - len(part)
+        full = np.concatenate([part, np.repeat(part[:1], pad, axis=0)]) if pad else part
+        cen, dev = kernel(jnp.asarray(full))
+        parts.append((np.asarray(cen)[: len(part)], np.asarray(dev)[: len(part)]))
+    cen = np.concatenate([p[0] for p in parts])
+    dev = np.concatenate([p[1] for p in parts])
+    total = (cen + dev) * (1 + MARGIN) + MARGIN  # (cells, n + 1, k)
+    worst = np.argmax(total, axis=0)[None]
+    pick = lambda a: np.take_along_axis(a, worst, axis=0)[0].T  # noqa: E731  (k, n + 1)
     t = np.arange(n + 1) * h
-    return t, total[worst, cols], cen[worst, cols], dev[worst, cols], len(centres)
+    return t, pick(total), pick(cen), pick(dev), len(centres)
 
 
 # -- sampled and searched trajectories of the same model ---------------------------------------
@@ -654,6 +721,16 @@ def _tail_values(cases, cfg: CertifyConfig):
     return tail
 
 
+@partial(jax.jit, static_argnames=("cfg",))
+def _tails_of_unit(u, lo, span, cfg):
+    return _tail_values(lo + span * u, cfg)
+
+
+@partial(jax.jit, static_argnames=("cfg",))
+def _grad_of_unit(u, lo, span, cfg):
+    return jax.grad(lambda u_: jnp.sum(_tail_values(lo + span * u_, cfg)))(u)
+
+
 def _limits(cfg: CertifyConfig) -> tuple[np.ndarray, np.ndarray]:
     A, P, W = cfg.pos_box, cfg.psi_box, cfg.vel_box
     lo = np.array([-A, -A, -W, -W, -P, -W, 0.0, cfg.beta_min])
@@ -671,10 +748,11 @@ def worst_case(cfg: CertifyConfig, starts: np.ndarray, steps: int = 60, lr: floa
     lo, hi = _limits(cfg)
     span = np.where(hi > lo, hi - lo, 1.0)
     periodic = cfg.full_circle
+    key = _replace(cfg, vc_max=0.0, beta_min=0.0, beta_max=TWO_PI)  # what the simulation depends on
     with jax.enable_x64(True):
         lo_j, span_j = jnp.asarray(lo), jnp.asarray(span)
-        f = jax.jit(lambda u: _tail_values(lo_j + span_j * u, cfg))
-        grad = jax.jit(jax.grad(lambda u: jnp.sum(_tail_values(lo_j + span_j * u, cfg))))
+        f = lambda u: _tails_of_unit(u, lo_j, span_j, key)  # noqa: E731
+        grad = lambda u: _grad_of_unit(u, lo_j, span_j, key)  # noqa: E731
         u = jnp.asarray((np.asarray(starts) - lo) / span)
         opt = optax.adam(lr)
         state = opt.init(u)
@@ -773,7 +851,9 @@ def run(
 ) -> dict:
     """The tube of ``cfg``, its check against ``samples`` engine trajectories and a gradient
     search, and the sandwich (found <= certified <= Lyapunov) at the speeds ``sandwich``."""
-    tb = tube(cfg)
+    speeds = (cfg.vc_max, *(float(V) for V in sandwich))
+    all_tubes = tubes(cfg, speeds)
+    tb = all_tubes[0]
     found = falsify(cfg, samples, restarts, search_steps, seed)
     n = len(tb.t) - 1
     every = max(1, math.ceil(n / save_points))
@@ -786,9 +866,8 @@ def run(
     tail = tb.t >= tb.t[-1] - cfg.tail - 1e-9
     slack = tb.bound - found["peaks"]
     rows = []
-    for V in sandwich:
-        c = _replace(cfg, vc_max=float(V))
-        t_V = tube(c)
+    for V, t_V in zip(speeds[1:], all_tubes[1:], strict=True):
+        c = _replace(cfg, vc_max=V)
         f_V = falsify(c, samples, restarts, search_steps, seed)
         ly, an = reference_bounds(c, V)
         rows.append(
@@ -798,7 +877,6 @@ def run(
                 "certified": t_V.ultimate(c.tail),
                 "lyapunov": float(ly),
                 "analytic": float(an),
-                "seconds": t_V.seconds,
             }
         )
     return {

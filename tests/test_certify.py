@@ -1,0 +1,229 @@
+"""Certified tubes (auvjax certify): the model they certify is the engine's, the bound contains
+every sampled trajectory and is exact where the method says it is, the Taylor-model core contains
+known reachable sets and approaches them as cells refine, and the CLI writes and refuses."""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from auvjax import cli
+from auvjax.studies import certify as ct
+
+SHORT = dict(t_final=10.0, tail=5.0, dt=0.05)
+
+
+def test_x_coordinates_reproduce_the_engines_rk4_steps():
+    """Steps 1-2 of the method: A(r_e, v_d) is the engine's right-hand side, and the engine's RK4
+    steps are the step matrices of the four stage matrices at the heading's exact stage values."""
+    cfg = ct.CertifyConfig(**SHORT)
+    mats = ct.system_matrices(cfg)
+    rng = np.random.default_rng(1)
+    k = ct._coeffs(cfg)
+    for _ in range(5):
+        X = np.append(rng.normal(size=8), 1.0)
+        r, v = rng.normal(size=2)
+        A = mats[0] + r * mats[1] + v * mats[2] + r * v * mats[3]
+        np.testing.assert_allclose(A @ X, np.asarray(ct.x_rhs(jnp.asarray(X), r, v, cfg, k)), atol=1e-12)
+
+    a, v_d, heading = ct.upstream(cfg)
+    cases = np.column_stack([rng.uniform(-0.5, 0.5, (6, 6)), np.ones(6), rng.uniform(0, 6, 6)])
+    x, kk = ct.engine_state(cases, cfg)  # V_C = 1: the carriers are u_c, v_c
+    X = np.asarray(ct.from_engine(x, cfg))
+    y0 = cases[:, 4:6]
+    for n in range(40):
+        P = [
+            np.asarray(
+                ct.step_matrix(ct.stage_matrices(jnp.asarray(a[n] @ y), jnp.asarray(v_d[n]), mats), cfg.dt)
+            )
+            for y in y0
+        ]
+        X = np.stack([P[i] @ X[:, i] for i in range(6)], axis=1)
+        x = ct._step(x, kk, cfg.dt)
+        np.testing.assert_allclose(X, np.asarray(ct.from_engine(x, cfg)), atol=1e-11)
+        np.testing.assert_allclose(heading[n + 1] @ y0.T, np.stack([x.psi_e, x.r - cfg.r_d]), atol=1e-12)
+
+
+@pytest.mark.parametrize("beta", [(0.0, 2 * math.pi), (0.5, 2.0)])
+def test_without_heading_uncertainty_the_bound_is_the_exact_worst_case(beta):
+    """With psi_e(0) and every velocity error fixed the loop is linear in what is left: the tube
+    equals the brute-force maximum over the box's corners and the current set's extreme points
+    (its circle or arc) to within the direction grid's factor, with no remainder."""
+    cfg = ct.CertifyConfig(**SHORT, vc_max=0.3, psi_box=0.0, vel_box=0.0, beta_min=beta[0], beta_max=beta[1])
+    tb = ct.tube(cfg)
+    assert np.all(tb.deviation == 0)
+    m = 720
+    if cfg.full_circle:
+        betas = np.linspace(0, 2 * math.pi, m, endpoint=False)
+    else:
+        betas = np.linspace(*beta, m)
+    grid = (
+        np.array(np.meshgrid([-0.5, 0.5], [-0.5, 0.5], [0.0, cfg.vc_max], betas, indexing="ij"))
+        .reshape(4, -1)
+        .T
+    )
+    cases = np.zeros((len(grid), 8))
+    cases[:, [0, 1, 6, 7]] = grid
+    peaks, _ = ct.simulate_cases(cases, cfg)
+    assert np.all(peaks <= tb.bound)
+    spacing = math.pi / m if cfg.full_circle else (beta[1] - beta[0]) / (2 * (m - 1))
+    slack = 1 / math.cos(math.pi / cfg.directions) / math.cos(spacing)
+    assert np.all(tb.bound <= peaks * slack * (1 + 1e-8) + 1e-8)
+
+
+@pytest.mark.parametrize(
+    "kw, shrink",
+    [
+        (dict(), 0.97),
+        # twice the heading box on the same 4 x 4 cells: a looser tube (12 cm of remainder at t = 0)
+        (dict(beta_min=0.5, beta_max=2.0, vc_max=0.5, psi_box=0.4, pos_box=1.0), 0.9),
+    ],
+    ids=["paper-box", "arc-of-currents"],
+)
+def test_no_sampled_trajectory_leaves_the_tube_and_a_shrunk_tube_is_caught(kw, shrink):
+    """1e5 engine trajectories from the box and the current set, its corners first, never exceed
+    the tube; the same check run on a tube shrunk by a few per cent finds violations."""
+    cfg = ct.CertifyConfig(**SHORT, partitions=(4, 4), **kw)
+    tb = ct.tube(cfg)
+    cases = ct.draw(cfg, 100_000, seed=3)
+    n_corners = 512 if cfg.full_circle else 320
+    assert np.all(
+        np.abs(cases[:n_corners, :6])
+        == [1.0, 1.0, 0.2, 0.2, cfg.psi_box, 0.2] * np.array([cfg.pos_box] * 2 + [1] * 4)
+    )
+    peaks, _ = ct.simulate_cases(cases, cfg)
+    assert np.all(peaks <= tb.bound), (peaks - tb.bound).max()
+    assert np.any(peaks > shrink * tb.bound)
+
+
+@pytest.mark.parametrize("basis", ["modal-box", "identity"])
+def test_every_basis_is_sound_and_the_modal_one_is_tightest(basis):
+    """Boxes are sound too and slightly tighter in the first steps, but they wrap as the loop
+    rotates: by 20 s the modal 2-norm bound is far tighter (1.5 m against 69 and 109 m here)."""
+    cfg = ct.CertifyConfig(**{**SHORT, "t_final": 20.0}, partitions=(2, 2), basis=basis)
+    tb = ct.tube(cfg)
+    modal = ct.tube(ct._replace(cfg, basis="modal"))
+    peaks, _ = ct.simulate_cases(ct.draw(cfg, 5000, seed=4), cfg)
+    assert np.all(peaks <= tb.bound)
+    assert modal.ultimate(cfg.tail) < tb.ultimate(cfg.tail) / 10  # boxes wrap; the modal 2-norm does not
+
+
+def _reach(A0, A1, x0, lo, hi, cells, h, n):
+    """propagate() on X' = (A0 + theta A1) X, theta in [lo, hi] split into ``cells``: the upper
+    bound on |X_n| at every step."""
+    m = len(A0)
+    mats = jnp.asarray(np.stack([A0, A1, np.zeros_like(A0), np.zeros_like(A0)]))
+    sys = ct.Linear(mats, jnp.asarray(np.tile([[1.0, 0.0]], (n, 4, 1))), jnp.zeros((n, 4)), h)
+    width = (hi - lo) / cells
+    half = np.array([width / 2, 0.0])
+
+    def emit(Psi, J, eps):
+        ends = [jnp.linalg.norm(Psi[:, 0] + s * half[0] * J[0, :, 0]) for s in (-1, 1)]
+        return jnp.maximum(*ends) + eps[0, 0]
+
+    def cell(c):
+        Psi0, J0, eps0 = jnp.asarray(x0.reshape(m, 1)), jnp.zeros((2, m, 1)), jnp.zeros((1, 1))
+        return ct.propagate(sys, jnp.stack([c, 0.0]), half, Psi0, J0, eps0, np.eye(m), [list(range(m))], emit)
+
+    centres = jnp.asarray(lo + width * (np.arange(cells) + 0.5))
+    return np.asarray(jax.jit(jax.vmap(cell))(centres)).max(axis=0)
+
+
+@pytest.mark.parametrize(
+    "A0, A1",
+    [(np.array([[0.0]]), np.array([[-1.0]])), (-0.3 * np.eye(2), np.array([[0.0, 1.0], [-1.0, 0.0]]))],
+    ids=["decay-at-an-uncertain-rate", "rotation-at-an-uncertain-rate"],
+)
+def test_a_linear_system_with_a_known_reachable_set_is_contained_and_approached(A0, A1):
+    """x' = (A0 + theta A1) x with theta in [0.5, 1.5]: RK4's exact reachable |x_n| is
+    |x0| max over theta of |x_n(theta)| (brute force over a fine theta grid); the bound contains
+    it and its excess shrinks like the square of the cell width (a first-order model)."""
+    h, n, lo, hi = 0.1, 60, 0.5, 1.5
+    x0 = np.ones(len(A0)) / math.sqrt(len(A0))
+    thetas = np.linspace(lo, hi, 2001)
+    P = jax.vmap(lambda th: ct.step_matrix(jnp.tile(A0 + th * A1, (4, 1, 1)), h))(jnp.asarray(thetas))
+    x, exact = np.tile(x0, (len(thetas), 1)), [1.0]
+    for _ in range(n):
+        x = np.einsum("tij,tj->ti", np.asarray(P), x)
+        exact.append(np.linalg.norm(x, axis=1).max())
+    exact = np.array(exact)
+    excess = []
+    for cells in (1, 2, 4, 8):
+        b = _reach(A0, A1, x0, lo, hi, cells, h, n)
+        assert np.all(b >= exact * (1 - 1e-12))
+        excess.append((b - exact).max())
+    assert all(e2 < e1 / 3 for e1, e2 in zip(excess, excess[1:], strict=False)), excess
+
+
+def test_arc_support_is_the_maximum_over_the_arc():
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        g = rng.normal(size=2)
+        lo = rng.uniform(-10, 10)
+        hi = lo + rng.uniform(0, 7)
+        phi = np.linspace(lo, hi, 20001)
+        brute = np.max(g[0] * np.cos(phi) + g[1] * np.sin(phi))
+        got = float(ct.arc_support(g[0], g[1], lo, hi))
+        assert brute <= got + 1e-12 and got <= brute + 1e-6
+
+
+def test_the_paper_box_is_certified_within_the_goal_of_the_worst_case_found():
+    """The issue's goal: V_C <= 0.2, A = 0.5, P = 0.2, W = 0.2, the paper's gains: a certified
+    ultimate bound within 1.5x of the largest value sampled or searched (Lyapunov's is 4.4x)."""
+    cfg = ct.CertifyConfig(t_final=40.0, tail=16.0)
+    tb = ct.tube(cfg)
+    found = ct.falsify(cfg, samples=1000, restarts=4, steps=10)
+    lyap, analytic = ct.reference_bounds(cfg, cfg.vc_max)
+    assert np.all(found["peaks"] <= tb.bound)
+    assert found["worst"] <= tb.ultimate(cfg.tail) <= 1.5 * found["worst"]
+    assert tb.ultimate(cfg.tail) < lyap
+    assert analytic <= found["worst"] * 1.01  # the asymptotic gain is reached by the worst case
+
+
+def _cli(capsys, *words):
+    code = cli.main(["certify", *words])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_cli_writes_the_tube_and_the_sandwich(tmp_path, capsys):
+    out = tmp_path / "c"
+    words = ["--t-final", "8", "--tail", "4", "--dt", "0.05", "--partitions", "2", "--samples", "300"]
+    code, stdout, err = _cli(
+        capsys, *words, "--restarts", "2", "--search-steps", "2", "--sandwich", "0.3", "--out", str(out)
+    )
+    assert code == 0, err
+    rec = json.loads((out / "certify.json").read_text())
+    for key in ("t", "pos_err_bound", "ultimate_bound", "soundness", "settings", "partitions", "wall_time_s"):
+        assert key in rec
+    assert len(rec["t"]) == len(rec["pos_err_bound"]) and rec["t"][-1] == pytest.approx(8.0)
+    assert rec["samples_inside"] and rec["found"]["worst"] <= rec["ultimate_bound"]
+    assert [r["V_C"] for r in rec["sandwich"]] == [0.3]
+    assert all(r["found"] <= r["certified"] for r in rec["sandwich"])
+    assert (out / "tube.png").stat().st_size > 10_000 and (out / "sandwich.png").stat().st_size > 10_000
+    assert "certified" in stdout
+
+
+@pytest.mark.parametrize(
+    "words, says",
+    [
+        (["--partitions", "0"], "--partitions"),
+        (["--partitions", "1", "2", "3"], "--partitions"),
+        (["--psi-box", "4"], "--psi-box"),
+        (["--pos-box", "-1"], "--pos-box"),
+        (["--beta-min", "2", "--beta-max", "1"], "--beta-min"),
+        (["--partitions", "200", "--dt", "0.01"], "cell-steps"),
+        (["--sandwich", "0.1,abc"], "--sandwich"),
+        (["--basis", "nope"], "--basis"),
+        (["--rd", "0"], "r_d"),
+        (["--tail", "100", "--t-final", "10"], "--tail"),
+    ],
+)
+def test_cli_refuses_bad_settings_in_one_line(tmp_path, capsys, words, says):
+    code, _, err = _cli(capsys, *words, "--out", str(tmp_path / "x"))
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and says in err, err
+    assert not (tmp_path / "x").exists()
