@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run sweeps designs bench browser test test-all lint format clean
+.PHONY: run sweeps designs certify bench browser test test-all lint format clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,11 @@ designs: $(STAMP)
 	$(BIN)/auvjax tune sweeps/tune_thrust.toml --out results/tune/thrust_limit
 	$(BIN)/auvjax tune sweeps/tune_thrust.toml --theorem --out results/tune/thrust_limit-theorem
 	$(BIN)/auvjax tune sweeps/tune_thrust.toml --controller ilos --out results/tune/thrust_limit-ilos
+
+# The README's certified tube (auvjax certify, the paper's box) and what each of its choices buys.
+certify: $(STAMP)
+	$(BIN)/auvjax certify --out results/certify
+	$(BIN)/python benchmarks/certify_choices.py
 
 bench: $(STAMP)
 	benchmarks/bench.sh

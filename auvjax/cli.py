@@ -748,7 +748,12 @@ def _certify(args: argparse.Namespace) -> int:
         f"{cfg.steps[1]:g} s, V_C <= {cfg.vc_max:g} m/s; {_vehicle_line(vehicle)}",
         flush=True,
     )
-    result = certify.run(cfg, args.samples, args.restarts, args.search_steps, speeds, args.seed)
+
+    def keep(record):  # the tube is kept even if the checks after it are interrupted
+        pending = "the sampled check, the search and the sandwich had not finished"
+        (out / "certify.json").write_text(json.dumps({**record, "checks": pending}, indent=2) + "\n")
+
+    result = certify.run(cfg, args.samples, args.restarts, args.search_steps, speeds, args.seed, keep)
     rec, tb, found = result["record"], result["tube"], result["found"]
     (out / "certify.json").write_text(json.dumps(rec, indent=2) + "\n")
     import numpy as np

@@ -11,30 +11,30 @@ makes most of the problem exact:
    ``(psi_e(0), r_e(0))``, and ``v_d``'s are known (``v_d(0) = 0``).
 2. **Given the heading, the rest is linear.** In
    ``X = (y_e, z, v_e, z_u, cos psi_e - 1, sin psi_e, u_c, v_c, 1)``, an affine function of the
-   engine's state, the loop is ``X' = A(r_e, v_d) X`` with ``A`` bilinear in ``(r_e, v_d)`` (read
-   off the engine's own right-hand side). RK4 commutes with affine changes of coordinates, so the
+   engine's state (``u_c, v_c`` the current in the body frame, carried as the engine carries
+   them), the loop is ``X' = A(r_e, v_d) X`` with ``A`` bilinear in ``(r_e, v_d)`` (read off the
+   engine's own right-hand side). RK4 commutes with affine changes of coordinates, so the
    engine's steps are ``X_{n+1} = P_n X_n``, ``P_n`` the RK4 matrix of the four stage matrices.
-   ``X_0 = L w`` is linear in ``w = (x_e, y_e, u_e, v_e, cos psi_e - 1, sin psi_e, u_c, v_c, 1)(0)``
-   (``u_c, v_c`` the current in the body frame), and the position error ``p_n = (x_e, y_e)_n =
-   C X_n`` (``x_e = z + k1 y_e + v_c / r_d``). So ``p_n = C Phi_n L w`` is linear in every
-   uncertain input except the heading's.
-3. **Exact in w.** For one heading path the largest ``|p_n|`` over the box of initial errors, the
-   arc of ``(cos, sin) psi_e(0)`` and the sector of currents (speed ``[0, V]``, directions
-   ``[B0, B1]``) is ``max_d h(d)`` over unit directions ``d``, ``h`` the support function of that
-   set under the linear map (closed forms for a box, an arc and a sector). With ``D`` directions
-   evenly spaced, ``|p| <= max_i h(d_i) / cos(pi / D)``: no partition of the initial box or of the
-   current is needed.
-4. **The heading by partition and a first-order remainder.** The heading box is split into cells.
-   Per cell, ``Phi_n`` of the centre's path is computed; every path of the cell has step matrices
-   in the interval matrix ``P̂_n +- R_n`` (centre-radius interval arithmetic through the RK4
-   stages, with ``r_e``'s exact stage intervals). The deviation of each column of ``Phi_n L`` from
-   the centre's is bounded block by block in a basis ``T`` (by default the real modal basis of the
-   position loop's linearisation, its modes as blocks, and the two carrier pairs): ``eps_{n+1} =
-   (N̂_n + N^R_n) eps_n + N^R_n psi_n``, ``N̂`` and ``N^R`` the blocks' 2-norms of
-   ``T^-1 P̂_n T`` and ``|T^-1| R_n |T|``, ``psi_n`` the centre's column norms (a comparison
-   system; boxes would wrap, the modal 2-norm contracts as the loop does). The tube at step ``n``
-   is the maximum over cells of ``max_i h_i / cos(pi/D) + sum_j w_j sum_B |C T_B| eps^{B,j}``,
-   ``w_j`` the largest ``|w_j|`` of the cell.
+   ``X_0 = L(psi_e(0)) w`` with ``w = (x_e, y_e, u_e, v_e, u_bar, v_bar, 1)(0)``, ``(u_bar,
+   v_bar)`` the current in the reference's initial body frame (``V (cos, sin)(beta - psi_d0)``),
+   and the position error is ``p_n = C X_n`` (``x_e = z + k1 y_e + v_c / r_d``). So ``p_n = C
+   Phi_n L w`` is linear in every uncertain input except the heading's ``y = (psi_e, r_e)(0)``.
+3. **Exact in w.** For a fixed map the largest ``|p_n|`` over the box of initial errors and the
+   sector of currents (speed ``[0, V]``, directions ``[B0, B1]``) is ``max_d h(d)`` over unit
+   directions ``d``, ``h`` the support function (closed forms for a box and a sector); with ``D``
+   directions evenly spaced, ``|p| <= max_i h(d_i) / cos(pi / D)``. No partition of the initial
+   box or of the current is needed, and one propagation serves every largest speed ``V``.
+4. **The heading: cells and a first-order Taylor model.** The heading box is split into cells.
+   Per cell, ``Psi_n(y) = Phi_n(y) L(psi_e(0))`` is carried as the centre's value, its exact
+   derivatives ``J_n`` in ``y`` and a remainder bound: ``Psi_n(y) = Psi_n + J_n dy + E_n``
+   (:func:`propagate`). The first-order model is bilinear in ``(dy, w)``, so its largest ``|p|``
+   is exact too (the support function at the four corners of ``dy``). The remainder's columns
+   are bounded block by block in the real modal basis of the position loop's linearisation (its
+   modes, and the two carrier pairs, as blocks of at most two coordinates) by a comparison
+   system driven by second-order terms only: the step matrices' second-order part in the stage
+   deviations (:func:`second_order`), ``P'_n dy J_n dy``, and ``cos``/``sin``'s remainder in
+   ``L``. It shrinks with the square of the cells' width. Boxes would wrap as the loop rotates;
+   the modal 2-norm contracts as the loop does. The tube is the maximum over cells.
 
 Soundness: for the RK4-discretised model at the step used, at every step, computed in float64
 without outward rounding (a relative margin of :data:`MARGIN` is added for rounding). The ODE
@@ -840,6 +840,36 @@ SOUNDNESS = (
 )
 
 
+def tube_record(cfg: CertifyConfig, tb: Tube, save_points: int = 1000) -> dict:
+    """The JSON record of a tube: times, the bound over each stretch of steps, the ultimate
+    bound, its parts over the tail, the soundness statement, the settings and the wall time."""
+    n = len(tb.t) - 1
+    every = max(1, math.ceil(n / save_points))
+    ends = np.arange(0, n + 1, every)
+    ends = ends if ends[-1] == n else np.append(ends, n)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    between = np.array([tb.bound[s : e + 1].max() for s, e in zip(starts, ends, strict=True)])
+    tail = tb.t >= tb.t[-1] - cfg.tail - 1e-9
+    lyap, analytic = reference_bounds(cfg, cfg.vc_max)
+    return {
+        "t": tb.t[ends].tolist(),
+        "pos_err_bound": between.tolist(),
+        "ultimate_bound": tb.ultimate(cfg.tail),
+        "tail": cfg.tail,
+        "soundness": SOUNDNESS.format(margin=MARGIN),
+        "lyapunov_bound": float(lyap),
+        "analytic_bound": float(analytic),
+        "tail_parts": {
+            "exact_in_w": float(tb.centre[tail].max()),
+            "heading_remainder": float(tb.deviation[tail].max()),
+        },
+        "settings": settings(cfg),
+        "partitions": list(cfg.partitions),
+        "cells": tb.cells,
+        "wall_time_s": tb.seconds,
+    }
+
+
 def run(
     cfg: CertifyConfig,
     samples: int = 2000,
@@ -847,23 +877,19 @@ def run(
     search_steps: int = 40,
     sandwich: tuple[float, ...] = (),
     seed: int = 0,
-    save_points: int = 1000,
+    on_tube=None,
 ) -> dict:
     """The tube of ``cfg``, its check against ``samples`` engine trajectories and a gradient
-    search, and the sandwich (found <= certified <= Lyapunov) at the speeds ``sandwich``."""
+    search, and the sandwich (found <= certified <= Lyapunov) at the speeds ``sandwich``.
+    ``on_tube(record)`` is called with the tube's record as soon as it is computed (so a caller
+    can keep it if the checks are interrupted)."""
     speeds = (cfg.vc_max, *(float(V) for V in sandwich))
     all_tubes = tubes(cfg, speeds)
     tb = all_tubes[0]
+    record = tube_record(cfg, tb)
+    if on_tube is not None:
+        on_tube(record)
     found = falsify(cfg, samples, restarts, search_steps, seed)
-    n = len(tb.t) - 1
-    every = max(1, math.ceil(n / save_points))
-    ends = np.arange(0, n + 1, every)
-    ends = ends if ends[-1] == n else np.append(ends, n)
-    starts = np.concatenate([[0], ends[:-1] + 1])
-    between = np.array([tb.bound[s : e + 1].max() for s, e in zip(starts, ends, strict=True)])
-    lyap, analytic = reference_bounds(cfg, cfg.vc_max)
-    ultimate = tb.ultimate(cfg.tail)
-    tail = tb.t >= tb.t[-1] - cfg.tail - 1e-9
     slack = tb.bound - found["peaks"]
     rows = []
     for V, t_V in zip(speeds[1:], all_tubes[1:], strict=True):
@@ -879,32 +905,16 @@ def run(
                 "analytic": float(an),
             }
         )
-    return {
-        "tube": tb,
-        "found": found,
-        "record": {
-            "t": tb.t[ends].tolist(),
-            "pos_err_bound": between.tolist(),
-            "ultimate_bound": ultimate,
-            "tail": cfg.tail,
-            "soundness": SOUNDNESS.format(margin=MARGIN),
+    record.update(
+        {
             "found": {k: found[k] for k in ("sampled", "searched", "worst", "worst_case", "samples")},
-            "ratio_to_found": ultimate / found["worst"] if found["worst"] > 0 else math.inf,
-            "lyapunov_bound": float(lyap),
-            "analytic_bound": float(analytic),
-            "tail_parts": {
-                "exact_in_w": float(tb.centre[tail].max()),
-                "heading_remainder": float(tb.deviation[tail].max()),
-            },
+            "ratio_to_found": record["ultimate_bound"] / found["worst"] if found["worst"] > 0 else math.inf,
             "samples_inside": bool(np.all(slack >= 0)),
             "smallest_slack": float(slack.min()),
-            "settings": settings(cfg),
-            "partitions": list(cfg.partitions),
-            "cells": tb.cells,
-            "wall_time_s": tb.seconds,
             "sandwich": rows,
-        },
-    }
+        }
+    )
+    return {"tube": tb, "found": found, "record": record}
 
 
 def _replace(cfg: CertifyConfig, **kw) -> CertifyConfig:

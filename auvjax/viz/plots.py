@@ -707,10 +707,11 @@ def tube(
     return fig, axes
 
 
-def sandwich(df: pd.DataFrame, title: str = ""):
+def sandwich(df: pd.DataFrame, title: str = "", goal: float = 1.5):
     """Worst case found <= certified bound <= Lyapunov bound across the current's speed, with the
-    analytic asymptotic gain (columns ``V_C, found, certified, lyapunov, analytic``)."""
-    fig, ax = _figure()
+    analytic asymptotic gain (columns ``V_C, found, certified, lyapunov, analytic``), and each
+    bound's ratio to the worst case found."""
+    fig, (ax, rx) = _figure((10.0, 4.4), ncols=2)
     ax.plot(df["V_C"], df["lyapunov"], "s--", color="tab:red", ms=4, label="Lyapunov bound (Theorem 1)")
     ax.plot(df["V_C"], df["certified"], "o-", color="black", ms=5, label="certified bound (this tube)")
     ax.plot(
@@ -722,5 +723,20 @@ def sandwich(df: pd.DataFrame, title: str = ""):
     ax.set_ylim(0, None)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    _set_title(ax, title or "found <= certified <= Lyapunov")
-    return fig, ax
+    _set_title(ax, "found <= certified <= Lyapunov")
+    found = df["found"].where(df["found"] > 0)
+    rx.plot(df["V_C"], df["lyapunov"] / found, "s--", color="tab:red", ms=4, label="Lyapunov / found")
+    rx.plot(df["V_C"], df["certified"] / found, "o-", color="black", ms=5, label="certified / found")
+    rx.axhline(goal, color="0.4", ls=":", lw=1, label=f"goal: certified within {goal:g}x")
+    rx.axhline(1.0, color="0.6", lw=0.8)
+    rx.set_yscale("log")
+    rx.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+    rx.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+    rx.set_xlabel(label("V_C"))
+    rx.set_ylabel("ratio to the worst case found")
+    rx.grid(alpha=0.3, which="both")
+    rx.legend(fontsize=8)
+    _set_title(rx, "how far above the worst case found")
+    if title:
+        _set_title(fig, title, 10)
+    return fig, (ax, rx)
