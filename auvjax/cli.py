@@ -735,13 +735,30 @@ def _certify(args: argparse.Namespace) -> int:
         basis=args.basis,
     )
     cfg.validate()
-    if args.samples < 1 or args.restarts < 0 or args.search_steps < 0:
-        raise InvalidInput("--samples must be >= 1, --restarts and --search-steps >= 0")
+    if args.samples < 1 or not 0 <= args.restarts <= args.samples or not 0 <= args.search_steps <= 10_000:
+        raise InvalidInput(
+            "--samples must be >= 1, --restarts between 0 and --samples, --search-steps between 0 and 10000"
+        )
     speeds = _speeds(args.sandwich) if args.sandwich is not None else tuple(
         round(f * cfg.vc_max, 6) for f in (0.25, 0.5, 1.0, 2.5, 5.0)
     )  # fmt: skip
     if any(not (math.isfinite(s) and s >= 0) for s in speeds):
         raise InvalidInput(f"--sandwich speeds must be finite and >= 0 m/s, got {args.sandwich}")
+    if len(speeds) > 50:
+        raise InvalidInput(f"--sandwich takes at most 50 speeds, got {len(speeds)}")
+    if args.search_steps and args.restarts * cfg.steps[0] > 4_000_000:
+        raise InvalidInput(
+            f"--restarts {args.restarts} x {cfg.steps[0]:,} steps: the gradient search keeps every step of "
+            "its restarts for the backward pass, at most 4,000,000 restart-steps; "
+            "use fewer --restarts or --search-steps 0"
+        )
+    work = args.samples * cfg.steps[0] * (1 + len(speeds))
+    if work > MAX_CHECK_STEPS:
+        raise InvalidInput(
+            f"--samples {args.samples:,} x {cfg.steps[0]:,} steps x {1 + len(speeds)} speeds is {work:,} "
+            f"trajectory-steps to check, more than {MAX_CHECK_STEPS:,} (about ten minutes here): "
+            "use fewer --samples or --sandwich speeds"
+        )
     out = _out(args.out)
     print(
         f"certify: {cfg.partitions[0]} x {cfg.partitions[1]} heading cells, {cfg.steps[0]:,} RK4 steps of "
@@ -794,6 +811,10 @@ def _certify(args: argparse.Namespace) -> int:
         )
     print(f"wrote {out}/{written}")
     return 0
+
+
+#: The most trajectory-steps `auvjax certify` simulates to check its tube (about 10 minutes here).
+MAX_CHECK_STEPS = 2_000_000_000
 
 
 def _speeds(text: str) -> tuple[float, ...]:

@@ -59,7 +59,7 @@ def main() -> None:
             t0 = time.perf_counter()
             found_cache[key] = (ct.falsify(cfg, samples=2000, restarts=8, steps=40), time.perf_counter() - t0)
         found, found_s = found_cache[key]
-        tail = tb.t >= tb.t[-1] - cfg.tail - 1e-9
+        tail = np.arange(len(tb.t)) >= ct.tail_start(cfg.t_final, cfg.tail, cfg.steps[1])
         lyap, analytic = ct.reference_bounds(cfg, cfg.vc_max)
         ult = tb.ultimate(cfg.tail)
         rows.append(

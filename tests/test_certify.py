@@ -158,6 +158,17 @@ def test_a_linear_system_with_a_known_reachable_set_is_contained_and_approached(
     assert all(e2 < e1 / 3 for e1, e2 in zip(excess, excess[1:], strict=False)), excess
 
 
+def test_the_samples_tail_is_the_tubes_tail_window():
+    """A tail that is not a whole number of steps: the samples' tail maxima and the tube's
+    ultimate bound cover the same steps (the first with t >= t_final - tail)."""
+    cfg = ct.CertifyConfig(t_final=10.0, tail=3.01, dt=0.03, partitions=(1, 1))
+    cases = ct.draw(cfg, 7, seed=5, corners=False)
+    _, tails = ct.simulate_cases(cases, cfg)
+    start = ct.tail_start(cfg.t_final, cfg.tail, cfg.steps[1])
+    assert start * cfg.steps[1] >= cfg.t_final - cfg.tail > (start - 1) * cfg.steps[1]
+    np.testing.assert_allclose(tails, ct.series(cases, cfg)[start:].max(axis=0), rtol=1e-12)
+
+
 def test_arc_support_is_the_maximum_over_the_arc():
     rng = np.random.default_rng(2)
     for _ in range(200):

@@ -62,6 +62,8 @@ from ..systems.schema import InvalidInput
 
 #: Relative margin added to every bound for floating-point rounding (not outward rounding).
 MARGIN = 1e-9
+#: The modal basis is used only below this condition number (a nearly defective loop falls back).
+MAX_COND = 1e8
 #: Coordinates of X; the last is the constant 1.
 X_NAMES = ("y_e", "z", "v_e", "z_u", "cos_psi_e-1", "sin_psi_e", "u_c", "v_c", "1")
 #: The bases of the deviation bound (:func:`basis`).
@@ -231,7 +233,15 @@ def system_matrices(cfg: CertifyConfig) -> np.ndarray:
         return J.at[:, 8].set(f(e_one))
 
     a00, a10, a01, a11 = (np.asarray(A(r, v)) for r, v in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)))
-    return np.stack([a00, a10 - a00, a01 - a00, a11 - a10 - a01 + a00])
+    mats = np.stack([a00, a10 - a00, a01 - a00, a11 - a10 - a01 + a00])
+    # the method rests on bilinearity: check it at a fifth point
+    r, v = 2.0, -3.0
+    off = np.abs(np.asarray(A(r, v)) - (mats[0] + r * mats[1] + v * mats[2] + r * v * mats[3])).max()
+    if not off <= 1e-9 * (1 + np.abs(mats).max()):
+        raise RuntimeError(
+            f"the loop's matrix is not bilinear in (r_e, v_d) (off by {off:.3g}): cannot certify"
+        )
+    return mats
 
 
 def initial_parts(cfg: CertifyConfig) -> np.ndarray:
@@ -335,12 +345,16 @@ def basis(cfg: CertifyConfig, A00: np.ndarray) -> tuple[np.ndarray, list[list[in
 
     ``modal``: the position loop's real modal basis at ``r_e = 0`` (its modes as blocks), the
     carriers ``(cos psi_e - 1, sin psi_e)`` and ``(u_c, v_c)`` as 2-blocks; ``modal-box``: the same
-    basis, every coordinate its own block (boxes); ``identity``: X itself, boxes.
+    basis, every coordinate its own block (boxes); ``identity``: X itself, boxes. A modal basis
+    conditioned worse than :data:`MAX_COND` (a nearly defective loop) is replaced by X itself with
+    the position loop in two 2-blocks (sound, looser).
     """
     T = np.eye(9)
     groups: list[list[int]] = [[0], [1], [2], [3]]
     if cfg.basis != "identity":
         T4, groups = _modal(A00[:4, :4])
+        if not np.linalg.cond(T4) < MAX_COND:  # (nearly) defective: fall back to X itself, 2-blocks
+            T4, groups = np.eye(4), [[0, 1], [2, 3]]
         T[:4, :4] = T4
     rest = [[4, 5], [6, 7], [8]]
     blocks = groups + rest
@@ -474,8 +488,13 @@ class Tube:
     seconds: float
 
     def ultimate(self, tail: float) -> float:
-        """The bound's maximum over the last ``tail`` seconds."""
-        return float(self.bound[self.t >= self.t[-1] - tail - 1e-9].max())
+        """The bound's maximum over the last ``tail`` seconds (the steps from :func:`tail_start`)."""
+        return float(self.bound[tail_start(self.t[-1], tail, self.t[1] - self.t[0]) :].max())
+
+
+def tail_start(t_final: float, tail: float, h: float) -> int:
+    """The first step of the tail window: the first ``n`` with ``n h >= t_final - tail``."""
+    return max(0, math.ceil((t_final - tail) / h - 1e-9))
 
 
 def tube(cfg: CertifyConfig) -> Tube:
@@ -690,7 +709,7 @@ def simulate_cases(cases, cfg: CertifyConfig, chunk: int = 8192) -> tuple[np.nda
     """The engine's RK4 (float64, step ``dt``) on ``cases``: the largest ``|(x_e, y_e)|`` over the
     cases at every step ``(n+1,)``, and each case's largest over the tail window ``(len(cases),)``."""
     n, h = cfg.steps
-    tail_from = int(round((cfg.t_final - cfg.tail) / h))
+    tail_from = tail_start(cfg.t_final, cfg.tail, h)
     steps = jnp.arange(n)
     peaks, tails = np.full(n + 1, -np.inf), []
     with jax.enable_x64(True):
@@ -708,7 +727,7 @@ def simulate_cases(cases, cfg: CertifyConfig, chunk: int = 8192) -> tuple[np.nda
 def _tail_values(cases, cfg: CertifyConfig):
     """Each case's largest ``|(x_e, y_e)|`` over the tail window (differentiable)."""
     n, h = cfg.steps
-    tail_from = int(round((cfg.t_final - cfg.tail) / h))
+    tail_from = tail_start(cfg.t_final, cfg.tail, h)
     x0, k = engine_state(cases, cfg)
 
     def body(carry, i):
@@ -849,7 +868,7 @@ def tube_record(cfg: CertifyConfig, tb: Tube, save_points: int = 1000) -> dict:
     ends = ends if ends[-1] == n else np.append(ends, n)
     starts = np.concatenate([[0], ends[:-1] + 1])
     between = np.array([tb.bound[s : e + 1].max() for s, e in zip(starts, ends, strict=True)])
-    tail = tb.t >= tb.t[-1] - cfg.tail - 1e-9
+    tail = np.arange(len(tb.t)) >= tail_start(cfg.t_final, cfg.tail, cfg.steps[1])
     lyap, analytic = reference_bounds(cfg, cfg.vc_max)
     return {
         "t": tb.t[ends].tolist(),
