@@ -782,7 +782,7 @@ def _certify(args: argparse.Namespace) -> int:
         f"certified tube: |x_e|, |y_e| <= {cfg.pos_box:g} m, |psi_e| <= {cfg.psi_box:g} rad, "
         f"|u_e|, |v_e|, |r_e| <= {cfg.vel_box:g}, V_C <= {cfg.vc_max:g} m/s; ultimate bound "
         f"{rec['ultimate_bound']:.4g} m, worst found {found['worst']:.4g} m, "
-        f"Lyapunov {rec['lyapunov_bound']:.4g} m"
+        f"Lyapunov {rec['lyapunov_bound']:.4g} m; {_vehicle_line(vehicle)}"
     )
     fig, _ = plots.tube(tb.t, tb.bound, found["peaks"], shown, worst, cfg.tail, rec["lyapunov_bound"], title)
     plots.save(fig, out / "tube.png")
@@ -792,14 +792,14 @@ def _certify(args: argparse.Namespace) -> int:
 
         fig, _ = plots.sandwich(
             pd.DataFrame(rec["sandwich"]),
-            f"ultimate bound over the last {cfg.tail:g} s of {cfg.t_final:g} s across V_C "
+            f"ultimate bound over the last {cfg.tail:.3g} s of {cfg.t_final:.3g} s across V_C "
             f"(box as in tube.png; {_vehicle_line(vehicle)})",
         )
         plots.save(fig, out / "sandwich.png")
         written = "certify.json, tube.png and sandwich.png"
     print(
-        f"ultimate bound over the last {cfg.tail:g} s: certified {rec['ultimate_bound']:.6g} m, worst found "
-        f"{found['worst']:.6g} m (ratio {rec['ratio_to_found']:.3f}), "
+        f"ultimate bound over the last {cfg.tail:.3g} s: certified {rec['ultimate_bound']:.6g} m, "
+        f"worst found {found['worst']:.6g} m (ratio {rec['ratio_to_found']:.3f}), "
         f"Lyapunov {rec['lyapunov_bound']:.6g} m, "
         f"analytic {rec['analytic_bound']:.6g} m; {found['samples']:,} samples inside the tube: "
         f"{'yes' if rec['samples_inside'] else 'NO'}; tube in {tb.seconds:.1f} s"

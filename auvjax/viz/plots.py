@@ -687,7 +687,7 @@ def tube(
         ax.plot(t, worst, color="tab:orange", lw=1.2, ls="--", label="worst case found (gradient search)")
         ax.plot(t, bound, color="black", lw=1.8, label="certified bound")
         t0 = t[-1] - tail
-        ax.axvspan(t0, t[-1], color="tab:green", alpha=0.08, label=f"tail window ({tail:g} s)")
+        ax.axvspan(t0, t[-1], color="tab:green", alpha=0.08, label=f"tail window ({tail:.3g} s)")
         if np.isfinite(lyapunov):
             ax.plot(
                 [t0, t[-1]], [lyapunov] * 2, color="tab:red", ls=":", lw=1.5, label="Lyapunov bound (Thm 1)"
