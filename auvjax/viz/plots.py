@@ -698,6 +698,8 @@ def tube(
         ax.grid(alpha=0.3)
         if log:
             ax.set_yscale("log")
+            ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+            ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
             ax.set_ylim(max(1e-3, 0.3 * float(np.min(envelope[t >= t0]))), None)
             _set_title(ax, "log scale", 9)
         else:
