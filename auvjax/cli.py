@@ -703,6 +703,7 @@ def _certify(args: argparse.Namespace) -> int:
     from .viz import plots
 
     vehicle, rest = _study(args)
+    _nominal_only(args)
     v = vehicle_of(vehicle)
     parts = args.partitions
     if len(parts) not in (1, 2):
@@ -710,12 +711,9 @@ def _certify(args: argparse.Namespace) -> int:
     r_d = float(rest.get("r_d", 0.4))
     if not r_d > 0:
         raise InvalidInput(f"--rd must be > 0 rad/s (the controller divides by r_d), got {r_d:g}")
-    if args.t_final is None or args.tail is None:
-        from .studies import iss
+    from .studies import iss
 
-        t_final, tail, _ = iss.horizon(_gains(vehicle, rest), r_d, v, args.t_final, args.tail)
-    else:
-        t_final, tail = args.t_final, args.tail
+    t_final, tail, short = iss.horizon(_gains(vehicle, rest), r_d, v, args.t_final, args.tail)
     cfg = certify.CertifyConfig(
         gains=_gains(vehicle, rest),
         r_d=r_d,
@@ -760,6 +758,8 @@ def _certify(args: argparse.Namespace) -> int:
             "use fewer --samples or --sandwich speeds"
         )
     out = _out(args.out)
+    if short:  # the tail may still hold a transient: its bound is not an ultimate one
+        print(short.replace("empirical bound", "ultimate bound"), file=sys.stderr)
     print(
         f"certify: {cfg.partitions[0]} x {cfg.partitions[1]} heading cells, {cfg.steps[0]:,} RK4 steps of "
         f"{cfg.steps[1]:g} s, V_C <= {cfg.vc_max:g} m/s; {_vehicle_line(vehicle)}",
@@ -811,6 +811,29 @@ def _certify(args: argparse.Namespace) -> int:
         )
     print(f"wrote {out}/{written}")
     return 0
+
+
+def _nominal_only(args: argparse.Namespace) -> None:
+    """Refuse a --spec whose loop is not the one certify certifies (the paper's, nominal)."""
+    if not getattr(args, "spec", None):
+        return
+    from .studies import spec as spec_mod
+    from .studies.spec import SystemChoice
+    from .systems import inputs
+    from .systems.disturbance import features
+
+    spec = spec_mod.load(args.spec)
+    base = dict(spec.base)
+    on = [name for name, active in features(base)._asdict().items() if active]
+    on += [n for n in inputs.FACTORS if inputs.active(base, n)]
+    if spec.system.controllers != SystemChoice().controllers:
+        on.append(f"controller {', '.join(spec.system.controllers)}")
+    if on:
+        raise InvalidInput(
+            f"{args.spec}: auvjax certify covers the paper's nominal loop only; the spec's loop has "
+            f"{', '.join(on)} (saturation, model error, estimates, noise and other controllers are "
+            "not certified: remove them from [base] / [system])"
+        )
 
 
 #: The most trajectory-steps `auvjax certify` simulates to check its tube (about 10 minutes here).

@@ -238,3 +238,21 @@ def test_cli_refuses_bad_settings_in_one_line(tmp_path, capsys, words, says):
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and says in err, err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize(
+    "text, says",
+    [
+        ("[base]\nF_u_max = 250.0\n", "saturation"),
+        ("[base]\nm22_factor = 1.1\n", "m22_factor"),
+        ("[system]\ncontroller = 'ilos'\n", "controller ilos"),
+    ],
+)
+def test_cli_refuses_a_spec_whose_loop_it_does_not_certify(tmp_path, capsys, text, says):
+    """A spec's [base] may give the vehicle; a stressor or another controller there would
+    otherwise be silently left out of the certificate."""
+    spec = tmp_path / "s.toml"
+    spec.write_text(text)
+    code, _, err = _cli(capsys, "--spec", str(spec), "--out", str(tmp_path / "x"))
+    assert code == 2 and len(err.strip().splitlines()) == 1 and says in err, err
+    assert not (tmp_path / "x").exists()
