@@ -713,9 +713,10 @@ def _certify(args: argparse.Namespace) -> int:
         raise InvalidInput(f"--rd must be > 0 rad/s (the controller divides by r_d), got {r_d:g}")
     from .studies import iss
 
-    t_final, tail, short = iss.horizon(_gains(vehicle, rest), r_d, v, args.t_final, args.tail)
+    gains = _gains(vehicle, rest)
+    t_final, tail, short = iss.horizon(gains, r_d, v, args.t_final, args.tail)
     cfg = certify.CertifyConfig(
-        gains=_gains(vehicle, rest),
+        gains=gains,
         r_d=r_d,
         vehicle=v,
         u_d=float(vehicle.get("u_d", 5.0)),
@@ -804,10 +805,12 @@ def _certify(args: argparse.Namespace) -> int:
         f"analytic {rec['analytic_bound']:.6g} m; {found['samples']:,} samples inside the tube: "
         f"{'yes' if rec['samples_inside'] else 'NO'}; tube in {tb.seconds:.1f} s"
     )
-    for row in rec["sandwich"]:
+    for row in rec["sandwich"]:  # the relations as found (a short horizon's tail may exceed Lyapunov's)
+        first = "<=" if row["found"] <= row["certified"] else ">"
+        second = "<=" if row["certified"] <= row["lyapunov"] else ">"
         print(
-            f"  V_C = {row['V_C']:g}: found {row['found']:.4g} <= certified {row['certified']:.4g} "
-            f"<= Lyapunov {row['lyapunov']:.4g} m (analytic {row['analytic']:.4g})"
+            f"  V_C = {row['V_C']:g}: found {row['found']:.4g} {first} certified {row['certified']:.4g} "
+            f"{second} Lyapunov {row['lyapunov']:.4g} m (analytic {row['analytic']:.4g})"
         )
     print(f"wrote {out}/{written}")
     return 0

@@ -64,8 +64,6 @@ from ..systems.schema import InvalidInput
 MARGIN = 1e-9
 #: The modal basis is used only below this condition number (a nearly defective loop falls back).
 MAX_COND = 1e8
-#: Coordinates of X; the last is the constant 1.
-X_NAMES = ("y_e", "z", "v_e", "z_u", "cos_psi_e-1", "sin_psi_e", "u_c", "v_c", "1")
 #: The bases of the deviation bound (:func:`basis`).
 BASES = ("modal", "modal-box", "identity")
 TWO_PI = 2 * math.pi
@@ -180,8 +178,9 @@ def _coeffs(cfg: CertifyConfig):
     return jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), k)
 
 
-def to_engine(X, psi_e, r_e, v_d, cfg: CertifyConfig) -> ErrorState:
-    """The engine's state (with ``V_C = 1``: its carriers are ``u_c, v_c``) of ``X``."""
+def to_engine(X, r_e, v_d, cfg: CertifyConfig) -> ErrorState:
+    """The engine's state (with ``V_C = 1``: its carriers are ``u_c, v_c``) of ``X``; ``psi_e``
+    is set to 0, as it enters only ``r'``, which X does not carry."""
     g = cfg.gains
     y_e, z, v_e, z_u, ch, s_e, u_c, v_c, one = X
     return ErrorState(
@@ -189,7 +188,7 @@ def to_engine(X, psi_e, r_e, v_d, cfg: CertifyConfig) -> ErrorState:
         y_e=y_e,
         c_e=ch + one,
         s_e=s_e,
-        psi_e=psi_e,
+        psi_e=jnp.zeros_like(y_e),
         u=z_u - g.k2 * z + cfg.u_d * one,
         v=v_e + v_d * one,
         r=cfg.r_d + r_e,
@@ -210,7 +209,7 @@ def from_engine(x: ErrorState, cfg: CertifyConfig) -> jnp.ndarray:
 def x_rhs(X, r_e, v_d, cfg: CertifyConfig, k=None) -> jnp.ndarray:
     """``X'`` by the engine's right-hand side (:func:`auvjax.systems.errorsystem.rhs`)."""
     k = _coeffs(cfg) if k is None else k
-    x = to_engine(X, 0.0, r_e, v_d, cfg)
+    x = to_engine(X, r_e, v_d, cfg)
     dx, _ = rhs(x, k)
     g = cfg.gains
     dz = dx.x_e - g.k1 * dx.y_e - dx.q_c / cfg.r_d
@@ -690,19 +689,25 @@ def _step(x, k, h):
     return rk4_step(lambda y, k_: rhs(y, k_)[0], x, h, k)
 
 
-@jax.jit
-def _pos_run(x0, k, h, tail_from, n_steps_arr):
+def _run(x0, k, h, tail_from, steps):
+    """RK4 from ``x0``: the largest ``|(x_e, y_e)|`` over the batch at every step, and each case's
+    largest from step ``tail_from`` on (differentiable: the norm is smoothed at zero by 1e-15 m)."""
+
+    def norm(x):
+        return jnp.sqrt(x.x_e**2 + x.y_e**2 + 1e-30)
+
     def body(carry, i):
         x, tail = carry
         x = _step(x, k, h)
-        p = jnp.hypot(x.x_e, x.y_e)
-        tail = jnp.where(i + 1 >= tail_from, jnp.maximum(tail, p), tail)
-        return (x, tail), jnp.max(p)
+        p = norm(x)
+        return (x, jnp.where(i + 1 >= tail_from, jnp.maximum(tail, p), tail)), jnp.max(p)
 
-    p0 = jnp.hypot(x0.x_e, x0.y_e)
-    tail0 = jnp.where(tail_from <= 0, p0, 0.0)
-    (_, tail), peaks = jax.lax.scan(body, (x0, tail0), n_steps_arr)
+    p0 = norm(x0)
+    (_, tail), peaks = jax.lax.scan(body, (x0, jnp.where(tail_from <= 0, p0, 0.0)), steps)
     return jnp.concatenate([jnp.max(p0)[None], peaks]), tail
+
+
+_pos_run = jax.jit(_run)
 
 
 def simulate_cases(cases, cfg: CertifyConfig, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
@@ -727,27 +732,15 @@ def simulate_cases(cases, cfg: CertifyConfig, chunk: int = 8192) -> tuple[np.nda
 def _tail_values(cases, cfg: CertifyConfig):
     """Each case's largest ``|(x_e, y_e)|`` over the tail window (differentiable)."""
     n, h = cfg.steps
-    tail_from = tail_start(cfg.t_final, cfg.tail, h)
     x0, k = engine_state(cases, cfg)
-
-    def body(carry, i):
-        x, tail = carry
-        x = _step(x, k, jnp.float64(h))
-        p = jnp.sqrt(x.x_e**2 + x.y_e**2 + 1e-30)
-        return (x, jnp.where(i + 1 >= tail_from, jnp.maximum(tail, p), tail)), None
-
-    (_, tail), _ = jax.lax.scan(body, (x0, jnp.zeros(len(cases))), jnp.arange(n))
-    return tail
+    return _run(x0, k, jnp.float64(h), tail_start(cfg.t_final, cfg.tail, h), jnp.arange(n))[1]
 
 
 @partial(jax.jit, static_argnames=("cfg",))
-def _tails_of_unit(u, lo, span, cfg):
-    return _tail_values(lo + span * u, cfg)
-
-
-@partial(jax.jit, static_argnames=("cfg",))
-def _grad_of_unit(u, lo, span, cfg):
-    return jax.grad(lambda u_: jnp.sum(_tail_values(lo + span * u_, cfg)))(u)
+def _tails_and_grad(u, lo, span, cfg):
+    """Each case's tail value at the unit-box point ``u`` and the gradient of each (one pass)."""
+    vals, vjp = jax.vjp(lambda u_: _tail_values(lo + span * u_, cfg), u)
+    return vals, vjp(jnp.ones_like(vals))[0]
 
 
 def _limits(cfg: CertifyConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -770,19 +763,20 @@ def worst_case(cfg: CertifyConfig, starts: np.ndarray, steps: int = 60, lr: floa
     key = _replace(cfg, vc_max=0.0, beta_min=0.0, beta_max=TWO_PI)  # what the simulation depends on
     with jax.enable_x64(True):
         lo_j, span_j = jnp.asarray(lo), jnp.asarray(span)
-        f = lambda u: _tails_of_unit(u, lo_j, span_j, key)  # noqa: E731
-        grad = lambda u: _grad_of_unit(u, lo_j, span_j, key)  # noqa: E731
         u = jnp.asarray((np.asarray(starts) - lo) / span)
         opt = optax.adam(lr)
         state = opt.init(u)
         best_val, best_u, history = -np.inf, np.asarray(u[0]), []
-        for _ in range(steps + 1):
-            vals = np.asarray(f(u))
+        for step in range(steps + 1):
+            vals, grad = _tails_and_grad(u, lo_j, span_j, key)
+            vals = np.asarray(vals)
             i = int(np.argmax(vals))
             if vals[i] > best_val:
                 best_val, best_u = float(vals[i]), np.asarray(u[i])
             history.append(best_val)
-            updates, state = opt.update(-grad(u), state)
+            if step == steps:
+                break
+            updates, state = opt.update(-grad, state)
             u = optax.apply_updates(u, updates)
             u = (
                 jnp.clip(u, 0.0, 1.0)
