@@ -123,3 +123,31 @@ def test_divergence_is_past_the_bound_at_the_end_or_past_it_before_a_nan():
     # a NaN from the start never passed it: nonfinite
     blow = toy_metrics(lambda x: x**2, [1.0, np.nan], diverge=10.0)
     assert blow.status.tolist() == [2, 1]
+
+
+def test_the_staged_step_is_rk4_step_and_differentiates_alike(rng):
+    # the engine's time loops take RK4's last three stages in a loop (so that XLA computes each
+    # once); on a pytree with a scalar leaf, compiled, it is the textbook step to rounding
+    from auvjax.sim.integrate import rk4_step, rk4_step_staged
+
+    def f(y, p):
+        a, b, c = y
+        return (-p * a + jnp.sin(b), a * b - c, jnp.asarray(0.3, a.dtype))
+
+    with jax.enable_x64(True):
+        y = (jnp.asarray(rng.normal(size=5)), jnp.asarray(rng.normal(size=5)), jnp.float64(0.7))
+        p, dt = jnp.float64(1.3), jnp.float64(0.05)
+
+        def steps(stepper, y, p):
+            return jax.lax.fori_loop(0, 40, lambda _, y_: stepper(f, y_, dt, p, f(y_, p)), y)
+
+        plain = jax.jit(lambda y, p: steps(rk4_step, y, p))(y, p)
+        staged = jax.jit(lambda y, p: steps(rk4_step_staged, y, p))(y, p)
+        for a, b in zip(plain, staged, strict=True):
+            assert a.shape == b.shape
+            np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-14)
+
+        def loss(stepper):
+            return jax.grad(lambda p: jnp.sum(steps(stepper, y, p)[0] ** 2))(p)
+
+        np.testing.assert_allclose(loss(rk4_step_staged), loss(rk4_step), rtol=1e-12)
