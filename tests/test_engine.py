@@ -217,3 +217,24 @@ def test_success_is_the_tolerance_held_over_the_whole_tail():
     table, _ = engine.run(cases, {}, settled, PAPER)
     assert table["success"].all() and (table["settling_time"] <= sim.t_final - sim.tail).all()
     np.testing.assert_array_equal(table["success"], table["tail_pos_err"] < 0.7)
+
+
+def test_compiling_a_trajectory_ahead_makes_its_run_compile_nothing(cases):
+    # a sweep compiles its worst cases' trajectories while its cases run, on stand-in cases
+    compiled = []
+
+    def listen(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiled.append(duration)
+
+    sim = engine.SimConfig(t_final=1.3, dt=0.05, dtype="float32", tail=0.5)  # a horizon no other test uses
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        engine.compile_simulate(PAPER, {c: cases[c].to_numpy()[:3] for c in cases}, sim)
+        assert len(compiled) >= 1
+        ahead = len(compiled)
+        traj = engine.simulate(PAPER, {c: cases[c].to_numpy()[3:6] for c in cases}, sim)  # as many, others
+        assert len(compiled) == ahead
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert traj.y.vehicle.x.shape == (27, 3) and traj.y.vehicle.x.dtype == np.float32

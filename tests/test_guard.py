@@ -94,3 +94,13 @@ def test_step_sensitive_cases_are_those_whose_change_does_not_shrink():
     np.testing.assert_allclose(order, np.log2((15e-3 + 8e-3) / (1e-3 + 4e-3)))
     only_fast = engine.step_sensitivity(same[:1], half[:1], quarter[:1], ("tail_pos_err",), 1e-3, 0.0)
     assert only_fast[0].tolist() == [False] and only_fast[1] == pytest.approx(np.log2(15.0))
+
+
+def test_a_reference_computed_apart_gives_the_same_verdict(cases):
+    # a sweep computes the guard's float64 half-step run while its own cases run
+    sim = engine.SimConfig(t_final=10.0, dt=0.25, dtype="float32", tail=4.0)
+    table, _ = engine.run(cases, {}, sim, PAPER, devices=engine.local_devices()[:1])
+    ref = engine.guard_reference(cases, {}, sim, PAPER, samples=4, seed=3)
+    apart = engine.accuracy_guard(cases, {}, sim, table, PAPER, samples=4, seed=3, reference=ref)
+    assert apart == engine.accuracy_guard(cases, {}, sim, table, PAPER, samples=4, seed=3)
+    assert apart["step"]["exceeds"]  # the coarse step is still caught

@@ -19,6 +19,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from functools import partial
 from typing import Any
@@ -150,25 +151,26 @@ class Runner:
     def submit(self, columns: Mapping[str, Any], draw_ids: np.ndarray) -> Metrics:
         """Start one chunk (``columns`` padded to ``self.chunk`` rows, ``draw_ids`` the index that
         keys each row's random draws, by default its case index); returns device futures."""
-        x0, k = self.system.prepare(columns, self.dt, np)
-        # scalars stay scalars (replicated), the rest is sharded by case
-        x0, k = jax.tree.map(lambda a: self._put(np.asarray(a, self.dtype)), (x0, k))
+        with precision(self.sim.dtype):  # JAX's 64-bit mode is per thread: a worker sets its own
+            x0, k = self.system.prepare(columns, self.dt, np)
+            # scalars stay scalars (replicated), the rest is sharded by case
+            x0, k = jax.tree.map(lambda a: self._put(np.asarray(a, self.dtype)), (x0, k))
 
-        def cast(v):
-            return jnp.asarray(v, self.dtype)
+            def cast(v):
+                return jnp.asarray(v, self.dtype)
 
-        return _kernel(
-            self.system,
-            x0,
-            k,
-            self._put(np.asarray(draw_ids, np.uint32)),
-            jnp.uint32(self.sim.seed),
-            cast(self.dt),
-            cast(self.sim.settle_tol),
-            cast(self.sim.diverge),
-            n_steps=self.n_steps,
-            n_tail=self.n_tail,
-        )
+            return _kernel(
+                self.system,
+                x0,
+                k,
+                self._put(np.asarray(draw_ids, np.uint32)),
+                jnp.uint32(self.sim.seed),
+                cast(self.dt),
+                cast(self.sim.settle_tol),
+                cast(self.sim.diverge),
+                n_steps=self.n_steps,
+                n_tail=self.n_tail,
+            )
 
 
 def metrics_frame(m: Metrics, n: int) -> pd.DataFrame:
@@ -207,7 +209,13 @@ class Chunk:
 
 
 class Local:
-    """Chunks on the local devices, one in flight while the previous one's rows are collected."""
+    """Chunks on the local devices, one in flight while the previous one's rows are collected.
+
+    A computation sharded over several CPU devices runs synchronously in the thread that calls it
+    (JAX dispatches only single-device CPU computations asynchronously), so chunks are started
+    from a worker thread: the calling thread collects, tabulates and stores the previous chunk's
+    rows meanwhile instead of leaving the devices idle. The first call compiles there too.
+    """
 
     def __init__(self, devices: list | None = None):
         self.devices = devices or local_devices()
@@ -228,14 +236,19 @@ class Local:
 
     def map(self, sim: SimConfig, chunks: Iterable[Chunk]) -> Iterator[tuple[Chunk, pd.DataFrame]]:
         pending: deque = deque()
-        for c in chunks:
-            pending.append((c, self._runner(c.system, sim, c.size).submit(c.columns, c.draw_ids)))
-            if len(pending) > 1:  # dispatch is asynchronous: the next chunk computes meanwhile
-                done, futures = pending.popleft()
-                yield done, done.rows(futures)
-        while pending:
-            done, futures = pending.popleft()
-            yield done, done.rows(futures)
+        pool = ThreadPoolExecutor(1, thread_name_prefix="auvjax-chunks")
+        try:
+            for c in chunks:
+                runner = self._runner(c.system, sim, c.size)
+                pending.append((c, pool.submit(runner.submit, c.columns, c.draw_ids)))
+                if len(pending) > 1:  # the next chunk computes while this one's rows are collected
+                    done, future = pending.popleft()
+                    yield done, done.rows(future.result())
+            while pending:
+                done, future = pending.popleft()
+                yield done, done.rows(future.result())
+        finally:  # an interrupted run waits for the chunk computing, never starts another
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 class FrameCases:
@@ -520,6 +533,32 @@ def simulate(
         :class:`~auvjax.systems.params.Joint` and ``controls`` an
         :class:`~auvjax.systems.params.Inputs` with leaves ``(n_saved, N)``.
     """
+    with precision(sim.dtype):
+        system, args, static = _trajectory_args(system, columns, sim, save_every, draw_ids)
+        y, F = jax.device_get(_trajectory(system, *args, **static))
+    n_steps, dt, _ = sim.steps
+    t = np.arange(0, n_steps + 1, save_every, dtype=np.float64) * dt
+    return Trajectory(t=t.astype(DTYPES[sim.dtype]), y=y, controls=F)
+
+
+def compile_simulate(
+    system: System,
+    columns: Mapping[str, Any],
+    sim: SimConfig = SimConfig(dtype="float64"),
+    *,
+    save_every: int = 1,
+    draw_ids: Any = None,
+) -> None:
+    """Compile :func:`simulate` for such a batch without running it: a later call with inputs of
+    the same names and sizes (and so the same specialised System) starts at once. A sweep compiles
+    its worst cases' trajectories this way while its cases run."""
+    with precision(sim.dtype):
+        system, args, static = _trajectory_args(system, columns, sim, save_every, draw_ids)
+        _trajectory.lower(system, *args, **static).compile()
+
+
+def _trajectory_args(system: System, columns, sim: SimConfig, save_every: int, draw_ids):
+    """``(System, arguments, static arguments)`` of :func:`_trajectory` for a batch (validated)."""
     sim.validate()
     system.schema.validate(columns)
     n = max((np.size(v) for v in columns.values()), default=1)
@@ -529,22 +568,10 @@ def simulate(
     ids = np.arange(n) if draw_ids is None else np.broadcast_to(np.asarray(draw_ids), (n,))
     system = system.specialise(columns).tracking()
     dtype = DTYPES[sim.dtype]
-    with precision(sim.dtype):
-        x0, k = system.prepare(columns, dt, np)
-        x0, k = jax.tree.map(lambda a: jnp.asarray(np.asarray(a, dtype)), (x0, k))
-        y, F = _trajectory(
-            system,
-            x0,
-            k,
-            jnp.asarray(ids, jnp.uint32),
-            jnp.uint32(sim.seed),
-            jnp.asarray(dt, dtype),
-            n_steps=n_steps,
-            save_every=save_every,
-        )
-        t = np.arange(0, n_steps + 1, save_every, dtype=np.float64) * dt
-        y, F = jax.device_get((y, F))
-    return Trajectory(t=t.astype(dtype), y=y, controls=F)
+    x0, k = system.prepare(columns, dt, np)
+    x0, k = jax.tree.map(lambda a: jnp.asarray(np.asarray(a, dtype)), (x0, k))
+    args = (x0, k, jnp.asarray(ids, jnp.uint32), jnp.uint32(sim.seed), jnp.asarray(dt, dtype))
+    return system, args, {"n_steps": n_steps, "save_every": save_every}
 
 
 #: Metrics the accuracy guard compares (settling time jumps by whole steps and is reported only).
@@ -564,6 +591,7 @@ def accuracy_guard(
     atol: float = 1e-3,
     draw_ids: np.ndarray | None = None,
     judged: tuple[str, ...] = (),
+    reference: pd.DataFrame | None = None,
 ) -> dict:
     """Re-run a random sample of cases and say whether the step or the precision is at fault.
 
@@ -584,7 +612,9 @@ def accuracy_guard(
     ``cases``: a table or a case source; ``table``: the run's rows, or a function of case indices
     that returns theirs (a sweep reads them from its store). ``draw_ids``: as in :func:`run`, so the
     sampled cases keep their random draws; ``judged``: the metrics whose changes warn (default: all
-    of :data:`GUARDED`; a sweep whose step was chosen from an accuracy judges the position errors).
+    of :data:`GUARDED`; a sweep whose step was chosen from an accuracy judges the position errors);
+    ``reference``: the sample's float64 rows at ``dt/2`` if already computed
+    (:func:`guard_reference`, with the same arguments), else computed here.
 
     Returns:
         ``{"samples", "dt", "dt_ref", "max_abs_change": {metric: x}, "max_rel_change", "exceeds",
@@ -595,16 +625,12 @@ def accuracy_guard(
     """
     from ..systems import disturbance
 
-    source = cases if hasattr(cases, "summary") else FrameCases(cases, draw_ids)
-    rng = np.random.default_rng(seed)
-    idx = np.sort(rng.choice(source.n, size=min(samples, source.n), replace=False))
-    sub, keys = source.take(idx), source.draw_ids(idx)
+    idx, sub, keys = _guard_sample(cases, samples, seed, draw_ids)
     h = sim.steps[1]
     judged = tuple(judged or GUARDED)
 
     def rerun(dt: float) -> pd.DataFrame:
-        cfg = SimConfig(**{**asdict(sim), "dtype": "float64", "dt": dt})
-        return run(sub, base, cfg, system, chunk=len(sub), devices=local_devices()[:1], draw_ids=keys)[0]
+        return _rerun(sub, keys, base, sim, system, dt)
 
     def tol(ref):
         return atol + rtol * np.abs(ref)
@@ -629,7 +655,7 @@ def accuracy_guard(
         return bool(effect and (effect["exceeds"] or effect["status_changes"]))
 
     got = table(idx) if callable(table) else table.iloc[idx].reset_index(drop=True)
-    half = rerun(h / 2)
+    half = rerun(h / 2) if reference is None else reference
     every = np.ones(len(idx), bool)
     sensitive, order = ~every, None
     total = compare(got, half, every)
@@ -665,6 +691,36 @@ def accuracy_guard(
     }
     report["warning"] = guard_warning(report)
     return report
+
+
+def _guard_sample(cases, samples: int, seed: int, draw_ids=None):
+    """``(case indices, their inputs, their draw keys)`` of the accuracy guard's random sample."""
+    source = cases if hasattr(cases, "summary") else FrameCases(cases, draw_ids)
+    rng = np.random.default_rng(seed)
+    idx = np.sort(rng.choice(source.n, size=min(samples, source.n), replace=False))
+    return idx, source.take(idx), source.draw_ids(idx)
+
+
+def _rerun(sub: pd.DataFrame, keys, base, sim: SimConfig, system, dt: float) -> pd.DataFrame:
+    """The guard's sample in float64 at step ``dt``, on one device."""
+    cfg = SimConfig(**{**asdict(sim), "dtype": "float64", "dt": dt})
+    return run(sub, base, cfg, system, chunk=len(sub), devices=local_devices()[:1], draw_ids=keys)[0]
+
+
+def guard_reference(
+    cases,
+    base: Mapping[str, Any],
+    sim: SimConfig,
+    system: System | Mapping[str, System],
+    *,
+    samples: int = 64,
+    seed: int = 0,
+    draw_ids: np.ndarray | None = None,
+) -> pd.DataFrame:
+    """The :func:`accuracy_guard`'s reference: its sample re-run in float64 at half the step. It
+    needs nothing of the run it judges, so a sweep computes it while its own cases run."""
+    _, sub, keys = _guard_sample(cases, samples, seed, draw_ids)
+    return _rerun(sub, keys, base, sim, system, sim.steps[1] / 2)
 
 
 def step_sensitivity(
