@@ -48,3 +48,17 @@ def test_importing_auvjax_changes_no_global_setting():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
+
+
+def test_a_sweep_starts_without_matplotlib_or_scipy_stats():
+    # about a second of imports that a sweep does beside its first compilation, not before it
+    code = (
+        "import sys\n"
+        "from auvjax import cli\n"
+        "cli.build_parser()\n"
+        "import auvjax.studies.sweep, auvjax.studies.tune, auvjax.studies.trajectory\n"
+        "late = [m for m in ('matplotlib', 'scipy.stats') if m in sys.modules]\n"
+        "assert not late, late\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr

@@ -12,7 +12,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import stats
+
+
+def scipy_stats():
+    """``scipy.stats``, imported on first use (it takes about half a second)."""
+    from scipy import stats
+
+    return stats
 
 
 def upper_bound(k: int, n: int, confidence: float) -> float:
@@ -21,7 +27,7 @@ def upper_bound(k: int, n: int, confidence: float) -> float:
     ``1 - confidence``. 1 for ``n = 0`` (nothing is known)."""
     if n == 0:
         return 1.0
-    test = stats.binomtest(int(k), int(n), alternative="less")
+    test = scipy_stats().binomtest(int(k), int(n), alternative="less")
     return float(test.proportion_ci(confidence_level=confidence, method="exact").high)
 
 
@@ -29,7 +35,7 @@ def interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     """Two-sided exact (Clopper-Pearson) interval on a binomial proportion; (0, 1) for ``n = 0``."""
     if n == 0:
         return 0.0, 1.0
-    ci = stats.binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="exact")
+    ci = scipy_stats().binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="exact")
     return float(ci.low), float(ci.high)
 
 
@@ -51,6 +57,7 @@ def intervals(k, n, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
     k, n = np.asarray(k, float), np.asarray(n, float)
     a = (1 - confidence) / 2
     with np.errstate(invalid="ignore", divide="ignore"):
+        stats = scipy_stats()
         low = np.where(k > 0, stats.beta.ppf(a, k, n - k + 1), 0.0)
         high = np.where(k < n, stats.beta.ppf(1 - a, k + 1, n - k), 1.0)
     empty = n <= 0
@@ -68,6 +75,7 @@ def quantile_interval(values, q: float, confidence: float = 0.95) -> tuple[float
     if n == 0:
         return math.nan, math.nan
     a = (1 - confidence) / 2
+    stats = scipy_stats()
     lo = int(stats.binom.ppf(a, n, q))  # smallest l with P(B <= l) >= a: P(B < l) < a
     hi = int(stats.binom.ppf(1 - a, n, q)) + 1  # P(B <= hi - 1) >= 1 - a: P(B >= hi) <= a
     return (x[lo - 1] if lo >= 1 else -math.inf), (x[hi - 1] if hi <= n else math.inf)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 
@@ -21,7 +22,6 @@ from ..sim.store import ChunkStore, FolderLock, Results, output_folder
 from ..systems import inputs as inputs_mod
 from ..systems import theorem, yang_li
 from ..systems.schema import InvalidInput
-from ..viz import plots as P
 from ..viz.report import WORST_SAVED, worst_cases
 from . import budget, confidence, trajectory
 from . import horizon as horizon_mod
@@ -262,6 +262,8 @@ def write_plots(spec: Spec, results: Results, out: Path, rows: int = 1 << 18) ->
     """Draw the spec's ``[[plot]]`` entries from the results table (read out of core); each PNG
     comes with a CSV of the plotted values. When controllers are compared and a plot does not use
     the controller as an axis, it shows one panel (heatmap) or one line per controller."""
+    from ..viz import plots as P  # matplotlib: imported where figures are drawn
+
     source = SpecCases(spec)
     written = []
     for plot in spec.plots:
@@ -512,10 +514,62 @@ def run_sweep(
 
 
 def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step) -> dict:
+    # What needs nothing of the sweep's rows is done beside it, on a core that compiling and
+    # collecting chunks leave free: the figures' libraries, the accuracy guard's reference run and
+    # the compilation of the worst cases' trajectories (each a second or so on a first run).
+    background = ThreadPoolExecutor(2, thread_name_prefix="auvjax-sweep")
+    try:
+        return _sweep_with(
+            background, spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step
+        )
+    finally:  # an interrupted sweep waits for what is running there, starts nothing more
+        background.shutdown(wait=True, cancel_futures=True)
+
+
+def _figure_libraries() -> None:
+    """Import matplotlib (through :mod:`auvjax.viz.plots`) and scipy.stats before they are needed."""
+    from ..viz import plots  # noqa: F401
+
+    confidence.scipy_stats()
+
+
+def _compile_trajectories(spec: Spec) -> None:
+    """Compile the saved cases' and worst cases' trajectories (:func:`write_trajectories`) for as
+    many cases as they will be, before the worst are known: the first cases stand in for them.
+    Only for one controller (how compared controllers' worst cases split is not known yet)."""
+    asked = sorted(set(spec.trajectories))
+    n_worst = min(spec.worst_trajectories, spec.n_cases)
+    if len(spec.systems) > 1 or not (asked or n_worst):
+        return
+    stand_ins = [c for c in range(n_worst + len(asked)) if c not in asked][:n_worst]
+    try:
+        trajectory.compile_cases(spec, [*asked, *stand_ins])
+    except Exception:  # noqa: BLE001 - only a head start: the run proper reports any error where it belongs
+        pass
+
+
+def _sweep_with(
+    background, spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step
+) -> dict:
     from tqdm import tqdm
 
     from ..sim import executors
 
+    background.submit(_figure_libraries)
+    source = SpecCases(spec)
+    system = spec.engine_system()
+    reference = None
+    if spec.guard_samples:
+        reference = background.submit(
+            engine.guard_reference,
+            source,
+            spec.base,
+            spec.sim,
+            system,
+            samples=spec.guard_samples,
+            seed=spec.seed,
+        )
+    background.submit(_compile_trajectories, spec)
     horizon = horizon_check(spec)  # warned of with the results (after every input is validated)
     client = None
     if scheduler:
@@ -527,8 +581,6 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
     store = ChunkStore(out, spec.key, spec.n_cases, chunk, name="results")
     if overwrite:
         store.clear()
-    source = SpecCases(spec)
-    system = spec.engine_system()
     (out / "spec.toml").write_text(spec.text)
 
     def finish(metrics: pd.DataFrame) -> pd.DataFrame:
@@ -559,10 +611,9 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
     store.finish()
     results = Results(sorted(store.dir.glob("part-*.parquet")))
     single = spec.n_cases <= SINGLE_TABLE_MAX
-    if single:
-        results.read().to_parquet(out / "results.parquet", index=False)
-        store.clear()
-        results = Results([out / "results.parquet"])
+    joined = None
+    if single:  # one file as well, written beside what follows (which reads the parts)
+        joined = background.submit(lambda: results.read().to_parquet(out / "results.parquet", index=False))
     else:
         (out / "results.parquet").unlink(missing_ok=True)  # a smaller earlier run's
     guard = None
@@ -578,12 +629,16 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
             rtol=0.0 if spec.accuracy else spec.guard_rtol,
             atol=spec.accuracy or spec.guard_atol,
             judged=POSITION_METRICS if spec.accuracy else (),
+            reference=reference.result(),
         )
     figures = write_plots(spec, results, out)
     worst = worst_rows(results, max(WORST_SAVED, spec.worst_trajectories))
     worst.to_parquet(out / "worst.parquet", index=False)
     trajectories = write_trajectories(spec, worst, out)
     status_counts, success_rate = summary(results)
+    if joined is not None:
+        joined.result()
+        store.clear()
     computed = info.n_cases - min(info.n_cases, info.chunks_resumed * info.chunk)
     meta = {
         "name": spec.name,

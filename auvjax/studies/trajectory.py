@@ -14,7 +14,6 @@ import pandas as pd
 from ..sim import engine
 from ..sim.engine import CONTROLLER
 from ..sim.integrate import Trajectory
-from ..viz import plots
 from .paper import timeseries
 from .spec import Spec, SpecCases
 from .step import choose_step
@@ -39,10 +38,27 @@ def run_cases(spec: Spec, ids: Iterable[int], every: int | None = None):
     Each case runs with its own controller's System at the sweep's step and dtype, with its draw
     index as the key of its random draws: the trajectory its row's metrics were reduced from.
     """
+    out = {}
+    for system, columns, keys, cases in _batches(spec, ids):
+        traj = engine.simulate(system, columns, spec.sim, save_every=every_for(spec, every), draw_ids=keys)
+        for j, c in enumerate(cases):
+            out[int(c)] = timeseries(pick(traj, j))
+    return out
+
+
+def compile_cases(spec: Spec, ids: Iterable[int], every: int | None = None) -> None:
+    """Compile what :func:`run_cases` runs for these cases without running it: a later call for as
+    many cases of each controller, with the same inputs varying, starts at once."""
+    for system, columns, keys, _ in _batches(spec, ids):
+        engine.compile_simulate(system, columns, spec.sim, save_every=every_for(spec, every), draw_ids=keys)
+
+
+def _batches(spec: Spec, ids: Iterable[int]):
+    """Per controller of the cases: ``(System, the cases' inputs, their draw keys, their indices)``."""
     source = SpecCases(spec)
     ids = np.asarray(sorted(set(int(i) for i in ids)), dtype=np.int64)
     if not len(ids):
-        return {}
+        return
     if ids.min() < 0 or ids.max() >= source.n:
         from ..systems.schema import InvalidInput
 
@@ -51,21 +67,10 @@ def run_cases(spec: Spec, ids: Iterable[int], every: int | None = None):
     rows = source.take(ids)
     labels = rows[CONTROLLER].to_numpy() if CONTROLLER in rows else None
     keys = source.draw_ids(ids)
-    out = {}
     for name, system in spec.systems.items():
         mine = np.ones(len(ids), bool) if labels is None else labels == name
-        if not mine.any():
-            continue
-        traj = engine.simulate(
-            system,
-            _case_columns(spec, system, rows[mine]),
-            spec.sim,
-            save_every=every_for(spec, every),
-            draw_ids=keys[mine],
-        )
-        for j, c in enumerate(ids[mine]):
-            out[int(c)] = timeseries(pick(traj, j))
-    return out
+        if mine.any():
+            yield system, _case_columns(spec, system, rows[mine]), keys[mine], ids[mine]
 
 
 def pick(traj: Trajectory, j: int) -> Trajectory:
@@ -106,6 +111,8 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     df.to_csv(out / "timeseries.csv", index=False, float_format="%.9g")
     (out / "case.json").write_text(json.dumps(record, indent=2, default=float) + "\n")
+    from ..viz import plots  # matplotlib: imported where figures are drawn
+
     name = f"{spec.name} case {case} ({controller})"
     for fname, plot in plots.PAPER_FIGURES.items():
         fig, _ = plot(df, title=f"{name}: {plots.FIGURE_TITLES[fname]}")

@@ -44,7 +44,6 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 from jax import lax
-from scipy import stats
 
 from ..sim import engine
 from ..sim.integrate import rk4_step
@@ -171,6 +170,7 @@ def _t_interval(v: np.ndarray, level: float) -> tuple[float, float]:
     """Student-t interval of a mean (a sample without spread: the point itself)."""
     if len(v) < 2:
         return -math.inf, math.inf
+    stats = confidence.scipy_stats()
     sem = float(stats.sem(v))
     if sem == 0:
         return float(v.mean()), float(v.mean())
@@ -249,7 +249,7 @@ def paired(a: np.ndarray, b: np.ndarray, stat: str, level: float = CONFIDENCE, s
         value = float(diff(a, b))
         if not math.isfinite(value):  # an infinite quantile (cases that never settle): no difference
             return None
-        res = stats.bootstrap(
+        res = confidence.scipy_stats().bootstrap(
             (a, b),
             diff,
             paired=True,

@@ -15,7 +15,6 @@ from pathlib import Path
 import pandas as pd
 
 from ..systems.schema import InvalidInput
-from . import plots
 
 WORST_COLUMNS = ("status", "tail_pos_err", "final_pos_err", "peak_F_u", "peak_F_r", "settling_time")
 
@@ -50,6 +49,8 @@ def _figure(out: Path, name: str, caption: str) -> str:
 def _trajectory_figure(out: Path, worst: dict) -> str:
     """A worst case's path and position error, drawn from the time series the sweep saved."""
     import io
+
+    from . import plots  # matplotlib: imported where figures are drawn
 
     csv = out / worst["csv"]
     if not csv.exists():
