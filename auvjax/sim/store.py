@@ -136,7 +136,7 @@ class ChunkStore:
 
     def write(self, i: int, df: pd.DataFrame) -> None:
         tmp = self.dir / f".{self._path(i).name}.tmp"  # hidden: dataset readers skip it
-        df.to_parquet(tmp, index=False)
+        write_table(df, tmp)
         os.replace(tmp, self._path(i))
 
     def read(self, i: int) -> pd.DataFrame:
@@ -155,6 +155,15 @@ class ChunkStore:
 
     def clear(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def write_table(df: pd.DataFrame, path: str | Path) -> None:
+    """A results table as parquet, dictionary-encoding only its text columns (``status``,
+    ``controller``): pyarrow's default tries a dictionary on every column, and metrics and drawn
+    inputs rarely repeat, so it took twice as long and wrote larger files (1.67 against 1.33 MB for
+    16,384 rows)."""
+    text = [c for c in df.columns if not pd.api.types.is_numeric_dtype(df[c])]
+    df.to_parquet(path, index=False, use_dictionary=text)
 
 
 class Results:
