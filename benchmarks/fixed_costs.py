@@ -3,9 +3,16 @@
 sweeps/fixed_costs.toml (262,144 cases x 600 steps, float32) through `auvjax sweep`, twice with
 an empty compilation cache (the first run compiles, the second loads the compiled kernels), and
 benchmarks/plain_sweep.py (the 12-state loop under jit(vmap(scan)), one device, a parquet table).
-Each command is timed from its start to its end, interpreter start included.
+Each command is timed from its start to its end, interpreter start included. The three run in
+turn, ``--repeats`` times (default 3), each repeat with a fresh cache: this machine's speed moves
+by 10-30% between minutes, so the figures are medians and every ratio is taken within a repeat.
+
+    .venv/bin/python benchmarks/fixed_costs.py [--repeats N]
 """
 
+import argparse
+import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -14,29 +21,54 @@ from pathlib import Path
 
 from auvjax.studies.bench import machine
 
+SPEC = "sweeps/fixed_costs.toml"
+
 
 def timed(argv, env=None) -> float:
     t0 = time.perf_counter()
-    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, env=env)
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     return time.perf_counter() - t0
 
 
-def main() -> None:
-    import os
-
-    spec = "sweeps/fixed_costs.toml"
+def repeat() -> tuple[float, float, float]:
+    """``(plain, first auvjax run, second auvjax run)`` seconds, one after the other."""
     python = sys.executable
-    auvjax = [python, "-m", "auvjax", "sweep", spec, "--overwrite", "--no-progress"]
+    auvjax = [python, "-m", "auvjax", "sweep", SPEC, "--overwrite", "--no-progress"]
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
         env = {**os.environ, "AUVJAX_CACHE_DIR": cache}
-        plain = timed([python, "benchmarks/plain_sweep.py", spec])
+        plain = timed([python, "benchmarks/plain_sweep.py", SPEC])
         cold = timed([*auvjax, "--out", out], env)
         warm = timed([*auvjax, "--out", out], env)
+    return plain, cold, warm
+
+
+def described(i: int, plain: float, cold: float, warm: float) -> str:
+    return (
+        f"repeat {i + 1}: plain {plain:.1f} s, first {cold:.1f} s ({plain / cold:.2f}x), "
+        f"second {warm:.1f} s ({plain / warm:.2f}x)"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    runs = []
+    for i in range(args.repeats):
+        runs.append(repeat())
+        print(described(i, *runs[-1]), flush=True)
+    plain, cold, warm = (statistics.median(r[j] for r in runs) for j in range(3))
+    first = statistics.median(r[0] / r[1] for r in runs)
+    second = statistics.median(r[0] / r[2] for r in runs)
     lines = [
         f"machine: {machine(devices=False)} (auvjax on one host device per core, the plain script on one)",
+        f"medians of {len(runs)} repeats (plain, first, second run in turn; ratios within a repeat):",
         f"plain jit(vmap(scan)) script: {plain:.1f} s",
-        f"auvjax sweep, first run (compiles): {cold:.1f} s ({plain / cold:.1f}x shorter)",
-        f"auvjax sweep, second run (compiled kernels cached): {warm:.1f} s ({plain / warm:.1f}x shorter)",
+        f"auvjax sweep, first run (compiles): {cold:.1f} s ({first:.2f}x shorter)",
+        f"auvjax sweep, second run (compiled kernels cached): {warm:.1f} s ({second:.2f}x shorter)",
+        *(described(i, *r) for i, r in enumerate(runs)),
     ]
     text = "\n".join(lines) + "\n"
     print(text, end="")

@@ -4,4 +4,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 make .venv/.installed >/dev/null
-.venv/bin/python benchmarks/fixed_costs.py
+.venv/bin/python benchmarks/fixed_costs.py "$@"
