@@ -278,8 +278,8 @@ def metrics_run(
 
     def accumulate(acc, i, F, pos2, err2, v3, in_tail):
         return _Acc(
-            tail_pos2=jnp.maximum(acc.tail_pos2, pos2) if in_tail else acc.tail_pos2,
-            tail_err2=jnp.maximum(acc.tail_err2, err2) if in_tail else acc.tail_err2,
+            tail_pos2=jnp.where(in_tail, jnp.maximum(acc.tail_pos2, pos2), acc.tail_pos2),
+            tail_err2=jnp.where(in_tail, jnp.maximum(acc.tail_err2, err2), acc.tail_err2),
             peak_F_u=jnp.maximum(acc.peak_F_u, jnp.abs(F.F_u)),
             peak_F_r=jnp.maximum(acc.peak_F_r, jnp.abs(F.F_r)),
             last_above=jnp.where(pos2 >= tol2, i, acc.last_above),
@@ -290,16 +290,13 @@ def metrics_run(
             peak_err2=jnp.fmax(acc.peak_err2, err2),  # fmax: the largest value before a NaN
         )
 
-    def body(in_tail):
-        def step(carry, _):
-            x, acc, i, ds = carry
-            d, ds_next = drive_at(ds, i)
-            dx, F, pos2, err2, v3 = stage1(x, d)
-            acc = accumulate(acc, i, F, pos2, err2, v3, in_tail)
-            x_next = rk4_step_staged(lambda y, k_: rhs(y, k_, d)[0], x, dt, k, dx)
-            return (x_next, acc, i + 1, ds_next), None
-
-        return step
+    def step(carry, _):
+        x, acc, i, ds = carry
+        d, ds_next = drive_at(ds, i)
+        dx, F, pos2, err2, v3 = stage1(x, d)
+        acc = accumulate(acc, i, F, pos2, err2, v3, i >= n_steps - n_tail)
+        x_next = rk4_step_staged(lambda y, k_: rhs(y, k_, d)[0], x, dt, k, dx)
+        return (x_next, acc, i + 1, ds_next), None
 
     zeros = jnp.zeros(jnp.broadcast_shapes(*(jnp.shape(a) for a in observe(x0, k))), dtype)
     acc0 = _Acc(
@@ -316,10 +313,11 @@ def metrics_run(
     )
     ds0 = drive[0] if drive is not None else None
     carry = (x0, acc0, jnp.int32(0), ds0)
-    # samples 0 .. n-1 are accumulated before their step, in two phases so that the tail maxima
-    # cost nothing outside the tail window; sample n (the final state) is added after the loop
-    carry, _ = lax.scan(body(False), carry, None, length=n_steps - n_tail, unroll=unroll)
-    carry, _ = lax.scan(body(True), carry, None, length=n_tail, unroll=unroll)
+    # samples 0 .. n-1 are accumulated before their step, sample n (the final state) after the
+    # loop. One loop, the tail window a select: two loops (the tail maxima skipped before the
+    # window) compiled two bodies, which cost a first sweep about a second of compilation and a
+    # cached one 0.7 s of loading and tracing, for no measurable speed
+    carry, _ = lax.scan(step, carry, None, length=n_steps, unroll=unroll)
     x_n, acc, i, ds_n = carry
     _, F_n, pos2_n, err2_n, v3_n = stage1(x_n, drive_at(ds_n, i)[0])
     acc = accumulate(acc, i, F_n, pos2_n, err2_n, v3_n, True)
