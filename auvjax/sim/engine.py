@@ -144,17 +144,21 @@ class Runner:
         self.dtype = DTYPES[sim.dtype]
         self.n_steps, self.dt, self.n_tail = sim.steps
 
+    def _sharding(self, a: np.ndarray) -> NamedSharding:
+        return NamedSharding(self.mesh, PartitionSpec("case") if a.ndim else PartitionSpec())
+
     def _put(self, a: np.ndarray):
-        spec = PartitionSpec("case") if a.ndim else PartitionSpec()
-        return jax.device_put(a, NamedSharding(self.mesh, spec))
+        return jax.device_put(a, self._sharding(a))
 
     def submit(self, columns: Mapping[str, Any], draw_ids: np.ndarray) -> Metrics:
         """Start one chunk (``columns`` padded to ``self.chunk`` rows, ``draw_ids`` the index that
         keys each row's random draws, by default its case index); returns device futures."""
         with precision(self.sim.dtype):  # JAX's 64-bit mode is per thread: a worker sets its own
             x0, k = self.system.prepare(columns, self.dt, np)
-            # scalars stay scalars (replicated), the rest is sharded by case
-            x0, k = jax.tree.map(lambda a: self._put(np.asarray(a, self.dtype)), (x0, k))
+            # scalars stay scalars (replicated), the rest is sharded by case; one transfer call
+            leaves, tree = jax.tree.flatten((x0, k))
+            leaves = [np.asarray(a, self.dtype) for a in leaves]
+            x0, k = jax.tree.unflatten(tree, jax.device_put(leaves, [self._sharding(a) for a in leaves]))
 
             def cast(v):
                 return jnp.asarray(v, self.dtype)

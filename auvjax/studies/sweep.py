@@ -526,11 +526,21 @@ def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, sched
         background.shutdown(wait=True, cancel_futures=True)
 
 
-def _figure_libraries() -> None:
-    """Import matplotlib (through :mod:`auvjax.viz.plots`) and scipy.stats before they are needed."""
-    from ..viz import plots  # noqa: F401
+def _figure_libraries(spec: Spec) -> None:
+    """Import what the sweep's figures and intervals will need before they are needed: matplotlib
+    (through :mod:`auvjax.viz.plots`) for any figure, scipy.stats for an interval (half a second
+    each)."""
+    if spec.plots:
+        from ..viz import plots  # noqa: F401
+    if _needs_intervals(spec):
+        confidence.scipy_stats()
 
-    confidence.scipy_stats()
+
+def _needs_intervals(spec: Spec) -> bool:
+    """Whether :func:`success_interval` or a figure (:func:`plot_values`) gives an interval."""
+    grid = any(len(a.values) > 1 for a in spec.grid)
+    quantile = any(p.reduce in ("median", "quantile") for p in spec.plots)
+    return not grid or quantile or any(p.metric == "success" and p.reduce == "mean" for p in spec.plots)
 
 
 def _compile_trajectories(spec: Spec) -> None:
@@ -555,7 +565,7 @@ def _sweep_with(
 
     from ..sim import executors
 
-    background.submit(_figure_libraries)
+    background.submit(_figure_libraries, spec)
     source = SpecCases(spec)
     system = spec.engine_system()
     reference = None
