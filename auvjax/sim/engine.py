@@ -215,10 +215,11 @@ class Chunk:
 class Local:
     """Chunks on the local devices, one in flight while the previous one's rows are collected.
 
-    A computation sharded over several CPU devices runs synchronously in the thread that calls it
-    (JAX dispatches only single-device CPU computations asynchronously), so chunks are started
-    from a worker thread: the calling thread collects, tabulates and stores the previous chunk's
-    rows meanwhile instead of leaving the devices idle. The first call compiles there too.
+    JAX dispatches CPU computations asynchronously only when they run on one device; a call of a
+    computation sharded over several blocks for most of its run (measured: 0.2 s of a 0.26 s
+    chunk). Chunks are therefore started from a worker thread, and the calling thread collects,
+    tabulates and stores the previous chunk's rows meanwhile instead of leaving the devices idle.
+    The first call compiles there too.
     """
 
     def __init__(self, devices: list | None = None):

@@ -210,6 +210,19 @@ class Results:
                 if b.num_rows:
                     yield b.to_pandas()
 
+    def write_joined(self, path: str | Path) -> None:
+        """The table as one parquet file in case order, written from Arrow (no pandas copy of it:
+        a sweep joins its parts while its figures are drawn, and the two shared the memory)."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = self._dataset().to_table()
+        if "case" in table.column_names:
+            table = table.sort_by("case")
+        strings = (pa.types.is_string, pa.types.is_large_string)
+        text = [f.name for f in table.schema if any(is_(f.type) for is_ in strings)]
+        pq.write_table(table, path, use_dictionary=text)
+
     def read(self, columns: list[str] | None = None) -> pd.DataFrame:
         """The whole table in memory, in case order (for small tables)."""
         df = self._dataset().to_table(columns=columns).to_pandas()

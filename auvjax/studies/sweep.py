@@ -18,7 +18,7 @@ import pandas as pd
 
 from ..sim import engine
 from ..sim.engine import CONTROLLER
-from ..sim.store import ChunkStore, FolderLock, Results, output_folder, write_table
+from ..sim.store import ChunkStore, FolderLock, Results, output_folder
 from ..systems import inputs as inputs_mod
 from ..systems import theorem, yang_li
 from ..systems.schema import InvalidInput
@@ -623,7 +623,7 @@ def _sweep_with(
     single = spec.n_cases <= SINGLE_TABLE_MAX
     joined = None
     if single:  # one file as well, written beside what follows (which reads the parts)
-        joined = background.submit(lambda: write_table(results.read(), out / "results.parquet"))
+        joined = background.submit(results.write_joined, out / "results.parquet")
     else:
         (out / "results.parquet").unlink(missing_ok=True)  # a smaller earlier run's
     guard = None
