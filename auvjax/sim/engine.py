@@ -147,9 +147,6 @@ class Runner:
     def _sharding(self, a: np.ndarray) -> NamedSharding:
         return NamedSharding(self.mesh, PartitionSpec("case") if a.ndim else PartitionSpec())
 
-    def _put(self, a: np.ndarray):
-        return jax.device_put(a, self._sharding(a))
-
     def submit(self, columns: Mapping[str, Any], draw_ids: np.ndarray) -> Metrics:
         """Start one chunk (``columns`` padded to ``self.chunk`` rows, ``draw_ids`` the index that
         keys each row's random draws, by default its case index); returns device futures."""
@@ -157,8 +154,9 @@ class Runner:
             x0, k = self.system.prepare(columns, self.dt, np)
             # scalars stay scalars (replicated), the rest is sharded by case; one transfer call
             leaves, tree = jax.tree.flatten((x0, k))
-            leaves = [np.asarray(a, self.dtype) for a in leaves]
-            x0, k = jax.tree.unflatten(tree, jax.device_put(leaves, [self._sharding(a) for a in leaves]))
+            leaves = [np.asarray(a, self.dtype) for a in leaves] + [np.asarray(draw_ids, np.uint32)]
+            *leaves, ids = jax.device_put(leaves, [self._sharding(a) for a in leaves])
+            x0, k = jax.tree.unflatten(tree, leaves)
 
             def cast(v):
                 return jnp.asarray(v, self.dtype)
@@ -167,7 +165,7 @@ class Runner:
                 self.system,
                 x0,
                 k,
-                self._put(np.asarray(draw_ids, np.uint32)),
+                ids,
                 jnp.uint32(self.sim.seed),
                 cast(self.dt),
                 cast(self.sim.settle_tol),

@@ -158,12 +158,23 @@ class ChunkStore:
 
 
 def write_table(df: pd.DataFrame, path: str | Path) -> None:
-    """A results table as parquet, dictionary-encoding only its text columns (``status``,
+    """A results table as parquet (see :func:`_write_arrow`)."""
+    import pyarrow as pa
+
+    _write_arrow(pa.Table.from_pandas(df, preserve_index=False), path)
+
+
+def _write_arrow(table, path: str | Path) -> None:
+    """An Arrow table as parquet, dictionary-encoding only its text columns (``status``,
     ``controller``): pyarrow's default tries a dictionary on every column, and metrics and drawn
     inputs rarely repeat, so it took twice as long and wrote larger files (1.67 against 1.33 MB for
     16,384 rows)."""
-    text = [c for c in df.columns if not pd.api.types.is_numeric_dtype(df[c])]
-    df.to_parquet(path, index=False, use_dictionary=text)
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    strings = (pa.types.is_string, pa.types.is_large_string)
+    text = [f.name for f in table.schema if any(is_(f.type) for is_ in strings)]
+    pq.write_table(table, path, use_dictionary=text)
 
 
 class Results:
@@ -213,15 +224,8 @@ class Results:
     def write_joined(self, path: str | Path) -> None:
         """The table as one parquet file in case order, written from Arrow (no pandas copy of it:
         a sweep joins its parts while its figures are drawn, and the two shared the memory)."""
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
         table = self._dataset().to_table()
-        if "case" in table.column_names:
-            table = table.sort_by("case")
-        strings = (pa.types.is_string, pa.types.is_large_string)
-        text = [f.name for f in table.schema if any(is_(f.type) for is_ in strings)]
-        pq.write_table(table, path, use_dictionary=text)
+        _write_arrow(table.sort_by("case") if "case" in table.column_names else table, path)
 
     def read(self, columns: list[str] | None = None) -> pd.DataFrame:
         """The whole table in memory, in case order (for small tables)."""

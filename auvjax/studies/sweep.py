@@ -272,7 +272,7 @@ def write_plots(spec: Spec, results: Results, out: Path, rows: int = 1 << 18) ->
         keys = [*by, facet] if facet else by
         values, n, contour, stats = plot_values(spec, plot, results, source, keys, rows, with_stats=True)
         values = values.rename(f"{plot.metric}_{plot.reduce}")
-        interval = plot.metric == "success" and plot.reduce == "mean" or plot.reduce in ("median", "quantile")
+        interval = _has_interval(plot)
         what = (
             "exact (Clopper-Pearson)" if plot.metric == "success" else "distribution-free (order statistics)"
         )
@@ -345,7 +345,7 @@ def success_interval(spec: Spec, rate: float) -> dict:
     i.i.d. draws of the ``[random]`` inputs and the rate gets its exact 95% (Clopper-Pearson)
     interval; with one it is an average over the grid's design, not a sample, and gets none (the
     figures' cells carry theirs)."""
-    if any(len(a.values) > 1 for a in spec.grid) or not np.isfinite(rate):
+    if _grid_varies(spec) or not np.isfinite(rate):
         return {"success_rate_ci": None, "success_rate_is": "an average over the [grid] design (no interval)"}
     n = spec.n_cases
     low, high = confidence.interval(round(rate * n), n, CI_LEVEL)
@@ -537,10 +537,18 @@ def _figure_libraries(spec: Spec) -> None:
 
 
 def _needs_intervals(spec: Spec) -> bool:
-    """Whether :func:`success_interval` or a figure (:func:`plot_values`) gives an interval."""
-    grid = any(len(a.values) > 1 for a in spec.grid)
-    quantile = any(p.reduce in ("median", "quantile") for p in spec.plots)
-    return not grid or quantile or any(p.metric == "success" and p.reduce == "mean" for p in spec.plots)
+    """Whether :func:`success_interval` or a figure (:func:`write_plots`) gives an interval."""
+    return not _grid_varies(spec) or any(_has_interval(p) for p in spec.plots)
+
+
+def _grid_varies(spec: Spec) -> bool:
+    """A varying ``[grid]``: the cases are a design, not an i.i.d. sample."""
+    return any(len(a.values) > 1 for a in spec.grid)
+
+
+def _has_interval(plot: Plot) -> bool:
+    """A plotted success rate (exact interval) or median / quantile (order statistics)."""
+    return plot.metric == "success" and plot.reduce == "mean" or plot.reduce in ("median", "quantile")
 
 
 def _compile_trajectories(spec: Spec) -> None:
