@@ -104,3 +104,23 @@ def test_a_reference_computed_apart_gives_the_same_verdict(cases):
     apart = engine.accuracy_guard(cases, {}, sim, table, PAPER, samples=4, seed=3, reference=ref)
     assert apart == engine.accuracy_guard(cases, {}, sim, table, PAPER, samples=4, seed=3)
     assert apart["step"]["exceeds"]  # the coarse step is still caught
+
+
+def test_the_guards_reruns_compile_light_and_give_the_same_rows(cases):
+    # the guard's sample runs once: on a CPU its kernel is compiled with the older loop emitters
+    # (faster to compile, as fast to run); the rows agree with the default kernel's to round-off
+    sim = engine.SimConfig(t_final=10.0, dt=0.05, dtype="float64", tail=4.0)
+    one = engine.local_devices()[:1]
+    light, _ = engine.run(cases, {}, sim, PAPER, executor=engine.Local(one, few=True))
+    plain, _ = engine.run(cases, {}, sim, PAPER, devices=one)
+    assert (light["status"] == plain["status"]).all()
+    guarded = list(engine.GUARDED)
+    np.testing.assert_allclose(light[guarded], plain[guarded], rtol=1e-12, atol=1e-12)
+    cpu = one[0].platform == "cpu"
+    assert engine.Runner(PAPER, sim, 8, one, few=True).kernel is (
+        engine._kernel_light if cpu else engine._kernel
+    )
+    # a sweep's own rows never, nor a run past the case-steps where running slower would cost more
+    assert engine.Runner(PAPER, sim, 8, one).kernel is engine._kernel
+    big = engine.LIGHT_MAX_CASE_STEPS // sim.steps[0] + 1
+    assert engine.Runner(PAPER, sim, big, one, few=True).kernel is engine._kernel

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from auvjax.sim import engine
 from auvjax.sim.store import Results
 from auvjax.studies import spec as spec_mod
 from auvjax.studies import sweep
@@ -231,6 +232,27 @@ def test_the_worst_cases_read_in_batches_are_those_of_the_whole_table(both):
     pd.testing.assert_frame_equal(got, report.worst_cases(whole, 9).reset_index(drop=True))
     counts, rate = sweep.summary(Results.in_folder(both.root / "dataset"), rows=3)
     assert counts == whole["status"].value_counts().to_dict() and rate == whole["success"].mean()
+
+
+def test_what_a_sweep_gathers_from_its_chunks_is_what_reading_its_table_back_gives(both):
+    """A sweep keeps its worst rows, status counts and the guard sample's rows as its chunks
+    finish; a resumed one (whose reused chunks it never saw) reads them back from the table."""
+    single, dataset, s = both.root / "single", both.root / "dataset", both.spec
+    whole = pd.read_parquet(single / "results.parquet")
+    worst = pd.read_parquet(single / "worst.parquet")
+    pd.testing.assert_frame_equal(worst, report.worst_cases(whole, len(worst)).reset_index(drop=True))
+    assert len(worst) == report.WORST_SAVED < len(whole)
+    assert both.single["status_counts"] == whole["status"].value_counts().to_dict()
+    assert both.single["success_rate"] == whole["success"].mean()
+    guard = engine.accuracy_guard(
+        spec_mod.SpecCases(s), s.base, s.sim, whole, s.engine_system(),
+        samples=s.guard_samples, seed=s.seed, rtol=s.guard_rtol, atol=s.guard_atol,
+    )  # fmt: skip
+    assert both.single["accuracy_guard"] == guard
+    assert both.resumed["chunks_resumed"] == both.resumed["n_chunks"]  # nothing seen: read back
+    for key in ("status_counts", "success_rate", "accuracy_guard", "worst_trajectories"):
+        assert both.resumed[key] == both.single[key], key
+    pd.testing.assert_frame_equal(pd.read_parquet(dataset / "worst.parquet"), worst)
 
 
 def test_a_report_of_a_dataset_sweep_needs_no_table_in_memory(both):

@@ -21,7 +21,6 @@ from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
-from functools import partial
 from typing import Any
 
 import jax
@@ -96,8 +95,24 @@ def _keys(draw_ids, seed):
     return jax.vmap(lambda c: jax.random.fold_in(base, c))(draw_ids)
 
 
-@partial(jax.jit, static_argnames=("system", "n_steps", "n_tail"))
-def _kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n_steps, n_tail):
+#: XLA options for a kernel that runs few case-steps (the accuracy guard's reruns of its sample,
+#: saved trajectories) on a CPU: the older loop emitters instead of the fusion emitters compile
+#: such a kernel in about 70% of the time (AMD EPYC: 0.71 s instead of 1.04 s for the guard's
+#: float64 kernel, 0.55 s instead of 0.75 s for a trajectory) and run it as fast, but run a
+#: sweep's kernel 45% slower, hence :data:`LIGHT_MAX_CASE_STEPS`. (LLVM without optimisation
+#: compiles faster still but moves float64 results by 1e-9.) A sweep's own rows never use it, so
+#: that they do not depend on the chunk size.
+LIGHT_COMPILE = {"xla_cpu_use_fusion_emitters": False}
+#: Cases times steps up to which :data:`LIGHT_COMPILE` is used where it is asked for.
+LIGHT_MAX_CASE_STEPS = 1 << 21
+
+
+def light(devices: list, case_steps: int) -> bool:
+    """Whether a kernel of ``case_steps`` cases times steps on ``devices`` compiles light."""
+    return case_steps <= LIGHT_MAX_CASE_STEPS and all(d.platform == "cpu" for d in devices)
+
+
+def _metrics_kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n_steps, n_tail):
     global TRACE_COUNT
     TRACE_COUNT += 1
     m = metrics_run(
@@ -113,6 +128,11 @@ def _kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n_steps, 
         drive=system.drive(k, _keys(draw_ids, seed)),
     )
     return jax.tree.map(lambda a: jnp.broadcast_to(a, draw_ids.shape), m)
+
+
+_KERNEL_STATIC = ("system", "n_steps", "n_tail")
+_kernel = jax.jit(_metrics_kernel, static_argnames=_KERNEL_STATIC)
+_kernel_light = jax.jit(_metrics_kernel, static_argnames=_KERNEL_STATIC, compiler_options=LIGHT_COMPILE)
 
 
 def local_devices(n: int | None = None) -> list:
@@ -135,7 +155,17 @@ def round_chunk(chunk: int, n_devices: int) -> int:
 class Runner:
     """Runs padded chunks of one System on a set of devices with one compiled kernel."""
 
-    def __init__(self, system: System, sim: SimConfig, chunk: int, devices: list | None = None):
+    def __init__(
+        self,
+        system: System,
+        sim: SimConfig,
+        chunk: int,
+        devices: list | None = None,
+        *,
+        few: bool = False,
+    ):
+        """``few``: the kernel runs a few cases once (a guard's sample): compile it light
+        (:func:`light`)."""
         self.system = system
         self.sim = sim
         self.devices = devices or local_devices()
@@ -143,6 +173,8 @@ class Runner:
         self.mesh = Mesh(np.array(self.devices), ("case",))
         self.dtype = DTYPES[sim.dtype]
         self.n_steps, self.dt, self.n_tail = sim.steps
+        few = few and light(self.devices, self.chunk * self.n_steps)
+        self.kernel = _kernel_light if few else _kernel
 
     def _sharding(self, a: np.ndarray) -> NamedSharding:
         return NamedSharding(self.mesh, PartitionSpec("case") if a.ndim else PartitionSpec())
@@ -151,28 +183,31 @@ class Runner:
         """Start one chunk (``columns`` padded to ``self.chunk`` rows, ``draw_ids`` the index that
         keys each row's random draws, by default its case index); returns device futures."""
         with precision(self.sim.dtype):  # JAX's 64-bit mode is per thread: a worker sets its own
-            x0, k = self.system.prepare(columns, self.dt, np)
-            # scalars stay scalars (replicated), the rest is sharded by case; one transfer call
-            leaves, tree = jax.tree.flatten((x0, k))
-            leaves = [np.asarray(a, self.dtype) for a in leaves] + [np.asarray(draw_ids, np.uint32)]
-            *leaves, ids = jax.device_put(leaves, [self._sharding(a) for a in leaves])
-            x0, k = jax.tree.unflatten(tree, leaves)
+            args, static = self._arguments(columns, draw_ids)
+            return self.kernel(*args, **static)
 
-            def cast(v):
-                return jnp.asarray(v, self.dtype)
+    def lower(self, columns: Mapping[str, Any], draw_ids: np.ndarray) -> None:
+        """Trace and lower the kernel for such a chunk now: the first :meth:`submit` reuses both
+        and only compiles (or loads the compiled kernel)."""
+        with precision(self.sim.dtype):
+            args, static = self._arguments(columns, draw_ids)
+            self.kernel.lower(*args, **static)
 
-            return _kernel(
-                self.system,
-                x0,
-                k,
-                ids,
-                jnp.uint32(self.sim.seed),
-                cast(self.dt),
-                cast(self.sim.settle_tol),
-                cast(self.sim.diverge),
-                n_steps=self.n_steps,
-                n_tail=self.n_tail,
-            )
+    def _arguments(self, columns: Mapping[str, Any], draw_ids: np.ndarray) -> tuple[tuple, dict]:
+        """The kernel's arguments for a chunk, on the devices, and its static ones."""
+        x0, k = self.system.prepare(columns, self.dt, np)
+        # scalars stay scalars (replicated), the rest is sharded by case; one transfer call
+        leaves, tree = jax.tree.flatten((x0, k))
+        leaves = [np.asarray(a, self.dtype) for a in leaves] + [np.asarray(draw_ids, np.uint32)]
+        *leaves, ids = jax.device_put(leaves, [self._sharding(a) for a in leaves])
+        x0, k = jax.tree.unflatten(tree, leaves)
+
+        def cast(v):  # a NumPy scalar: jnp.asarray would compile a conversion first
+            return np.asarray(v, self.dtype)
+
+        sim = self.sim
+        settings = (np.uint32(sim.seed), cast(self.dt), cast(sim.settle_tol), cast(sim.diverge))
+        return (self.system, x0, k, ids, *settings), {"n_steps": self.n_steps, "n_tail": self.n_tail}
 
 
 def metrics_frame(m: Metrics, n: int) -> pd.DataFrame:
@@ -220,8 +255,16 @@ class Local:
     The first call compiles there too.
     """
 
-    def __init__(self, devices: list | None = None):
+    def __init__(
+        self, devices: list | None = None, *, few: bool = False, lowered: Callable[[], Any] | None = None
+    ):
+        """``few``: as :class:`Runner`'s (the accuracy guard's reruns). ``lowered``: called once,
+        when the first chunk's kernel is traced and lowered, before it compiles: a caller that
+        runs other Python work beside the run starts it then, so that the GIL does not make the
+        run's tracing, on its critical path, take turns with it."""
         self.devices = devices or local_devices()
+        self.few = few
+        self.lowered = lowered
         self._runners: dict = {}
 
     @property
@@ -234,7 +277,7 @@ class Local:
     def _runner(self, system, sim, size) -> Runner:
         key = (system, sim, size)
         if key not in self._runners:
-            self._runners[key] = Runner(system, sim, size, self.devices)
+            self._runners[key] = Runner(system, sim, size, self.devices, few=self.few)
         return self._runners[key]
 
     def map(self, sim: SimConfig, chunks: Iterable[Chunk]) -> Iterator[tuple[Chunk, pd.DataFrame]]:
@@ -243,6 +286,10 @@ class Local:
         try:
             for c in chunks:
                 runner = self._runner(c.system, sim, c.size)
+                if self.lowered is not None:
+                    runner.lower(c.columns, c.draw_ids)
+                    lowered, self.lowered = self.lowered, None
+                    lowered()
                 pending.append((c, pool.submit(runner.submit, c.columns, c.draw_ids)))
                 if len(pending) > 1:  # the next chunk computes while this one's rows are collected
                     done, future = pending.popleft()
@@ -497,8 +544,7 @@ def run(
     return table, info
 
 
-@partial(jax.jit, static_argnames=("system", "n_steps", "save_every"))
-def _trajectory(system, x0, k, draw_ids, seed, dt, *, n_steps, save_every):
+def _trajectory_kernel(system, x0, k, draw_ids, seed, dt, *, n_steps, save_every):
     drive = system.drive(k, _keys(draw_ids, seed))
     states, inputs = trajectory_scan(system.rhs, x0, k, dt, n_steps, save_every, drive)
     shape = (n_steps // save_every + 1, *draw_ids.shape)
@@ -508,6 +554,18 @@ def _trajectory(system, x0, k, draw_ids, seed, dt, *, n_steps, save_every):
 
     states, inputs = jax.tree.map(per_case, (states, inputs))
     return jax.tree.map(per_case, system.joint(states, k)), inputs
+
+
+_TRAJECTORY_STATIC = ("system", "n_steps", "save_every")
+_trajectory = jax.jit(_trajectory_kernel, static_argnames=_TRAJECTORY_STATIC)
+_trajectory_light = jax.jit(
+    _trajectory_kernel, static_argnames=_TRAJECTORY_STATIC, compiler_options=LIGHT_COMPILE
+)
+
+
+def _trajectory_for(n_cases: int, n_steps: int):
+    """Saved trajectories are a few cases: light (:func:`light`) up to its case-steps."""
+    return _trajectory_light if light([jax.devices()[0]], n_cases * n_steps) else _trajectory
 
 
 def simulate(
@@ -538,7 +596,8 @@ def simulate(
     """
     with precision(sim.dtype):
         system, args, static = _trajectory_args(system, columns, sim, save_every, draw_ids)
-        y, F = jax.device_get(_trajectory(system, *args, **static))
+        kernel = _trajectory_for(args[2].shape[0], static["n_steps"])
+        y, F = jax.device_get(kernel(system, *args, **static))
     n_steps, dt, _ = sim.steps
     t = np.arange(0, n_steps + 1, save_every, dtype=np.float64) * dt
     return Trajectory(t=t.astype(DTYPES[sim.dtype]), y=y, controls=F)
@@ -557,7 +616,7 @@ def compile_simulate(
     its worst cases' trajectories this way while its cases run."""
     with precision(sim.dtype):
         system, args, static = _trajectory_args(system, columns, sim, save_every, draw_ids)
-        _trajectory.lower(system, *args, **static).compile()
+        _trajectory_for(args[2].shape[0], static["n_steps"]).lower(system, *args, **static).compile()
 
 
 def _trajectory_args(system: System, columns, sim: SimConfig, save_every: int, draw_ids):
@@ -572,8 +631,9 @@ def _trajectory_args(system: System, columns, sim: SimConfig, save_every: int, d
     system = system.specialise(columns).tracking()
     dtype = DTYPES[sim.dtype]
     x0, k = system.prepare(columns, dt, np)
-    x0, k = jax.tree.map(lambda a: jnp.asarray(np.asarray(a, dtype)), (x0, k))
-    args = (x0, k, jnp.asarray(ids, jnp.uint32), jnp.uint32(sim.seed), jnp.asarray(dt, dtype))
+    # NumPy arrays, transferred by the call: jnp.asarray compiles a small conversion for each
+    x0, k = jax.tree.map(lambda a: np.asarray(a, dtype), (x0, k))
+    args = (x0, k, np.asarray(ids, np.uint32), np.uint32(sim.seed), np.asarray(dt, dtype))
     return system, args, {"n_steps": n_steps, "save_every": save_every}
 
 
@@ -696,18 +756,25 @@ def accuracy_guard(
     return report
 
 
+def guard_cases(n: int, samples: int, seed: int) -> np.ndarray:
+    """The case indices, sorted, of the accuracy guard's random sample of ``n`` cases (a sweep
+    keeps their rows as its chunks finish)."""
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(n, size=min(samples, n), replace=False))
+
+
 def _guard_sample(cases, samples: int, seed: int, draw_ids=None):
     """``(case indices, their inputs, their draw keys)`` of the accuracy guard's random sample."""
     source = cases if hasattr(cases, "summary") else FrameCases(cases, draw_ids)
-    rng = np.random.default_rng(seed)
-    idx = np.sort(rng.choice(source.n, size=min(samples, source.n), replace=False))
+    idx = guard_cases(source.n, samples, seed)
     return idx, source.take(idx), source.draw_ids(idx)
 
 
 def _rerun(sub: pd.DataFrame, keys, base, sim: SimConfig, system, dt: float) -> pd.DataFrame:
     """The guard's sample in float64 at step ``dt``, on one device."""
     cfg = SimConfig(**{**asdict(sim), "dtype": "float64", "dt": dt})
-    return run(sub, base, cfg, system, chunk=len(sub), devices=local_devices()[:1], draw_ids=keys)[0]
+    few = Local(local_devices()[:1], few=True)  # compiled light: a sample, run once
+    return run(sub, base, cfg, system, chunk=len(sub), executor=few, draw_ids=keys)[0]
 
 
 def guard_reference(

@@ -230,6 +230,8 @@ class _Acc(NamedTuple):
     v3_prev: Array
     v3_rise: Array
     peak_err2: Array
+    pos2: Array  # the latest sample's: after the loop, the final state's
+    err2: Array
 
 
 def metrics_run(
@@ -277,17 +279,20 @@ def metrics_run(
         return drive[1](ds, i) if drive is not None else (None, ds)
 
     def accumulate(acc, i, F, pos2, err2, v3, in_tail):
+        w = jnp.where((i == 0) | (i == n_steps), 0.5, 1.0).astype(dtype)  # the trapezoid rule's
         return _Acc(
             tail_pos2=jnp.where(in_tail, jnp.maximum(acc.tail_pos2, pos2), acc.tail_pos2),
             tail_err2=jnp.where(in_tail, jnp.maximum(acc.tail_err2, err2), acc.tail_err2),
             peak_F_u=jnp.maximum(acc.peak_F_u, jnp.abs(F.F_u)),
             peak_F_r=jnp.maximum(acc.peak_F_r, jnp.abs(F.F_r)),
             last_above=jnp.where(pos2 >= tol2, i, acc.last_above),
-            iae=acc.iae + jnp.sqrt(pos2),
-            energy=acc.energy + (F.F_u**2 + F.F_r**2),
+            iae=acc.iae + w * jnp.sqrt(pos2),
+            energy=acc.energy + w * (F.F_u**2 + F.F_r**2),
             v3_prev=v3,
             v3_rise=jnp.maximum(acc.v3_rise, v3 - acc.v3_prev),
             peak_err2=jnp.fmax(acc.peak_err2, err2),  # fmax: the largest value before a NaN
+            pos2=pos2,
+            err2=err2,
         )
 
     def step(carry, _):
@@ -310,22 +315,21 @@ def metrics_run(
         v3_prev=jnp.full(zeros.shape, jnp.inf, zeros.dtype),  # sample 0 has no step before it
         v3_rise=jnp.full(zeros.shape, -jnp.inf, zeros.dtype),
         peak_err2=zeros,
+        pos2=zeros,
+        err2=zeros,
     )
     ds0 = drive[0] if drive is not None else None
     carry = (x0, acc0, jnp.int32(0), ds0)
-    # samples 0 .. n-1 are accumulated before their step, sample n (the final state) after the
-    # loop. One loop, the tail window a select: two loops (the tail maxima skipped before the
-    # window) compiled two bodies, which cost a first sweep about a second of compilation and a
-    # cached one 0.7 s of loading and tracing, for no measurable speed
-    carry, _ = lax.scan(step, carry, None, length=n_steps, unroll=unroll)
-    x_n, acc, i, ds_n = carry
-    _, F_n, pos2_n, err2_n, v3_n = stage1(x_n, drive_at(ds_n, i)[0])
-    acc = accumulate(acc, i, F_n, pos2_n, err2_n, v3_n, True)
-    _, F_0, pos2_0, _, _ = stage1(x0, drive_at(ds0, jnp.int32(0))[0])
-
-    # trapezoid rule over samples 0 .. n
-    iae = (acc.iae - 0.5 * (jnp.sqrt(pos2_0) + jnp.sqrt(pos2_n))) * dt
-    energy = (acc.energy - 0.5 * (F_0.F_u**2 + F_0.F_r**2 + F_n.F_u**2 + F_n.F_r**2)) * dt
+    # Each trip accumulates its sample, then steps: n + 1 trips accumulate samples 0 .. n (the
+    # last trip's step, 1/(n + 1) of the work, is not used). Every sample is taken in the loop:
+    # taking the first and the final one outside it compiled two more copies of the right-hand
+    # side, a third of the kernel (AMD EPYC: its compilation 1.4 -> 1.0 s). One loop, the tail
+    # window a select: two loops (the tail maxima skipped before the window) compiled two
+    # bodies, which cost a first sweep about a second of compilation, for no measurable speed.
+    carry, _ = lax.scan(step, carry, None, length=n_steps + 1, unroll=unroll)
+    acc = carry[1]
+    pos2_n, err2_n = acc.pos2, acc.err2
+    iae, energy = acc.iae * dt, acc.energy * dt  # trapezoid rule over samples 0 .. n
     # settled: the position error stays below settle_tol over the whole tail window (samples
     # n - n_tail .. n), so success does not depend on where a rotating error is at t_final
     settled = acc.last_above < n_steps - n_tail

@@ -322,22 +322,70 @@ def worst_rows(results: Results, n: int, rows: int = 1 << 18) -> pd.DataFrame:
     """The ``n`` worst cases (:func:`auvjax.viz.report.worst_cases`), read out of core."""
     best = None
     for b in results.batches(["case", "status", "tail_pos_err"], rows):  # merged as they come
-        b = worst_cases(b, n)
-        best = b if best is None else worst_cases(pd.concat([best, b], ignore_index=True), n)
+        best = _worst_of(best, b, n)
     return results.rows(best["case"].to_numpy())
+
+
+def _worst_of(best: pd.DataFrame | None, batch: pd.DataFrame, n: int) -> pd.DataFrame:
+    """The ``n`` worst of the ``best`` so far and a batch (the worst of each part are the whole's)."""
+    b = worst_cases(batch, n)
+    return b if best is None else worst_cases(pd.concat([best, b], ignore_index=True), n)
+
+
+class _Summary:
+    """Status counts and success rate, batch by batch."""
+
+    def __init__(self):
+        self.counts: pd.Series | None = None
+        self.success = self.n = 0
+
+    def add(self, b: pd.DataFrame) -> None:
+        c = b["status"].value_counts()
+        self.counts = c if self.counts is None else self.counts.add(c, fill_value=0)
+        self.success += int(b["success"].sum())
+        self.n += len(b)
+
+    def result(self) -> tuple[dict[str, int], float]:
+        counts = self.counts
+        counts = counts.sort_values(ascending=False, kind="stable") if counts is not None else pd.Series()
+        return {k: int(v) for k, v in counts.items()}, self.success / self.n if self.n else float("nan")
 
 
 def summary(results: Results, rows: int = 1 << 18) -> tuple[dict[str, int], float]:
     """Status counts and the success rate of the table, read out of core."""
-    counts: pd.Series | None = None
-    success = n = 0
+    s = _Summary()
     for b in results.batches(["status", "success"], rows):
-        c = b["status"].value_counts()
-        counts = c if counts is None else counts.add(c, fill_value=0)
-        success += int(b["success"].sum())
-        n += len(b)
-    counts = counts.sort_values(ascending=False, kind="stable") if counts is not None else pd.Series()
-    return {k: int(v) for k, v in counts.items()}, success / n if n else float("nan")
+        s.add(b)
+    return s.result()
+
+
+class Tally:
+    """What the end of a sweep needs of all its rows, gathered from each chunk as it finishes
+    instead of reading the table back: the ``n`` worst rows (:func:`worst_rows`), the status
+    counts and success rate (:func:`summary`) and the rows of the accuracy guard's sample. Valid
+    when it has seen every case (:attr:`complete`); a resumed sweep's reused chunks are not
+    seen, and it reads the table as before."""
+
+    def __init__(self, n_cases: int, n_worst: int, sample: np.ndarray):
+        self.n_cases, self.n_worst, self.sample = n_cases, n_worst, sample
+        self.worst: pd.DataFrame | None = None
+        self.counts = _Summary()
+        self.kept: list[pd.DataFrame] = []
+
+    def add(self, rows: pd.DataFrame) -> None:
+        self.worst = _worst_of(self.worst, rows, self.n_worst)
+        self.counts.add(rows)
+        if len(self.sample):
+            self.kept.append(rows[rows["case"].isin(self.sample)])
+
+    @property
+    def complete(self) -> bool:
+        return self.counts.n == self.n_cases
+
+    def rows(self, cases) -> pd.DataFrame:
+        """The guard sample's rows of the given cases, in the order given."""
+        kept = pd.concat(self.kept).set_index("case", drop=False)
+        return kept.loc[np.asarray(cases, np.int64)].reset_index(drop=True)
 
 
 def success_interval(spec: Spec, rate: float) -> dict:
@@ -573,36 +621,48 @@ def _sweep_with(
 
     from ..sim import executors
 
-    background.submit(_figure_libraries, spec)
     source = SpecCases(spec)
     system = spec.engine_system()
-    reference = None
-    if spec.guard_samples:
-        reference = background.submit(
-            engine.guard_reference,
-            source,
-            spec.base,
-            spec.sim,
-            system,
-            samples=spec.guard_samples,
-            seed=spec.seed,
-        )
-    background.submit(_compile_trajectories, spec)
+    started: dict = {}
+
+    def start_background() -> None:  # once the run's own kernel is traced (or nothing to run)
+        if started:
+            return
+        started["figures"] = background.submit(_figure_libraries, spec)
+        if spec.guard_samples:
+            started["reference"] = background.submit(
+                engine.guard_reference,
+                source,
+                spec.base,
+                spec.sim,
+                system,
+                samples=spec.guard_samples,
+                seed=spec.seed,
+            )
+        started["trajectories"] = background.submit(_compile_trajectories, spec)
+
     horizon = horizon_check(spec)  # warned of with the results (after every input is validated)
     client = None
     if scheduler:
         client = executors.connect(scheduler)
         executor = executors.Dask(client)
+        start_background()
     else:
-        executor = executors.Local(devices or engine.local_devices())
+        executor = executors.Local(devices or engine.local_devices(), lowered=start_background)
     chunk = engine.round_chunk(min(chunk, spec.n_cases), executor.n_devices)
     store = ChunkStore(out, spec.key, spec.n_cases, chunk, name="results")
     if overwrite:
         store.clear()
     (out / "spec.toml").write_text(spec.text)
 
+    n_worst = max(WORST_SAVED, spec.worst_trajectories)
+    sample = engine.guard_cases(spec.n_cases, spec.guard_samples, spec.seed)
+    tally = Tally(spec.n_cases, n_worst, sample if spec.guard_samples else sample[:0])
+
     def finish(metrics: pd.DataFrame) -> pd.DataFrame:
-        return results_table(spec, source.take(metrics["case"].to_numpy()), metrics)
+        rows = results_table(spec, source.take(metrics["case"].to_numpy()), metrics)
+        tally.add(rows)
+        return rows
 
     with tqdm(total=spec.n_cases, unit="case", unit_scale=True, disable=None if progress else True) as bar:
         try:
@@ -626,6 +686,7 @@ def _sweep_with(
                 client.close()
                 if cluster is not None and scheduler.startswith("local:"):
                     cluster.close()
+    start_background()  # (when every chunk was resumed)
     store.finish()
     results = Results(sorted(store.dir.glob("part-*.parquet")))
     single = spec.n_cases <= SINGLE_TABLE_MAX
@@ -640,20 +701,21 @@ def _sweep_with(
             source,
             spec.base,
             spec.sim,
-            results.rows,
+            tally.rows if tally.complete else results.rows,
             system,
             samples=spec.guard_samples,
             seed=spec.seed,
             rtol=0.0 if spec.accuracy else spec.guard_rtol,
             atol=spec.accuracy or spec.guard_atol,
             judged=POSITION_METRICS if spec.accuracy else (),
-            reference=reference.result(),
+            reference=started["reference"].result(),
         )
-    figures = write_plots(spec, results, out)
-    worst = worst_rows(results, max(WORST_SAVED, spec.worst_trajectories))
+    figures = background.submit(write_plots, spec, results, out)  # drawn beside what follows
+    worst = tally.worst.reset_index(drop=True) if tally.complete else worst_rows(results, n_worst)
     worst.to_parquet(out / "worst.parquet", index=False)
     trajectories = write_trajectories(spec, worst, out)
-    status_counts, success_rate = summary(results)
+    status_counts, success_rate = tally.counts.result() if tally.complete else summary(results)
+    figures = figures.result()
     if joined is not None:
         joined.result()
         store.clear()
