@@ -51,10 +51,10 @@ test: $(STAMP) browser
 	$(BIN)/ruff check auvjax tests benchmarks
 	$(BIN)/ruff format --check auvjax tests benchmarks
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2
 
 test-all: $(STAMP)
-	$(BIN)/python -m pytest -m ''
+	$(BIN)/python -m pytest -n 2 -m ''
 
 lint: $(STAMP)
 	$(BIN)/ruff check auvjax tests benchmarks
