@@ -585,15 +585,18 @@ class SpecCases:
         return out
 
     def _block(self, j: int, b: int) -> np.ndarray:
+        # a sweep's background thread (the guard's reference) draws from the same source: the
+        # block is returned as drawn, never read back from a cache another thread may clear
         key = (j, b)
-        if key not in self._cache:
+        block = self._cache.get(key)
+        if block is None:
             axis = self.spec.random[j]
             rng = np.random.default_rng([self.spec.seed, j, b])
             draw = rng.uniform if axis.dist == "uniform" else rng.normal
             if len(self._cache) >= 4 * max(len(self.spec.random), 1):
                 self._cache.clear()
-            self._cache[key] = draw(axis.a, axis.b, DRAW_BLOCK)
-        return self._cache[key]
+            block = self._cache[key] = draw(axis.a, axis.b, DRAW_BLOCK)
+        return block
 
     def random_columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
         ids = self.draw_ids(rows)
