@@ -46,8 +46,7 @@ def test_importing_auvjax_changes_no_global_setting():
         "assert state() == before, (before, state())\n"
         "assert 'matplotlib.pyplot' not in sys.modules\n"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0, res.stderr
+    assert_runs(code)
 
 
 def test_a_sweep_starts_without_matplotlib_or_scipy_stats():
@@ -60,5 +59,10 @@ def test_a_sweep_starts_without_matplotlib_or_scipy_stats():
         "late = [m for m in ('matplotlib', 'scipy.stats') if m in sys.modules]\n"
         "assert not late, late\n"
     )
+    assert_runs(code)
+
+
+def assert_runs(code: str) -> None:
+    """``code`` passes in a fresh interpreter (what importing does is seen from nothing imported)."""
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
