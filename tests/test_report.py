@@ -118,3 +118,33 @@ def test_report_of_a_folder_without_a_sweep_is_refused(tmp_path):
         and "holds no finished sweep" in res.stderr
         and len(res.stderr.strip().splitlines()) == 1
     )
+
+
+def test_the_worst_cases_are_ranked_as_a_plain_sort_ranks_them():
+    """Not ok first, then the largest tail position error (NaN last), then the lowest case: a
+    Python sort of tuples is the reference, on statuses, ties, infinities and NaN."""
+    import numpy as np
+    import pandas as pd
+
+    from auvjax.viz.report import worst_cases
+
+    rng = np.random.default_rng(3)
+    n = 500
+    tail = np.where(rng.random(n) < 0.5, rng.choice([0.1, 0.2, np.inf, np.nan], n), rng.random(n))  # ties
+    table = pd.DataFrame(
+        {
+            "case": rng.permutation(n),
+            "status": pd.array(rng.choice(["ok", "ok", "ok", "diverged", "nonfinite"], n), dtype="str"),
+            "tail_pos_err": tail,
+            "peak_F_u": rng.random(n),
+        }
+    )
+
+    def key(i):
+        t, ok = table["tail_pos_err"].iloc[i], table["status"].iloc[i] == "ok"
+        return (ok, np.isnan(t), -t if not np.isnan(t) else 0.0, table["case"].iloc[i])
+
+    expected = sorted(range(n), key=key)
+    for k in (1, 7, 60, n):
+        got = worst_cases(table, k)
+        pd.testing.assert_frame_equal(got, table.iloc[expected[:k]])

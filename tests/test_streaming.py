@@ -7,6 +7,7 @@ from collections import namedtuple
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 
 from auvjax.sim import engine
@@ -150,6 +151,13 @@ def test_a_big_sweeps_table_is_a_dataset_equal_to_the_one_file_table(both):
     pd.testing.assert_frame_equal(Results.in_folder(dataset).read(), table)
     plain = pd.read_parquet(dataset / "results").sort_values("case").reset_index(drop=True)
     pd.testing.assert_frame_equal(plain, table)  # as the README says to read it
+    # a dataset's parts are the table kept: compressed, with the column statistics that filtered
+    # reads skip row groups by (a one-file sweep's parts, read once and deleted, have neither)
+    meta = pq.ParquetFile(parts[0]).metadata.row_group(0)
+    columns = [meta.column(i) for i in range(meta.num_columns)]
+    tail = next(c for c in columns if c.path_in_schema == "tail_pos_err")
+    assert tail.compression == "SNAPPY" and tail.statistics is not None and tail.statistics.has_min_max
+    assert pq.ParquetFile(single / "results.parquet").metadata.row_group(0).column(0).compression == "SNAPPY"
     # the engine's own table of the whole spec, in memory, in the same chunks (float32 rounding
     # depends on the compiled chunk's shape): the same rows
     whole = spec_mod.cases(both.spec)

@@ -554,6 +554,7 @@ class SpecCases:
         self._ctrl = next((j for j, a in enumerate(spec.grid) if a.name == CONTROLLER), None)
         self.labels = None if self._ctrl is None else np.asarray(spec.grid[self._ctrl].values, object)
         self._cache: dict = {}  # one block per axis: consecutive chunks mostly need the same
+        self._last: tuple | None = None  # (rows, grid columns, random columns) of the last rows
 
     # which rows: a controller's cases are every row with its index on the controller axis
     def count(self, label) -> int:
@@ -614,16 +615,29 @@ class SpecCases:
             out[axis.name] = col
         return out
 
+    def _varying(self, rows: np.ndarray) -> tuple[dict, dict]:
+        """The grid and random columns of ``rows``. Those of the rows asked for last are reused: a
+        sweep asks for each chunk's twice, for its kernel and for its table. (Another thread may
+        ask for other rows in between; then they are computed again.)"""
+        rows = np.asarray(rows, np.int64)
+        last = self._last
+        if last is not None and last[0].shape == rows.shape and np.array_equal(last[0], rows):
+            return last[1], last[2]
+        grid, drawn = self.grid_columns(rows), self.random_columns(rows)
+        for a in (*grid.values(), *drawn.values()):
+            a.setflags(write=False)  # shared by whoever asks for these rows again
+        self._last = (rows.copy(), grid, drawn)
+        return grid, drawn
+
     def columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
         """The varying inputs of ``rows`` (not the controller), float64."""
-        grid = {k: v for k, v in self.grid_columns(rows).items() if k != CONTROLLER}
-        return {**grid, **self.random_columns(rows)}
+        grid, drawn = self._varying(rows)
+        return {**{k: v for k, v in grid.items() if k != CONTROLLER}, **drawn}
 
     def take(self, rows: np.ndarray) -> pd.DataFrame:
         """The cases of ``rows`` as a table (the controller column included)."""
-        rows = np.asarray(rows, np.int64)
-        cols = {**self.grid_columns(rows), **self.random_columns(rows)}
-        return pd.DataFrame(cols, index=pd.RangeIndex(len(rows)))  # (rows even without columns)
+        grid, drawn = self._varying(rows)
+        return pd.DataFrame({**grid, **drawn}, index=pd.RangeIndex(len(rows)))  # (rows without columns too)
 
     def summary(self, label) -> dict[str, np.ndarray]:
         """Every value a grid axis takes, and what a random axis's draws may be: its range (uniform)

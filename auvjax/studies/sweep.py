@@ -650,7 +650,8 @@ def _sweep_with(
     else:
         executor = executors.Local(devices or engine.local_devices(), lowered=start_background)
     chunk = engine.round_chunk(min(chunk, spec.n_cases), executor.n_devices)
-    store = ChunkStore(out, spec.key, spec.n_cases, chunk, name="results")
+    single = spec.n_cases <= SINGLE_TABLE_MAX  # its chunks are joined into one file, then deleted
+    store = ChunkStore(out, spec.key, spec.n_cases, chunk, name="results", kept=not single)
     if overwrite:
         store.clear()
     (out / "spec.toml").write_text(spec.text)
@@ -689,7 +690,6 @@ def _sweep_with(
     start_background()  # (when every chunk was resumed)
     store.finish()
     results = Results(sorted(store.dir.glob("part-*.parquet")))
-    single = spec.n_cases <= SINGLE_TABLE_MAX
     joined = None
     if single:  # one file as well, written beside what follows (which reads the parts)
         joined = background.submit(results.write_joined, out / "results.parquet")

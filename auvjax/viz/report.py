@@ -12,6 +12,7 @@ import html
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from ..systems.schema import InvalidInput
@@ -26,11 +27,12 @@ WORST_SAVED = 20
 def worst_cases(results: pd.DataFrame, n: int = WORST_SAVED) -> pd.DataFrame:
     """Cases that are not ok first, then by the largest tail position error (ties: the lowest case
     index first, so that the worst of a table read in batches are those of the whole)."""
-    bad = results["status"] != "ok"
-    order = results.assign(_bad=bad).sort_values(
-        ["_bad", "tail_pos_err", "case"], ascending=[False, False, True], kind="stable"
-    )
-    return order.drop(columns="_bad").head(n).copy()  # a copy: a head keeps its whole table alive
+    bad = (results["status"] != "ok").to_numpy(bool)
+    tail = results["tail_pos_err"].to_numpy(np.float64)
+    # lexsort sorts by its last key first, stably; a NaN tail sorts last, as a pandas sort puts it
+    # (NumPy's sort of the three columns: a sweep ranks each chunk's rows, and pandas' took 3 ms)
+    order = np.lexsort((results["case"].to_numpy(), -tail, ~bad))
+    return results.iloc[order[:n]].copy()  # a copy: a slice keeps its whole table alive
 
 
 def _img(png: bytes, name: str, caption: str) -> str:
