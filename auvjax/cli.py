@@ -223,7 +223,6 @@ def _host_devices(n: int) -> None:
 def _sweep(args: argparse.Namespace) -> int:
     from .studies import spec as spec_mod
     from .studies import sweep
-    from .studies.step import choose_step
 
     if args.max_cases < 1:
         raise InvalidInput(f"--max-cases must be >= 1, got {args.max_cases}")
@@ -239,13 +238,16 @@ def _sweep(args: argparse.Namespace) -> int:
     out = output_folder(args.out or Path("results") / spec.name)  # run_sweep locks it
     where = f"the dask cluster {args.scheduler}" if args.scheduler else f"{len(devices)} device(s)"
     systems = ", ".join(f"{c} ({type(s).__name__})" for c, s in spec.systems.items())
-    if spec.accuracy is not None:
-        spec, step = choose_step(spec)
-        print(
-            f"step {spec.sim.dt:g} s: the largest meeting [sim].accuracy = {spec.accuracy:g} m on a pilot of "
-            f"{step['pilot_samples']} cases"
-        )
-    print(f"sweep {spec.name}: {spec.n_cases:,} cases x {spec.sim.steps[0]:,} steps of {systems} on {where}")
+
+    def announce(spec, step) -> None:  # once the folder is ours (a second writer prints nothing)
+        if step is not None:
+            print(
+                f"step {spec.sim.dt:g} s: the largest meeting [sim].accuracy = {spec.accuracy:g} m on a "
+                f"pilot of {step['pilot_samples']} cases"
+            )
+        steps = spec.sim.steps[0]
+        print(f"sweep {spec.name}: {spec.n_cases:,} cases x {steps:,} steps of {systems} on {where}")
+
     meta = sweep.run_sweep(
         spec,
         out,
@@ -255,6 +257,7 @@ def _sweep(args: argparse.Namespace) -> int:
         chunk=args.chunk,
         progress=not args.no_progress,
         scheduler=args.scheduler,
+        announce=announce,
     )
     rate = meta["traj_steps_per_s"]
     print(

@@ -49,9 +49,17 @@ def test_a_second_writer_into_a_running_sweeps_folder_is_refused(tmp_path):
         # paused, it still holds the folder's lock (an OS file lock held while its process lives)
         # and leaves the CPU to the two refused commands
         first.send_signal(signal.SIGSTOP)
-        for argv in (sweep(spec, out, "--overwrite"), [sys.executable, "-m", "auvjax", "report", str(out)]):
+        # a sweep whose step comes from an accuracy would run a pilot first: refused before it
+        accurate = tmp_path / "accurate.toml"
+        accurate.write_text(SPEC.replace("dt = 0.01", "accuracy = 1e-4"))
+        for argv in (
+            sweep(spec, out, "--overwrite"),
+            sweep(accurate, out, "--overwrite"),
+            [sys.executable, "-m", "auvjax", "report", str(out)],
+        ):
             second = subprocess.run(argv, capture_output=True, text=True, timeout=120)
             assert second.returncode == 2, second.stderr
+            assert second.stdout == "", second.stdout  # no plan or step line: nothing of it ran
             line = second.stderr.strip().splitlines()
             assert len(line) == 1 and "is being written by another auvjax run" in line[0]
             assert f"pid {first.pid}" in line[0] and "auvjax sweep" in line[0], line[0]

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -544,20 +546,24 @@ def run_sweep(
     chunk: int = 16384,
     progress: bool = True,
     scheduler: str | None = None,
+    announce: Callable[[Spec, dict | None], Any] | None = None,
 ) -> dict:
     """Run a validated spec and write ``results.parquet``, ``spec.toml``, ``metadata.json``, figures.
 
     Finished chunks are kept under ``DIR/chunks`` until the table is written, so an interrupted
     run loses at most the chunks in flight; ``resume=True`` reuses them (a chunk that does not read
     back whole is recomputed, with a warning). The folder is locked while the sweep runs: a second
-    writer is refused.
+    writer is refused before it computes anything, the step's pilot (``[sim] accuracy``)
+    included. ``announce(spec, step)``: called once the folder is locked and the step chosen.
     """
     t0 = time.perf_counter()
-    spec, step = choose_step(spec)
-    feasible(spec)
     out = output_folder(out)
-    check_disk(spec, out)
     with FolderLock(out):
+        spec, step = choose_step(spec)
+        feasible(spec)
+        check_disk(spec, out)
+        if announce is not None:
+            announce(spec, step)
         return _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step)
 
 
