@@ -100,9 +100,12 @@ def _keys(draw_ids, seed):
 #: such a kernel in about 70% of the time (AMD EPYC: 0.71 s instead of 1.04 s for the guard's
 #: float64 kernel, 0.55 s instead of 0.75 s for a trajectory) and run it as fast, but run a
 #: sweep's kernel 45% slower, hence :data:`LIGHT_MAX_CASE_STEPS`. (LLVM without optimisation
-#: compiles faster still but moves float64 results by 1e-9.) A sweep's own rows never use it, so
-#: that they do not depend on the chunk size.
-LIGHT_COMPILE = {"xla_cpu_use_fusion_emitters": False}
+#: compiles faster still but moves float64 results by 1e-9; -O1 by 1e-13.) Such a kernel compiles
+#: beside a sweep's chunks, so the CPU it takes is what counts: in one LLVM module instead of
+#: XLA's parallel split it takes 0.67 instead of 0.85 CPU-seconds (the guard's) and 0.64 instead
+#: of 0.78 (a trajectory's) in about the same time, to the same bits. A sweep's own rows never use
+#: it, so that they do not depend on the chunk size.
+LIGHT_COMPILE = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_parallel_codegen_split_count": 1}
 #: Cases times steps up to which :data:`LIGHT_COMPILE` is used where it is asked for.
 LIGHT_MAX_CASE_STEPS = 1 << 21
 
