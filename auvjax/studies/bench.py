@@ -335,19 +335,32 @@ def table(rows: list[Row]) -> pd.DataFrame:
     )
 
 
+def cpu_model(cpuinfo: str) -> str | None:
+    """The first CPU of a ``/proc/cpuinfo`` text: its model name, family and model numbers and its
+    widest vector instructions. "AMD EPYC" alone names several generations (a Zen 3 with AVX2, a
+    Zen 4 with AVX-512), whose speeds differ for the same code. None when the text has no model."""
+    first = cpuinfo.split("\n\n", 1)[0]
+    fields = dict(
+        (k.strip(), v.strip()) for k, _, v in (line.partition(":") for line in first.splitlines()) if _
+    )
+    if "model name" not in fields:
+        return None
+    flags = set(fields.get("flags", "").split())
+    vector = next((name for flag, name in (("avx512f", "AVX-512"), ("avx2", "AVX2")) if flag in flags), None)
+    detail = [f"family {fields['cpu family']}, model {fields['model']}"] if "cpu family" in fields else []
+    detail += [vector] if vector else []
+    return fields["model name"] + (f" ({'; '.join(detail)})" if detail else "")
+
+
 def machine(devices: bool = True) -> str:
     """CPU model, core count, JAX devices (unless ``devices`` is False) and version, in one line."""
     import os
 
-    cpu = platform.machine()
     try:
         with open("/proc/cpuinfo") as info:
-            for line in info:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
+            cpu = cpu_model(info.read()) or platform.machine()
     except OSError:
-        pass
+        cpu = platform.machine()
     if not devices:
         return f"{cpu}, {os.cpu_count()} cores, jax {jax.__version__}"
     found = jax.local_devices()
