@@ -148,3 +148,7 @@ def test_the_worst_cases_are_ranked_as_a_plain_sort_ranks_them():
     for k in (1, 7, 60, n):
         got = worst_cases(table, k)
         pd.testing.assert_frame_equal(got, table.iloc[expected[:k]])
+    # a hand-made table may lack a status: ranked after the ok rows (as a pandas sort ranks NA)
+    table["status"] = pd.array(["ok", None, "diverged", "ok"] * (n // 4), dtype="string")
+    got = worst_cases(table, n)["status"].tolist()
+    assert got == ["diverged"] * (n // 4) + ["ok"] * (n // 2) + [pd.NA] * (n // 4)

@@ -281,3 +281,31 @@ def test_a_sweep_with_nothing_varying_is_one_case(tmp_path):
     meta = sweep.run_sweep(spec, tmp_path / "o", progress=False)
     assert meta["n_cases"] == 1 and meta["accuracy_guard"]["samples"] == 1
     assert len(pd.read_parquet(tmp_path / "o" / "results.parquet")) == 1
+
+
+def test_a_sweep_draws_each_chunks_inputs_once(monkeypatch, tmp_path):
+    """A chunk's inputs are asked for by its kernel, then (after the next chunk's) by its table,
+    with the guard's background thread drawing its sample in between: drawn once, reused after."""
+    drawn = []
+    draw = spec_mod.SpecCases.random_columns
+
+    def counted(self, rows):
+        drawn.append(tuple(np.asarray(rows).tolist()))
+        return draw(self, rows)
+
+    monkeypatch.setattr(spec_mod.SpecCases, "random_columns", counted)
+    spec = parse(COMPARED)
+    meta = sweep.run_sweep(spec, tmp_path / "o", chunk=8, progress=False)
+    source = spec_mod.SpecCases(spec)
+    chunks = [
+        tuple(source.rows(label, start, min(start + 8, source.count(label))).tolist())
+        for label in source.labels
+        for start in range(0, source.count(label), 8)
+    ]
+    assert len(chunks) == meta["n_chunks"] == 6
+    assert [drawn.count(c) for c in chunks] == [1] * len(chunks), drawn
+    table = pd.read_parquet(tmp_path / "o" / "results.parquet")
+    drawn_inputs = ["psi0", "x0", "V_C"]  # ones every compared controller takes (others are NaN)
+    pd.testing.assert_frame_equal(  # and the table's inputs are still the cases'
+        table[drawn_inputs], source.take(table["case"].to_numpy())[drawn_inputs]
+    )

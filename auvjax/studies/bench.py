@@ -347,7 +347,8 @@ def cpu_model(cpuinfo: str) -> str | None:
         return None
     flags = set(fields.get("flags", "").split())
     vector = next((name for flag, name in (("avx512f", "AVX-512"), ("avx2", "AVX2")) if flag in flags), None)
-    detail = [f"family {fields['cpu family']}, model {fields['model']}"] if "cpu family" in fields else []
+    generation = ", ".join(f"{k.split()[-1]} {fields[k]}" for k in ("cpu family", "model") if k in fields)
+    detail = [generation] if generation else []
     detail += [vector] if vector else []
     return fields["model name"] + (f" ({'; '.join(detail)})" if detail else "")
 

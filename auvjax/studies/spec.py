@@ -15,6 +15,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import threading
 import tomllib
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
@@ -554,7 +555,8 @@ class SpecCases:
         self._ctrl = next((j for j, a in enumerate(spec.grid) if a.name == CONTROLLER), None)
         self.labels = None if self._ctrl is None else np.asarray(spec.grid[self._ctrl].values, object)
         self._cache: dict = {}  # one block per axis: consecutive chunks mostly need the same
-        self._last: tuple | None = None  # (rows, grid columns, random columns) of the last rows
+        self._recent: dict = {}  # (first row, size) -> (rows, grid, random columns): _varying's
+        self._recent_lock = threading.Lock()
 
     # which rows: a controller's cases are every row with its index on the controller axis
     def count(self, label) -> int:
@@ -615,18 +617,28 @@ class SpecCases:
             out[axis.name] = col
         return out
 
+    #: How many recent row sets :meth:`_varying` keeps: a sweep asks for a chunk's inputs for its
+    #: kernel, then for the next chunk's, then for the first one's table; the guard's background
+    #: thread asks for its sample's in between.
+    RECENT = 4
+
     def _varying(self, rows: np.ndarray) -> tuple[dict, dict]:
-        """The grid and random columns of ``rows``. Those of the rows asked for last are reused: a
-        sweep asks for each chunk's twice, for its kernel and for its table. (Another thread may
-        ask for other rows in between; then they are computed again.)"""
+        """The grid and random columns of ``rows``, reused when the same rows were among the
+        :data:`RECENT` last asked for (the arrays are read-only: whoever asks again shares them)."""
         rows = np.asarray(rows, np.int64)
-        last = self._last
-        if last is not None and last[0].shape == rows.shape and np.array_equal(last[0], rows):
-            return last[1], last[2]
+        key = (int(rows[0]) if len(rows) else -1, len(rows))
+        with self._recent_lock:
+            hit = self._recent.get(key)
+        if hit is not None and np.array_equal(hit[0], rows):
+            return hit[1], hit[2]
         grid, drawn = self.grid_columns(rows), self.random_columns(rows)
         for a in (*grid.values(), *drawn.values()):
-            a.setflags(write=False)  # shared by whoever asks for these rows again
-        self._last = (rows.copy(), grid, drawn)
+            a.setflags(write=False)
+        with self._recent_lock:
+            self._recent.pop(key, None)
+            self._recent[key] = (rows.copy(), grid, drawn)
+            while len(self._recent) > self.RECENT:
+                del self._recent[next(iter(self._recent))]  # the oldest
         return grid, drawn
 
     def columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:

@@ -27,11 +27,13 @@ WORST_SAVED = 20
 def worst_cases(results: pd.DataFrame, n: int = WORST_SAVED) -> pd.DataFrame:
     """Cases that are not ok first, then by the largest tail position error (ties: the lowest case
     index first, so that the worst of a table read in batches are those of the whole)."""
-    bad = (results["status"] != "ok").to_numpy(bool)
+    not_ok = results["status"] != "ok"
+    # not ok first, then ok, then a missing status (a hand-made table's), as a pandas sort ranks them
+    rank = np.where(not_ok.isna().to_numpy(), 2, np.where(not_ok.fillna(False).to_numpy(bool), 0, 1))
     tail = results["tail_pos_err"].to_numpy(np.float64)
     # lexsort sorts by its last key first, stably; a NaN tail sorts last, as a pandas sort puts it
     # (NumPy's sort of the three columns: a sweep ranks each chunk's rows, and pandas' took 3 ms)
-    order = np.lexsort((results["case"].to_numpy(), -tail, ~bad))
+    order = np.lexsort((results["case"].to_numpy(), -tail, rank))
     return results.iloc[order[:n]].copy()  # a copy: a slice keeps its whole table alive
 
 
