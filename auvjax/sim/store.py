@@ -183,10 +183,8 @@ def _write_arrow(table, path: str | Path, *, kept: bool = True) -> None:
 
     strings = (pa.types.is_string, pa.types.is_large_string)
     text = [f.name for f in table.schema if any(is_(f.type) for is_ in strings)]
-    if kept:
-        pq.write_table(table, path, use_dictionary=text)
-    else:
-        pq.write_table(table, path, use_dictionary=text, compression="none", write_statistics=False)
+    once = {} if kept else {"compression": "none", "write_statistics": False}
+    pq.write_table(table, path, use_dictionary=text, **once)
 
 
 class Results:
