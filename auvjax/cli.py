@@ -260,6 +260,8 @@ def _sweep(args: argparse.Namespace) -> int:
         announce=announce,
     )
     rate = meta["traj_steps_per_s"]
+    if meta["chunks_resumed"] == meta["n_chunks"]:
+        print(f"every case was already computed: {out}/{meta['results']} kept, the rest written again")
     print(
         f"wrote {out}/{meta['results']} ({meta['n_cases']:,} rows), metadata.json, spec.toml"
         + (f" and {len(meta['figures'])} figure(s)" if meta["figures"] else "")

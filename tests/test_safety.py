@@ -1,6 +1,7 @@
 """Safe to leave running: one writer per output folder, killed runs resume, damaged chunks are
 recomputed rather than trusted, unwritable outputs are refused."""
 
+import json
 import signal
 import subprocess
 import sys
@@ -8,6 +9,8 @@ import time
 
 import pandas as pd
 from conftest import auvjax_together, run_together
+
+from auvjax.studies import sweep as sweep_mod
 
 SPEC = """
 name = "safe"
@@ -23,6 +26,16 @@ samples = 64
 seed = 5
 x0 = { uniform = [-3.0, 3.0] }
 """
+
+
+LINE = """
+[[plot]]
+kind = "line"
+x = "V_C"
+metric = "tail_pos_err"
+reduce = "max"
+"""
+SUCCESS = LINE.replace('"tail_pos_err"', '"success"').replace('"max"', '"mean"')
 
 
 def sweep(spec, out, *extra):
@@ -119,3 +132,67 @@ def test_an_output_folder_that_cannot_be_written_is_refused(tmp_path):
         assert res.returncode == 2, res.stderr
         lines = res.stderr.strip().splitlines()
         assert len(lines) == 1 and "cannot write in the output folder" in lines[0], res.stderr
+
+
+def test_a_finished_sweep_is_kept_unless_asked_and_its_stale_figures_go(tmp_path):
+    """A rerun into a finished one-file sweep's folder: refused without a flag, its results and
+    spec untouched; ``--resume`` keeps the table when it is this spec's (nothing recomputed),
+    refuses another spec's and recomputes a damaged one with a warning; ``--overwrite`` replaces
+    it. A figure the new spec no longer draws is deleted, with its CSV."""
+    rows = SPEC.replace("dt = 0.01", "dt = 0.05")
+    two, one, other = (tmp_path / f"{n}.toml" for n in ("two", "one", "other"))
+    two.write_text(rows + LINE + SUCCESS)
+    one.write_text(rows + LINE)  # the same rows, one figure fewer
+    other.write_text(rows.replace("samples = 64", "samples = 32") + LINE)
+    out = tmp_path / "out"
+    table = out / "results.parquet"
+
+    def run(spec, *flags):
+        argv = [*sweep(spec, out), "--no-progress", *flags]
+        return subprocess.run(argv, capture_output=True, text=True, timeout=300)
+
+    assert run(two).returncode == 0
+    assert (out / "line_success_mean_V_C.png").exists() and (out / "line_success_mean_V_C.csv").exists()
+    first, written = pd.read_parquet(table), table.stat().st_mtime_ns
+    for spec, flags, says in (
+        (two, (), "holds the results of a finished sweep (1,536 cases); pass --resume"),
+        (other, ("--resume",), "holds another sweep's results"),
+    ):
+        res = run(spec, *flags)
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 2 and res.stdout == "", res.stdout + res.stderr
+        assert len(lines) == 1 and says in lines[0] and "--overwrite" in lines[0], res.stderr
+    assert table.stat().st_mtime_ns == written and (out / "spec.toml").read_text() == two.read_text()
+
+    res = run(one, "--resume")
+    assert res.returncode == 0, res.stderr
+    assert table.stat().st_mtime_ns == written  # kept as it was, not written again
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["chunks_resumed"] == meta["n_chunks"] == 96 and meta["compute_s"] == 0
+    assert sorted(p.name for p in out.glob("*.png")) == meta["figures"] == ["line_tail_pos_err_max_V_C.png"]
+    assert not (out / "line_success_mean_V_C.csv").exists()
+    assert (out / "spec.toml").read_text() == one.read_text()
+
+    table.write_bytes(table.read_bytes()[:1000])  # damaged: recomputed, never trusted
+    res = run(one, "--resume")
+    assert res.returncode == 0 and "results.parquet cannot be trusted" in res.stderr, res.stderr
+    pd.testing.assert_frame_equal(pd.read_parquet(table), first)
+    assert json.loads((out / "metadata.json").read_text())["chunks_resumed"] == 0
+
+    res = run(other, "--overwrite")
+    assert res.returncode == 0, res.stderr
+    assert len(pd.read_parquet(table)) == 768 and not (out / "results").exists()
+
+
+def test_only_an_earlier_runs_own_files_inside_its_folder_are_deleted(tmp_path):
+    """What an earlier run's metadata names and this run did not write is deleted; a name that
+    leads out of the folder, or one this run wrote, is not."""
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("old.png", "old.csv", "kept.png", "kept.csv", "mine.txt"):
+        (out / name).write_text("x")
+    (tmp_path / "outside.png").write_text("x")
+    earlier = {"spec_key": "a", "figures": ["old.png", "kept.png", "../outside.png", 3], "trajectories": None}
+    sweep_mod._remove_stale(out, earlier, {"spec_key": "b", "figures": ["kept.png"]})
+    assert sorted(p.name for p in out.iterdir()) == ["kept.csv", "kept.png", "mine.txt"]
+    assert (tmp_path / "outside.png").exists()

@@ -109,25 +109,36 @@ class ChunkStore:
         path = self.dir / "_manifest.json"
         return json.loads(path.read_text()) if path.exists() else None
 
-    def open(self, resume: bool) -> set[int]:
-        """Prepare the store; returns the indices of chunks already done (only when resuming)."""
+    def check(self, resume: bool) -> None:
+        """Refuse what :meth:`open` would discard or cannot reuse: an earlier run's chunks without
+        ``resume``, another sweep's with it.
+
+        Raises:
+            InvalidInput: naming the earlier run and the flag that proceeds.
+        """
         old = self.existing()
-        if old and old.pop("finished", False) and not resume:
-            raise InvalidInput(
-                f"{self.dir} holds the results of a finished sweep ({old['n_cases']:,} cases); pass "
-                "--resume to keep them (the figures are drawn again) or --overwrite to recompute them"
-            )
-        done = sorted(self.dir.glob("part-*.parquet")) if old else []
-        if old and not resume and done:
+        if not old:
+            return
+        if old.pop("finished", False) and not resume:
+            raise InvalidInput(finished_refusal(self.dir, old["n_cases"]))
+        done = list(self.dir.glob("part-*.parquet"))
+        if not resume and done:
             raise InvalidInput(
                 f"{self.dir} holds {len(done)} finished chunk(s) of an unfinished run; pass --resume "
                 f"to finish it or --overwrite to discard it"
             )
-        if resume and old and old != self.manifest:
+        if resume and old != self.manifest:
             raise InvalidInput(
                 f"{self.dir} belongs to another sweep or chunk size ({old}); --resume needs the same "
                 f"spec and --chunk (now {self.manifest}); use --overwrite to discard it"
             )
+
+    def open(self, resume: bool) -> set[int]:
+        """Prepare the store (after :meth:`check`); returns the indices of chunks already done
+        (only when resuming)."""
+        self.check(resume)
+        old = self.existing()
+        done = sorted(self.dir.glob("part-*.parquet")) if old else []
         if not resume or not old:
             shutil.rmtree(self.dir, ignore_errors=True)
             self.dir.mkdir(parents=True)
@@ -160,6 +171,14 @@ class ChunkStore:
 
     def clear(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def finished_refusal(where: Path, n_cases: int) -> str:
+    """Why a run into a finished sweep's folder is refused without ``--resume`` or ``--overwrite``."""
+    return (
+        f"{where} holds the results of a finished sweep ({n_cases:,} cases); pass --resume to keep them "
+        "(same spec; the figures are drawn again), --overwrite to recompute them, or write elsewhere (--out)"
+    )
 
 
 def write_table(df: pd.DataFrame, path: str | Path, *, kept: bool = True) -> None:

@@ -20,7 +20,7 @@ import pandas as pd
 
 from ..sim import engine
 from ..sim.engine import CONTROLLER
-from ..sim.store import ChunkStore, FolderLock, Results, output_folder
+from ..sim.store import ChunkStore, FolderLock, Results, finished_refusal, output_folder
 from ..systems import inputs as inputs_mod
 from ..systems import theorem, yang_li
 from ..systems.schema import InvalidInput
@@ -550,31 +550,151 @@ def run_sweep(
 ) -> dict:
     """Run a validated spec and write ``results.parquet``, ``spec.toml``, ``metadata.json``, figures.
 
-    Finished chunks are kept under ``DIR/chunks`` until the table is written, so an interrupted
+    Finished chunks are kept under ``DIR/results`` until the table is written, so an interrupted
     run loses at most the chunks in flight; ``resume=True`` reuses them (a chunk that does not read
     back whole is recomputed, with a warning). The folder is locked while the sweep runs: a second
     writer is refused before it computes anything, the step's pilot (``[sim] accuracy``)
     included. ``announce(spec, step)``: called once the folder is locked and the step chosen.
+
+    A folder that holds a finished sweep is refused unless ``resume`` (its table is kept when it
+    is this spec's and reads back whole; the figures, worst cases and metadata are written again)
+    or ``overwrite`` (recomputed). Files that an earlier run wrote there and this one does not (a
+    figure its spec no longer draws) are deleted once this run's are written.
     """
     t0 = time.perf_counter()
     out = output_folder(out)
     with FolderLock(out):
+        if not (resume or overwrite):
+            refuse_earlier(out, spec.n_cases)  # before the step's pilot
         spec, step = choose_step(spec)
+        kept = _kept_table(spec, out) if resume else None
         feasible(spec)
         check_disk(spec, out)
         if announce is not None:
             announce(spec, step)
-        return _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step)
+        return _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step, kept)
 
 
-def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step) -> dict:
+#: The folder of a sweep's chunks, and of its table when that is a dataset (``results/``).
+RESULTS_DIR = "results"
+
+
+def refuse_earlier(out: Path, n_cases: int) -> None:
+    """Refuse a run into ``out`` (with neither ``--resume`` nor ``--overwrite``) that would
+    replace an earlier sweep's results or finished chunks.
+
+    Raises:
+        InvalidInput: naming what the folder holds and the flags that proceed.
+    """
+    ChunkStore(out, "", n_cases, 0, name=RESULTS_DIR).check(resume=False)
+    earlier = _finished_table(out)
+    if earlier is not None:
+        raise InvalidInput(finished_refusal(out / "results.parquet", earlier["n_cases"]))
+
+
+def _earlier_run(out: Path) -> dict | None:
+    """The metadata of the sweep last finished in ``out``, if any (and readable)."""
+    try:
+        meta = json.loads((out / "metadata.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return meta if isinstance(meta, dict) and isinstance(meta.get("spec_key"), str) else None
+
+
+def _finished_table(out: Path) -> dict | None:
+    """The metadata of a finished sweep whose table is one file, ``out/results.parquet``; its
+    chunks are deleted once that file and the metadata are written, so these two mark it."""
+    meta = _earlier_run(out)
+    if meta is None or meta.get("results") != "results.parquet" or not isinstance(meta.get("n_cases"), int):
+        return None
+    return meta if (out / "results.parquet").is_file() else None
+
+
+def _kept_table(spec: Spec, out: Path) -> tuple[Results, engine.RunInfo] | None:
+    """A resumed finished one-file sweep's table and how it was run, when it is this spec's and
+    reads back whole with a row per case; None when there is none. One that does not read back is
+    recomputed, with a warning, never trusted.
+
+    Raises:
+        InvalidInput: the table is another spec's.
+    """
+    earlier = _finished_table(out)
+    if earlier is None or (out / RESULTS_DIR).exists():  # (its chunks, when not yet deleted: resumed)
+        return None
+    path = out / "results.parquet"
+    if earlier["spec_key"] != spec.key:
+        raise InvalidInput(
+            f"{path} holds another sweep's results (spec key {earlier['spec_key']}, now {spec.key}); "
+            "--resume needs the same spec; pass --overwrite to replace them, or write elsewhere (--out)"
+        )
+    why = _unreadable(path, spec.n_cases)
+    if why:
+        _stderr_warning(f"{path} cannot be trusted ({why}); recomputing it")
+        return None
+    n_steps, dt, _ = spec.sim.steps
+    info = engine.RunInfo(
+        n_cases=spec.n_cases,
+        n_chunks=int(earlier.get("n_chunks") or 1),
+        chunks_resumed=int(earlier.get("n_chunks") or 1),
+        chunk=int(earlier.get("chunk") or spec.n_cases),
+        devices=list(earlier.get("devices") or []),
+        n_steps=n_steps,
+        dt_used=dt,
+        compute_s=0.0,
+    )
+    return Results([path]), info
+
+
+def _unreadable(path: Path, n_cases: int) -> str | None:
+    """Why a one-file table is not a whole results table of ``n_cases`` cases, or None."""
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for a damaged file
+        return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    cases = table.column("case").to_numpy() if "case" in table.column_names else None
+    if cases is None or len(cases) != n_cases or not np.array_equal(cases, np.arange(n_cases)):
+        return f"it holds {table.num_rows:,} rows, not one for each of the {n_cases:,} cases"
+    return None
+
+
+def _outputs(meta: dict | None) -> set[str]:
+    """The files a sweep's metadata names: its tables, figures (each a PNG and a CSV) and saved
+    trajectories, relative to its folder."""
+    if meta is None:
+        return set()
+    names = {"metadata.json", "worst.parquet"}
+    if meta.get("results") == "results.parquet":
+        names.add("results.parquet")
+    for f in meta.get("figures") or []:
+        if isinstance(f, str):
+            names |= {f, str(Path(f).with_suffix(".csv"))}
+    names |= {t for t in meta.get("trajectories") or [] if isinstance(t, str)}
+    for w in meta.get("worst_trajectories") or []:
+        if isinstance(w, dict) and isinstance(w.get("csv"), str):
+            names.add(w["csv"])
+    return names
+
+
+def _remove_stale(out: Path, earlier: dict | None, meta: dict) -> None:
+    """Delete what an earlier run in ``out`` wrote and this one did not (a figure that its spec
+    no longer draws), once this run's outputs are written; only files inside ``out``."""
+    root = out.resolve()
+    for name in sorted(_outputs(earlier) - _outputs(meta)):
+        path = (out / name).resolve()
+        if path.is_relative_to(root) and path.is_file():
+            path.unlink()
+
+
+def _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step, kept) -> dict:
     # What needs nothing of the sweep's rows is done beside it, on a core that compiling and
     # collecting chunks leave free: the figures' libraries, the accuracy guard's reference run and
     # the compilation of the worst cases' trajectories (each a second or so on a first run).
     background = ThreadPoolExecutor(2, thread_name_prefix="auvjax-sweep")
     try:
         return _sweep_with(
-            background, spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step
+            background, spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step, kept
         )
     finally:  # an interrupted sweep waits for what is running there, starts nothing more
         background.shutdown(wait=True, cancel_futures=True)
@@ -620,11 +740,31 @@ def _compile_trajectories(spec: Spec) -> None:
         pass
 
 
-def _sweep_with(
-    background, spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step
-) -> dict:
+def _computed(spec, source, system, chunk, store, resume, executor, progress, finish) -> engine.RunInfo:
+    """Run the sweep's cases into ``store`` (with a progress bar)."""
     from tqdm import tqdm
 
+    with tqdm(total=spec.n_cases, unit="case", unit_scale=True, disable=None if progress else True) as bar:
+        _, info = engine.run(
+            source,
+            spec.base,
+            spec.sim,
+            system,
+            chunk=chunk,
+            store=store,
+            resume=resume,
+            progress=bar.update,
+            executor=executor,
+            warn=_stderr_warning,
+            finish=finish,
+            collect=False,
+        )
+    return info
+
+
+def _sweep_with(
+    background, spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step, kept
+) -> dict:
     from ..sim import executors
 
     source = SpecCases(spec)
@@ -657,9 +797,12 @@ def _sweep_with(
         executor = executors.Local(devices or engine.local_devices(), lowered=start_background)
     chunk = engine.round_chunk(min(chunk, spec.n_cases), executor.n_devices)
     single = spec.n_cases <= SINGLE_TABLE_MAX  # its chunks are joined into one file, then deleted
-    store = ChunkStore(out, spec.key, spec.n_cases, chunk, name="results", kept=not single)
+    store = ChunkStore(out, spec.key, spec.n_cases, chunk, name=RESULTS_DIR, kept=not single)
+    earlier = _earlier_run(out)
     if overwrite:
         store.clear()
+    else:  # refused before anything is written
+        store.check(resume)
     (out / "spec.toml").write_text(spec.text)
 
     n_worst = max(WORST_SAVED, spec.worst_trajectories)
@@ -671,36 +814,27 @@ def _sweep_with(
         tally.add(rows)
         return rows
 
-    with tqdm(total=spec.n_cases, unit="case", unit_scale=True, disable=None if progress else True) as bar:
-        try:
-            _, info = engine.run(
-                source,
-                spec.base,
-                spec.sim,
-                system,
-                chunk=chunk,
-                store=store,
-                resume=resume,
-                progress=bar.update,
-                executor=executor,
-                warn=_stderr_warning,
-                finish=finish,
-                collect=False,
-            )
-        finally:
-            if client is not None:
-                cluster = client.cluster
-                client.close()
-                if cluster is not None and scheduler.startswith("local:"):
-                    cluster.close()
+    try:
+        if kept is not None:
+            results, info = kept
+        else:
+            info = _computed(spec, source, system, chunk, store, resume, executor, progress, finish)
+    finally:
+        if client is not None:
+            cluster = client.cluster
+            client.close()
+            if cluster is not None and scheduler.startswith("local:"):
+                cluster.close()
     start_background()  # (when every chunk was resumed)
-    store.finish()
-    results = Results(sorted(store.dir.glob("part-*.parquet")))
     joined = None
-    if single:  # one file as well, written beside what follows (which reads the parts)
-        joined = background.submit(results.write_joined, out / "results.parquet")
-    else:
-        (out / "results.parquet").unlink(missing_ok=True)  # a smaller earlier run's
+    if kept is None:
+        store.finish()
+        results = Results(sorted(store.dir.glob("part-*.parquet")))
+        if single:  # one file as well, written beside what follows (which reads the parts)
+            joined = background.submit(results.write_joined, out / "results.parquet")
+        else:
+            (out / "results.parquet").unlink(missing_ok=True)  # a smaller earlier run's
+
     guard = None
     if spec.guard_samples:
         guard = engine.accuracy_guard(
@@ -724,7 +858,6 @@ def _sweep_with(
     figures = figures.result()
     if joined is not None:
         joined.result()
-        store.clear()
     computed = info.n_cases - min(info.n_cases, info.chunks_resumed * info.chunk)
     meta = {
         "name": spec.name,
@@ -760,4 +893,7 @@ def _sweep_with(
         "versions": _versions(),
     }
     (out / "metadata.json").write_text(json.dumps(meta, indent=2, default=float) + "\n")
+    if joined is not None:  # only now: the table and the metadata mark the finished sweep
+        store.clear()
+    _remove_stale(out, earlier, meta)
     return meta
