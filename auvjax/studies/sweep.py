@@ -632,12 +632,19 @@ def _kept_table(spec: Spec, out: Path) -> tuple[Results, engine.RunInfo] | None:
         _stderr_warning(f"{path} cannot be trusted ({why}); recomputing it")
         return None
     n_steps, dt, _ = spec.sim.steps
+
+    def count(name: str, default: int) -> int:  # as the earlier run recorded it, when it did
+        v = earlier.get(name)
+        return v if isinstance(v, int) and v >= 1 else default
+
+    devices = earlier.get("devices")
+    n_chunks = count("n_chunks", 1)
     info = engine.RunInfo(
         n_cases=spec.n_cases,
-        n_chunks=int(earlier.get("n_chunks") or 1),
-        chunks_resumed=int(earlier.get("n_chunks") or 1),
-        chunk=int(earlier.get("chunk") or spec.n_cases),
-        devices=list(earlier.get("devices") or []),
+        n_chunks=n_chunks,
+        chunks_resumed=n_chunks,
+        chunk=count("chunk", spec.n_cases),
+        devices=[str(d) for d in devices] if isinstance(devices, list) else [],
         n_steps=n_steps,
         dt_used=dt,
         compute_s=0.0,
