@@ -165,3 +165,12 @@ def test_a_line_of_infinite_values_says_so():
         pd.Series([np.inf, np.inf], pd.Index([0.0, 0.1], name="V_C")), "V_C", "tail_pos_err", "max", 8
     )
     assert "all 2 points inf" in " ".join(t.get_text() for t in ax.texts) and not ax.get_lines()
+
+
+def test_a_wrapped_title_keeps_each_number_with_the_word_after_it():
+    text = "ten_million: 10,000,000 cases: current speed x direction, random initial poses, 10 s"
+    for width in np.linspace(1.0, 8.0, 57):  # every break the width allows
+        lines = plots._wrap(text, width, 9).split("\n")
+        assert " ".join(lines) == text  # every word, in order, the spaces plain
+        assert not any(line.split()[-1][-1].isdigit() for line in lines[:-1]), lines
+    assert plots._wrap(text, 0.95 * 6.4, 9).endswith("poses,\n10 s")  # the sweep's heatmap, as drawn

@@ -7,6 +7,7 @@ writes them (PNG through Agg).
 
 from __future__ import annotations
 
+import re
 import textwrap
 
 import matplotlib.colors
@@ -33,9 +34,14 @@ def _figure(figsize=_FIGSIZE, ncols: int = 1, **kw):
 
 def _wrap(text: str, width_in: float, fontsize: float) -> str:
     """``text`` with each line wrapped to ``width_in`` inches at ``fontsize`` points (a character
-    of DejaVu Sans is about 0.55 em wide on average, 0.58 with a margin), so that no title is cut."""
+    of DejaVu Sans is about 0.55 em wide on average, 0.58 with a margin), so that no title is cut.
+    A number stays on the line of the word after it (its unit: "10 s", not "10" and "s")."""
     chars = max(20, int(width_in * 72 / (0.58 * fontsize)))
-    return "\n".join(textwrap.fill(line, chars) if line else line for line in text.split("\n"))
+
+    def fill(line: str) -> str:  # (textwrap breaks at ASCII spaces only)
+        return textwrap.fill(re.sub(r"(\d) (?=\S)", "\\1\u00a0", line), chars).replace("\u00a0", " ")
+
+    return "\n".join(fill(line) if line else line for line in text.split("\n"))
 
 
 def _set_title(target, text: str, fontsize: float = 9) -> None:
