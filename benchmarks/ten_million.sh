@@ -6,7 +6,8 @@ cd "$(dirname "$0")/.."
 make .venv/.installed >/dev/null
 mkdir -p results/bench
 log=results/bench/ten_million.txt
-{ echo "# $(date -u +%Y-%m-%dT%H:%MZ), $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores"; } > "$log"
+machine=$(.venv/bin/python -c "from auvjax.studies.bench import machine; print(machine(devices=False))")
+echo "# $(date -u +%Y-%m-%dT%H:%MZ), $machine" > "$log"
 run() {  # $1: label, rest: auvjax sweep arguments
   local label=$1; shift
   echo "== $label" | tee -a "$log"
