@@ -152,3 +152,11 @@ def test_the_worst_cases_are_ranked_as_a_plain_sort_ranks_them():
     table["status"] = pd.array(["ok", None, "diverged", "ok"] * (n // 4), dtype="string")
     got = worst_cases(table, n)["status"].tolist()
     assert got == ["diverged"] * (n // 4) + ["ok"] * (n // 2) + [pd.NA] * (n // 4)
+
+
+def test_a_run_that_computed_nothing_reports_no_throughput_rather_than_zero():
+    from auvjax.viz import report
+
+    assert report._throughput({"traj_steps_per_s": 2.5e7, "chunks_resumed": 0}) == "25 M trajectory-steps/s"
+    resumed = report._throughput({"traj_steps_per_s": None, "chunks_resumed": 8})  # a finished sweep resumed
+    assert resumed == "none: this run computed nothing (8 chunks resumed)"

@@ -67,6 +67,14 @@ def _trajectory_figure(out: Path, worst: dict) -> str:
     )
 
 
+def _throughput(meta: dict) -> str:
+    """This run's trajectory-steps per second, or why it has none (every chunk was resumed)."""
+    rate = meta.get("traj_steps_per_s")
+    if rate:
+        return f"{rate / 1e6:.3g} M trajectory-steps/s"
+    return f"none: this run computed nothing ({meta.get('chunks_resumed')} chunks resumed)"
+
+
 def _rate_note(meta: dict) -> str:
     """The overall success rate's interval, or why it has none (older metadata: nothing)."""
     ci = meta.get("success_rate_ci")
@@ -135,7 +143,7 @@ def _page(out: Path, meta: dict, results: pd.DataFrame) -> str:
         "success rate": f"{meta['success_rate']:.1%}" + _rate_note(meta),
         "dtype, steps, dt": f"{meta['dtype']}, {meta['n_steps']:,}, {meta['dt_used']:g} s",
         "wall time": f"{meta['wall_s']:.1f} s",
-        "throughput": f"{(meta['traj_steps_per_s'] or 0) / 1e6:.3g} M trajectory-steps/s",
+        "throughput": _throughput(meta),
         "devices": ", ".join(meta["devices"]),
         "versions": ", ".join(f"{k} {v}" for k, v in meta["versions"].items()),
     }
