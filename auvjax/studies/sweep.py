@@ -796,32 +796,36 @@ def _sweep_with(
 
     horizon = horizon_check(spec)  # warned of with the results (after every input is validated)
     client = None
-    if scheduler:
-        client = executors.connect(scheduler)
-        executor = executors.Dask(client)
-        start_background()
-    else:
-        executor = executors.Local(devices or engine.local_devices(), lowered=start_background)
-    chunk = engine.round_chunk(min(chunk, spec.n_cases), executor.n_devices)
-    single = spec.n_cases <= SINGLE_TABLE_MAX  # its chunks are joined into one file, then deleted
-    store = ChunkStore(out, spec.key, spec.n_cases, chunk, name=RESULTS_DIR, kept=not single)
-    earlier = _earlier_run(out)
-    if overwrite:
-        store.clear()
-    else:  # refused before anything is written
-        store.check(resume)
-    (out / "spec.toml").write_text(spec.text)
+    try:  # the cluster, once started, is closed whatever happens
+        executor = None
+        if kept is not None:  # nothing to compute: no cluster to start
+            chunk = kept[1].chunk
+        elif scheduler:
+            client = executors.connect(scheduler)
+            executor = executors.Dask(client)
+            start_background()
+        else:
+            executor = executors.Local(devices or engine.local_devices(), lowered=start_background)
+        if executor is not None:
+            chunk = engine.round_chunk(min(chunk, spec.n_cases), executor.n_devices)
+        single = spec.n_cases <= SINGLE_TABLE_MAX  # its chunks are joined into one file, then deleted
+        store = ChunkStore(out, spec.key, spec.n_cases, chunk, name=RESULTS_DIR, kept=not single)
+        earlier = _earlier_run(out)
+        if overwrite:
+            store.clear()
+        else:  # refused before anything is written
+            store.check(resume)
+        (out / "spec.toml").write_text(spec.text)
 
-    n_worst = max(WORST_SAVED, spec.worst_trajectories)
-    sample = engine.guard_cases(spec.n_cases, spec.guard_samples, spec.seed)
-    tally = Tally(spec.n_cases, n_worst, sample if spec.guard_samples else sample[:0])
+        n_worst = max(WORST_SAVED, spec.worst_trajectories)
+        sample = engine.guard_cases(spec.n_cases, spec.guard_samples, spec.seed)
+        tally = Tally(spec.n_cases, n_worst, sample if spec.guard_samples else sample[:0])
 
-    def finish(metrics: pd.DataFrame) -> pd.DataFrame:
-        rows = results_table(spec, source.take(metrics["case"].to_numpy()), metrics)
-        tally.add(rows)
-        return rows
+        def finish(metrics: pd.DataFrame) -> pd.DataFrame:
+            rows = results_table(spec, source.take(metrics["case"].to_numpy()), metrics)
+            tally.add(rows)
+            return rows
 
-    try:
         if kept is not None:
             results, info = kept
         else:
