@@ -275,6 +275,17 @@ def test_a_sweep_that_would_not_fit_on_the_disk_is_refused(monkeypatch, tmp_path
         sweep.run_sweep(parse(COMPARED), tmp_path / "o", progress=False)
 
 
+def test_a_one_file_table_needs_the_disk_for_its_parts_and_the_joined_file(monkeypatch, tmp_path):
+    spec = parse(COMPARED)
+    one_copy = sweep.ROW_BYTES_PER_COLUMN * sweep._columns(spec) * spec.n_cases
+    Usage = namedtuple("Usage", "total used free")
+    monkeypatch.setattr("shutil.disk_usage", lambda path: Usage(10**9, 0, one_copy * 3 // 2))
+    with pytest.raises(InvalidInput, match="may take up to"):
+        sweep.check_disk(spec, tmp_path)  # one file: parts and joined table side by side
+    monkeypatch.setattr(sweep, "SINGLE_TABLE_MAX", spec.n_cases - 1)
+    sweep.check_disk(spec, tmp_path)  # a dataset: its parts only
+
+
 def test_a_sweep_with_nothing_varying_is_one_case(tmp_path):
     spec = parse("[sim]\nt_final = 2.0\ndt = 0.1\nguard_samples = 1\n")
     assert len(spec_mod.SpecCases(spec).take([0])) == 1  # a row even without columns

@@ -473,10 +473,13 @@ def feasible(spec: Spec) -> None:
 
 
 def check_disk(spec: Spec, out: Path) -> None:
-    """Refuse a sweep whose results table could not fit on the output folder's disk."""
+    """Refuse a sweep whose results table could not fit on the output folder's disk: two copies
+    of a one-file table (its parts and the joined file lie side by side until the parts are
+    deleted), one of a dataset."""
     import shutil
 
-    need = ROW_BYTES_PER_COLUMN * _columns(spec) * spec.n_cases
+    copies = 2 if spec.n_cases <= SINGLE_TABLE_MAX else 1
+    need = copies * ROW_BYTES_PER_COLUMN * _columns(spec) * spec.n_cases
     free = shutil.disk_usage(out).free
     if need > free:
         raise InvalidInput(
