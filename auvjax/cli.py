@@ -73,12 +73,24 @@ def _study(args: argparse.Namespace, keys=("k1", "k2", "k3", "k4", "r_d")) -> tu
         flag = getattr(args, "rd" if name == "r_d" else name, None)
         value = flag if flag is not None else spec_base.get(name)
         if value is not None:
-            if not math.isfinite(value):
-                raise InvalidInput(
-                    f"--{'rd' if name == 'r_d' else name} must be a finite number, got {value}"
-                )
+            _magnitude(f"--{'rd' if name == 'r_d' else name}", value)
             rest[name] = float(value)
     return vehicle, rest
+
+
+def _magnitude(flag: str, value: float) -> None:
+    """A gain or reference rate the model can multiply and divide by: finite, at most
+    :data:`~auvjax.systems.schema.MAX_MAGNITUDE` in magnitude, and 0 or at least
+    :data:`~auvjax.systems.schema.MIN_POSITIVE`."""
+    from .systems.schema import MAX_MAGNITUDE, MIN_POSITIVE
+
+    if not math.isfinite(value):
+        raise InvalidInput(f"{flag} must be a finite number, got {value}")
+    if not (value == 0 or MIN_POSITIVE <= abs(value) <= MAX_MAGNITUDE):
+        raise InvalidInput(
+            f"{flag} must be 0 or between {MIN_POSITIVE:g} and {MAX_MAGNITUDE:g} in magnitude (beyond, "
+            f"the model's quantities overflow), got {value:g}"
+        )
 
 
 def _gains(vehicle: dict, given: dict):
@@ -117,8 +129,15 @@ def _system_for(args: argparse.Namespace):
 
 
 def _positive(name: str, value: float, unit: str = "") -> None:
+    from .systems.schema import MAX_MAGNITUDE, MIN_POSITIVE
+
     if not (math.isfinite(value) and value > 0):
         raise InvalidInput(f"{name} must be a finite number > 0{unit}, got {value}")
+    if not MIN_POSITIVE <= value <= MAX_MAGNITUDE:
+        raise InvalidInput(
+            f"{name} must be between {MIN_POSITIVE:g} and {MAX_MAGNITUDE:g}{unit} (beyond, the model's "
+            f"quantities overflow), got {value:g}"
+        )
 
 
 #: What the running command holds until it ends (the lock on its output folder).
@@ -224,8 +243,6 @@ def _sweep(args: argparse.Namespace) -> int:
     from .studies import spec as spec_mod
     from .studies import sweep
 
-    if args.max_cases < 1:
-        raise InvalidInput(f"--max-cases must be >= 1, got {args.max_cases}")
     spec = spec_mod.load(args.spec, max_cases=args.max_cases)
     sweep.feasible(spec)
     if args.resume and args.overwrite:
@@ -289,13 +306,16 @@ def _sweep(args: argparse.Namespace) -> int:
 def _estimate(args: argparse.Namespace) -> int:
     from .studies import estimate
     from .studies import spec as spec_mod
+    from .studies.budget import MAX_CASES
     from .viz import plots
 
     spec = spec_mod.load(args.spec)
-    if args.budget < 1:
-        raise InvalidInput(f"--budget must be >= 1, got {args.budget}")
+    if not 1 <= args.budget <= MAX_CASES:
+        raise InvalidInput(
+            f"--budget must be between 1 and {MAX_CASES:,} cases (held in memory), got {args.budget:,}"
+        )
+    out = _out(args.out or f"results/{spec.name}-estimate")  # (before the compute: a refusal loses none)
     result = estimate.estimate(spec, args.metric, args.threshold, args.budget, args.seed, args.method)
-    out = _out(args.out or f"results/{spec.name}-estimate")
     samples = result.pop("samples")
     samples.to_parquet(out / "samples.parquet", index=False)
     fig, _ = plots.estimate_figure(result, samples, [a.name for a in spec.random], spec.name)
@@ -426,8 +446,13 @@ def _check(args: argparse.Namespace) -> int:
             need = confidence.samples_for(args.epsilon, args.confidence, len(CLAIMS))
             share = min(CheckConfig.zero_current_share, 1 - CheckConfig.zero_current_share)
             args.samples = math.ceil(need / (share * UNDECIDED_MARGIN))
-    if args.samples < 1:
-        raise InvalidInput(f"--samples must be >= 1, got {args.samples}")
+    from .studies.budget import MAX_CASES
+
+    if not 1 <= args.samples <= MAX_CASES:
+        got = f"{args.samples:,}" if args.samples < 1e15 else f"{args.samples:.3g}"
+        if args.epsilon is not None:
+            got += f" (what --epsilon {args.epsilon:g} needs at --confidence {args.confidence:g})"
+        raise InvalidInput(f"--samples must be between 1 and {MAX_CASES:,}, got {got}")
     if not (math.isfinite(args.vc_max) and args.vc_max >= 0):
         raise InvalidInput(f"--vc-max must be a finite speed >= 0 m/s, got {args.vc_max}")
     vehicle, _ = _study(args, keys=())
@@ -445,10 +470,10 @@ def _check(args: argparse.Namespace) -> int:
     gains = None
     if args.gains:
         gains = _read_gains(args.gains)
+    out = _out(args.out)  # (before the compute: a refusal loses none)
     report, table = check.run_check(cfg, gains=gains, system=system)
     if args.search == "gradient":
         report = check.gradient_search(report, table, cfg, system=system)
-    out = _out(args.out)
     df, inputs = check.worst_case_frame(report, table, cfg, system)
     g = Gains(*(inputs[k] for k in Gains._fields))
     bound = float(theorem.lyapunov_bound(g, inputs["r_d"], inputs["V_C"], vehicle_of(vehicle)))
@@ -470,6 +495,13 @@ def _check(args: argparse.Namespace) -> int:
         f"{report['config']['tail']:g} s tail window (their bound claim is not judged)"
     )
     print(f"claims failed: {report['claims']}")
+    if report["violating_conditions"]:
+        print(
+            f"note: {report['violating_conditions']} of the given gain sets violate Theorem 1's conditions "
+            "for this vehicle: the theorem claims nothing for them, and a claim failed there is no "
+            "counterexample to it (check.json: conditions_hold)",
+            file=sys.stderr,
+        )
     g = report["guarantee"]
     print(
         f"what the sampled cases license, with confidence {g['confidence']:g} for the "
@@ -509,15 +541,26 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _read_gains(path: str):
+    """A gains CSV (columns k1, k2, k3, k4, r_d, a row per gain set), each value checked as an
+    input of the paper's law; a refusal names the file and the line."""
+    import io
+    import warnings
+
     import pandas as pd
 
     from .systems.inputs import common_schema
+    from .systems.schema import read_text
     from .systems.yang_li import CONTROLLER
 
+    text = read_text(path, "--gains")
     try:
-        gains = pd.read_csv(path)
-    except (OSError, ValueError, UnicodeDecodeError) as exc:
-        raise InvalidInput(f"cannot read --gains {path}: {exc}") from None
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", pd.errors.ParserWarning)  # a row longer than the header
+            gains = pd.read_csv(io.StringIO(text), index_col=False)
+    except pd.errors.ParserWarning:
+        raise InvalidInput(f"cannot read --gains {path}: a row has more values than its header") from None
+    except ValueError as exc:
+        raise InvalidInput(f"cannot read --gains {path}: {str(exc).strip().splitlines()[0]}") from None
     cols = ["k1", "k2", "k3", "k4", "r_d"]
     missing = set(cols) - set(gains.columns)
     if missing:
@@ -529,7 +572,12 @@ def _read_gains(path: str):
     schema = common_schema(CONTROLLER.gain_specs())
     for name, kind, why in CONTROLLER.restrict:
         schema = schema.restrict(name, kind, why)
-    schema.validate(values)
+    for name, column in values.items():
+        for line, value in enumerate(column, start=2):  # (line 1: the header)
+            try:
+                schema[name].check(value)
+            except InvalidInput as exc:
+                raise InvalidInput(f"--gains {path}, line {line}: {exc}") from None
     return gains[cols].astype(float)
 
 
@@ -553,13 +601,14 @@ def _iss(args: argparse.Namespace) -> int:
         raise InvalidInput(f"--tail must be shorter than --t-final, got {args.tail} >= {args.t_final}")
     v = theorem.verdict(gains, r_d, vehicle_of(vehicle))
     t_final, tail, warning = iss.horizon(gains, r_d, vehicle_of(vehicle), args.t_final, args.tail)
+    iss.sim_config(t_final, tail).validate()  # (a horizon of too many steps)
+    out = _out(args.out)  # (before the compute: a refusal loses none)
     if warning:
         print(warning, file=sys.stderr)
     df = iss.iss_table(
         gains, r_d=r_d, vc_max=args.vc_max, base=vehicle, system=system, t_final=t_final, tail=tail
     )
     s, c = iss.slope(df)
-    out = _out(args.out)
     df.to_csv(out / "iss.csv", index=False, float_format="%.6g")
     g = ", ".join(f"{k}={val:.3g}" for k, val in gains._asdict().items())
     verdict = "conditions hold" if v["holds"] else "conditions fail: " + ", ".join(v["failed"])
@@ -574,7 +623,11 @@ def _iss(args: argparse.Namespace) -> int:
     print(
         f"V_C = {last['V_C']:g} m/s: empirical {last['empirical_bound']:.4g} m, analytic "
         f"{last['analytic_bound']:.4g} m, Lyapunov {last['lyapunov_bound']:.4g} m; "
-        f"empirical slope {s:.4g} m per m/s"
+        + (
+            f"empirical slope {s:.4g} m per m/s"
+            if math.isfinite(s)
+            else "no empirical slope: fewer than two currents gave a finite tail error (the loop diverged)"
+        )
     )
     print(f"horizon {t_final:.4g} s, tail window {tail:.4g} s; wrote {out}/iss.csv and iss.png")
     return 0
@@ -619,9 +672,14 @@ def _regions(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from .sim.store import FolderLock
+    from .sim.store import FolderLock, output_folder
     from .viz import report
 
+    if args.output is not None:  # a file in a folder that can be written, checked before the page is built
+        target = Path(args.output)
+        if target.is_dir():
+            raise InvalidInput(f"--output {target} is a folder; name the page's file: {target}/report.html")
+        output_folder(target.parent)
     if Path(args.dir).is_dir():  # not while a sweep is writing it
         _HELD.enter_context(FolderLock(args.dir))
     path = report.write(args.dir, args.output)
@@ -668,9 +726,9 @@ def _falsify(args: argparse.Namespace) -> int:
         search=(*falsify.BOXED, "V_C", "beta_C", *(falsify.STRESSOR_SEARCH if args.stressors else ())),
     )
     cfg.validate()
+    out = _out(args.out)  # (before the compute: a refusal loses none)
     result = falsify.search(cfg, system)
     worst = falsify.reproducer(result, cfg, system)
-    out = _out(args.out)
     (out / "falsify.json").write_text(
         json.dumps(
             {**result, "vehicle": _vehicle_line(vehicle), "worst_case": worst}, indent=2, default=float
@@ -1385,10 +1443,24 @@ def _version() -> str:
     return f"auvjax {__version__}"
 
 
+def _shared_flags(args: argparse.Namespace) -> None:
+    """Flags several subcommands take, checked in one place before anything runs."""
+    from .systems.schema import seed
+
+    if getattr(args, "seed", None) is not None:
+        seed("--seed", args.seed)
+    for flag in ("out", "output"):
+        if getattr(args, flag, None) == "":
+            raise InvalidInput(f"--{flag} must name a path, got an empty one")
+    if getattr(args, "max_cases", 1) < 1:
+        raise InvalidInput(f"--max-cases must be >= 1, got {args.max_cases}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``auvjax`` console script and ``python -m auvjax``."""
     try:
         args = build_parser().parse_args(argv)
+        _shared_flags(args)
         import jax
 
         jax.config.update("jax_enable_x64", True)

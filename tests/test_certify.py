@@ -256,3 +256,14 @@ def test_cli_refuses_a_spec_whose_loop_it_does_not_certify(tmp_path, capsys, tex
     code, _, err = _cli(capsys, "--spec", str(spec), "--out", str(tmp_path / "x"))
     assert code == 2 and len(err.strip().splitlines()) == 1 and says in err, err
     assert not (tmp_path / "x").exists()
+
+
+def test_without_restarts_the_worst_case_found_is_the_sampled_one():
+    cfg = ct.CertifyConfig(t_final=8.0, tail=4.0, dt=0.05, partitions=(2, 2))
+    found = ct.falsify(cfg, samples=20, restarts=0, steps=5, seed=3)
+    assert found["searched"] == -np.inf and found["history"] == []  # no gradient ascent without a start
+    assert found["worst"] == found["sampled"]
+    cases = ct.draw(cfg, 20, 3)
+    _, tails = ct.simulate_cases(cases, cfg)
+    worst = cases[np.argmax(tails)]
+    assert found["worst_case"] == dict(zip(ct.CASE_NAMES, map(float, worst), strict=True))

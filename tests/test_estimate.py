@@ -90,7 +90,7 @@ def test_the_cli_writes_the_estimate_and_refuses_bad_flags(tmp_path):
     flags = ["--threshold", str(THRESHOLD), "--budget", "1000", "--out", tmp_path / "o"]
     bad = ((["--threshold", "nan"], "--threshold must be a finite number"),
            (["--threshold", "1", "--method", "is"], "invalid choice"),
-           (["--threshold", "1", "--budget", "0"], "--budget must be >= 1"))  # fmt: skip
+           (["--threshold", "1", "--budget", "0"], "--budget must be between 1 and"))  # fmt: skip
     # the four side by side (conftest.auvjax_together), each refusal with an output folder of its own
     res, *refused = auvjax_together(
         [[*cmd, *flags], *([*cmd, *f, "--out", tmp_path / f"b{i}"] for i, (f, _) in enumerate(bad))]

@@ -66,6 +66,9 @@ NUMBERS = ["1", "2", "0.5", "0.02", "4"] * 4 + [
     "abc",
     "",
     "1e400",
+    "1e308",  # finite, but past what the model can multiply
+    "1e-300",
+    "4294967296",  # one past the largest seed
 ]
 
 

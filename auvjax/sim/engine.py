@@ -39,6 +39,8 @@ METRIC_NAMES = tuple(f for f in Metrics._fields if f != "status")
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 #: The column that names a case's controller when a run compares several Systems.
 CONTROLLER = "controller"
+#: Steps per case beyond which a run is refused (hours for one trajectory).
+MAX_STEPS_PER_CASE = 100_000_000
 
 
 @dataclass(frozen=True)
@@ -64,12 +66,23 @@ class SimConfig:
                 raise InvalidInput(f"[sim].{name} must be a positive finite number, got {value!r}")
         if self.dt > self.t_final:
             raise InvalidInput(f"[sim].dt ({self.dt}) must not exceed [sim].t_final ({self.t_final})")
+        if not isinstance(self.dtype, str) or self.dtype not in DTYPES:
+            raise InvalidInput(f"[sim].dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if self.dt < np.finfo(DTYPES[self.dtype]).tiny:
+            tiny = np.finfo(DTYPES[self.dtype]).tiny
+            raise InvalidInput(
+                f"[sim].dt must be at least {tiny:.3g} s, the smallest {self.dtype} step, got {self.dt!r}"
+            )
+        if not self.t_final / self.dt <= MAX_STEPS_PER_CASE:
+            raise InvalidInput(
+                f"t_final / dt = {self.t_final:g} s / {self.dt:g} s is {self.t_final / self.dt:.3g} steps "
+                f"per case, more than {MAX_STEPS_PER_CASE:,} (hours for one trajectory); raise dt or "
+                "shorten t_final"
+            )
         if isinstance(self.tail, bool) or not (
             isinstance(self.tail, int | float) and 0 <= self.tail <= self.t_final
         ):
             raise InvalidInput(f"[sim].tail must be in [0, t_final = {self.t_final}], got {self.tail!r}")
-        if not isinstance(self.dtype, str) or self.dtype not in DTYPES:
-            raise InvalidInput(f"[sim].dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
 
     @property
     def steps(self) -> tuple[int, float, int]:

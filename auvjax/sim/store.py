@@ -128,10 +128,21 @@ class ChunkStore:
                 f"to finish it or --overwrite to discard it"
             )
         if resume and old != self.manifest:
-            raise InvalidInput(
-                f"{self.dir} belongs to another sweep or chunk size ({old}); --resume needs the same "
-                f"spec and --chunk (now {self.manifest}); use --overwrite to discard it"
+            raise InvalidInput(self._other(old))
+
+    def _other(self, old: dict) -> str:
+        """Why an earlier run's chunks cannot be resumed by this one."""
+        now = self.manifest
+        if (old.get("key"), old.get("n_cases")) == (now["key"], now["n_cases"]):
+            return (
+                f"{self.dir} holds this sweep's chunks of {old.get('chunk')} cases (now {now['chunk']}); "
+                f"resume with --chunk {old.get('chunk')} (on as many devices), or --overwrite to discard them"
             )
+        return (
+            f"{self.dir} holds chunks of another sweep (spec key {old.get('key')}, {old.get('n_cases')} "
+            f"cases; now {now['key']}, {now['n_cases']}); --resume needs the same spec: use --overwrite to "
+            "discard them, or write elsewhere (--out)"
+        )
 
     def open(self, resume: bool) -> set[int]:
         """Prepare the store (after :meth:`check`); returns the indices of chunks already done

@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import os
 
+from ..sim.engine import MAX_STEPS_PER_CASE  # (every run's settings refuse more: SimConfig.validate)
 from ..systems.schema import InvalidInput
 
 #: Default of ``--max-cases``: a sweep with more cases is refused before they are enumerated.
 MAX_CASES = 50_000_000
-#: A single case longer than this many steps is refused (hours of compute for one trajectory).
-MAX_STEPS_PER_CASE = 100_000_000
 #: A sweep with more trajectory-steps than this is refused (about a month at 50 M steps/s).
 MAX_TOTAL_STEPS = 1e14
 #: Share of the machine's memory that one output held in memory may take.
@@ -42,17 +41,22 @@ def check_memory(what: str, n_bytes: float, advice: str) -> None:
         )
 
 
+def _count(n: float) -> str:
+    """A count as digits with commas, or in scientific notation past a quadrillion."""
+    return f"{n:,}" if n < 1e15 else f"{n:.3g}"
+
+
 def check_steps(n_steps: int, n_cases: int = 1, advice: str = "raise dt or shorten t_final") -> None:
     """Refuse runs whose step count is absurd, per case or in total."""
     if n_steps > MAX_STEPS_PER_CASE:
         raise InvalidInput(
-            f"{n_steps:,} steps per case is more than {MAX_STEPS_PER_CASE:,} (hours for one "
+            f"{_count(n_steps)} steps per case is more than {MAX_STEPS_PER_CASE:,} (hours for one "
             f"trajectory); {advice}"
         )
     if n_steps * n_cases > MAX_TOTAL_STEPS:
         raise InvalidInput(
-            f"{n_cases:,} cases x {n_steps:,} steps = {n_steps * n_cases:.3g} trajectory-steps, more than "
-            f"{MAX_TOTAL_STEPS:.0e} (about a month at 50 M/s); {advice}, or split the sweep"
+            f"{n_cases:,} cases x {_count(n_steps)} steps = {n_steps * n_cases:.3g} trajectory-steps, more "
+            f"than {MAX_TOTAL_STEPS:.0e} (about a month at 50 M/s); {advice}, or split the sweep"
         )
 
 

@@ -799,10 +799,10 @@ def falsify(
     cases = draw(cfg, samples, seed)
     peaks, tails = simulate_cases(cases, cfg)
     order = np.argsort(-tails)[:restarts]
-    search = worst_case(cfg, cases[order], steps) if steps > 0 else {"value": -np.inf}
+    search = worst_case(cfg, cases[order], steps) if steps > 0 and restarts > 0 else {"value": -np.inf}
     sampled = float(tails.max())
     best = search if search["value"] > sampled else {
-        "value": sampled, "case": dict(zip(CASE_NAMES, map(float, cases[order[0]]), strict=True))
+        "value": sampled, "case": dict(zip(CASE_NAMES, map(float, cases[np.argmax(tails)]), strict=True))
     }  # fmt: skip
     return {
         "sampled": sampled,

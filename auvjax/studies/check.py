@@ -186,8 +186,14 @@ def run_check(
     cases = draw_cases(rng, gains, cfg)
     table = evaluate(cases, cfg, system)
     failed = ~table[list(CLAIMS)].to_numpy()
-    counter = [
-        reproducer(table.iloc[i], cfg, [c for c, f in zip(CLAIMS, failed[i], strict=True) if f])
+    g = Gains(*(table[k].to_numpy(float) for k in Gains._fields))
+    holds = np.asarray(theorem.all_hold(g, table["r_d"].to_numpy(float), vehicle_of(cfg.base)), bool)
+    holds = np.broadcast_to(holds, (len(table),))
+    counter = [  # a given gain set that violates the conditions: the theorem claims nothing for it
+        {
+            **reproducer(table.iloc[i], cfg, [c for c, f in zip(CLAIMS, failed[i], strict=True) if f]),
+            "conditions_hold": bool(holds[i]),
+        }
         for i in np.flatnonzero(failed.any(axis=1))
     ]
 
@@ -209,6 +215,7 @@ def run_check(
             "peak_F_r": float(table["peak_F_r"].max()),
         },
         "planted": planted,
+        "violating_conditions": int((~holds).sum()),  # (given gain sets only: drawn ones satisfy them)
         "system": system.describe(),
         "vehicle": describe(cfg.base),
         "config": asdict(cfg),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pandas as pd
 
@@ -56,6 +58,11 @@ def horizon(
     return t_final, tail_, warning
 
 
+def sim_config(t_final: float, tail: float, dt: float = 0.02) -> engine.SimConfig:
+    """How :func:`iss_table` simulates: float64, a loop diverged past 1e12 m."""
+    return engine.SimConfig(t_final=t_final, dt=dt, dtype="float64", tail=tail, diverge=1e12)
+
+
 def iss_table(
     gains: Gains,
     r_d: float = 0.4,
@@ -90,8 +97,7 @@ def iss_table(
         }
     )
     shared = {**base, **gains._asdict(), "r_d": r_d}
-    sim = engine.SimConfig(t_final=t_final, dt=dt, dtype="float64", tail=tail, diverge=1e12)
-    table, _ = engine.run(cases, shared, sim, system or registry.paper())
+    table, _ = engine.run(cases, shared, sim_config(t_final, tail, dt), system or registry.paper())
     empirical = table["tail_pos_err"].groupby(cases["V_C"]).max()
     return pd.DataFrame(
         {
@@ -104,7 +110,10 @@ def iss_table(
 
 
 def slope(df: pd.DataFrame, column: str = "empirical_bound") -> tuple[float, float]:
-    """Least-squares line ``bound = slope V_C + intercept`` through the finite points."""
+    """Least-squares line ``bound = slope V_C + intercept`` through the finite points; NaN when
+    fewer than two are finite (every case diverged)."""
     ok = np.isfinite(df[column])
+    if ok.sum() < 2:
+        return math.nan, math.nan
     s, c = np.polyfit(df["V_C"][ok], df[column][ok], 1)
     return float(s), float(c)

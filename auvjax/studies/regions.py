@@ -19,7 +19,8 @@ import pandas as pd
 
 from ..systems import theorem
 from ..systems.params import Gains
-from ..systems.schema import InvalidInput, finite_number
+from ..systems.schema import InvalidInput, finite_number, read_text
+from ..systems.schema import seed as seed_value
 from . import check
 from .scenarios import vehicle_of
 from .spec import grid_axis, table, unknown_keys
@@ -67,7 +68,7 @@ def parse(data: dict, name: str = "regions") -> RegionSpec:
     unknown_keys("[check].", chk, ("samples", "vc_max", "seed"))
     samples = int(finite_number("[check].samples", chk.get("samples", 16), integer=True))
     vc_max = float(finite_number("[check].vc_max", chk.get("vc_max", 0.3)))
-    seed = int(finite_number("[check].seed", chk.get("seed", 0), integer=True))
+    seed = seed_value("[check].seed", chk.get("seed", 0))
     if samples < 1 or vc_max < 0:
         raise InvalidInput("[check].samples must be >= 1 and [check].vc_max >= 0")
     planes_d = data.get("plane", [])
@@ -105,10 +106,7 @@ def parse(data: dict, name: str = "regions") -> RegionSpec:
 def load(path) -> RegionSpec:
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as exc:
-        why = exc.strerror if isinstance(exc, OSError) else "not a text file"
-        raise InvalidInput(f"cannot read spec {path}: {why}") from None
+        data = tomllib.loads(read_text(path, "spec"))
     except tomllib.TOMLDecodeError as exc:
         raise InvalidInput(f"{path} is not valid TOML: {exc}") from None
     return parse(data, path.stem)

@@ -29,7 +29,8 @@ from ..sim.engine import CONTROLLER, METRIC_NAMES, SimConfig
 from ..systems import registry
 from ..systems.base import System
 from ..systems.inputs import COMMON, STRESSOR_NAMES
-from ..systems.schema import InvalidInput, finite_number
+from ..systems.schema import InvalidInput, finite_number, read_text
+from ..systems.schema import seed as seed_value
 from . import budget
 
 TOP_KEYS = ("name", "description", "system", "sim", "base", "grid", "random", "plot")
@@ -455,7 +456,7 @@ def parse(
     )
     rnd_d = dict(table("[random]", data.get("random", {})))
     samples = int(finite_number("[random].samples", rnd_d.pop("samples", 1), integer=True))
-    seed = int(finite_number("[random].seed", rnd_d.pop("seed", 0), integer=True))
+    seed = seed_value("[random].seed", rnd_d.pop("seed", 0))
     if samples < 1:
         raise InvalidInput(f"[random].samples must be >= 1, got {samples}")
     if CONTROLLER in rnd_d:
@@ -519,11 +520,7 @@ def parse(
 def load(path: str | Path, max_cases: int = budget.MAX_CASES) -> Spec:
     """Read and validate a spec file (import paths are looked up next to it first)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        why = exc.strerror if isinstance(exc, OSError) else "not a text file"
-        raise InvalidInput(f"cannot read spec {path}: {why}") from None
+    text = read_text(path, "spec")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -9,8 +9,10 @@ specs, the engine's library entry point and the command line all validate throug
 from __future__ import annotations
 
 import math
+import stat
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,6 +24,13 @@ class InvalidInput(ValueError):
 
 #: Kinds of values an input may take.
 KINDS = ("real", "positive", "nonnegative", "limit")
+#: The largest magnitude of a finite input, and the smallest positive one (SI units): the model
+#: multiplies and divides its inputs (masses, gains, speeds), and beyond these its quantities
+#: overflow float64 (the theorem's matrices, the bounds) or float32 (a sweep's states).
+MAX_MAGNITUDE = 1e12
+MIN_POSITIVE = 1e-12
+#: Seeds are unsigned 32-bit integers (the engine's random keys fold them in as such).
+SEED_MAX = 2**32 - 1
 
 
 @dataclass(frozen=True)
@@ -53,6 +62,17 @@ class InputSpec:
             raise InvalidInput(f"{self.name} must be > 0{why}, got min {a.min():.6g}")
         if self.kind == "nonnegative" and np.any(a < 0):
             raise InvalidInput(f"{self.name} must be >= 0{why}, got min {a.min():.6g}")
+        big = np.abs(np.where(np.isfinite(a), a, 0.0))
+        if np.any(big > MAX_MAGNITUDE):
+            raise InvalidInput(
+                f"{self.name} must be at most {MAX_MAGNITUDE:g} in magnitude (beyond, the model's "
+                f"quantities overflow), got {a.flat[np.argmax(big)]:.6g}"
+            )
+        if self.kind in ("positive", "limit") and np.any(a < MIN_POSITIVE):
+            reason = "; ".join(filter(None, (self.why, "below, dividing by it overflows")))
+            raise InvalidInput(
+                f"{self.name} must be at least {MIN_POSITIVE:g} ({reason}), got min {a.min():.6g}"
+            )
 
 
 @dataclass(frozen=True)
@@ -110,6 +130,44 @@ class Schema:
             if value is None and self[name].default is None:
                 continue  # "derived", as if not given
             self[name].check(value)
+
+
+#: The largest input file read (a spec, a gains CSV; such files take kilobytes).
+MAX_INPUT_BYTES = 64 << 20
+
+
+def read_text(path: str | Path, what: str) -> str:
+    """A person's input file as text (a UTF-8 byte-order mark dropped).
+
+    Raises:
+        InvalidInput: ``cannot read {what} {path}: ...``: missing, not a regular file (a folder, a
+            device such as /dev/zero, a FIFO), larger than :data:`MAX_INPUT_BYTES`, or not UTF-8
+            text.
+    """
+    p = Path(path)
+    where = f"cannot read {what} {p}"
+    try:
+        if not stat.S_ISREG(p.stat().st_mode):
+            raise InvalidInput(f"{where}: not a regular file")
+        with p.open("rb") as f:
+            data = f.read(MAX_INPUT_BYTES + 1)
+    except OSError as exc:
+        raise InvalidInput(f"{where}: {exc.strerror or exc}") from None
+    if len(data) > MAX_INPUT_BYTES:
+        raise InvalidInput(f"{where}: larger than {MAX_INPUT_BYTES >> 20} MiB (such files take kilobytes)")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise InvalidInput(f"{where}: not a text file") from None
+
+
+def seed(where: str, value: Any) -> int:
+    """``value`` if it is a seed: an integer in [0, :data:`SEED_MAX`], else :class:`InvalidInput`."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= SEED_MAX:
+        raise InvalidInput(
+            f"{where} must be an integer in [0, {SEED_MAX}] (an unsigned 32-bit seed), got {value!r}"
+        )
+    return value
 
 
 def finite_number(where: str, value: Any, *, integer: bool = False) -> float:

@@ -126,6 +126,10 @@ def test_the_check_fails_on_a_planted_unstable_controller(tmp_path):
     assert bad[0]["seed"] == report["config"]["seed"] and bad[0]["sim"]["dt"] > 0
     # an unstable position loop (k3 < 0) and an unstable heading loop (k4 < 0, where V3 grows)
     assert [c["failed"] for c in bad] == [["bounded", "V3_nonincreasing"]] * 2
+    # they violate Theorem 1's conditions (k3, k4 > 0 among them), and so does the first set, whose
+    # k2 = 1.59 is not quite k1 m11 / m22 = 1.5909 (condition (10)): said so, as no counterexample
+    assert [c["conditions_hold"] for c in bad] == [False, False] and report["violating_conditions"] == 3
+    assert "3 of the given gain sets violate Theorem 1's conditions" in res.stderr
     for c in bad:  # and each reproducer, rerun, fails the same claims
         assert_reproduces(c, report["config"])
 
@@ -178,7 +182,7 @@ def test_a_reproducer_reruns_a_case_with_a_large_transient(monkeypatch):
 
 
 BAD_CHECKS = [
-    (["--samples", "0"], "--samples must be >= 1"),
+    (["--samples", "0"], "--samples must be between 1 and"),
     (["--vc-max", "-1"], "--vc-max must be"),
     (["--gains", "nope.csv"], "cannot read --gains"),
 ]

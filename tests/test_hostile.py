@@ -1,0 +1,129 @@
+"""Hostile input found by a new user's review, each refused in one line with exit code 2 before
+anything is computed (the computations are replaced by a sentinel: reaching one fails the test)."""
+
+import contextlib
+import io
+import math
+
+import pandas as pd
+import pytest
+
+from auvjax import cli
+from auvjax.sim import engine
+from auvjax.studies import bench, certify, falsify, iss, tune
+
+TINY = """name = "tiny"
+[sim]
+t_final = 2.0
+dt = 0.05
+guard_samples = 0
+[grid]
+k1 = { values = [1.0, 2.0] }
+[random]
+samples = 3
+seed = 1
+x0 = { uniform = [-1.0, 1.0] }
+"""
+
+
+class Ran(Exception):
+    """The command reached its computation."""
+
+
+def ran(*args, **kwargs):
+    raise Ran
+
+
+@pytest.fixture(scope="module")
+def d(tmp_path_factory):
+    d = tmp_path_factory.mktemp("hostile")
+    files = {
+        "seed_neg.toml": TINY.replace("seed = 1", "seed = -1"),
+        "seed_big.toml": TINY.replace("seed = 1", "seed = 4294967296"),
+        "dt_sub.toml": TINY.replace("dt = 0.05", "dt = 1e-320"),
+        "dt_f32.toml": TINY.replace("t_final = 2.0", "t_final = 1e-300").replace("dt = 0.05", "dt = 1e-300"),
+        "x0_big.toml": TINY.replace("[grid]", "[base]\ny0 = 1e308\n[grid]"),
+        "m11_big.toml": TINY.replace("[grid]", "[base]\nm11 = 1e308\n[grid]"),
+        "k1_big.toml": TINY.replace("values = [1.0, 2.0]", "values = [1.0, 1e300]"),
+        "ragged.csv": "k1,k2,k3,k4,r_d\n1,1.59,3,2,0.4,5\n",
+        "short.csv": "k1,k2,k3,k4,r_d\n1,1.59,3,2,0.4\n1,1.59,3\n",
+        "bom.toml": "\ufeff" + TINY,
+    }
+    for name, text in files.items():
+        (d / name).write_text(text)
+    (d / "folder").mkdir()
+    return d
+
+
+def main(words, d):
+    """``(exit code, stderr)`` of ``auvjax WORDS`` in this process, every computation a sentinel."""
+    err = io.StringIO()
+    with pytest.MonkeyPatch.context() as mp:
+        for target, name in (
+            (engine, "run"),
+            (engine, "simulate"),
+            (falsify, "search"),
+            (bench, "benchmark"),
+            (tune, "tune"),
+            (certify, "run"),
+            (iss, "iss_table"),
+        ):
+            mp.setattr(target, name, ran)
+        mp.chdir(d)
+        mp.setattr(cli, "_host_devices", lambda n: None)
+        mp.setattr(cli, "_compile_cache", lambda: None)
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+            code = cli.main([str(w) for w in words])
+    return code, err.getvalue().strip()
+
+
+ESTIMATE = ["--metric", "tail_pos_err", "--threshold", "1"]
+REFUSED = [
+    (["sweep", "seed_neg.toml", "--out", "o"], "[random].seed must be an integer in [0, 4294967295]"),
+    (["sweep", "seed_big.toml", "--out", "o"], "[random].seed must be an integer in [0, 4294967295]"),
+    (["check", "--seed", "-1", "--out", "o"], "--seed must be an integer in [0, 4294967295]"),
+    (["certify", "--seed", "99999999999", "--out", "o"], "--seed must be an integer"),
+    (["falsify", "--seed", "-1", "--out", "o"], "--seed must be an integer"),
+    (["sweep", "dt_sub.toml", "--out", "o"], "[sim].dt must be at least"),
+    (["sweep", "dt_f32.toml", "--out", "o"], "the smallest float32 step"),
+    (["sweep", "x0_big.toml", "--out", "o"], "y0 must be at most 1e+12 in magnitude"),
+    (["sweep", "m11_big.toml", "--out", "o"], "m11 must be at most 1e+12 in magnitude"),
+    (["sweep", "k1_big.toml", "--out", "o"], "k1 must be at most 1e+12 in magnitude"),
+    (["reproduce", "--m22", "1e-300", "--out", "o"], "m22 must be at least 1e-12"),
+    (["reproduce", "--rd", "1e308", "--out", "o"], "--rd must be 0 or between 1e-12 and 1e+12"),
+    (["conditions", "--k1", "1e308", "--rd", "0.4"], "--k1 must be 0 or between"),
+    (["iss", "--vc-max", "1e308", "--out", "o"], "--vc-max must be between 1e-12 and 1e+12"),
+    (["iss", "--t-final", "1e12", "--out", "o"], "steps per case, more than 100,000,000"),
+    (["check", "--samples", "99999999999", "--out", "o"], "--samples must be between 1 and 50,000,000"),
+    (["check", "--epsilon", "1e-300", "--out", "o"], "2.66e+301 (what --epsilon 1e-300 needs"),
+    (["estimate", "bom.toml", *ESTIMATE, "--budget", "99999999999"], "--budget must be between 1 and"),
+    (["check", "--gains", "ragged.csv", "--out", "o"], "a row has more values than its header"),
+    (["check", "--gains", "short.csv", "--out", "o"], "short.csv, line 3: k4 must be finite"),
+    (["check", "--gains", "/dev/zero", "--out", "o"], "cannot read --gains /dev/zero: not a regular file"),
+    (["sweep", "/dev/zero"], "cannot read spec /dev/zero: not a regular file"),
+    (["report", "folder", "--output", "folder"], "is a folder; name the page's file"),
+    (["sweep", "bom.toml", "--out", ""], "--out must name a path, got an empty one"),
+    (["trajectory", "bom.toml", "--case", "1", "--max-cases", "0"], "--max-cases must be >= 1"),
+]
+
+
+@pytest.mark.parametrize(("words", "says"), REFUSED, ids=[" ".join(w[:3]) for w, _ in REFUSED])
+def test_hostile_input_is_refused_in_one_line(words, says, d):
+    try:
+        code, err = main(words, d)
+    except Ran:
+        pytest.fail(f"{words} reached its computation")
+    assert code == 2 and len(err.splitlines()) == 1 and says in err, err
+    assert err.startswith("auvjax")
+
+
+def test_a_spec_with_a_utf8_byte_order_mark_is_read(d):
+    with pytest.raises(Ran):  # (a BOM is what some editors on Windows write first)
+        main(["sweep", "bom.toml", "--out", "o", "--no-progress"], d)
+
+
+def test_a_loop_that_diverged_at_every_current_has_no_slope():
+    df = pd.DataFrame({"V_C": [0.0, 0.5, 1.0], "empirical_bound": [math.inf, math.inf, 3.0]})
+    assert all(math.isnan(v) for v in iss.slope(df))
+    df["empirical_bound"] = [1.0, 2.0, 3.0]
+    assert iss.slope(df) == pytest.approx((2.0, 1.0))
