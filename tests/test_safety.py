@@ -2,12 +2,14 @@
 recomputed rather than trusted, unwritable outputs are refused."""
 
 import json
+import re
 import signal
 import subprocess
 import sys
 import time
 
 import pandas as pd
+import pytest
 from conftest import auvjax_together, run_together
 
 from auvjax.studies import sweep as sweep_mod
@@ -196,3 +198,17 @@ def test_only_an_earlier_runs_own_files_inside_its_folder_are_deleted(tmp_path):
     sweep_mod._remove_stale(out, earlier, {"spec_key": "b", "figures": ["kept.png"]})
     assert sorted(p.name for p in out.iterdir()) == ["kept.csv", "kept.png", "mine.txt"]
     assert (tmp_path / "outside.png").exists()
+
+
+def test_a_resume_with_another_chunk_size_is_told_which_one_resumes(tmp_path):
+    from auvjax.sim.store import ChunkStore
+    from auvjax.systems.schema import InvalidInput
+
+    ChunkStore(tmp_path, "k", 100, 4).open(resume=False)
+    for store, says in (
+        (ChunkStore(tmp_path, "k", 100, 8), "this sweep's chunks of 4 cases (now 8); resume with --chunk 4"),
+        (ChunkStore(tmp_path, "j", 100, 4), "chunks of another sweep (spec key k, 100 cases; now j, 100)"),
+    ):
+        with pytest.raises(InvalidInput, match=re.escape(says) + ".*--overwrite"):
+            store.check(resume=True)
+    ChunkStore(tmp_path, "k", 100, 4).check(resume=True)  # the same: resumed
