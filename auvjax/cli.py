@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -19,7 +20,13 @@ from .systems.schema import InvalidInput
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse that raises instead of printing usage, so every error is one line."""
+    """argparse that raises instead of printing usage, so every error is one line, and reads a
+    negative number in scientific notation (``-1e-3``) as a value, not a flag, as Python 3.13's
+    argparse does (3.11's takes only ``-1`` and ``-0.5``)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
 
     def error(self, message: str):
         raise InvalidInput(f"{self.prog}: error: {message}")

@@ -127,3 +127,12 @@ def test_a_loop_that_diverged_at_every_current_has_no_slope():
     assert all(math.isnan(v) for v in iss.slope(df))
     df["empirical_bound"] = [1.0, 2.0, 3.0]
     assert iss.slope(df) == pytest.approx((2.0, 1.0))
+
+
+def test_a_negative_number_in_scientific_notation_is_a_value_not_a_flag():
+    parser = cli.build_parser()
+    args = parser.parse_args(["estimate", "s.toml", *ESTIMATE[:2], "--threshold", "-1e3"])
+    assert args.threshold == -1000.0
+    assert parser.parse_args(["conditions", "--k1", "-2.5e-1", "--rd", "0.4"]).k1 == -0.25
+    with pytest.raises(cli.InvalidInput, match="--k1: expected one argument"):
+        parser.parse_args(["conditions", "--k1", "-x"])  # (still a flag, as it was)

@@ -120,7 +120,10 @@ def build(out: str | Path) -> str:
     try:
         return _page(out, meta, results)
     except (KeyError, TypeError, ValueError) as exc:
-        raise InvalidInput(f"{meta_path} lacks what a report needs ({type(exc).__name__}: {exc})") from None
+        raise InvalidInput(
+            f"{meta_path} lacks what a report needs, or holds it with the wrong type ({type(exc).__name__}: "
+            f"{exc}); run the sweep into {out} again"
+        ) from None
 
 
 def _page(out: Path, meta: dict, results: pd.DataFrame) -> str:
