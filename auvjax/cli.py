@@ -1457,8 +1457,11 @@ def _shared_flags(args: argparse.Namespace) -> None:
     if getattr(args, "seed", None) is not None:
         seed("--seed", args.seed)
     for flag in ("out", "output"):
-        if getattr(args, flag, None) == "":
+        path = getattr(args, flag, None)
+        if path == "":
             raise InvalidInput(f"--{flag} must name a path, got an empty one")
+        if path is not None and any(ord(c) < 32 or ord(c) == 127 for c in str(path)):
+            raise InvalidInput(f"--{flag} must not hold control characters (a newline, a tab): {str(path)!r}")
     if getattr(args, "max_cases", 1) < 1:
         raise InvalidInput(f"--max-cases must be >= 1, got {args.max_cases}")
 

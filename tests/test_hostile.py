@@ -103,6 +103,7 @@ REFUSED = [
     (["sweep", "/dev/zero"], "cannot read spec /dev/zero: not a regular file"),
     (["report", "folder", "--output", "folder"], "is a folder; name the page's file"),
     (["sweep", "bom.toml", "--out", ""], "--out must name a path, got an empty one"),
+    (["sweep", "bom.toml", "--out", "a\nb"], "--out must not hold control characters"),
     (["trajectory", "bom.toml", "--case", "1", "--max-cases", "0"], "--max-cases must be >= 1"),
 ]
 
