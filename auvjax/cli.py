@@ -285,7 +285,7 @@ def _sweep(args: argparse.Namespace) -> int:
     )
     rate = meta["traj_steps_per_s"]
     if meta["chunks_resumed"] == meta["n_chunks"]:
-        print(f"every case was already computed: {out}/{meta['results']} kept, the rest written again")
+        print("every case was already computed: nothing run; figures, worst cases and metadata written again")
     print(
         f"wrote {out}/{meta['results']} ({meta['n_cases']:,} rows), metadata.json, spec.toml"
         + (f" and {len(meta['figures'])} figure(s)" if meta["figures"] else "")
@@ -563,7 +563,7 @@ def _read_gains(path: str):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", pd.errors.ParserWarning)  # a row longer than the header
-            gains = pd.read_csv(io.StringIO(text), index_col=False)
+            gains = pd.read_csv(io.StringIO(text), index_col=False, skip_blank_lines=False)
     except pd.errors.ParserWarning:
         raise InvalidInput(f"cannot read --gains {path}: a row has more values than its header") from None
     except ValueError as exc:
@@ -572,6 +572,7 @@ def _read_gains(path: str):
     missing = set(cols) - set(gains.columns)
     if missing:
         raise InvalidInput(f"--gains needs the columns k1, k2, k3, k4, r_d; missing {sorted(missing)}")
+    gains = gains[~gains.isna().all(axis=1)]  # blank lines (kept until now: the lines are counted)
     try:
         values = {c: gains[c].to_numpy(float) for c in cols}
     except (TypeError, ValueError):
@@ -580,12 +581,12 @@ def _read_gains(path: str):
     for name, kind, why in CONTROLLER.restrict:
         schema = schema.restrict(name, kind, why)
     for name, column in values.items():
-        for line, value in enumerate(column, start=2):  # (line 1: the header)
+        for line, value in zip(gains.index + 2, column, strict=True):  # (line 1: the header)
             try:
                 schema[name].check(value)
             except InvalidInput as exc:
                 raise InvalidInput(f"--gains {path}, line {line}: {exc}") from None
-    return gains[cols].astype(float)
+    return gains[cols].astype(float).reset_index(drop=True)
 
 
 def _iss(args: argparse.Namespace) -> int:
@@ -596,7 +597,7 @@ def _iss(args: argparse.Namespace) -> int:
     gains = _gains(vehicle, rest)
     system = _system_for(args)
     _configure_devices(args.devices)
-    from .studies import iss
+    from .studies import budget, iss
     from .studies.scenarios import vehicle_of
     from .systems import theorem
     from .viz import plots
@@ -608,7 +609,9 @@ def _iss(args: argparse.Namespace) -> int:
         raise InvalidInput(f"--tail must be shorter than --t-final, got {args.tail} >= {args.t_final}")
     v = theorem.verdict(gains, r_d, vehicle_of(vehicle))
     t_final, tail, warning = iss.horizon(gains, r_d, vehicle_of(vehicle), args.t_final, args.tail)
-    iss.sim_config(t_final, tail).validate()  # (a horizon of too many steps)
+    sim = iss.sim_config(t_final, tail)
+    sim.validate()
+    budget.check_steps(sim.steps[0], 1, "shorten --t-final")
     out = _out(args.out)  # (before the compute: a refusal loses none)
     if warning:
         print(warning, file=sys.stderr)
@@ -1080,8 +1083,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.add_argument("spec", help="sweep spec file (see sweeps/)")
     sw.add_argument("--out", help="output folder (default: results/<spec name>)")
-    sw.add_argument("--resume", action="store_true", help="reuse the finished chunks of an interrupted run")
-    sw.add_argument("--overwrite", action="store_true", help="discard the chunks of an unfinished run")
+    sw.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the finished chunks of an interrupted run, or keep a finished sweep's table (same spec)",
+    )
+    sw.add_argument(
+        "--overwrite", action="store_true", help="discard an earlier run's chunks or results and recompute"
+    )
     sw.add_argument(
         "--devices", type=int, help="devices to shard over (CPU: host devices; default: one per core)"
     )

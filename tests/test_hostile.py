@@ -46,7 +46,7 @@ def d(tmp_path_factory):
         "m11_big.toml": TINY.replace("[grid]", "[base]\nm11 = 1e308\n[grid]"),
         "k1_big.toml": TINY.replace("values = [1.0, 2.0]", "values = [1.0, 1e300]"),
         "ragged.csv": "k1,k2,k3,k4,r_d\n1,1.59,3,2,0.4,5\n",
-        "short.csv": "k1,k2,k3,k4,r_d\n1,1.59,3,2,0.4\n1,1.59,3\n",
+        "short.csv": "k1,k2,k3,k4,r_d\n1,1.59,3,2,0.4\n\n1,1.59,3\n",  # (a blank line counted)
         "bom.toml": "\ufeff" + TINY,
     }
     for name, text in files.items():
@@ -93,12 +93,13 @@ REFUSED = [
     (["reproduce", "--rd", "1e308", "--out", "o"], "--rd must be 0 or between 1e-12 and 1e+12"),
     (["conditions", "--k1", "1e308", "--rd", "0.4"], "--k1 must be 0 or between"),
     (["iss", "--vc-max", "1e308", "--out", "o"], "--vc-max must be between 1e-12 and 1e+12"),
-    (["iss", "--t-final", "1e12", "--out", "o"], "steps per case, more than 100,000,000"),
+    (["iss", "--t-final", "1e12", "--out", "o"], "steps per case, more than 400,000,000"),
+    (["iss", "--t-final", "3e6", "--out", "o"], "150,000,000 steps per case is more than 100,000,000"),
     (["check", "--samples", "99999999999", "--out", "o"], "--samples must be between 1 and 50,000,000"),
     (["check", "--epsilon", "1e-300", "--out", "o"], "2.66e+301 (what --epsilon 1e-300 needs"),
     (["estimate", "bom.toml", *ESTIMATE, "--budget", "99999999999"], "--budget must be between 1 and"),
     (["check", "--gains", "ragged.csv", "--out", "o"], "a row has more values than its header"),
-    (["check", "--gains", "short.csv", "--out", "o"], "short.csv, line 3: k4 must be finite"),
+    (["check", "--gains", "short.csv", "--out", "o"], "short.csv, line 4: k4 must be finite"),
     (["check", "--gains", "/dev/zero", "--out", "o"], "cannot read --gains /dev/zero: not a regular file"),
     (["sweep", "/dev/zero"], "cannot read spec /dev/zero: not a regular file"),
     (["report", "folder", "--output", "folder"], "is a folder; name the page's file"),
@@ -137,3 +138,18 @@ def test_a_negative_number_in_scientific_notation_is_a_value_not_a_flag():
     assert parser.parse_args(["conditions", "--k1", "-2.5e-1", "--rd", "0.4"]).k1 == -0.25
     with pytest.raises(cli.InvalidInput, match="--k1: expected one argument"):
         parser.parse_args(["conditions", "--k1", "-x"])  # (still a flag, as it was)
+
+
+def test_the_guards_reruns_of_a_run_at_the_step_limit_are_not_refused():
+    """A spec may ask for up to MAX_STEPS_PER_CASE steps; its accuracy guard then re-runs a sample
+    at half and a quarter of the step, after the spec's cases are computed: never refused then."""
+    import dataclasses
+
+    from auvjax.studies import budget
+
+    sim = engine.SimConfig(t_final=1e4, dt=1e4 / engine.MAX_STEPS_PER_CASE)
+    budget.check_steps(sim.steps[0])  # accepted where a spec is read
+    for fraction in (2, 4):
+        dataclasses.replace(sim, dt=sim.dt / fraction, dtype="float64").validate()
+    with pytest.raises(cli.InvalidInput, match="more than 400,000,000"):
+        dataclasses.replace(sim, dt=sim.dt / 5).validate()

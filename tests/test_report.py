@@ -160,3 +160,7 @@ def test_a_run_that_computed_nothing_reports_no_throughput_rather_than_zero():
     assert report._throughput({"traj_steps_per_s": 2.5e7, "chunks_resumed": 0}) == "25 M trajectory-steps/s"
     resumed = report._throughput({"traj_steps_per_s": None, "chunks_resumed": 8})  # a finished sweep resumed
     assert resumed == "none: this run computed nothing (8 chunks resumed)"
+    kept = report._throughput(
+        {"traj_steps_per_s": None, "chunks_resumed": 8, "table_run": {"traj_steps_per_s": 3e7}}
+    )
+    assert kept.endswith("; the run that computed its table: 30 M trajectory-steps/s")

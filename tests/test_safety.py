@@ -156,6 +156,7 @@ def test_a_finished_sweep_is_kept_unless_asked_and_its_stale_figures_go(tmp_path
     assert run(two).returncode == 0
     assert (out / "line_success_mean_V_C.png").exists() and (out / "line_success_mean_V_C.csv").exists()
     first, written = pd.read_parquet(table), table.stat().st_mtime_ns
+    computed = json.loads((out / "metadata.json").read_text())
     for spec, flags, says in (
         (two, (), "holds the results of a finished sweep (1,536 cases); pass --resume"),
         (other, ("--resume",), "holds another sweep's results"),
@@ -171,6 +172,8 @@ def test_a_finished_sweep_is_kept_unless_asked_and_its_stale_figures_go(tmp_path
     assert table.stat().st_mtime_ns == written  # kept as it was, not written again
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["chunks_resumed"] == meta["n_chunks"] == 96 and meta["compute_s"] == 0
+    assert meta["table_run"]["compute_s"] == computed["compute_s"] > 0  # how the kept table was computed
+    assert meta["table_run"]["versions"] == computed["versions"]
     assert sorted(p.name for p in out.glob("*.png")) == meta["figures"] == ["line_tail_pos_err_max_V_C.png"]
     assert not (out / "line_success_mean_V_C.csv").exists()
     assert (out / "spec.toml").read_text() == one.read_text()
@@ -194,10 +197,62 @@ def test_only_an_earlier_runs_own_files_inside_its_folder_are_deleted(tmp_path):
     for name in ("old.png", "old.csv", "kept.png", "kept.csv", "mine.txt"):
         (out / name).write_text("x")
     (tmp_path / "outside.png").write_text("x")
-    earlier = {"spec_key": "a", "figures": ["old.png", "kept.png", "../outside.png", 3], "trajectories": None}
+    (out / "spec.toml").write_text("x")
+    earlier = {
+        "spec_key": "a",
+        "figures": ["old.png", "kept.png", "../outside.png", 3, "spec.toml", ".png"],
+        "trajectories": ["spec.toml", "trajectories/../spec.toml"],
+    }
     sweep_mod._remove_stale(out, earlier, {"spec_key": "b", "figures": ["kept.png"]})
-    assert sorted(p.name for p in out.iterdir()) == ["kept.csv", "kept.png", "mine.txt"]
+    assert sorted(p.name for p in out.iterdir()) == ["kept.csv", "kept.png", "mine.txt", "spec.toml"]
     assert (tmp_path / "outside.png").exists()
+    damaged = ({"figures": 5}, {"figures": "old.png"}, {"trajectories": 3}, {"worst_trajectories": True})
+    for meta in damaged:
+        assert sweep_mod._outputs(meta) == set()  # (nothing named, nothing deleted, no traceback)
+
+
+def test_a_kept_table_must_have_every_column_and_this_auvjaxs_version(tmp_path):
+    from auvjax.studies import spec as spec_mod
+
+    path = tmp_path / "s.toml"
+    path.write_text(SPEC)
+    spec = spec_mod.load(path)
+    names = ["case", "status", "success", *sweep_mod.engine.METRIC_NAMES, "V_C", "x0"]
+    whole = pd.DataFrame({n: range(spec.n_cases) for n in names})
+    whole.to_parquet(tmp_path / "t.parquet")
+    assert sweep_mod._unreadable(tmp_path / "t.parquet", spec) is None
+    whole.drop(columns="tail_pos_err").to_parquet(tmp_path / "t.parquet")
+    assert "lacks the column(s) tail_pos_err" in sweep_mod._unreadable(tmp_path / "t.parquet", spec)
+    whole.iloc[1:].to_parquet(tmp_path / "t.parquet")
+    assert "not one for each of the 1,536 cases" in sweep_mod._unreadable(tmp_path / "t.parquet", spec)
+    now = sweep_mod._versions()["auvjax"]
+    assert sweep_mod._other_version({"versions": {"auvjax": now}}) is None
+    assert "computed by auvjax 0.0.1" in sweep_mod._other_version({"versions": {"auvjax": "0.0.1"}})
+    assert "computed by auvjax None" in sweep_mod._other_version({"versions": "damaged"})
+
+
+def test_a_damaged_manifest_is_refused_in_one_line_and_not_trusted(tmp_path):
+    from auvjax.sim.store import ChunkStore
+    from auvjax.systems.schema import InvalidInput
+
+    store = ChunkStore(tmp_path, "k", 100, 4)
+    store.open(resume=False)
+    for damaged in ("", "[1]", '{"key": "k"}', '{"key": "k", "n_cases": "100", "chunk": 4}'):
+        (store.dir / "_manifest.json").write_text(damaged)
+        for resume in (False, True):
+            with pytest.raises(InvalidInput, match="is damaged, so the chunks beside it cannot be trusted"):
+                store.check(resume)
+    assert not list(store.dir.glob(".*.tmp"))  # (the manifest is written through a temporary file)
+
+
+def test_resume_and_overwrite_exclude_each_other_in_python_too(tmp_path):
+    from auvjax.studies import spec as spec_mod
+    from auvjax.systems.schema import InvalidInput
+
+    (tmp_path / "s.toml").write_text(SPEC)
+    with pytest.raises(InvalidInput, match="exclude each other"):
+        sweep_mod.run_sweep(spec_mod.load(tmp_path / "s.toml"), tmp_path / "o", resume=True, overwrite=True)
+    assert not (tmp_path / "o").exists()  # refused before the folder is made
 
 
 def test_a_resume_with_another_chunk_size_is_told_which_one_resumes(tmp_path):

@@ -39,8 +39,13 @@ METRIC_NAMES = tuple(f for f in Metrics._fields if f != "status")
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 #: The column that names a case's controller when a run compares several Systems.
 CONTROLLER = "controller"
-#: Steps per case beyond which a run is refused (hours for one trajectory).
+#: Steps per case beyond which a person's run is refused (hours for one trajectory; checked where
+#: a spec or a command's settings are read, :func:`auvjax.studies.budget.check_steps`).
 MAX_STEPS_PER_CASE = 100_000_000
+#: Steps per case beyond which every run is refused (:meth:`SimConfig.validate`): the accuracy
+#: guard re-runs its sample of a run that passed :data:`MAX_STEPS_PER_CASE` at a half and a
+#: quarter of its step, which must not be refused after the run's cases are computed.
+HARD_MAX_STEPS = 4 * MAX_STEPS_PER_CASE
 
 
 @dataclass(frozen=True)
@@ -73,10 +78,10 @@ class SimConfig:
             raise InvalidInput(
                 f"[sim].dt must be at least {tiny:.3g} s, the smallest {self.dtype} step, got {self.dt!r}"
             )
-        if not self.t_final / self.dt <= MAX_STEPS_PER_CASE:
+        if not self.t_final / self.dt <= HARD_MAX_STEPS:
             raise InvalidInput(
                 f"t_final / dt = {self.t_final:g} s / {self.dt:g} s is {self.t_final / self.dt:.3g} steps "
-                f"per case, more than {MAX_STEPS_PER_CASE:,} (hours for one trajectory); raise dt or "
+                f"per case, more than {HARD_MAX_STEPS:,} (hours for one trajectory); raise dt or "
                 "shorten t_final"
             )
         if isinstance(self.tail, bool) or not (

@@ -106,8 +106,26 @@ class ChunkStore:
         return self.dir / f"part-{i:06d}.parquet"
 
     def existing(self) -> dict | None:
+        """The manifest of the chunks in this store's folder, None when there is none.
+
+        Raises:
+            InvalidInput: it cannot be read, or is not a manifest (damaged: the chunks beside it
+                are not trusted).
+        """
         path = self.dir / "_manifest.json"
-        return json.loads(path.read_text()) if path.exists() else None
+        if not path.exists():
+            return None
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            old = exc
+        fields = {"key": str, "n_cases": int, "chunk": int}
+        if not isinstance(old, dict) or not all(isinstance(old.get(k), t) for k, t in fields.items()):
+            raise InvalidInput(
+                f"{path} is damaged, so the chunks beside it cannot be trusted; pass --overwrite to "
+                "discard them (or write elsewhere, --out)"
+            )
+        return old
 
     def check(self, resume: bool) -> None:
         """Refuse what :meth:`open` would discard or cannot reuse: an earlier run's chunks without
@@ -153,13 +171,13 @@ class ChunkStore:
         if not resume or not old:
             shutil.rmtree(self.dir, ignore_errors=True)
             self.dir.mkdir(parents=True)
-            (self.dir / "_manifest.json").write_text(json.dumps(self.manifest))
+            write_atomically(self.dir / "_manifest.json", json.dumps(self.manifest))
             return set()
         return {int(p.stem.split("-")[1]) for p in done}
 
     def finish(self) -> None:
         """Mark the store as a finished run's results (kept as a dataset, not discarded)."""
-        (self.dir / "_manifest.json").write_text(json.dumps({**self.manifest, "finished": True}))
+        write_atomically(self.dir / "_manifest.json", json.dumps({**self.manifest, "finished": True}))
 
     def write(self, i: int, df: pd.DataFrame) -> None:
         tmp = self.dir / f".{self._path(i).name}.tmp"  # hidden: dataset readers skip it
@@ -182,6 +200,14 @@ class ChunkStore:
 
     def clear(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def write_atomically(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a hidden temporary file beside it: a reader, or a run
+    killed while writing, sees the old file whole or the new one, never part of one."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def finished_refusal(where: Path, n_cases: int) -> str:

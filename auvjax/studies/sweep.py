@@ -20,7 +20,7 @@ import pandas as pd
 
 from ..sim import engine
 from ..sim.engine import CONTROLLER
-from ..sim.store import ChunkStore, FolderLock, Results, finished_refusal, output_folder
+from ..sim.store import ChunkStore, FolderLock, Results, finished_refusal, output_folder, write_atomically
 from ..systems import inputs as inputs_mod
 from ..systems import theorem, yang_li
 from ..systems.schema import InvalidInput
@@ -564,6 +564,8 @@ def run_sweep(
     or ``overwrite`` (recomputed). Files that an earlier run wrote there and this one does not (a
     figure its spec no longer draws) are deleted once this run's are written.
     """
+    if resume and overwrite:
+        raise InvalidInput("--resume and --overwrite exclude each other")
     t0 = time.perf_counter()
     out = output_folder(out)
     with FolderLock(out):
@@ -572,7 +574,8 @@ def run_sweep(
         spec, step = choose_step(spec)
         kept = _kept_table(spec, out) if resume else None
         feasible(spec)
-        check_disk(spec, out)
+        if kept is None:  # (a kept table writes nothing of its size)
+            check_disk(spec, out)
         if announce is not None:
             announce(spec, step)
         return _run_sweep(spec, out, t0, resume, overwrite, devices, chunk, progress, scheduler, step, kept)
@@ -613,10 +616,10 @@ def _finished_table(out: Path) -> dict | None:
     return meta if (out / "results.parquet").is_file() else None
 
 
-def _kept_table(spec: Spec, out: Path) -> tuple[Results, engine.RunInfo] | None:
-    """A resumed finished one-file sweep's table and how it was run, when it is this spec's and
-    reads back whole with a row per case; None when there is none. One that does not read back is
-    recomputed, with a warning, never trusted.
+def _kept_table(spec: Spec, out: Path) -> tuple[Results, engine.RunInfo, dict] | None:
+    """A resumed finished one-file sweep's table, the run info to record and how the table was
+    computed, when it is this spec's, this auvjax's, and reads back whole with a row per case;
+    None when there is none. One that does not is recomputed, with a warning, never trusted.
 
     Raises:
         InvalidInput: the table is another spec's.
@@ -630,7 +633,7 @@ def _kept_table(spec: Spec, out: Path) -> tuple[Results, engine.RunInfo] | None:
             f"{path} holds another sweep's results (spec key {earlier['spec_key']}, now {spec.key}); "
             "--resume needs the same spec; pass --overwrite to replace them, or write elsewhere (--out)"
         )
-    why = _unreadable(path, spec.n_cases)
+    why = _unreadable(path, spec) or _other_version(earlier)
     if why:
         _stderr_warning(f"{path} cannot be trusted ({why}); recomputing it")
         return None
@@ -652,38 +655,63 @@ def _kept_table(spec: Spec, out: Path) -> tuple[Results, engine.RunInfo] | None:
         dt_used=dt,
         compute_s=0.0,
     )
-    return Results([path]), info
+    return Results([path]), info, _table_run(earlier)
 
 
-def _unreadable(path: Path, n_cases: int) -> str | None:
-    """Why a one-file table is not a whole results table of ``n_cases`` cases, or None."""
+def _table_run(earlier: dict) -> dict:
+    """How a kept table was computed: its run's timings and versions (from that run, or carried
+    over by a resume before this one)."""
+    if isinstance(earlier.get("table_run"), dict):
+        return earlier["table_run"]
+    return {k: earlier.get(k) for k in ("wall_s", "compute_s", "traj_steps_per_s", "devices", "versions")}
+
+
+def _unreadable(path: Path, spec: Spec) -> str | None:
+    """Why a one-file table is not a whole results table of ``spec`` (every column its rows
+    have, a row per case), or None."""
     import pyarrow.parquet as pq
 
     try:
         table = pq.read_table(path)
     except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for a damaged file
         return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-    cases = table.column("case").to_numpy() if "case" in table.column_names else None
-    if cases is None or len(cases) != n_cases or not np.array_equal(cases, np.arange(n_cases)):
-        return f"it holds {table.num_rows:,} rows, not one for each of the {n_cases:,} cases"
+    need = {"case", "status", "success", *engine.METRIC_NAMES, *(a.name for a in (*spec.grid, *spec.random))}
+    missing = sorted(need - set(table.column_names))
+    if missing:
+        return f"it lacks the column(s) {', '.join(missing)}"
+    n, cases = spec.n_cases, table.column("case").to_numpy()
+    if len(cases) != n or not np.array_equal(cases, np.arange(n)):
+        return f"it holds {table.num_rows:,} rows, not one for each of the {n:,} cases"
     return None
 
 
+def _other_version(earlier: dict) -> str | None:
+    """Why a kept table's run is not this auvjax's (its rows could differ), or None."""
+    was = (earlier.get("versions") or {}).get("auvjax") if isinstance(earlier.get("versions"), dict) else None
+    now = _versions()["auvjax"]
+    return None if was == now else f"it was computed by auvjax {was}, this is {now}"
+
+
 def _outputs(meta: dict | None) -> set[str]:
-    """The files a sweep's metadata names: its tables, figures (each a PNG and a CSV) and saved
-    trajectories, relative to its folder."""
-    if meta is None:
-        return set()
-    names = {"metadata.json", "worst.parquet"}
-    if meta.get("results") == "results.parquet":
-        names.add("results.parquet")
-    for f in meta.get("figures") or []:
-        if isinstance(f, str):
-            names |= {f, str(Path(f).with_suffix(".csv"))}
-    names |= {t for t in meta.get("trajectories") or [] if isinstance(t, str)}
-    for w in meta.get("worst_trajectories") or []:
-        if isinstance(w, dict) and isinstance(w.get("csv"), str):
-            names.add(w["csv"])
+    """The figures (each a PNG and its CSV) and saved trajectories (CSVs under ``trajectories/``)
+    a sweep's metadata names, relative to its folder: only names a sweep writes, whatever else a
+    damaged or edited metadata holds (never its tables, spec or lock)."""
+
+    def listed(key: str) -> list:
+        v = (meta or {}).get(key)
+        return v if isinstance(v, list) else []
+
+    names = set()
+    for f in listed("figures"):
+        if isinstance(f, str) and "/" not in f and f.endswith(".png") and len(f) > 4:
+            names |= {f, f[:-4] + ".csv"}
+    saved = [
+        *listed("trajectories"),
+        *(w.get("csv") for w in listed("worst_trajectories") if isinstance(w, dict)),
+    ]
+    for t in saved:
+        if isinstance(t, str) and t.startswith("trajectories/") and t.endswith(".csv") and t.count("/") == 1:
+            names.add(t)
     return names
 
 
@@ -830,7 +858,7 @@ def _sweep_with(
             return rows
 
         if kept is not None:
-            results, info = kept
+            results, info, table_run = kept
         else:
             info = _computed(spec, source, system, chunk, store, resume, executor, progress, finish)
     finally:
@@ -905,8 +933,9 @@ def _sweep_with(
         "worst_trajectories": trajectories["worst"],
         "spec_key": spec.key,
         "versions": _versions(),
+        **({"table_run": table_run} if kept is not None else {}),  # (a kept table's own run)
     }
-    (out / "metadata.json").write_text(json.dumps(meta, indent=2, default=float) + "\n")
+    write_atomically(out / "metadata.json", json.dumps(meta, indent=2, default=float) + "\n")
     if joined is not None:  # only now: the table and the metadata mark the finished sweep
         store.clear()
     _remove_stale(out, earlier, meta)

@@ -72,7 +72,12 @@ def _throughput(meta: dict) -> str:
     rate = meta.get("traj_steps_per_s")
     if rate:
         return f"{rate / 1e6:.3g} M trajectory-steps/s"
-    return f"none: this run computed nothing ({meta.get('chunks_resumed')} chunks resumed)"
+    said = f"none: this run computed nothing ({meta.get('chunks_resumed')} chunks resumed)"
+    table = meta.get("table_run")
+    earlier = table.get("traj_steps_per_s") if isinstance(table, dict) else None
+    return said + (
+        f"; the run that computed its table: {earlier / 1e6:.3g} M trajectory-steps/s" if earlier else ""
+    )
 
 
 def _rate_note(meta: dict) -> str:
