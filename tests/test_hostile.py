@@ -45,6 +45,7 @@ def d(tmp_path_factory):
         "x0_big.toml": TINY.replace("[grid]", "[base]\ny0 = 1e308\n[grid]"),
         "m11_big.toml": TINY.replace("[grid]", "[base]\nm11 = 1e308\n[grid]"),
         "k1_big.toml": TINY.replace("values = [1.0, 2.0]", "values = [1.0, 1e300]"),
+        "limit_big.toml": TINY.replace("[grid]", "[base]\nF_u_max = 1e15\n[grid]"),
         "ragged.csv": "k1,k2,k3,k4,r_d\n1,1.59,3,2,0.4,5\n",
         "short.csv": "k1,k2,k3,k4,r_d\n1,1.59,3,2,0.4\n\n1,1.59,3\n",  # (a blank line counted)
         "bom.toml": "\ufeff" + TINY,
@@ -89,6 +90,7 @@ REFUSED = [
     (["sweep", "x0_big.toml", "--out", "o"], "y0 must be at most 1e+12 in magnitude"),
     (["sweep", "m11_big.toml", "--out", "o"], "m11 must be at most 1e+12 in magnitude"),
     (["sweep", "k1_big.toml", "--out", "o"], "k1 must be at most 1e+12 in magnitude"),
+    (["sweep", "limit_big.toml", "--out", "o"], "quantities overflow; inf for no limit), got 1e+15"),
     (["reproduce", "--m22", "1e-300", "--out", "o"], "m22 must be at least 1e-12"),
     (["reproduce", "--rd", "1e308", "--out", "o"], "--rd must be 0 or between 1e-12 and 1e+12"),
     (["conditions", "--k1", "1e308", "--rd", "0.4"], "--k1 must be 0 or between"),

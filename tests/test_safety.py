@@ -267,3 +267,19 @@ def test_a_resume_with_another_chunk_size_is_told_which_one_resumes(tmp_path):
         with pytest.raises(InvalidInput, match=re.escape(says) + ".*--overwrite"):
             store.check(resume=True)
     ChunkStore(tmp_path, "k", 100, 4).check(resume=True)  # the same: resumed
+
+
+def test_a_kept_table_starts_no_cluster(tmp_path, monkeypatch):
+    from auvjax.sim import executors
+    from auvjax.studies import spec as spec_mod
+
+    (tmp_path / "s.toml").write_text(SPEC.replace("dt = 0.01", "dt = 0.1"))
+    spec = spec_mod.load(tmp_path / "s.toml")
+    sweep_mod.run_sweep(spec, tmp_path / "o", progress=False)
+
+    def connect(scheduler):
+        raise AssertionError(f"a cluster was started ({scheduler}) for a table that is kept")
+
+    monkeypatch.setattr(executors, "connect", connect)
+    meta = sweep_mod.run_sweep(spec, tmp_path / "o", progress=False, resume=True, scheduler="local:1")
+    assert meta["chunks_resumed"] == meta["n_chunks"] and "table_run" in meta

@@ -64,9 +64,10 @@ class InputSpec:
             raise InvalidInput(f"{self.name} must be >= 0{why}, got min {a.min():.6g}")
         big = np.abs(np.where(np.isfinite(a), a, 0.0))
         if np.any(big > MAX_MAGNITUDE):
+            unlimited = "; inf for no limit" if self.kind == "limit" else ""
             raise InvalidInput(
                 f"{self.name} must be at most {MAX_MAGNITUDE:g} in magnitude (beyond, the model's "
-                f"quantities overflow), got {a.flat[np.argmax(big)]:.6g}"
+                f"quantities overflow{unlimited}), got {a.flat[np.argmax(big)]:.6g}"
             )
         if self.kind in ("positive", "limit") and np.any(a < MIN_POSITIVE):
             reason = "; ".join(filter(None, (self.why, "below, dividing by it overflows")))
