@@ -151,3 +151,35 @@ def auvjax_together(commands, *, timeout=300, **kwargs):
     return run_together(
         [argv(c) for c in commands], capture_output=True, text=True, timeout=timeout, **kwargs
     )
+
+
+class Ran(Exception):
+    """A command reached its computation (:func:`stop_before_computing`)."""
+
+
+def ran(*args, **kwargs):
+    raise Ran
+
+
+#: What the commands compute with, replaced by :func:`ran` to test all that comes before.
+COMPUTATIONS = (
+    ("auvjax.sim.engine", "run"),
+    ("auvjax.sim.engine", "simulate"),
+    ("auvjax.studies.falsify", "search"),
+    ("auvjax.studies.bench", "benchmark"),
+    ("auvjax.studies.tune", "tune"),
+    ("auvjax.studies.certify", "run"),
+    ("auvjax.studies.iss", "iss_table"),
+)
+
+
+def stop_before_computing(mp: pytest.MonkeyPatch, folder) -> None:
+    """In ``mp``'s context, ``cli.main`` runs in this process up to a computation, which raises
+    :class:`Ran`; default output folders go under ``folder``; JAX's settings are left alone."""
+    from auvjax import cli
+
+    for module, name in COMPUTATIONS:
+        mp.setattr(importlib.import_module(module), name, ran)
+    mp.chdir(folder)
+    mp.setattr(cli, "_host_devices", lambda n: None)  # the backend has started in this process
+    mp.setattr(cli, "_compile_cache", lambda: None)

@@ -8,20 +8,12 @@ import math
 from pathlib import Path
 
 import pytest
+from conftest import Ran, ran, stop_before_computing
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from auvjax import cli
-from auvjax.sim import engine, executors
-from auvjax.studies import bench, certify, falsify, tune
-
-
-class Ran(Exception):
-    """Validation passed: the command reached its computation."""
-
-
-def ran(*args, **kwargs):
-    raise Ran
+from auvjax.sim import executors
 
 
 @pytest.fixture(scope="module")
@@ -151,19 +143,8 @@ def test_every_command_refuses_bad_input_in_one_line_or_runs(data, files):
 
     out, err = io.StringIO(), io.StringIO()
     with pytest.MonkeyPatch.context() as mp:
-        for target, name in (
-            (engine, "run"),
-            (engine, "simulate"),
-            (falsify, "search"),
-            (bench, "benchmark"),
-            (tune, "tune"),
-            (certify, "run"),
-        ):
-            mp.setattr(target, name, ran)
+        stop_before_computing(mp, files)
         mp.setattr(executors, "connect", connect)
-        mp.chdir(files)  # default output folders (results/<name>) go under the test's folder
-        mp.setattr(cli, "_host_devices", lambda n: None)  # the backend has started in this process
-        mp.setattr(cli, "_compile_cache", lambda: None)  # (leave this process's JAX settings alone)
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             try:
                 code = cli.main(words)

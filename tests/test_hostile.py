@@ -7,10 +7,11 @@ import math
 
 import pandas as pd
 import pytest
+from conftest import Ran, stop_before_computing
 
 from auvjax import cli
 from auvjax.sim import engine
-from auvjax.studies import bench, certify, falsify, iss, tune
+from auvjax.studies import iss
 
 TINY = """name = "tiny"
 [sim]
@@ -24,14 +25,6 @@ samples = 3
 seed = 1
 x0 = { uniform = [-1.0, 1.0] }
 """
-
-
-class Ran(Exception):
-    """The command reached its computation."""
-
-
-def ran(*args, **kwargs):
-    raise Ran
 
 
 @pytest.fixture(scope="module")
@@ -60,19 +53,7 @@ def main(words, d):
     """``(exit code, stderr)`` of ``auvjax WORDS`` in this process, every computation a sentinel."""
     err = io.StringIO()
     with pytest.MonkeyPatch.context() as mp:
-        for target, name in (
-            (engine, "run"),
-            (engine, "simulate"),
-            (falsify, "search"),
-            (bench, "benchmark"),
-            (tune, "tune"),
-            (certify, "run"),
-            (iss, "iss_table"),
-        ):
-            mp.setattr(target, name, ran)
-        mp.chdir(d)
-        mp.setattr(cli, "_host_devices", lambda n: None)
-        mp.setattr(cli, "_compile_cache", lambda: None)
+        stop_before_computing(mp, d)
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
             code = cli.main([str(w) for w in words])
     return code, err.getvalue().strip()
