@@ -107,7 +107,10 @@ def _gains(vehicle: dict, given: dict):
 
     v = vehicle_of(vehicle)
     tied = Gains.tied(k1=given.get("k1", 1.0), k3=given.get("k3", 3.0), k4=given.get("k4", 2.0), vehicle=v)
-    return tied if "k2" not in given else tied._replace(k2=given["k2"])
+    if "k2" in given:
+        return tied._replace(k2=given["k2"])
+    _magnitude("k2 (tied: k1 m11 / m22; give --k2)", float(tied.k2))
+    return tied
 
 
 def _vehicle_line(vehicle: dict) -> str:
@@ -149,6 +152,9 @@ def _positive(name: str, value: float, unit: str = "") -> None:
 
 #: What the running command holds until it ends (the lock on its output folder).
 _HELD = contextlib.ExitStack()
+#: Output folders the running command created: removed again if it is refused and they hold
+#: nothing but its lock.
+_CREATED: list[Path] = []
 
 
 def _out(path: str | Path) -> Path:
@@ -156,9 +162,21 @@ def _out(path: str | Path) -> Path:
     (a second writer into it is refused, naming this one)."""
     from .sim.store import FolderLock, output_folder
 
+    new = not Path(path).exists()
     out = output_folder(path)
+    if new:
+        _CREATED.append(out)
     _HELD.enter_context(FolderLock(out))
     return out
+
+
+def _remove_unused(folders: list[Path]) -> None:
+    """Remove the folders a refused command created, where it wrote nothing but its lock."""
+    for folder in folders:
+        with contextlib.suppress(OSError):
+            if {p.name for p in folder.iterdir()} <= {".auvjax.lock"}:
+                (folder / ".auvjax.lock").unlink(missing_ok=True)
+                folder.rmdir()
 
 
 # --- commands -----------------------------------------------------------------------------------
@@ -573,6 +591,8 @@ def _read_gains(path: str):
     if missing:
         raise InvalidInput(f"--gains needs the columns k1, k2, k3, k4, r_d; missing {sorted(missing)}")
     gains = gains[~gains.isna().all(axis=1)]  # blank lines (kept until now: the lines are counted)
+    if gains.empty:
+        raise InvalidInput(f"--gains {path} holds no gain sets (a header, no rows)")
     try:
         values = {c: gains[c].to_numpy(float) for c in cols}
     except (TypeError, ValueError):
@@ -1477,6 +1497,7 @@ def _shared_flags(args: argparse.Namespace) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``auvjax`` console script and ``python -m auvjax``."""
+    _CREATED.clear()  # (of an earlier call in this process)
     try:
         args = build_parser().parse_args(argv)
         _shared_flags(args)
@@ -1490,6 +1511,7 @@ def main(argv: list[str] | None = None) -> int:
     except InvalidInput as exc:
         msg = str(exc)
         print(msg if msg.startswith("auvjax") else f"auvjax: error: {msg}", file=sys.stderr)
+        _remove_unused(_CREATED)
         return 2
     except KeyboardInterrupt:
         print("auvjax: interrupted", file=sys.stderr)

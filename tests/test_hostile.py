@@ -75,6 +75,7 @@ REFUSED = [
     (["reproduce", "--m22", "1e-300", "--out", "o"], "m22 must be at least 1e-12"),
     (["reproduce", "--rd", "1e308", "--out", "o"], "--rd must be 0 or between 1e-12 and 1e+12"),
     (["conditions", "--k1", "1e308", "--rd", "0.4"], "--k1 must be 0 or between"),
+    (["iss", "--k1", "1e12", "--out", "o"], "k2 (tied: k1 m11 / m22; give --k2) must be 0 or between"),
     (["iss", "--vc-max", "1e308", "--out", "o"], "--vc-max must be between 1e-12 and 1e+12"),
     (["iss", "--t-final", "1e12", "--out", "o"], "steps per case, more than 400,000,000"),
     (["iss", "--t-final", "3e6", "--out", "o"], "150,000,000 steps per case is more than 100,000,000"),
@@ -136,3 +137,22 @@ def test_the_guards_reruns_of_a_run_at_the_step_limit_are_not_refused():
         dataclasses.replace(sim, dt=sim.dt / fraction, dtype="float64").validate()
     with pytest.raises(cli.InvalidInput, match="more than 400,000,000"):
         dataclasses.replace(sim, dt=sim.dt / 5).validate()
+
+
+def test_a_command_refused_while_it_computes_leaves_no_empty_folder(d, tmp_path):
+    """check takes its folder before it computes (a refusal there loses nothing); refused then,
+    the folder it created and left empty goes, one that was there stays."""
+    (d / "header.csv").write_text("k1,k2,k3,k4,r_d\n")
+    code, err = main(["check", "--gains", "header.csv", "--out", tmp_path / "new"], d)
+    assert code == 2 and "holds no gain sets" in err
+    (tmp_path / "there").mkdir()
+    with pytest.MonkeyPatch.context() as mp:  # a refusal from inside the computation
+        mp.setattr("auvjax.studies.check.run_check", _refuse)
+        for out in ("new", "there"):
+            code, err = main(["check", "--out", tmp_path / out, "--samples", "2"], d)
+            assert code == 2 and "refused while computing" in err, err
+    assert not (tmp_path / "new").exists() and (tmp_path / "there").is_dir()
+
+
+def _refuse(*args, **kwargs):
+    raise cli.InvalidInput("refused while computing")
