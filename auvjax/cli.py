@@ -709,6 +709,8 @@ def _report(args: argparse.Namespace) -> int:
         target = Path(args.output)
         if target.is_dir():
             raise InvalidInput(f"--output {target} is a folder; name the page's file: {target}/report.html")
+        if not target.parent.exists():
+            _CREATED.append(target.parent)  # (removed again if DIR turns out to hold no sweep)
         output_folder(target.parent)
     if Path(args.dir).is_dir():  # not while a sweep is writing it
         _HELD.enter_context(FolderLock(args.dir))

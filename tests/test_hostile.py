@@ -156,3 +156,9 @@ def test_a_command_refused_while_it_computes_leaves_no_empty_folder(d, tmp_path)
 
 def _refuse(*args, **kwargs):
     raise cli.InvalidInput("refused while computing")
+
+
+def test_a_refused_report_leaves_no_folder_for_its_page(d, tmp_path):
+    code, err = main(["report", "folder", "--output", tmp_path / "new" / "page.html"], d)
+    assert code == 2 and "holds no finished sweep" in err
+    assert not (tmp_path / "new").exists()
