@@ -86,18 +86,13 @@ def _study(args: argparse.Namespace, keys=("k1", "k2", "k3", "k4", "r_d")) -> tu
 
 
 def _magnitude(flag: str, value: float) -> None:
-    """A gain or reference rate the model can multiply and divide by: finite, at most
-    :data:`~auvjax.systems.schema.MAX_MAGNITUDE` in magnitude, and 0 or at least
-    :data:`~auvjax.systems.schema.MIN_POSITIVE`."""
-    from .systems.schema import MAX_MAGNITUDE, MIN_POSITIVE
+    """A gain or reference rate given by a flag: finite, and within the inputs' bounds
+    (:meth:`~auvjax.systems.schema.InputSpec.check`, the one rule for every input)."""
+    from .systems.schema import InputSpec
 
     if not math.isfinite(value):
         raise InvalidInput(f"{flag} must be a finite number, got {value}")
-    if not (value == 0 or MIN_POSITIVE <= abs(value) <= MAX_MAGNITUDE):
-        raise InvalidInput(
-            f"{flag} must be 0 or between {MIN_POSITIVE:g} and {MAX_MAGNITUDE:g} in magnitude (beyond, "
-            f"the model's quantities overflow), got {value:g}"
-        )
+    InputSpec(flag, None, "real").check(value)
 
 
 def _gains(vehicle: dict, given: dict):
@@ -139,15 +134,11 @@ def _system_for(args: argparse.Namespace):
 
 
 def _positive(name: str, value: float, unit: str = "") -> None:
-    from .systems.schema import MAX_MAGNITUDE, MIN_POSITIVE
+    from .systems.schema import InputSpec
 
     if not (math.isfinite(value) and value > 0):
         raise InvalidInput(f"{name} must be a finite number > 0{unit}, got {value}")
-    if not MIN_POSITIVE <= value <= MAX_MAGNITUDE:
-        raise InvalidInput(
-            f"{name} must be between {MIN_POSITIVE:g} and {MAX_MAGNITUDE:g}{unit} (beyond, the model's "
-            f"quantities overflow), got {value:g}"
-        )
+    InputSpec(name, None, "positive", unit.strip()).check(value)  # (the inputs' bounds)
 
 
 #: What the running command holds until it ends (the lock on its output folder).
@@ -601,11 +592,14 @@ def _read_gains(path: str):
     for name, kind, why in CONTROLLER.restrict:
         schema = schema.restrict(name, kind, why)
     for name, column in values.items():
-        for line, value in zip(gains.index + 2, column, strict=True):  # (line 1: the header)
-            try:
-                schema[name].check(value)
-            except InvalidInput as exc:
-                raise InvalidInput(f"--gains {path}, line {line}: {exc}") from None
+        try:
+            schema[name].check(column)  # the whole column at once; its first bad line if it fails
+        except InvalidInput:
+            for line, value in zip(gains.index + 2, column, strict=True):  # (line 1: the header)
+                try:
+                    schema[name].check(value)
+                except InvalidInput as exc:
+                    raise InvalidInput(f"--gains {path}, line {line}: {exc}") from None
     return gains[cols].astype(float).reset_index(drop=True)
 
 
