@@ -151,13 +151,22 @@ _CREATED: list[Path] = []
 def _out(path: str | Path) -> Path:
     """The command's output folder: created, checked writable, and locked until the command ends
     (a second writer into it is refused, naming this one)."""
-    from .sim.store import FolderLock, output_folder
+    from .sim.store import FolderLock
+
+    out = _made(path)
+    _HELD.enter_context(FolderLock(out))
+    return out
+
+
+def _made(path: str | Path) -> Path:
+    """:func:`~auvjax.sim.store.output_folder`, remembered when it is new: a refused command
+    removes it again if it left it empty (:func:`_remove_unused`)."""
+    from .sim.store import output_folder
 
     new = not Path(path).exists()
     out = output_folder(path)
     if new:
         _CREATED.append(out)
-    _HELD.enter_context(FolderLock(out))
     return out
 
 
@@ -462,10 +471,10 @@ def _check(args: argparse.Namespace) -> int:
             need = confidence.samples_for(args.epsilon, args.confidence, len(CLAIMS))
             share = min(CheckConfig.zero_current_share, 1 - CheckConfig.zero_current_share)
             args.samples = math.ceil(need / (share * UNDECIDED_MARGIN))
-    from .studies.budget import MAX_CASES
+    from .studies.budget import MAX_CASES, count
 
     if not 1 <= args.samples <= MAX_CASES:
-        got = f"{args.samples:,}" if args.samples < 1e15 else f"{args.samples:.3g}"
+        got = count(args.samples)
         if args.epsilon is not None:
             got += f" (what --epsilon {args.epsilon:g} needs at --confidence {args.confidence:g})"
         raise InvalidInput(f"--samples must be between 1 and {MAX_CASES:,}, got {got}")
@@ -696,16 +705,14 @@ def _regions(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from .sim.store import FolderLock, output_folder
+    from .sim.store import FolderLock
     from .viz import report
 
     if args.output is not None:  # a file in a folder that can be written, checked before the page is built
         target = Path(args.output)
         if target.is_dir():
             raise InvalidInput(f"--output {target} is a folder; name the page's file: {target}/report.html")
-        if not target.parent.exists():
-            _CREATED.append(target.parent)  # (removed again if DIR turns out to hold no sweep)
-        output_folder(target.parent)
+        _made(target.parent)  # (removed again if DIR turns out to hold no sweep)
     if Path(args.dir).is_dir():  # not while a sweep is writing it
         _HELD.enter_context(FolderLock(args.dir))
     path = report.write(args.dir, args.output)

@@ -41,7 +41,7 @@ def check_memory(what: str, n_bytes: float, advice: str) -> None:
         )
 
 
-def _count(n: float) -> str:
+def count(n: float) -> str:
     """A count as digits with commas, or in scientific notation past a quadrillion."""
     return f"{n:,}" if n < 1e15 else f"{n:.3g}"
 
@@ -50,12 +50,12 @@ def check_steps(n_steps: int, n_cases: int = 1, advice: str = "raise dt or short
     """Refuse runs whose step count is absurd, per case or in total."""
     if n_steps > MAX_STEPS_PER_CASE:
         raise InvalidInput(
-            f"{_count(n_steps)} steps per case is more than {MAX_STEPS_PER_CASE:,} (hours for one "
+            f"{count(n_steps)} steps per case is more than {MAX_STEPS_PER_CASE:,} (hours for one "
             f"trajectory); {advice}"
         )
     if n_steps * n_cases > MAX_TOTAL_STEPS:
         raise InvalidInput(
-            f"{n_cases:,} cases x {_count(n_steps)} steps = {n_steps * n_cases:.3g} trajectory-steps, more "
+            f"{n_cases:,} cases x {count(n_steps)} steps = {n_steps * n_cases:.3g} trajectory-steps, more "
             f"than {MAX_TOTAL_STEPS:.0e} (about a month at 50 M/s); {advice}, or split the sweep"
         )
 
