@@ -116,6 +116,13 @@ def test_the_guards_reruns_compile_light_and_give_the_same_rows(cases):
     assert (light["status"] == plain["status"]).all()
     guarded = list(engine.GUARDED)
     np.testing.assert_allclose(light[guarded], plain[guarded], rtol=1e-12, atol=1e-12)
+    # with per-step noise a float32 draw may differ in its last bit (the guard's kernel is not
+    # optimised by LLVM): measured up to 6e-8 relative, 2e-8 m, below a float32 run's rounding
+    noisy = {"noise_pos": 0.05, "noise_psi": 0.02, "noise_vel": 0.05}
+    light, _ = engine.run(cases, noisy, sim, PAPER, executor=engine.Local(one, few=True))
+    plain, _ = engine.run(cases, noisy, sim, PAPER, devices=one)
+    assert (light["status"] == plain["status"]).all()
+    np.testing.assert_allclose(light[guarded], plain[guarded], rtol=1e-6, atol=1e-7)
     cpu = one[0].platform == "cpu"
     assert engine.Runner(PAPER, sim, 8, one, few=True).kernel is (
         engine._kernel_light if cpu else engine._kernel

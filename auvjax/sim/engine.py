@@ -114,16 +114,24 @@ def _keys(draw_ids, seed):
 
 
 #: XLA options for a kernel that runs few case-steps (the accuracy guard's reruns of its sample,
-#: saved trajectories) on a CPU: the older loop emitters instead of the fusion emitters compile
-#: such a kernel in about 70% of the time (AMD EPYC: 0.71 s instead of 1.04 s for the guard's
-#: float64 kernel, 0.55 s instead of 0.75 s for a trajectory) and run it as fast, but run a
-#: sweep's kernel 45% slower, hence :data:`LIGHT_MAX_CASE_STEPS`. (LLVM without optimisation
-#: compiles faster still but moves float64 results by 1e-9; -O1 by 1e-13.) Such a kernel compiles
-#: beside a sweep's chunks, so the CPU it takes is what counts: in one LLVM module instead of
-#: XLA's parallel split it takes 0.67 instead of 0.85 CPU-seconds (the guard's) and 0.64 instead
-#: of 0.78 (a trajectory's) in about the same time, to the same bits. A sweep's own rows never use
-#: it, so that they do not depend on the chunk size.
+#: saved trajectories) on a CPU, where compiling costs more than running. Such a kernel compiles
+#: beside a sweep's chunks, so the CPU it takes is what counts. Measured on the fixed-costs sweep
+#: (AMD EPYC, 2 cores; CPU-seconds of the guard's float64 kernel, a trajectory's float32 kernel):
+#: XLA's defaults 1.04 and 0.75; the older loop emitters instead of the fusion emitters, in one
+#: LLVM module instead of XLA's parallel split, 0.67-0.80 and 0.48-0.72, to the same bits. A
+#: sweep's own rows never use it, so that they do not depend on the chunk size.
 LIGHT_COMPILE = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_parallel_codegen_split_count": 1}
+#: The guard's kernel also skips LLVM's optimisation: 0.32-0.39 CPU-seconds instead of 0.67-0.80.
+#: It runs the 64 cases in 0.035 s instead of 0.02 s, and about three times slower at
+#: :data:`LIGHT_MAX_CASE_STEPS`, where the two costs meet. Its rows are not the same bits: other
+#: multiply-add contractions move them by at most 1.5e-13 relative (the position errors of the
+#: fixed-costs sweep's sample), and with per-step noise a float32 draw can differ in its last bit,
+#: which moves a float64 run's metrics by up to 6e-8 relative (2e-8 m). No judgement of the guard
+#: can turn on it: without noise it is far below any tolerance; with noise the step's effect is
+#: not judged, and the precision's compares a float32 run, whose own rounding is larger. Saved
+#: trajectories, compared state by state with the NumPy loop to 1e-10, keep
+#: :data:`LIGHT_COMPILE` (-O1 saves nothing on either kernel).
+GUARD_COMPILE = {**LIGHT_COMPILE, "xla_backend_optimization_level": 0}
 #: Cases times steps up to which :data:`LIGHT_COMPILE` is used where it is asked for.
 LIGHT_MAX_CASE_STEPS = 1 << 21
 
@@ -153,7 +161,7 @@ def _metrics_kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n
 
 _KERNEL_STATIC = ("system", "n_steps", "n_tail")
 _kernel = jax.jit(_metrics_kernel, static_argnames=_KERNEL_STATIC)
-_kernel_light = jax.jit(_metrics_kernel, static_argnames=_KERNEL_STATIC, compiler_options=LIGHT_COMPILE)
+_kernel_light = jax.jit(_metrics_kernel, static_argnames=_KERNEL_STATIC, compiler_options=GUARD_COMPILE)
 
 
 def local_devices(n: int | None = None) -> list:
