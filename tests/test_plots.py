@@ -114,6 +114,26 @@ def test_axes_of_log_spaced_values_spanning_decades_are_log_and_linspace_ones_ar
     assert ax.get_xscale() == "log"
 
 
+def test_a_linear_axis_of_few_values_has_them_as_its_ticks_and_a_crowded_one_does_not():
+    def ticks(values, axis):
+        fig, ax = plots.heatmap(values, "V_C", "F_r_max", "tail_pos_err", "max", 1)
+        drawn(fig)
+        a = ax.xaxis if axis == "x" else ax.yaxis
+        low, high = sorted(a.get_view_interval())
+        shown = [t for t in a.get_major_ticks() if low <= t.get_loc() <= high]  # (drawn)
+        return [t.label1.get_text().replace("\N{MINUS SIGN}", "-") for t in shown]
+
+    # two uneven torque limits: automatic ticks ran from -10 to 55 (the end cells reach half-way)
+    assert ticks(grid_values("V_C", [0.0, 0.3, 0.6], "F_r_max", [5.0, 40.0]), "y") == ["5", "40"]
+    assert ticks(grid_values("V_C", [0.0, 0.3, 0.6], "F_r_max", [5.0, 40.0]), "x") == ["0", "0.3", "0.6"]
+    # a fine linspace keeps automatic ticks (64 labels would overlap), none outside the grid
+    fine = ticks(grid_values("V_C", list(np.linspace(0.0, 1.0, 64)), "F_r_max", [5.0, 40.0]), "x")
+    assert len(fine) < 12 and not any(t.startswith("-") for t in fine)
+    # crowded values (0, 1, 2 beside 100) too
+    crowded = ticks(grid_values("V_C", [0.0, 1.0, 2.0, 100.0], "F_r_max", [5.0, 40.0]), "x")
+    assert crowded != ["0", "1", "2", "100"] and not any(t.startswith("-") for t in crowded)
+
+
 def test_an_unlimited_limit_is_written_as_such_on_its_axis():
     values = grid_values("k1", [1.0, 2.0], "F_u_max", [400.0, np.inf])
     fig, ax = plots.heatmap(values, "k1", "F_u_max", "tail_pos_err", "max", 1)

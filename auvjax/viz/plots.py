@@ -182,6 +182,15 @@ def _cell_edges(centres: np.ndarray, scale: str) -> np.ndarray:
     return np.exp(_edges(np.log(centres))) if scale == "log" else _edges(centres)
 
 
+def _ticks_at_values(centres: np.ndarray) -> bool:
+    """Whether a linear axis's grid values can all be its ticks without their labels crowding
+    (no two closer than a twelfth of the axis's span). Automatic ticks on such an axis fall
+    between the cells, and outside the grid where the end cells reach half-way to a far
+    neighbour: with ``F_r_max`` 5 and 40 they ran from -10 to 55."""
+    gaps = np.diff(np.sort(centres))
+    return not gaps.size or gaps.min() >= (centres.max() - centres.min()) / 12
+
+
 def _tick(value: float) -> str:
     """A grid value to 3 significant digits, without an exponent below a million (1430, not 1.43e+03)."""
     return f"{float(f'{value:.3g}'):g}" if abs(value) < 1e6 else f"{value:.3g}"
@@ -219,8 +228,8 @@ def _draw_heatmap(
         ax.set_xticks(xs, xlab)
     if ylab:
         ax.set_yticks(ys, ylab)
-    for axis, scale, centres in ((ax.xaxis, xscale, xs), (ax.yaxis, yscale, ys)):
-        if scale == "log":  # the grid's own values as ticks
+    for axis, scale, centres, names in ((ax.xaxis, xscale, xs, xlab), (ax.yaxis, yscale, ys, ylab)):
+        if scale == "log" or (not names and _ticks_at_values(centres)):  # the grid's own values as ticks
             axis.set_major_locator(matplotlib.ticker.FixedLocator(centres))
             axis.set_major_formatter(matplotlib.ticker.FixedFormatter([_tick(c) for c in centres]))
             axis.set_minor_locator(matplotlib.ticker.NullLocator())
