@@ -113,6 +113,12 @@ def _keys(draw_ids, seed):
     return jax.vmap(lambda c: jax.random.fold_in(base, c))(draw_ids)
 
 
+#: XLA options for every kernel here: copy insertion with region analysis, off by default on a
+#: CPU. Without it a sweep's time loop copied 63 per-case buffers an RK4 step (the three-stage
+#: loop's carry, in and out of each stage: 17 each trip), a fifth of a chunk's time in memmove;
+#: with it 38, and a 16,384-case chunk of the fixed-costs sweep runs in 119-124 ms instead of
+#: 142-147 (AMD EPYC, 2 devices), to the same bits: it only changes which buffers alias.
+KERNEL_COMPILE = {"xla_cpu_copy_insertion_use_region_analysis": True}
 #: XLA options for a kernel that runs few case-steps (the accuracy guard's reruns of its sample,
 #: saved trajectories) on a CPU, where compiling costs more than running. Such a kernel compiles
 #: beside a sweep's chunks, so the CPU it takes is what counts. Measured on the fixed-costs sweep
@@ -120,7 +126,11 @@ def _keys(draw_ids, seed):
 #: XLA's defaults 1.04 and 0.75; the older loop emitters instead of the fusion emitters, in one
 #: LLVM module instead of XLA's parallel split, 0.67-0.80 and 0.48-0.72, to the same bits. A
 #: sweep's own rows never use it, so that they do not depend on the chunk size.
-LIGHT_COMPILE = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_parallel_codegen_split_count": 1}
+LIGHT_COMPILE = {
+    **KERNEL_COMPILE,
+    "xla_cpu_use_fusion_emitters": False,
+    "xla_cpu_parallel_codegen_split_count": 1,
+}
 #: The guard's kernel also skips LLVM's optimisation: 0.32-0.39 CPU-seconds instead of 0.67-0.80.
 #: It runs the 64 cases in 0.035 s instead of 0.02 s, and about three times slower at
 #: :data:`LIGHT_MAX_CASE_STEPS`, where the two costs meet. Its rows are not the same bits: other
@@ -160,7 +170,7 @@ def _metrics_kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n
 
 
 _KERNEL_STATIC = ("system", "n_steps", "n_tail")
-_kernel = jax.jit(_metrics_kernel, static_argnames=_KERNEL_STATIC)
+_kernel = jax.jit(_metrics_kernel, static_argnames=_KERNEL_STATIC, compiler_options=KERNEL_COMPILE)
 _kernel_light = jax.jit(_metrics_kernel, static_argnames=_KERNEL_STATIC, compiler_options=GUARD_COMPILE)
 
 
@@ -586,7 +596,7 @@ def _trajectory_kernel(system, x0, k, draw_ids, seed, dt, *, n_steps, save_every
 
 
 _TRAJECTORY_STATIC = ("system", "n_steps", "save_every")
-_trajectory = jax.jit(_trajectory_kernel, static_argnames=_TRAJECTORY_STATIC)
+_trajectory = jax.jit(_trajectory_kernel, static_argnames=_TRAJECTORY_STATIC, compiler_options=KERNEL_COMPILE)
 _trajectory_light = jax.jit(
     _trajectory_kernel, static_argnames=_TRAJECTORY_STATIC, compiler_options=LIGHT_COMPILE
 )
