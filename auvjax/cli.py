@@ -268,6 +268,7 @@ def _sweep(args: argparse.Namespace) -> int:
     from .studies import spec as spec_mod
     from .studies import sweep
 
+    _freeze_imports()  # (pandas, pyarrow and the engine with it)
     spec = spec_mod.load(args.spec, max_cases=args.max_cases)
     sweep.feasible(spec)
     if args.resume and args.overwrite:
@@ -1498,6 +1499,22 @@ def _shared_flags(args: argparse.Namespace) -> None:
         raise InvalidInput(f"--max-cases must be >= 1, got {args.max_cases}")
 
 
+#: Set by :func:`entry`: this process runs one command, then exits.
+_ONE_SHOT = False
+
+
+def _freeze_imports() -> None:
+    """In a one-command process (:func:`entry`), keep Python's cyclic garbage collector from
+    walking what is imported so far again: those objects live until the process exits. Without
+    it a first sweep's three full collections held the GIL for 0.3 s, one of them (177 ms) while
+    its kernel compiled, another at its end; with it 75 ms. (Not when :func:`main` is called
+    from Python: objects frozen there are never collected, and a caller may run many commands.)"""
+    if _ONE_SHOT:
+        import gc
+
+        gc.freeze()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``auvjax`` console script and ``python -m auvjax``."""
     _CREATED.clear()  # (of an earlier call in this process)
@@ -1509,6 +1526,7 @@ def main(argv: list[str] | None = None) -> int:
         jax.config.update("jax_enable_x64", True)
         if not args.no_compile_cache:
             _compile_cache()
+        _freeze_imports()
         with _HELD:
             return args.func(args)
     except InvalidInput as exc:
@@ -1526,6 +1544,8 @@ def entry() -> None:
     written and closed (shutting down XLA's thread pools takes about half a second)."""
     import os
 
+    global _ONE_SHOT
+    _ONE_SHOT = True
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()

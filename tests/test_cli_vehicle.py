@@ -227,3 +227,20 @@ def test_any_case_of_a_stressed_sweep_can_be_rerun_and_drawn(tmp_path):
     assert np.abs(saved["F_u"]).max() <= 350.0
     bad = auvjax("trajectory", str(path), "--case", "99")
     assert bad.returncode == 2 and "--case must be a case index in [0, 8)" in bad.stderr
+
+
+def test_only_a_one_command_process_freezes_its_imports_for_the_collector(monkeypatch):
+    # the console script (cli.entry) runs one command and exits: what it imported is frozen out of
+    # the cyclic collector's walks; cli.main called from Python, perhaps many times, freezes nothing
+    import gc
+
+    from auvjax import cli
+
+    argv = ["conditions", "--k1", "1", "--rd", "0.5", "--json"]
+    assert gc.get_freeze_count() == 0
+    assert cli.main(argv) == 0 and gc.get_freeze_count() == 0
+    monkeypatch.setattr(cli, "_ONE_SHOT", True)
+    try:
+        assert cli.main(argv) == 0 and gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
