@@ -114,10 +114,11 @@ def _keys(draw_ids, seed):
 
 
 #: XLA options for every kernel here: copy insertion with region analysis, off by default on a
-#: CPU. Without it a sweep's time loop copied 63 per-case buffers an RK4 step (the three-stage
-#: loop's carry, in and out of each stage: 17 each trip), a fifth of a chunk's time in memmove;
-#: with it 38, and a 16,384-case chunk of the fixed-costs sweep runs in 119-124 ms instead of
-#: 142-147 (AMD EPYC, 2 devices), to the same bits: it only changes which buffers alias.
+#: CPU. Without it a sweep's time loop copied 73 per-case buffers each RK4 step (17 on each trip
+#: of the three-stage loop, 22 around it): perf found a fifth of the compute threads' time in
+#: memmove. With it 30, and a 16,384-case chunk of the fixed-costs sweep runs in 119-124 ms
+#: instead of 142-147 (AMD EPYC, 2 devices), to the same bits: it only changes which buffers
+#: alias.
 KERNEL_COMPILE = {"xla_cpu_copy_insertion_use_region_analysis": True}
 #: XLA options for a kernel that runs few case-steps (the accuracy guard's reruns of its sample,
 #: saved trajectories) on a CPU, where compiling costs more than running. Such a kernel compiles
