@@ -81,3 +81,30 @@ def test_an_accuracy_float32_cannot_meet_is_refused_naming_the_finest_change():
         step.choose_step(spec)
     msg = str(exc.value)
     assert "no step down to 0.003125 s meets it" in msg and "dtype = 'float64'" in msg and "\n" not in msg
+
+
+def test_a_kept_sweep_resumes_at_its_step_without_a_pilot_and_another_spec_is_refused_before_one(
+    tmp_path, monkeypatch
+):
+    spec = spec_mod.parse(tomllib.loads(TEXT))
+    same = {"chunk": 24, "devices": engine.local_devices()[:1]}  # (the first test's kernels serve)
+    out = tmp_path / "out"
+    first = sweep.run_sweep(spec, out, progress=False, **same)
+    chosen, _ = step.choose_step(spec)
+    assert chosen.asked_key == spec.asked_key == first["asked_key"] != chosen.key == first["spec_key"]
+
+    def pilot(*args):
+        raise AssertionError("the step's pilot ran")
+
+    monkeypatch.setattr(step, "SpecCases", pilot)
+    again = spec_mod.parse(tomllib.loads(TEXT))
+    resumed = sweep.run_sweep(again, out, resume=True, progress=False, **same)
+    assert resumed["chunks_resumed"] == resumed["n_chunks"] and resumed["compute_s"] == 0  # kept
+    assert resumed["dt_used"] == first["dt_used"] and resumed["spec_key"] == first["spec_key"]
+    assert resumed["step_from_accuracy"] == first["step_from_accuracy"]
+    other = spec_mod.parse(tomllib.loads(TEXT.replace("accuracy = 1e-4", "accuracy = 2e-4")))
+    with pytest.raises(InvalidInput, match="holds another sweep's results"):
+        sweep.run_sweep(other, out, resume=True, progress=False, **same)
+    # a later run's chunks beside the finished table: resumed by their own manifest, after a pilot
+    (out / "results").mkdir()
+    assert sweep._earlier_step(other, out) is other and other.chosen is None

@@ -192,6 +192,15 @@ class Spec:
         d["system"] = self.system.fingerprint()
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
+    @property
+    def asked_key(self) -> str:
+        """:attr:`key` of the spec as written: with ``[sim] accuracy``, before its pilot chose the
+        step (a resumed sweep is matched by it before any pilot runs)."""
+        if self.accuracy is None or self.chosen is None:
+            return self.key
+        asked = dataclasses.replace(self.sim, dt=min(STEP_LADDER[0], self.sim.t_final))  # (as parsed)
+        return dataclasses.replace(self, sim=asked, chosen=None).key
+
 
 #: A spec's horizon and tail window [s] when its [sim] sets none.
 #: Inputs whose inf means no limit (shown as "unlimited").
@@ -416,7 +425,7 @@ def parse(
             raise InvalidInput(f"[sim].accuracy must be > 0 m, got {accuracy}")
         if "dt" in sim_d:
             raise InvalidInput("[sim] sets both dt and accuracy; set one (accuracy chooses dt)")
-        sim_d["dt"] = min(STEP_LADDER[0], sim_d["t_final"])  # until the pilot chooses
+        sim_d["dt"] = min(STEP_LADDER[0], sim_d["t_final"])  # until the pilot chooses (asked_key)
     pilot_samples = int(finite_number("[sim].pilot_samples", extra.get("pilot_samples", 64), integer=True))
     if pilot_samples < 1:
         raise InvalidInput(f"[sim].pilot_samples must be >= 1, got {pilot_samples}")

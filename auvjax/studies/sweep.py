@@ -11,7 +11,7 @@ import json
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -571,6 +571,8 @@ def run_sweep(
     with FolderLock(out):
         if not (resume or overwrite):
             refuse_earlier(out, spec.n_cases)  # before the step's pilot
+        elif resume:
+            spec = _earlier_step(spec, out)  # a kept table's step: no pilot
         spec, step = choose_step(spec)
         kept = _kept_table(spec, out) if resume else None
         feasible(spec)
@@ -616,6 +618,37 @@ def _finished_table(out: Path) -> dict | None:
     return meta if (out / "results.parquet").is_file() else None
 
 
+def _earlier_step(spec: Spec, out: Path) -> Spec:
+    """``spec`` with the step its ``[sim] accuracy`` chose for the finished one-file sweep it
+    resumes, when this auvjax computed that sweep: its table was computed at that step, so the
+    pilot is not run again (the metadata records the earlier pilot's evidence). Unchanged
+    otherwise: without an accuracy, without such a sweep (or with a later run's chunks beside
+    it), or without a record of it.
+
+    Raises:
+        InvalidInput: the finished sweep is another spec's (before the pilot runs).
+    """
+    earlier = _finished_table(out)
+    if spec.accuracy is None or earlier is None or not isinstance(earlier.get("asked_key"), str):
+        return spec
+    if (out / RESULTS_DIR).exists():  # a later run's chunks: resumed, their manifest judges the spec
+        return spec
+    if earlier["asked_key"] != spec.asked_key:
+        raise InvalidInput(_another_sweep(out / "results.parquet", earlier["asked_key"], spec.asked_key))
+    chosen = earlier.get("step_from_accuracy")
+    if _other_version(earlier) or not isinstance(chosen, dict) or not isinstance(chosen.get("dt"), float):
+        return spec  # (recomputed, or not recorded: the pilot runs)
+    return replace(spec, sim=replace(spec.sim, dt=chosen["dt"]), chosen=chosen)
+
+
+def _another_sweep(path: Path, was: str, now: str) -> str:
+    """Why ``--resume`` is refused for a finished sweep of another spec."""
+    return (
+        f"{path} holds another sweep's results (spec key {was}, now {now}); --resume needs the same "
+        "spec; pass --overwrite to replace them, or write elsewhere (--out)"
+    )
+
+
 def _kept_table(spec: Spec, out: Path) -> tuple[Results, engine.RunInfo, dict] | None:
     """A resumed finished one-file sweep's table, the run info to record and how the table was
     computed, when it is this spec's, this auvjax's, and reads back whole with a row per case;
@@ -629,10 +662,7 @@ def _kept_table(spec: Spec, out: Path) -> tuple[Results, engine.RunInfo, dict] |
         return None
     path = out / "results.parquet"
     if earlier["spec_key"] != spec.key:
-        raise InvalidInput(
-            f"{path} holds another sweep's results (spec key {earlier['spec_key']}, now {spec.key}); "
-            "--resume needs the same spec; pass --overwrite to replace them, or write elsewhere (--out)"
-        )
+        raise InvalidInput(_another_sweep(path, earlier["spec_key"], spec.key))
     why = _unreadable(path, spec) or _other_version(earlier)
     if why:
         _stderr_warning(f"{path} cannot be trusted ({why}); recomputing it")
@@ -932,6 +962,7 @@ def _sweep_with(
         "trajectories": trajectories["saved"],
         "worst_trajectories": trajectories["worst"],
         "spec_key": spec.key,
+        "asked_key": spec.asked_key,
         "versions": _versions(),
         **({"table_run": table_run} if kept is not None else {}),  # (a kept table's own run)
     }
