@@ -198,8 +198,13 @@ class Spec:
         step (a resumed sweep is matched by it before any pilot runs)."""
         if self.accuracy is None or self.chosen is None:
             return self.key
-        asked = dataclasses.replace(self.sim, dt=min(STEP_LADDER[0], self.sim.t_final))  # (as parsed)
+        asked = dataclasses.replace(self.sim, dt=unchosen_dt(self.sim.t_final))
         return dataclasses.replace(self, sim=asked, chosen=None).key
+
+
+def unchosen_dt(t_final: float) -> float:
+    """The step a spec with ``[sim] accuracy`` holds until its pilot chooses one."""
+    return min(STEP_LADDER[0], t_final)
 
 
 #: A spec's horizon and tail window [s] when its [sim] sets none.
@@ -425,7 +430,7 @@ def parse(
             raise InvalidInput(f"[sim].accuracy must be > 0 m, got {accuracy}")
         if "dt" in sim_d:
             raise InvalidInput("[sim] sets both dt and accuracy; set one (accuracy chooses dt)")
-        sim_d["dt"] = min(STEP_LADDER[0], sim_d["t_final"])  # until the pilot chooses (asked_key)
+        sim_d["dt"] = unchosen_dt(sim_d["t_final"])
     pilot_samples = int(finite_number("[sim].pilot_samples", extra.get("pilot_samples", 64), integer=True))
     if pilot_samples < 1:
         raise InvalidInput(f"[sim].pilot_samples must be >= 1, got {pilot_samples}")

@@ -618,6 +618,14 @@ def _finished_table(out: Path) -> dict | None:
     return meta if (out / "results.parquet").is_file() else None
 
 
+def _kept_candidate(out: Path) -> dict | None:
+    """The metadata of the finished one-file sweep a resume into ``out`` would keep: none when
+    chunks lie beside it (its own, not yet deleted, or a later run's: they are resumed, and their
+    manifest judges the spec)."""
+    earlier = _finished_table(out)
+    return None if earlier is None or (out / RESULTS_DIR).exists() else earlier
+
+
 def _earlier_step(spec: Spec, out: Path) -> Spec:
     """``spec`` with the step its ``[sim] accuracy`` chose for the finished one-file sweep it
     resumes, when this auvjax computed that sweep: its table was computed at that step, so the
@@ -628,10 +636,8 @@ def _earlier_step(spec: Spec, out: Path) -> Spec:
     Raises:
         InvalidInput: the finished sweep is another spec's (before the pilot runs).
     """
-    earlier = _finished_table(out)
+    earlier = _kept_candidate(out)
     if spec.accuracy is None or earlier is None or not isinstance(earlier.get("asked_key"), str):
-        return spec
-    if (out / RESULTS_DIR).exists():  # a later run's chunks: resumed, their manifest judges the spec
         return spec
     if earlier["asked_key"] != spec.asked_key:
         raise InvalidInput(_another_sweep(out / "results.parquet", earlier["asked_key"], spec.asked_key))
@@ -657,8 +663,8 @@ def _kept_table(spec: Spec, out: Path) -> tuple[Results, engine.RunInfo, dict] |
     Raises:
         InvalidInput: the table is another spec's.
     """
-    earlier = _finished_table(out)
-    if earlier is None or (out / RESULTS_DIR).exists():  # (its chunks, when not yet deleted: resumed)
+    earlier = _kept_candidate(out)
+    if earlier is None:
         return None
     path = out / "results.parquet"
     if earlier["spec_key"] != spec.key:
