@@ -1,30 +1,43 @@
-# Quick start: `make run` (set up .venv, reproduce the paper, run the default sweep) and
-# `make test` (set up, run lint and the tests).
+# Quick start: `make run` (set up .venv with the runtime, reproduce the paper, run the default
+# sweep, into out/: the committed results/ stay as they are) and `make test` (add the dev tools,
+# run lint, the layer contracts, the tests and the docs build).
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+# what is installed: the runtime alone (make run), with the optional studies' extras (the shipped
+# studies need optax and diffrax), or with every dev tool (make test)
+RUNTIME := $(VENV)/.runtime
+STUDIES := $(VENV)/.studies
+DEV := $(VENV)/.dev
 
 .PHONY: run sweeps designs certify bench browser test test-all lint format clean
 
-$(STAMP): pyproject.toml
+$(RUNTIME): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e .
+	touch $(RUNTIME)
+
+$(STUDIES): $(RUNTIME)
+	$(BIN)/python -m pip install --quiet -e '.[search,bench]'
+	touch $(STUDIES)
+
+$(DEV): $(RUNTIME)
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
-	touch $(STAMP)
+	touch $(DEV)
 
-run: $(STAMP)
-	$(BIN)/auvjax reproduce
-	$(BIN)/auvjax sweep sweeps/default.toml --resume
+run: $(RUNTIME)
+	$(BIN)/auvjax reproduce --out out/paper
+	$(BIN)/auvjax sweep sweeps/default.toml --out out/default --resume
 
-sweeps: $(STAMP)
+sweeps: $(RUNTIME)
 	for s in paper current gains default saturation model_error thrust estimate disturbances compare ilos_saturated; do \
 	  $(BIN)/auvjax sweep sweeps/$$s.toml --resume --no-progress || exit 1; done
 	$(BIN)/auvjax report results/saturation
 
 # The README's gain designs (auvjax tune): two scenarios, free, inside Theorem 1, with a force
 # limit, and the ILOS baseline tuned on the same conditions.
-designs: $(STAMP)
+designs: $(STUDIES)
 	$(BIN)/auvjax tune sweeps/tune_current.toml --objective mean:iae_pos --out results/tune/current_range
 	$(BIN)/auvjax tune sweeps/tune_current.toml --objective mean:iae_pos --theorem --out results/tune/current_range-theorem
 	$(BIN)/auvjax tune sweeps/tune_current.toml --objective mean:iae_pos --force-limit 2000 --out results/tune/current_range-force
@@ -33,11 +46,11 @@ designs: $(STAMP)
 	$(BIN)/auvjax tune sweeps/tune_thrust.toml --controller ilos --out results/tune/thrust_limit-ilos
 
 # The README's certified tube (auvjax certify, the paper's box) and what each of its choices buys.
-certify: $(STAMP)
+certify: $(STUDIES)
 	$(BIN)/auvjax certify --out results/certify
 	$(BIN)/python benchmarks/certify_choices.py
 
-bench: $(STAMP)
+bench: $(STUDIES)
 	benchmarks/bench.sh
 
 # The report test opens the HTML in a real headless browser: Debian's chromium, installed when
@@ -47,21 +60,21 @@ browser:
 	  && (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) >/dev/null 2>&1; } \
 	  || echo "note: no Chromium here; the browser check of auvjax report will be skipped"
 
-test: $(STAMP) browser
+test: $(DEV) browser
 	$(BIN)/ruff check auvjax tests benchmarks
 	$(BIN)/ruff format --check auvjax tests benchmarks
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -n 2
 
-test-all: $(STAMP)
+test-all: $(DEV)
 	$(BIN)/python -m pytest -n 2 -m ''
 
-lint: $(STAMP)
+lint: $(DEV)
 	$(BIN)/ruff check auvjax tests benchmarks
 
-format: $(STAMP)
+format: $(DEV)
 	$(BIN)/ruff format auvjax tests benchmarks
 	$(BIN)/ruff check --fix auvjax tests benchmarks
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache out
