@@ -10,7 +10,7 @@ RUNTIME := $(VENV)/.runtime
 STUDIES := $(VENV)/.studies
 DEV := $(VENV)/.dev
 
-.PHONY: run sweeps designs certify bench browser test test-all lint format clean
+.PHONY: run sweeps designs certify bench browser test test-all lint format clean docs
 
 $(RUNTIME): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -65,6 +65,13 @@ test: $(DEV) browser
 	$(BIN)/ruff format --check auvjax tests benchmarks
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -n 2
+	$(MAKE) --no-print-directory docs
+
+# The docs site (mkdocs, material, mkdocstrings) from docs/ into site/; --strict: a broken link or
+# cross-reference fails the build. The docs extra is installed once, again when pyproject.toml changes.
+docs: $(RUNTIME)
+	@[ $(VENV)/.docs -nt pyproject.toml ] || { $(BIN)/python -m pip install --quiet -e '.[docs]' && touch $(VENV)/.docs; }
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
 
 test-all: $(DEV)
 	$(BIN)/python -m pytest -n 2 -m ''
