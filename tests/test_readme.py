@@ -1,5 +1,5 @@
 """The README's "Your own controller" example runs exactly as written: its controller file, its
-spec and its commands, in a fresh folder."""
+spec and its commands, in a fresh folder; so do the library's examples (docs/library.md)."""
 
 import json
 import re
@@ -9,8 +9,10 @@ import sys
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
 README = Path(__file__).parents[1] / "README.md"
+LIBRARY = README.parent / "docs" / "library.md"
 
 
 def example_blocks():
@@ -55,14 +57,29 @@ def test_the_readme_example_runs_as_written(tmp_path):
     assert (out / "report.html").stat().st_size > 100_000
 
 
-def test_the_readme_library_example_runs_without_warnings():
-    text = README.read_text()
-    section = text[text.index("## The library") :]
-    code = re.findall(r"```python\n(.*?)```", section, re.S)[0]
-    check = "\nassert traj.y.vehicle.x[:, 0].shape == (3001,) and len(table) == 3\n"
+def test_the_library_examples_run_without_warnings(tmp_path):
+    """docs/library.md's examples, in order in one session, as written (its sweep writes into
+    ``out/`` of a fresh folder)."""
+    import auvjax
+
+    if not hasattr(auvjax, "sweep"):  # remove once the library API of issue 26 has landed
+        pytest.xfail("docs/library.md is written against auvjax.sweep, which has not landed yet")
+    code = "\n".join(re.findall(r"```python\n(.*?)```", LIBRARY.read_text(), re.S))
+    check = "\nassert traj.y.vehicle.x.shape == (3001,) and len(table) == 3\n"
     check += "assert list(compared['case']) == [0, 1, 2]\n"
+    check += "assert batch.y.vehicle.x.shape == (301, 2) and batch.controls.F_u.shape == (301, 2)\n"
+    check += "assert len(result.table) == 24 == result.metadata['n_cases'] == checked.n_cases\n"
+    check += "import os\n"
+    check += "assert set(result.table['sample']) == {0, 1, 2, 3} and os.path.isdir(result.folder)\n"
+    check += "assert {'V_C', 'k1', 'status', 'success'} <= set(result.table.columns)\n"
+    check += "assert list(theorem.all_hold(gains, 0.4)) == [True] * 4 + [False] * 2\n"
+    check += "assert abs(bound[1] - 2.887) < 1e-3\n"  # k1 = 1: the exact bound per m/s
     res = subprocess.run(
-        [sys.executable, "-W", "error", "-c", code + check], capture_output=True, text=True, timeout=300
+        [sys.executable, "-W", "error", "-c", code + check],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert res.returncode == 0, res.stderr
 
