@@ -84,4 +84,4 @@ format: $(DEV)
 	$(BIN)/ruff check --fix auvjax tests benchmarks
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache out
+	rm -rf $(VENV) .pytest_cache .ruff_cache out site

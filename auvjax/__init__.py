@@ -2,18 +2,29 @@
 backstepping law of Yang and Li, "Trajectory Tracking Control of Underactuated AUV in the Presence
 of Ocean Currents", IJCA 9(1), 2016.
 
+The public API is what this module names: run a sweep (:func:`sweep`, :func:`load_spec`),
+simulate cases (:func:`run`, :func:`simulate`, :class:`SimConfig`, :class:`Horizon`), the System
+seam and the shipped controllers and plants (from :mod:`auvjax.systems`), the paper's law,
+model and theorem under their own names (:mod:`~auvjax.systems.yang_li`,
+:mod:`~auvjax.systems.model`, :mod:`~auvjax.systems.tracking`, :mod:`~auvjax.systems.theorem`,
+:mod:`~auvjax.systems.ilos`), and each study (:data:`STUDIES`, imported when first used).
+
 Layers (each imports only those below it): :mod:`auvjax.systems` (what is simulated),
 :mod:`auvjax.sim` (how), :mod:`auvjax.viz` (figures from tables), :mod:`auvjax.studies`
-(questions asked of a System), :mod:`auvjax.cli`.
-
-Importing auvjax changes no global setting: float64 work turns on JAX's 64-bit mode only while it
-runs (``jax.enable_x64``), and figures are drawn without ``pyplot``.
+(questions asked of a System), :mod:`auvjax.cli`. Importing auvjax changes no global setting:
+float64 work turns on JAX's 64-bit mode only while it runs, and figures are drawn without
+``pyplot``.
 """
 
-from .sim.engine import SimConfig, run, simulate
-from .sim.integrate import Trajectory, rk4_step
+import importlib as _importlib
+
+from .sim.config import Horizon, SimConfig
+from .sim.engine import run
+from .sim.integrate import Trajectory
+from .sim.kernels import simulate
 from .systems import (
     CONTROLLERS,
+    PLANTS,
     Controller,
     Current,
     ErrorKernel,
@@ -29,26 +40,54 @@ from .systems import (
     System,
     TwelveState,
     Vehicle,
+    ilos,
+    model,
     paper,
     paper_initial_state,
     resolve_controller,
+    resolve_plant,
     stateless,
     system,
+    theorem,
+    tracking,
+    yang_li,
 )
-from .systems.model import body_current, plant, reference, reference_inputs
-from .systems.tracking import Errors, error_kinematics, errors
-from .systems.yang_li import Backstepping, backstepping, closed_loop, closed_loop_inputs, control, lyapunov
+from .systems.tracking import Errors, errors
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
+
+#: The studies, each a module of :mod:`auvjax.studies` (``auvjax.check.run_check(...)``),
+#: imported when first used: some need optional extras or take a while to import.
+STUDIES = ("bench", "certify", "check", "estimate", "falsify", "iss", "paper", "regions", "tune")
+#: The library's entry points to a sweep (:mod:`auvjax.studies.sweep`).
+_SWEEP = ("sweep", "load_spec", "SweepResult")
+#: Names of 0.2.0 kept for a release (CHANGELOG.md): the paper's law, model and integrator under
+#: generic names.
+_RENAMED = {
+    "control": "yang_li",
+    "lyapunov": "yang_li",
+    "backstepping": "yang_li",
+    "Backstepping": "yang_li",
+    "closed_loop": "yang_li",
+    "closed_loop_inputs": "yang_li",
+    "plant": "model",
+    "reference": "model",
+    "reference_inputs": "model",
+    "body_current": "model",
+    "error_kinematics": "tracking",
+    "rk4_step": "sim",
+}
 
 __all__ = [
     "CONTROLLERS",
-    "Backstepping",
+    "PLANTS",
+    "STUDIES",
     "Controller",
     "Current",
     "ErrorKernel",
     "Errors",
     "Gains",
+    "Horizon",
     "Inputs",
     "InvalidInput",
     "Joint",
@@ -58,27 +97,43 @@ __all__ = [
     "Reference",
     "SimConfig",
     "State",
+    "SweepResult",
     "System",
     "Trajectory",
     "TwelveState",
     "Vehicle",
-    "backstepping",
-    "body_current",
-    "closed_loop",
-    "closed_loop_inputs",
-    "control",
-    "error_kinematics",
     "errors",
-    "lyapunov",
+    "ilos",
+    "load_spec",
+    "model",
     "paper",
     "paper_initial_state",
-    "plant",
-    "reference",
-    "reference_inputs",
     "resolve_controller",
-    "rk4_step",
+    "resolve_plant",
     "run",
     "simulate",
     "stateless",
+    "sweep",
     "system",
+    "theorem",
+    "tracking",
+    "yang_li",
 ]
+
+
+def __getattr__(name: str):
+    if name in STUDIES:
+        return _importlib.import_module(f".studies.{name}", __name__)
+    if name in _SWEEP:
+        return getattr(_importlib.import_module(".studies.sweep", __name__), name)
+    if name in _RENAMED:
+        import warnings
+
+        where = _RENAMED[name]
+        warnings.warn(f"auvjax.{name} is auvjax.{where}.{name} since 0.3.0", DeprecationWarning, stacklevel=2)
+        return getattr(globals()[where], name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted({*globals(), *__all__, *STUDIES})

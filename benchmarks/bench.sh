@@ -2,6 +2,6 @@
 # Engine vs peers at equal accuracy; see benchmarks/README.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-make .venv/.installed >/dev/null
+make .venv/.studies >/dev/null
 .venv/bin/python -m pip install --quiet -e '.[bench]'
 .venv/bin/auvjax bench "$@"

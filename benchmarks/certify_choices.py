@@ -48,16 +48,23 @@ ROWS = [
 ]
 
 
+def configured(kw: dict) -> ct.CertifyConfig:
+    """BASE with the settings of a row (a horizon's fields go into its horizon)."""
+    horizon = {k: kw[k] for k in ("t_final", "dt", "tail") if k in kw}
+    rest = {k: v for k, v in kw.items() if k not in horizon}
+    return dataclasses.replace(BASE, horizon=BASE.horizon.replace(**horizon), **rest)
+
+
 def main() -> None:
     found_cache = {}
     rows = []
     for what, kw in ROWS:
-        cfg = dataclasses.replace(BASE, **kw)
+        cfg = configured(kw)
         tb = ct.tube(cfg)
         key = dataclasses.replace(cfg, partitions=(1, 1), basis="modal", directions=64)
         if key not in found_cache:
             t0 = time.perf_counter()
-            found_cache[key] = (ct.falsify(cfg, samples=2000, restarts=8, steps=40), time.perf_counter() - t0)
+            found_cache[key] = (ct.worst_found(cfg, samples=2000, restarts=8, steps=40), time.perf_counter() - t0)
         found, found_s = found_cache[key]
         tail = np.arange(len(tb.t)) >= ct.tail_start(cfg.t_final, cfg.tail, cfg.steps[1])
         lyap, analytic = ct.reference_bounds(cfg, cfg.vc_max)

@@ -4,7 +4,7 @@
 # writes results/bench/estimate.txt.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-make .venv/.installed >/dev/null
+make .venv/.studies >/dev/null
 mkdir -p results/bench
 log=results/bench/estimate.txt
 x=$(.venv/bin/python -c "from auvjax.systems import theorem; from auvjax.systems.params import Gains; print(repr(float(theorem.analytic_bound(Gains.tied(), 0.4, 1.0)) * 0.4995))")

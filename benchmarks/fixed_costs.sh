@@ -3,5 +3,5 @@
 # benchmarks/fixed_costs.py); writes results/bench/fixed_costs.txt.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-make .venv/.installed >/dev/null
+make .venv/.studies >/dev/null
 .venv/bin/python benchmarks/fixed_costs.py "$@"

@@ -2,7 +2,7 @@
 # One million 30 s closed-loop runs: wall time and peak memory; see benchmarks/README.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-make .venv/.installed >/dev/null
+make .venv/.studies >/dev/null
 mkdir -p results/bench
 log=results/bench/million.txt
 : > "$log"

@@ -13,9 +13,11 @@ jax.config.update("jax_enable_x64", True)  # the cases are built in float64, the
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from auvjax import closed_loop, errors, rk4_step  # noqa: E402
+from auvjax import errors  # noqa: E402
+from auvjax.sim import rk4_step  # noqa: E402
 from auvjax.studies import spec as spec_mod  # noqa: E402
 from auvjax.systems import registry  # noqa: E402
+from auvjax.systems.yang_li import closed_loop  # noqa: E402
 
 spec = spec_mod.load(sys.argv[1] if len(sys.argv) > 1 else "sweeps/fixed_costs.toml")
 cases = spec_mod.cases(spec)

@@ -3,7 +3,7 @@
 # cases, results as a Parquet dataset, figures read out of core); see benchmarks/README.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-make .venv/.installed >/dev/null
+make .venv/.studies >/dev/null
 mkdir -p results/bench
 log=results/bench/ten_million.txt
 machine=$(.venv/bin/python -c "from auvjax.studies.bench import machine; print(machine(devices=False))")

@@ -164,11 +164,11 @@ def ran(*args, **kwargs):
 #: What the commands compute with, replaced by :func:`ran` to test all that comes before.
 COMPUTATIONS = (
     ("auvjax.sim.engine", "run"),
-    ("auvjax.sim.engine", "simulate"),
+    ("auvjax.sim.kernels", "simulate"),
     ("auvjax.studies.falsify", "search"),
     ("auvjax.studies.bench", "benchmark"),
     ("auvjax.studies.tune", "tune"),
-    ("auvjax.studies.certify", "run"),
+    ("auvjax.studies.certify", "certify"),
     ("auvjax.studies.iss", "iss_table"),
 )
 
@@ -181,5 +181,5 @@ def stop_before_computing(mp: pytest.MonkeyPatch, folder) -> None:
     for module, name in COMPUTATIONS:
         mp.setattr(importlib.import_module(module), name, ran)
     mp.chdir(folder)
-    mp.setattr(cli, "_host_devices", lambda n: None)  # the backend has started in this process
+    mp.setattr(cli._common, "host_devices", lambda n: None)  # the backend has started in this process
     mp.setattr(cli, "_compile_cache", lambda: None)

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from auvjax import cli
+from auvjax.sim.config import Horizon
 from auvjax.studies import certify as ct
 
-SHORT = dict(t_final=10.0, tail=5.0, dt=0.05)
+SHORT = dict(horizon=Horizon(10.0, 0.05, 5.0))
 
 
 def test_x_coordinates_reproduce_the_engines_rk4_steps():
@@ -103,7 +104,7 @@ def test_no_sampled_trajectory_leaves_the_tube_and_a_shrunk_tube_is_caught(kw, s
 def test_every_basis_is_sound_and_the_modal_one_is_tightest(basis):
     """Boxes are sound too and slightly tighter in the first steps, but they wrap as the loop
     rotates: by 20 s the modal 2-norm bound is far tighter (1.5 m against 69 and 109 m here)."""
-    cfg = ct.CertifyConfig(**{**SHORT, "t_final": 20.0}, partitions=(2, 2), basis=basis)
+    cfg = ct.CertifyConfig(horizon=Horizon(20.0, 0.05, 5.0), partitions=(2, 2), basis=basis)
     tb = ct.tube(cfg)
     modal = ct.tube(ct._replace(cfg, basis="modal"))
     peaks, _ = ct.simulate_cases(ct.draw(cfg, 5000, seed=4), cfg)
@@ -161,7 +162,7 @@ def test_a_linear_system_with_a_known_reachable_set_is_contained_and_approached(
 def test_the_samples_tail_is_the_tubes_tail_window():
     """A tail that is not a whole number of steps: the samples' tail maxima and the tube's
     ultimate bound cover the same steps (the first with t >= t_final - tail)."""
-    cfg = ct.CertifyConfig(t_final=10.0, tail=3.01, dt=0.03, partitions=(1, 1))
+    cfg = ct.CertifyConfig(horizon=Horizon(10.0, 0.03, 3.01), partitions=(1, 1))
     cases = ct.draw(cfg, 7, seed=5, corners=False)
     _, tails = ct.simulate_cases(cases, cfg)
     start = ct.tail_start(cfg.t_final, cfg.tail, cfg.steps[1])
@@ -184,9 +185,9 @@ def test_arc_support_is_the_maximum_over_the_arc():
 def test_the_paper_box_is_certified_within_the_goal_of_the_worst_case_found():
     """The issue's goal: V_C <= 0.2, A = 0.5, P = 0.2, W = 0.2, the paper's gains: a certified
     ultimate bound within 1.5x of the largest value sampled or searched (Lyapunov's is 4.4x)."""
-    cfg = ct.CertifyConfig(t_final=40.0, tail=16.0)
+    cfg = ct.CertifyConfig(horizon=Horizon(40.0, 0.02, 16.0))
     tb = ct.tube(cfg)
-    found = ct.falsify(cfg, samples=1000, restarts=4, steps=10)
+    found = ct.worst_found(cfg, samples=1000, restarts=4, steps=10)
     lyap, analytic = ct.reference_bounds(cfg, cfg.vc_max)
     assert np.all(found["peaks"] <= tb.bound)
     assert found["worst"] <= tb.ultimate(cfg.tail) <= 1.5 * found["worst"]
@@ -259,8 +260,8 @@ def test_cli_refuses_a_spec_whose_loop_it_does_not_certify(tmp_path, capsys, tex
 
 
 def test_without_restarts_the_worst_case_found_is_the_sampled_one():
-    cfg = ct.CertifyConfig(t_final=8.0, tail=4.0, dt=0.05, partitions=(2, 2))
-    found = ct.falsify(cfg, samples=20, restarts=0, steps=5, seed=3)
+    cfg = ct.CertifyConfig(horizon=Horizon(8.0, 0.05, 4.0), partitions=(2, 2))
+    found = ct.worst_found(cfg, samples=20, restarts=0, steps=5, seed=3)
     assert found["searched"] == -np.inf and found["history"] == []  # no gradient ascent without a start
     assert found["worst"] == found["sampled"]
     cases = ct.draw(cfg, 20, 3)

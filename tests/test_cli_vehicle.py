@@ -12,7 +12,7 @@ import pytest
 from conftest import auvjax_together
 
 from auvjax.studies import spec as spec_mod
-from auvjax.studies import sweep
+from auvjax.studies import table
 from auvjax.systems import Gains, Vehicle, theorem
 
 REMUS = {"m11": 31.4, "m22": 66.0, "m33": 8.33, "d11": 4.0, "d22": 70.0, "d33": 10.0}
@@ -84,7 +84,7 @@ def test_reproduce_runs_the_given_vehicle(tmp_path):
 
 BAD_VEHICLES = [
     (["conditions", "--k1", "1", "--rd", "0.4", "--m22", "-1"], "m22 must be > 0"),
-    (["conditions", "--k1", "1", "--rd", "0.4", "--ud", "nan"], "u_d must be finite"),
+    (["conditions", "--k1", "1", "--rd", "0.4", "--ud", "nan"], "--ud must be finite"),
     (["iss", "--d22", "0"], "d22 must be > 0"),
     (["reproduce", "--m33", "inf"], "m33 must be finite"),
     (["check", "--spec", "missing.toml"], "cannot read spec"),
@@ -169,7 +169,7 @@ def test_the_sweeps_bound_hatching_uses_the_specs_vehicle():
     results = pd.DataFrame({"k1": [0.5, 1.0], "tail_pos_err": [0.0, 0.0]})
     v = Vehicle(m22=45.0)
     want = theorem.lyapunov_bound(Gains.tied(k1=np.array([0.5, 1.0]), vehicle=v), 0.4, 0.3, v)
-    np.testing.assert_allclose(sweep.nominal_bound(s, results), want)
+    np.testing.assert_allclose(table.nominal_bound(s, results), want)
     paper = theorem.lyapunov_bound(Gains.tied(k1=np.array([0.5, 1.0])), 0.4, 0.3)
     assert not np.allclose(want, paper)
 
@@ -239,8 +239,7 @@ def test_only_a_one_command_process_freezes_its_imports_for_the_collector(monkey
     argv = ["conditions", "--k1", "1", "--rd", "0.5", "--json"]
     assert gc.get_freeze_count() == 0
     assert cli.main(argv) == 0 and gc.get_freeze_count() == 0
-    monkeypatch.setattr(cli, "_ONE_SHOT", True)
     try:
-        assert cli.main(argv) == 0 and gc.get_freeze_count() > 0
+        assert cli.main(argv, one_shot=True) == 0 and gc.get_freeze_count() > 0
     finally:
         gc.unfreeze()

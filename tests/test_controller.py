@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 from conftest import random_joint, random_params
 
-from auvjax import Joint, backstepping, closed_loop, errors, lyapunov
+from auvjax import Joint, errors
+from auvjax.systems.yang_li import backstepping, closed_loop, lyapunov
 
 
 def rate(fn, y, params):

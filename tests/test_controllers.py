@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 from conftest import PAPER, auvjax_together
 
-from auvjax.sim import engine
+from auvjax.sim import config, engine, kernels
 from auvjax.studies import spec as spec_mod
 from auvjax.studies import sweep
 from auvjax.systems import ilos, registry
@@ -34,8 +34,8 @@ def test_ilos_integral_action_removes_the_offset_a_constant_current_leaves_plain
     beta = psi_d0 + np.array([np.pi / 2, 2.0, np.pi / 2, 2.0])  # current's angle to the track
     sigma = np.array([0.5, 0.5, 0.0, 0.0])
     case = {"r_d": 0.0, "psi_d0": psi_d0, "V_C": V, "beta_C": beta, "sigma": sigma, "Delta": Delta}
-    sim = engine.SimConfig(t_final=300.0, dt=0.02, dtype="float64", tail=0.0)
-    along, cross = path_errors(engine.simulate(ILOS, case, sim, save_every=250))
+    sim = config.SimConfig(t_final=300.0, dt=0.02, dtype="float64", tail=0.0)
+    along, cross = path_errors(kernels.simulate(ILOS, case, sim, save_every=250))
     perp, par = V * np.sin(beta - psi_d0), V * np.cos(beta - psi_d0)
     np.testing.assert_allclose(cross[-1, :2], 0.0, atol=1e-8)  # ILOS: no offset
     np.testing.assert_allclose(cross[-1, 2:], (Delta * perp / (U - par))[2:], rtol=1e-8)  # LOS: offset
@@ -47,7 +47,7 @@ def test_the_paper_law_refuses_a_straight_reference_and_ilos_takes_it():
     with pytest.raises(InvalidInput, match="r_d must be > 0"):
         PAPER.schema.validate({"r_d": 0.0})
     ILOS.schema.validate({"r_d": 0.0})
-    table, _ = engine.run(pd.DataFrame({"r_d": [0.0, -0.3]}), {}, engine.SimConfig(t_final=20.0), ILOS)
+    table, _ = engine.run(pd.DataFrame({"r_d": [0.0, -0.3]}), {}, config.SimConfig(t_final=20.0), ILOS)
     assert (table["status"] == "ok").all()
 
 
@@ -99,7 +99,8 @@ def test_controllers_compared_in_one_sweep_see_identical_cases(tmp_path):
 
 USER_CONTROLLER = '''
 """A deliberately simple law: the paper's, ignorant of the current, with the surge gain doubled."""
-from auvjax import Current, Params, Gains, control as paper_control
+from auvjax import Current, Params, Gains
+from auvjax.systems.yang_li import control as paper_control
 
 
 def control(y, model, *, k1=1.0, k3=3.0, k4=2.0, boost=2.0):

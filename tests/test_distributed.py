@@ -19,10 +19,10 @@ from conftest import PAPER, auvjax_together, require, require_module
 HOW = "pip install 'auvjax[distributed]'"
 distributed = require_module("distributed", HOW)
 
-from auvjax.sim import engine, executors  # noqa: E402
+from auvjax.sim import config, engine, executors, store  # noqa: E402
 
 BIN = os.path.dirname(sys.executable)
-SIM = engine.SimConfig(t_final=10.0, dt=0.01, dtype="float32", tail=3.0)
+SIM = config.SimConfig(t_final=10.0, dt=0.01, dtype="float32", tail=3.0)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -107,11 +107,11 @@ def cases():
 def test_cluster_run_equals_the_local_run(cluster, cases, tmp_path):
     _, client, _ = cluster
     local, _ = engine.run(cases, {}, SIM, PAPER, chunk=64)
-    store = engine.ChunkStore(tmp_path, "k", len(cases), 64)
-    remote, info = engine.run(cases, {}, SIM, PAPER, chunk=64, store=store, executor=executors.Dask(client))
+    chunks = store.ChunkStore(tmp_path, "k", len(cases), 64)
+    remote, info = engine.run(cases, {}, SIM, PAPER, chunk=64, store=chunks, executor=executors.Dask(client))
     pd.testing.assert_frame_equal(local, remote)
     assert info.n_chunks == 10 and len(info.devices) == 2
-    assert len(list(store.dir.glob("part-*.parquet"))) == 10  # every chunk written as it came
+    assert len(list(chunks.dir.glob("part-*.parquet"))) == 10  # every chunk written as it came
 
 
 @pytest.fixture(scope="module")
@@ -262,7 +262,8 @@ def test_bad_scheduler_addresses_are_refused(tmp_path):
 
 
 USER_LAW = """
-from auvjax import Current, Gains, Params, control as paper_control
+from auvjax import Current, Gains, Params
+from auvjax.systems.yang_li import control as paper_control
 
 
 def control(y, model, *, k1=1.0, k3=3.0, k4=2.0):

@@ -8,14 +8,15 @@ import pandas as pd
 import pytest
 from conftest import PAPER, random_joint, random_params
 
-from auvjax import closed_loop, closed_loop_inputs, control
-from auvjax.sim import engine
-from auvjax.sim.integrate import simulate
-from auvjax.studies import paper
+from auvjax.sim import config, engine, kernels
+from auvjax.sim.integrate import solve
+from auvjax.sim.store import ChunkStore
+from auvjax.studies import guard, paper
 from auvjax.systems import errorsystem
 from auvjax.systems.schema import InvalidInput
+from auvjax.systems.yang_li import closed_loop, closed_loop_inputs, control
 
-F64 = engine.SimConfig(dtype="float64")
+F64 = config.SimConfig(t_final=30.0, tail=10.0, dtype="float64")  # the paper's horizon
 
 
 def test_error_system_is_the_closed_loop_in_error_coordinates(rng):
@@ -34,7 +35,7 @@ def test_error_system_is_the_closed_loop_in_error_coordinates(rng):
 
 def test_engine_metrics_match_the_reproduction():
     table, _ = engine.run(pd.DataFrame(index=range(1)), {}, F64, PAPER)
-    summary = paper.summary(paper.timeseries(paper.run()))
+    summary = paper.summary(paper.timeseries(paper.scenario()))
     row = table.iloc[0]
     for got, want in [
         ("final_pos_err", "final_pos_err"),
@@ -51,7 +52,7 @@ def test_engine_metrics_match_the_reproduction():
 def slow_metrics(y0, params, sim):
     """Metrics from a full saved 12-state trajectory, reduced afterwards in NumPy."""
     n, dt, n_tail = sim.steps
-    traj = simulate(closed_loop_inputs, y0, params, dt=dt, n_steps=n)
+    traj = solve(closed_loop_inputs, y0, params, dt=dt, n_steps=n)
     df = paper.timeseries(traj)
     t = df["t"].to_numpy()
     pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()
@@ -75,7 +76,7 @@ def slow_metrics(y0, params, sim):
 def test_on_the_fly_metrics_equal_metrics_of_the_saved_trajectory(rng):
     # RK4 on the error coordinates and on the 12 absolute states are different discretisations of
     # one ODE: they agree to O(dt^4), about 1e-8 relative at this step
-    sim = engine.SimConfig(t_final=12.0, dt=0.01, dtype="float64", tail=4.0, settle_tol=0.3)
+    sim = config.SimConfig(t_final=12.0, dt=0.01, dtype="float64", tail=4.0, settle_tol=0.3)
     cases = pd.DataFrame(
         {"x0": rng.uniform(-3, 3, 6), "psi0": rng.uniform(-2, 2, 6), "V_C": rng.uniform(0, 0.5, 6)}
     )
@@ -103,7 +104,7 @@ def cases():
     )
 
 
-SHORT = engine.SimConfig(t_final=5.0, dt=0.02, dtype="float64", tail=2.0)
+SHORT = config.SimConfig(t_final=5.0, dt=0.02, dtype="float64", tail=2.0)
 
 
 def assert_same(a: pd.DataFrame, b: pd.DataFrame, rtol=1e-12):
@@ -125,8 +126,8 @@ def test_batch_equals_a_loop_over_single_cases(cases):
 
 def test_sharded_equals_unsharded(cases):
     assert len(jax.devices()) == 2
-    one, i1 = engine.run(cases, {}, SHORT, PAPER, devices=engine.local_devices(1))
-    two, i2 = engine.run(cases, {}, SHORT, PAPER, devices=engine.local_devices(2))
+    one, i1 = engine.run(cases, {}, SHORT, PAPER, devices=kernels.local_devices(1))
+    two, i2 = engine.run(cases, {}, SHORT, PAPER, devices=kernels.local_devices(2))
     assert len(i1.devices) == 1 and len(i2.devices) == 2
     assert_same(one, two)
 
@@ -139,24 +140,24 @@ def test_chunked_and_padded_equals_one_chunk(cases):
 
 
 def test_nothing_recompiles_across_chunks(cases):
-    sim = engine.SimConfig(t_final=2.0, dt=0.02, dtype="float32", tail=1.0)
-    before = engine.TRACE_COUNT
+    sim = config.SimConfig(t_final=2.0, dt=0.02, dtype="float32", tail=1.0)
+    before = kernels.TRACE_COUNT
     engine.run(cases, {}, sim, PAPER, chunk=6)  # a chunk shape no other test uses: one compilation
-    assert engine.TRACE_COUNT - before == 1
+    assert kernels.TRACE_COUNT - before == 1
     engine.run(cases.iloc[::-1].reset_index(drop=True), {}, sim, PAPER, chunk=6)
-    assert engine.TRACE_COUNT - before == 1
+    assert kernels.TRACE_COUNT - before == 1
 
 
 def test_diverged_cases_are_rows_not_exceptions():
     cases = pd.DataFrame({"k3": [3.0, -4.0], "k4": [2.0, -3.0]})  # the second loop is unstable
-    table, _ = engine.run(cases, {}, engine.SimConfig(t_final=30.0, dt=0.01, dtype="float32"), PAPER)
+    table, _ = engine.run(cases, {}, config.SimConfig(t_final=30.0, dt=0.01, dtype="float32"), PAPER)
     assert list(table["status"]) == ["ok", "diverged"]
     assert np.isinf(table.loc[1, "tail_pos_err"]) and not table.loc[1, "success"]
 
 
 def test_interrupted_run_keeps_its_chunks_and_resumes(cases, tmp_path):
     whole, _ = engine.run(cases, {}, SHORT, PAPER, chunk=2)
-    store = engine.ChunkStore(tmp_path, key="k", n_cases=len(cases), chunk=2)
+    store = ChunkStore(tmp_path, key="k", n_cases=len(cases), chunk=2)
     seen = []
 
     def interrupt(k):
@@ -168,24 +169,24 @@ def test_interrupted_run_keeps_its_chunks_and_resumes(cases, tmp_path):
         engine.run(cases, {}, SHORT, PAPER, chunk=2, store=store, progress=interrupt)
     kept = sorted(p.name for p in store.dir.glob("part-*.parquet"))
     assert kept == ["part-000000.parquet", "part-000001.parquet", "part-000002.parquet"]
-    with pytest.raises(InvalidInput, match="--resume"):
+    with pytest.raises(InvalidInput, match="pass resume=True to finish it"):
         engine.run(cases, {}, SHORT, PAPER, chunk=2, store=store)
     resumed, info = engine.run(cases, {}, SHORT, PAPER, chunk=2, store=store, resume=True)
     assert info.chunks_resumed == 3
     assert_same(whole, resumed)
     with pytest.raises(InvalidInput, match="another sweep"):
-        engine.ChunkStore(tmp_path, key="other", n_cases=len(cases), chunk=2).open(resume=True)
+        ChunkStore(tmp_path, key="other", n_cases=len(cases), chunk=2).open(resume=True)
 
 
 @pytest.mark.slow  # tests/test_guard.py keeps the coarse and the agreeing step in the default suite
 def test_accuracy_guard_flags_a_coarse_dt(cases):
-    coarse = engine.SimConfig(t_final=10.0, dt=0.25, dtype="float32", tail=4.0)
+    coarse = config.SimConfig(t_final=10.0, dt=0.25, dtype="float32", tail=4.0)
     table, _ = engine.run(cases, {}, coarse, PAPER)
-    report = engine.accuracy_guard(cases, {}, coarse, table, PAPER, samples=8)
+    report = guard.accuracy_guard(cases, {}, coarse, table, PAPER, samples=8)
     assert report["warning"] and "too coarse" in report["warning"] and report["exceeds"]
-    fine = engine.SimConfig(t_final=10.0, dt=0.01, dtype="float64", tail=4.0)
+    fine = config.SimConfig(t_final=10.0, dt=0.01, dtype="float64", tail=4.0)
     table, _ = engine.run(cases, {}, fine, PAPER)
-    report = engine.accuracy_guard(cases, {}, fine, table, PAPER, samples=8)
+    report = guard.accuracy_guard(cases, {}, fine, table, PAPER, samples=8)
     assert report["warning"] is None and report["max_abs_change"]["tail_pos_err"] < 1e-6
 
 
@@ -207,7 +208,7 @@ def test_bad_inputs_are_refused(columns, message):
 def test_success_is_the_tolerance_held_over_the_whole_tail():
     """A loop under current ends on a bounded orbit; with the tolerance between the orbit's smallest
     and largest error, success must not depend on where the orbit is at t_final (issue 11)."""
-    sim = engine.SimConfig(t_final=60.0, dt=0.05, dtype="float64", tail=20.0, settle_tol=0.5)
+    sim = config.SimConfig(t_final=60.0, dt=0.05, dtype="float64", tail=20.0, settle_tol=0.5)
     cases = pd.DataFrame({"V_C": np.full(24, 0.2), "beta_C": np.linspace(0, 2 * np.pi, 24, endpoint=False)})
     table, _ = engine.run(cases, {}, sim, PAPER)
     assert (table["final_pos_err"] < 0.5).any()  # some end inside the tolerance ...
@@ -227,13 +228,13 @@ def test_compiling_a_trajectory_ahead_makes_its_run_compile_nothing(cases):
         if event == "/jax/core/compile/backend_compile_duration":
             compiled.append(duration)
 
-    sim = engine.SimConfig(t_final=1.3, dt=0.05, dtype="float32", tail=0.5)  # a horizon no other test uses
+    sim = config.SimConfig(t_final=1.3, dt=0.05, dtype="float32", tail=0.5)  # a horizon no other test uses
     jax.monitoring.register_event_duration_secs_listener(listen)
     try:
-        engine.compile_simulate(PAPER, {c: cases[c].to_numpy()[:3] for c in cases}, sim)
+        kernels.compile_simulate(PAPER, {c: cases[c].to_numpy()[:3] for c in cases}, sim)
         assert len(compiled) >= 1
         ahead = len(compiled)
-        traj = engine.simulate(PAPER, {c: cases[c].to_numpy()[3:6] for c in cases}, sim)  # as many, others
+        traj = kernels.simulate(PAPER, {c: cases[c].to_numpy()[3:6] for c in cases}, sim)  # as many, others
         assert len(compiled) == ahead
     finally:
         jax.monitoring.unregister_event_duration_listener(listen)

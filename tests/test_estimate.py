@@ -52,14 +52,16 @@ def test_the_truth_is_what_the_exact_bound_says(spec):
 
 
 def test_cross_entropy_meets_the_truth_with_ten_times_fewer_simulations(spec):
-    r = estimate.estimate(spec, "tail_pos_err", THRESHOLD, 2000, seed=1)
+    r = estimate.estimate(spec, estimate.EstimateConfig("tail_pos_err", THRESHOLD, 2000, seed=1))
     assert r["degenerate"] is None and r["ci_low"] <= P_TRUE <= r["ci_high"]
     assert (r["ci_high"] - r["ci_low"]) / 2 < 0.5 * P_TRUE  # a usable interval on 2,000 runs
     # as precise as plain Monte Carlo with more than 10x the simulations
     assert r["mc_equivalent_simulations"] > 10 * r["n_simulations"]
     assert r["proposal"]["V_C"]["mean"] > 0.45  # the proposal moved to the failures ...
     assert r["proposal"]["beta_C"]["std"] > 1.0  # ... and left the direction, which does not matter, spread
-    mc = estimate.estimate(spec, "tail_pos_err", THRESHOLD, 2000, seed=1, method="mc")
+    mc = estimate.estimate(
+        spec, estimate.EstimateConfig("tail_pos_err", THRESHOLD, 2000, seed=1, method="mc")
+    )
     assert mc["ci_low"] <= P_TRUE <= mc["ci_high"] and mc["interval"].startswith("exact")
     assert mc["ci_high"] - mc["ci_low"] > 3 * (r["ci_high"] - r["ci_low"])
 
@@ -67,20 +69,20 @@ def test_cross_entropy_meets_the_truth_with_ten_times_fewer_simulations(spec):
 def test_no_failure_is_degenerate_never_a_tight_zero(spec):
     # the budgets of the test above: its compiled batches (200 and 1,000 for cross-entropy, 2,000
     # for Monte Carlo) serve
-    r = estimate.estimate(spec, "tail_pos_err", 100.0, 2000, seed=2)
+    r = estimate.estimate(spec, estimate.EstimateConfig("tail_pos_err", 100.0, 2000, seed=2))
     assert r["p"] is None and r["ci_low"] is None and r["ci_high"] is None and "no failure" in r["degenerate"]
-    mc = estimate.estimate(spec, "tail_pos_err", 100.0, 2000, seed=2, method="mc")
+    mc = estimate.estimate(spec, estimate.EstimateConfig("tail_pos_err", 100.0, 2000, seed=2, method="mc"))
     assert mc["p"] == 0 and mc["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 2000)) and mc["degenerate"]
 
 
 def test_bad_estimates_are_refused(spec):
     grid = spec_mod.parse(tomllib.loads(SPEC + "[grid]\nk1 = { values = [1.0, 2.0] }\n"))
     with pytest.raises(InvalidInput, match="the \\[grid\\] varies k1"):
-        estimate.estimate(grid, "tail_pos_err", 1.0, 2000)
-    with pytest.raises(InvalidInput, match="--metric must be one of"):
-        estimate.estimate(spec, "nope", 1.0, 2000)
+        estimate.estimate(grid, estimate.EstimateConfig("tail_pos_err", 1.0, 2000))
+    with pytest.raises(InvalidInput, match="metric must be one of"):
+        estimate.estimate(spec, estimate.EstimateConfig("nope", 1.0, 2000))
     with pytest.raises(InvalidInput, match="at least 1000"):
-        estimate.estimate(spec, "tail_pos_err", 1.0, 500)
+        estimate.estimate(spec, estimate.EstimateConfig("tail_pos_err", 1.0, 500))
 
 
 def test_the_cli_writes_the_estimate_and_refuses_bad_flags(tmp_path):

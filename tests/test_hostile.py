@@ -10,7 +10,7 @@ import pytest
 from conftest import Ran, stop_before_computing
 
 from auvjax import cli
-from auvjax.sim import engine
+from auvjax.sim import config
 from auvjax.studies import iss
 
 TINY = """name = "tiny"
@@ -131,7 +131,7 @@ def test_the_guards_reruns_of_a_run_at_the_step_limit_are_not_refused():
 
     from auvjax.studies import budget
 
-    sim = engine.SimConfig(t_final=1e4, dt=1e4 / engine.MAX_STEPS_PER_CASE)
+    sim = config.SimConfig(t_final=1e4, dt=1e4 / config.MAX_STEPS_PER_CASE)
     budget.check_steps(sim.steps[0])  # accepted where a spec is read
     for fraction in (2, 4):
         dataclasses.replace(sim, dt=sim.dt / fraction, dtype="float64").validate()

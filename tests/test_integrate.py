@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from conftest import random_joint
 
-from auvjax import Params, closed_loop_inputs, paper_initial_state
+from auvjax import Params, paper_initial_state
 from auvjax.sim.integrate import n_steps_for
-from auvjax.sim.integrate import simulate as integrate
+from auvjax.sim.integrate import solve as integrate
+from auvjax.systems.yang_li import closed_loop_inputs
 
 
 def simulate(y0, params=Params(), **kw):

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from auvjax.studies import confidence, sweep
+from auvjax.studies import confidence, figures, sweep
 from auvjax.studies import spec as spec_mod
 
 
@@ -119,8 +119,8 @@ def test_the_figures_say_what_their_numbers_license(run):
     source = spec_mod.SpecCases(spec)
     results = Results([out / "results.parquet"])
     heat, quant, top = spec.plots
-    values, n, _, stats = sweep.plot_values(spec, heat, results, source, ["V_C", "k1"], with_stats=True)
-    wide = stats["ci_high"] - stats["ci_low"] > sweep.CI_WIDE
+    values, n, _, stats = figures.plot_values(spec, heat, results, source, ["V_C", "k1"], with_stats=True)
+    wide = stats["ci_high"] - stats["ci_low"] > figures.CI_WIDE
     # ten cases per cell: every interval is wider than 0.2 (at least 0.31), said once, not dotted
     assert wide.all()
     fig, _ = plots.heatmap(values, "V_C", "k1", "success", "rate", 10, uncertain=wide, uncertain_note="w")
@@ -130,7 +130,7 @@ def test_the_figures_say_what_their_numbers_license(run):
     assert f"dots: {int(some.sum())} cells with a w" in fig._suptitle.get_text() and 0 < some.sum() < len(
         some
     )
-    values, *_ = sweep.plot_values(spec, top, results, source, ["V_C"])
+    values, *_ = figures.plot_values(spec, top, results, source, ["V_C"])
     fig, ax = plots.line(values, "V_C", "tail_pos_err", "max", 20)
     assert "max: the largest sampled value, a lower bound of the true one" in ax.get_title()
 

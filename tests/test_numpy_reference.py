@@ -9,7 +9,7 @@ import pytest
 from numpy_loop import Loop, engine_draws
 
 import auvjax.studies.paper
-from auvjax.sim import engine
+from auvjax.sim import config, kernels
 from auvjax.systems import registry, yang_li
 
 COLS = "x y psi u v r x_d y_d psi_d u_d v_d r_d".split()
@@ -21,7 +21,7 @@ def test_numpy_reference_agrees_with_jax_along_the_paper_scenario():
         loop.y0()[:, 0], [1.0, 2.0, 0.0, 1.0, 0.0, 1.0, 3.0, 5.0, math.pi / 6, 5.0, 0.0, 0.4]
     )
     ys, Fs = loop.simulate(0.01, 3000)
-    df = auvjax.studies.paper.timeseries(auvjax.studies.paper.run(dt=0.01, t_final=30.0))
+    df = auvjax.studies.paper.timeseries(auvjax.studies.paper.scenario(dt=0.01, t_final=30.0))
     np.testing.assert_allclose(df[COLS].to_numpy(), ys[:, :, 0], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(df[["F_u", "F_r"]].to_numpy(), Fs[:, :, 0], rtol=1e-9, atol=1e-8)
 
@@ -57,12 +57,12 @@ TOL = {"generic": (1e-10, 1e-10), "fast": (2e-6, 2e-5)}
 def test_stressed_trajectories_agree_with_the_numpy_loop_state_by_state(system):
     """Every state and applied input at every sample, the noise drawn as the engine draws it
     (seed 7, case indices 0 .. 5)."""
-    sim = engine.SimConfig(t_final=15.0, dt=0.02, dtype="float64", seed=7)
+    sim = config.SimConfig(t_final=15.0, dt=0.02, dtype="float64", seed=7)
     n_steps, dt, _ = sim.steps
     columns = {k: np.asarray(v) for k, v in CASES.items()}
     n = len(columns["V_C"])
     kind = registry.paper() if system == "fast" else registry.system(yang_li.CONTROLLER, kernel="generic")
-    traj = engine.simulate(kind, columns, sim)
+    traj = kernels.simulate(kind, columns, sim)
     got = np.stack([*traj.y.vehicle, *traj.y.ref], axis=1)  # (samples, 12, cases)
     F = np.stack(traj.controls, axis=1)
     ys, Fs = Loop(columns, n).simulate(dt, n_steps, engine_draws(sim.seed, np.arange(n), n_steps))

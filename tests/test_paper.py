@@ -21,7 +21,7 @@ from auvjax.systems import theorem
 
 @pytest.fixture(scope="module")
 def df():
-    return paper.timeseries(paper.run())
+    return paper.timeseries(paper.scenario())
 
 
 # Section 4, written out here (not read from auvjax): vehicle, reference, current, gains.
@@ -147,7 +147,7 @@ def test_the_settled_error_is_the_analytic_iss_gain():
     e^{-0.57 t}: gone to 1e-20 by the tail) and take the largest error over the last two turns of
     the body frame. A sampled orbit's largest sample is within a factor cos(r_d dt / 2) of its
     amplitude (dt = 0.01 s: 2e-6)."""
-    df = paper.timeseries(paper.run(t_final=120.0))
+    df = paper.timeseries(paper.scenario(t_final=120.0))
     t = df["t"].to_numpy()
     pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()[t >= 120.0 - 2 * (2 * np.pi / RD)]
     want = float(theorem.analytic_bound(Gains(), RD, VC))
@@ -159,7 +159,7 @@ def test_without_current_the_errors_tend_to_zero_at_the_slowest_rate():
     slowest eigenvalue of the reduced system (-0.566 /s, real); the heading's modes (e^{-t})
     are faster. The rate measured from 20 s to 30 s is lambda to 1e-3."""
     no_current = {"V_C": 0.0, "beta_C": 0.0}
-    df = paper.timeseries(paper.run(no_current))
+    df = paper.timeseries(paper.scenario(no_current))
     late = df.query("t >= 25")
     assert late[["x_e", "y_e", "psi_e", "u_e", "v_e", "r_e"]].abs().to_numpy().max() < 1e-3
     pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()
@@ -194,8 +194,8 @@ def test_reproduce_cli_writes_the_outputs(tmp_path):
 
 
 BAD = [
-    (["reproduce", "--rd", "0"], "r_d must be > 0"),
-    (["reproduce", "--rd", "-0.4"], "r_d must be > 0"),
+    (["reproduce", "--rd", "0"], "--rd must be > 0"),
+    (["reproduce", "--rd", "-0.4"], "--rd must be > 0"),
     (["reproduce", "--dt", "0"], "dt must be a positive"),
     (["reproduce", "--dt", "-1"], "dt must be a positive"),
     (["reproduce", "--t-final", "0"], "t_final must be a positive"),

@@ -11,7 +11,7 @@ from auvjax.viz import plots
 
 @pytest.fixture(scope="module")
 def df():
-    return paper.timeseries(paper.run(dt=0.05, t_final=10.0))
+    return paper.timeseries(paper.scenario(dt=0.05, t_final=10.0))
 
 
 @pytest.mark.parametrize("name", list(plots.PAPER_FIGURES))

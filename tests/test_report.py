@@ -126,7 +126,7 @@ def test_the_worst_cases_are_ranked_as_a_plain_sort_ranks_them():
     import numpy as np
     import pandas as pd
 
-    from auvjax.viz.report import worst_cases
+    from auvjax.studies.table import worst_cases
 
     rng = np.random.default_rng(3)
     n = 500

@@ -12,6 +12,8 @@ import pandas as pd
 import pytest
 from conftest import auvjax_together, run_together
 
+from auvjax.sim import integrate
+from auvjax.studies import folder
 from auvjax.studies import sweep as sweep_mod
 
 SPEC = """
@@ -203,12 +205,14 @@ def test_only_an_earlier_runs_own_files_inside_its_folder_are_deleted(tmp_path):
         "figures": ["old.png", "kept.png", "../outside.png", 3, "spec.toml", ".png"],
         "trajectories": ["spec.toml", "trajectories/../spec.toml"],
     }
-    sweep_mod._remove_stale(out, earlier, {"spec_key": "b", "figures": ["kept.png"]})
+    (out / "metadata.json").write_text(json.dumps(earlier))
+    folder.SweepFolder(out).remove_stale({"spec_key": "b", "figures": ["kept.png"]})
+    (out / "metadata.json").unlink()
     assert sorted(p.name for p in out.iterdir()) == ["kept.csv", "kept.png", "mine.txt", "spec.toml"]
     assert (tmp_path / "outside.png").exists()
     damaged = ({"figures": 5}, {"figures": "old.png"}, {"trajectories": 3}, {"worst_trajectories": True})
     for meta in damaged:
-        assert sweep_mod._outputs(meta) == set()  # (nothing named, nothing deleted, no traceback)
+        assert folder.outputs(meta) == set()  # (nothing named, nothing deleted, no traceback)
 
 
 def test_a_kept_table_must_have_every_column_and_this_auvjaxs_version(tmp_path):
@@ -217,18 +221,18 @@ def test_a_kept_table_must_have_every_column_and_this_auvjaxs_version(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(SPEC)
     spec = spec_mod.load(path)
-    names = ["case", "status", "success", *sweep_mod.engine.METRIC_NAMES, "V_C", "x0"]
+    names = ["case", "sample", "status", "success", *integrate.METRIC_NAMES, "V_C", "x0"]
     whole = pd.DataFrame({n: range(spec.n_cases) for n in names})
     whole.to_parquet(tmp_path / "t.parquet")
-    assert sweep_mod._unreadable(tmp_path / "t.parquet", spec) is None
+    assert folder._unreadable(tmp_path / "t.parquet", spec) is None
     whole.drop(columns="tail_pos_err").to_parquet(tmp_path / "t.parquet")
-    assert "lacks the column(s) tail_pos_err" in sweep_mod._unreadable(tmp_path / "t.parquet", spec)
+    assert "lacks the column(s) tail_pos_err" in folder._unreadable(tmp_path / "t.parquet", spec)
     whole.iloc[1:].to_parquet(tmp_path / "t.parquet")
-    assert "not one for each of the 1,536 cases" in sweep_mod._unreadable(tmp_path / "t.parquet", spec)
-    now = sweep_mod._versions()["auvjax"]
-    assert sweep_mod._other_version({"versions": {"auvjax": now}}) is None
-    assert "computed by auvjax 0.0.1" in sweep_mod._other_version({"versions": {"auvjax": "0.0.1"}})
-    assert "computed by auvjax None" in sweep_mod._other_version({"versions": "damaged"})
+    assert "not one for each of the 1,536 cases" in folder._unreadable(tmp_path / "t.parquet", spec)
+    now = folder.versions()["auvjax"]
+    assert folder._other_version({"versions": {"auvjax": now}}) is None
+    assert "computed by auvjax 0.0.1" in folder._other_version({"versions": {"auvjax": "0.0.1"}})
+    assert "computed by auvjax None" in folder._other_version({"versions": "damaged"})
 
 
 def test_a_damaged_manifest_is_refused_in_one_line_and_not_trusted(tmp_path):
@@ -261,10 +265,10 @@ def test_a_resume_with_another_chunk_size_is_told_which_one_resumes(tmp_path):
 
     ChunkStore(tmp_path, "k", 100, 4).open(resume=False)
     for store, says in (
-        (ChunkStore(tmp_path, "k", 100, 8), "this sweep's chunks of 4 cases (now 8); resume with --chunk 4"),
+        (ChunkStore(tmp_path, "k", 100, 8), "this sweep's chunks of 4 cases (now 8); resume with chunk 4"),
         (ChunkStore(tmp_path, "j", 100, 4), "chunks of another sweep (spec key k, 100 cases; now j, 100)"),
     ):
-        with pytest.raises(InvalidInput, match=re.escape(says) + ".*--overwrite"):
+        with pytest.raises(InvalidInput, match=re.escape(says) + ".*overwrite=True"):
             store.check(resume=True)
     ChunkStore(tmp_path, "k", 100, 4).check(resume=True)  # the same: resumed
 

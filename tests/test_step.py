@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from conftest import PAPER
 
-from auvjax.sim import engine
+from auvjax.sim import engine, kernels
+from auvjax.studies import folder, step, sweep
 from auvjax.studies import spec as spec_mod
-from auvjax.studies import step, sweep
 from auvjax.systems.schema import InvalidInput
 
 TEXT = """
@@ -42,7 +42,7 @@ def test_the_step_is_the_largest_that_meets_the_accuracy_on_the_pilot(tmp_path):
     cases = spec_mod.cases(spec)
     # in chunks of the pilot's size on its one device: the kernels the pilot compiled for these
     # steps serve (the engine's rows do not depend on the chunking beyond float32 round-off)
-    same = {"chunk": evidence["pilot_samples"], "devices": engine.local_devices()[:1]}
+    same = {"chunk": evidence["pilot_samples"], "devices": kernels.local_devices()[:1]}
 
     def change(dt):
         a, _ = engine.run(cases, {}, dataclasses.replace(spec.sim, dt=dt), PAPER, **same)
@@ -87,7 +87,7 @@ def test_a_kept_sweep_resumes_at_its_step_without_a_pilot_and_another_spec_is_re
     tmp_path, monkeypatch
 ):
     spec = spec_mod.parse(tomllib.loads(TEXT))
-    same = {"chunk": 24, "devices": engine.local_devices()[:1]}  # (the first test's kernels serve)
+    same = {"chunk": 24, "devices": kernels.local_devices()[:1]}  # (the first test's kernels serve)
     out = tmp_path / "out"
     first = sweep.run_sweep(spec, out, progress=False, **same)
     chosen, _ = step.choose_step(spec)
@@ -107,4 +107,4 @@ def test_a_kept_sweep_resumes_at_its_step_without_a_pilot_and_another_spec_is_re
         sweep.run_sweep(other, out, resume=True, progress=False, **same)
     # a later run's chunks beside the finished table: resumed by their own manifest, after a pilot
     (out / "results").mkdir()
-    assert sweep._earlier_step(other, out) is other and other.chosen is None
+    assert folder.SweepFolder(out).earlier_step(other) is other and other.chosen is None

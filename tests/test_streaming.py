@@ -10,10 +10,10 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
-from auvjax.sim import engine
 from auvjax.sim.store import Results
+from auvjax.studies import figures, guard, sweep, table
 from auvjax.studies import spec as spec_mod
-from auvjax.studies import sweep
+from auvjax.studies.table import results_table
 from auvjax.systems.schema import InvalidInput
 from auvjax.viz import report
 
@@ -162,7 +162,7 @@ def test_a_big_sweeps_table_is_a_dataset_equal_to_the_one_file_table(both):
     # depends on the compiled chunk's shape): the same rows
     whole = spec_mod.cases(both.spec)
     metrics, _ = sweep.engine.run(whole, {}, both.spec.sim, both.spec.engine_system(), chunk=8)
-    expect = sweep.results_table(both.spec, spec_mod.cases(both.spec), metrics)
+    expect = results_table(both.spec, spec_mod.cases(both.spec), metrics)
     pd.testing.assert_frame_equal(table, expect)
     for key in ("status_counts", "success_rate", "accuracy_guard", "figures", "worst_trajectories"):
         assert both.dataset[key] == both.single[key], key
@@ -173,7 +173,7 @@ def test_a_big_sweeps_table_is_a_dataset_equal_to_the_one_file_table(both):
     # a plain rerun would delete a finished dataset before recomputing it: refused
     limit, sweep.SINGLE_TABLE_MAX = sweep.SINGLE_TABLE_MAX, 10
     try:
-        with pytest.raises(InvalidInput, match="holds the results of a finished sweep .* --overwrite"):
+        with pytest.raises(InvalidInput, match="holds the results of a finished sweep .* overwrite=True"):
             sweep.run_sweep(both.spec, dataset, chunk=8, progress=False)
     finally:
         sweep.SINGLE_TABLE_MAX = limit
@@ -194,21 +194,21 @@ def test_figures_read_in_batches_equal_those_of_the_whole_table(both, tmp_path):
     for m in ("tail_pos_err", "peak_F_u", "final_pos_err"):
         infinite.loc[[0, 1, 2, 3, 10, 11, 12, 13, 14, 20], m] = np.inf
     infinite.to_parquet(tmp_path / "infinite.parquet")
-    for table, results in (
+    for whole_table, results in (
         (whole, Results.in_folder(single)),
         (infinite, Results([tmp_path / "infinite.parquet"])),
     ):
         for plot in both.spec.plots:
             keys = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
             keys.append("controller")
-            shown = table[sweep.plotted_rows(both.spec, plot, spec_mod.cases(both.spec))]
-            expect = sweep.reduce(shown, keys, plot)
-            values, n, contour = sweep.plot_values(both.spec, plot, results, source, keys, 7)
+            shown = whole_table[figures.plotted_rows(both.spec, plot, spec_mod.cases(both.spec))]
+            expect = figures.reduce(shown, keys, plot)
+            values, n, contour = figures.plot_values(both.spec, plot, results, source, keys, 7)
             assert n == len(shown) and list(values.index) == list(expect.index)
             np.testing.assert_allclose(values.to_numpy(), expect.to_numpy(), rtol=1e-12)
             assert not values.isna().any() and (contour is not None) == plot.bound_contour
     assert np.isinf(
-        sweep.plot_values(both.spec, both.spec.plots[1], results, source, ["V_C", "controller"])[0]
+        figures.plot_values(both.spec, both.spec.plots[1], results, source, ["V_C", "controller"])[0]
     ).any()
     # the bound contour, merged across batches: one cell's cases planted above the bound
     plot = both.spec.plots[0]
@@ -216,11 +216,11 @@ def test_figures_read_in_batches_equal_those_of_the_whole_table(both, tmp_path):
     planted = whole.copy()
     planted.loc[:2, "tail_pos_err"] = 100.0  # cases 0-2: V_C = 0, the paper's law, k1 = 1
     planted.to_parquet(tmp_path / "planted.parquet")
-    _, _, contour = sweep.plot_values(
+    _, _, contour = figures.plot_values(
         both.spec, plot, Results([tmp_path / "planted.parquet"]), source, keys, 7
     )
-    shown = planted[sweep.plotted_rows(both.spec, plot, spec_mod.cases(both.spec))]
-    over = sweep.exceeds_nominal_bound(both.spec, shown).groupby([shown[b] for b in keys]).any()
+    shown = planted[figures.plotted_rows(both.spec, plot, spec_mod.cases(both.spec))]
+    over = table.exceeds_nominal_bound(both.spec, shown).groupby([shown[b] for b in keys]).any()
     pd.testing.assert_series_equal(contour, over, check_names=False)
     assert contour.to_dict() == {**dict.fromkeys(contour.index, False), (0.0, 1.0, "yang-li-2016"): True}
 
@@ -229,16 +229,16 @@ def test_a_quantile_among_infinite_values_is_infinite():
     grouped = pd.Series([1.0, np.inf, np.inf, np.inf, 2.0, 3.0]).groupby([0, 0, 0, 0, 1, 1])
     with np.errstate(invalid="ignore"):
         assert np.isnan(pd.Series([1.0, np.inf, np.inf, np.inf]).quantile(0.5))  # pandas
-    assert sweep.quantile(grouped, 0.5).tolist() == [np.inf, 2.5]
-    assert sweep.quantile(pd.Series([1.0, np.inf, np.inf, np.inf]), 0.5) == np.inf
-    assert sweep.quantile(pd.Series([1.0, 2.0, np.inf, np.nan]), 0.25) == 1.5  # NaN skipped
+    assert figures.quantile(grouped, 0.5).tolist() == [np.inf, 2.5]
+    assert figures.quantile(pd.Series([1.0, np.inf, np.inf, np.inf]), 0.5) == np.inf
+    assert figures.quantile(pd.Series([1.0, 2.0, np.inf, np.nan]), 0.25) == 1.5  # NaN skipped
 
 
 def test_the_worst_cases_read_in_batches_are_those_of_the_whole_table(both):
     whole = pd.read_parquet(both.root / "single" / "results.parquet")
-    got = sweep.worst_rows(Results.in_folder(both.root / "dataset"), 9, rows=4)
-    pd.testing.assert_frame_equal(got, report.worst_cases(whole, 9).reset_index(drop=True))
-    counts, rate = sweep.summary(Results.in_folder(both.root / "dataset"), rows=3)
+    got = table.worst_rows(Results.in_folder(both.root / "dataset"), 9, rows=4)
+    pd.testing.assert_frame_equal(got, table.worst_cases(whole, 9).reset_index(drop=True))
+    counts, rate = table.summary(Results.in_folder(both.root / "dataset"), rows=3)
     assert counts == whole["status"].value_counts().to_dict() and rate == whole["success"].mean()
 
 
@@ -248,15 +248,15 @@ def test_what_a_sweep_gathers_from_its_chunks_is_what_reading_its_table_back_giv
     single, dataset, s = both.root / "single", both.root / "dataset", both.spec
     whole = pd.read_parquet(single / "results.parquet")
     worst = pd.read_parquet(single / "worst.parquet")
-    pd.testing.assert_frame_equal(worst, report.worst_cases(whole, len(worst)).reset_index(drop=True))
-    assert len(worst) == report.WORST_SAVED < len(whole)
+    pd.testing.assert_frame_equal(worst, table.worst_cases(whole, len(worst)).reset_index(drop=True))
+    assert len(worst) == table.WORST_SAVED < len(whole)
     assert both.single["status_counts"] == whole["status"].value_counts().to_dict()
     assert both.single["success_rate"] == whole["success"].mean()
-    guard = engine.accuracy_guard(
+    guarded = guard.accuracy_guard(
         spec_mod.SpecCases(s), s.base, s.sim, whole, s.engine_system(),
         samples=s.guard_samples, seed=s.seed, rtol=s.guard_rtol, atol=s.guard_atol,
     )  # fmt: skip
-    assert both.single["accuracy_guard"] == guard
+    assert both.single["accuracy_guard"] == guarded
     assert both.resumed["chunks_resumed"] == both.resumed["n_chunks"]  # nothing seen: read back
     for key in ("status_counts", "success_rate", "accuracy_guard", "worst_trajectories"):
         assert both.resumed[key] == both.single[key], key

@@ -8,12 +8,12 @@ import pandas as pd
 import pytest
 from conftest import PAPER
 
-from auvjax.sim import engine
+from auvjax.sim import config, engine
 from auvjax.systems import disturbance, registry, yang_li
 from auvjax.systems.inputs import COMMON
 from auvjax.systems.schema import InvalidInput
 
-SIM = engine.SimConfig(t_final=20.0, dt=0.02, dtype="float64", tail=5.0)
+SIM = config.SimConfig(t_final=20.0, dt=0.02, dtype="float64", tail=5.0)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def test_saturation_never_lets_an_input_past_its_limit(cases):
 
 #: ``settle_tol`` such that some cases settle within the horizon and others do not, so that
 #: settling_time is compared finite too.
-REF_SIM = engine.SimConfig(t_final=20.0, dt=0.02, dtype="float64", tail=5.0, settle_tol=1.0)
+REF_SIM = config.SimConfig(t_final=20.0, dt=0.02, dtype="float64", tail=5.0, settle_tol=1.0)
 BASE = ("V_C", "beta_C", "x0", "y0", "psi0", "u0", "r0", "k1")
 #: Each group's stressors, drawn per case; "all" combines them. Groups with an estimate run in a
 #: batch of their own: an estimate given to a batch is every case's (without one, the controller
@@ -220,7 +220,7 @@ def test_the_same_seed_gives_the_same_rows_whatever_the_chunking(cases):
     a, _ = engine.run(cases, STOCHASTIC, SIM, PAPER)
     b, _ = engine.run(cases, STOCHASTIC, SIM, PAPER, chunk=4)
     pd.testing.assert_frame_equal(a, b)
-    c, _ = engine.run(cases, STOCHASTIC, engine.SimConfig(**{**SIM.__dict__, "seed": 1}), PAPER)
+    c, _ = engine.run(cases, STOCHASTIC, config.SimConfig(**{**SIM.__dict__, "seed": 1}), PAPER)
     assert not np.allclose(a["tail_pos_err"], c["tail_pos_err"])
     plain, _ = engine.run(cases, {}, SIM, PAPER)
     assert not np.allclose(a["tail_pos_err"], plain["tail_pos_err"])

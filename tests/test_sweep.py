@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from auvjax.studies import spec as sweep
+from auvjax.studies import table
 from auvjax.systems.schema import InvalidInput
 
 GOOD = """
@@ -301,7 +302,6 @@ def test_found_by_fuzzing_negative_zero_std_and_non_string_dtype():
 
 
 def test_the_bound_hatching_has_its_one_centimetre_of_slack():
-    from auvjax.studies import sweep as sweep_mod
     from auvjax.systems import theorem
     from auvjax.systems.params import Gains
 
@@ -313,9 +313,9 @@ def test_the_bound_hatching_has_its_one_centimetre_of_slack():
         float(theorem.lyapunov_bound(Gains.tied(k1), 0.4, v))
         for v, k1 in zip(cases["V_C"], cases["k1"], strict=True)
     ]
-    np.testing.assert_allclose(sweep_mod.nominal_bound(spec, cases), expect, rtol=1e-12)
+    np.testing.assert_allclose(table.nominal_bound(spec, cases), expect, rtol=1e-12)
     assert expect[0] == 0 and min(expect[2:]) > 0.1
     # 5 mm above the bound is within the slack, 15 mm is not; an infinite (diverged) case exceeds
     for excess, hatched in ((0.005, False), (0.015, True), (np.inf, True), (-0.5, False)):
-        table = cases.assign(tail_pos_err=np.asarray(expect) + excess)
-        assert sweep_mod.exceeds_nominal_bound(spec, table).tolist() == [hatched] * len(cases)
+        planted = cases.assign(tail_pos_err=np.asarray(expect) + excess)
+        assert table.exceeds_nominal_bound(spec, planted).tolist() == [hatched] * len(cases)

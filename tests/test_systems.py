@@ -7,11 +7,12 @@ import pandas as pd
 import pytest
 from conftest import PAPER
 
-from auvjax import TwelveState, control
-from auvjax.sim import engine
+from auvjax import TwelveState
+from auvjax.sim import config, engine, kernels
 from auvjax.studies import paper
 from auvjax.systems import Current, Params, yang_li
 from auvjax.systems.tracking import errors
+from auvjax.systems.yang_li import control
 
 GENERIC = TwelveState(yang_li.CONTROLLER)
 METRICS = ("final_pos_err", "tail_pos_err", "tail_err", "peak_F_u", "peak_F_r", "iae_pos", "energy")
@@ -65,7 +66,7 @@ def test_generic_system_gives_the_fast_kernels_metrics_in_float64(cases, stress)
     stochastic = any(k.startswith(("gm_", "noise_")) for k in stress)
     diffs = []
     for dt in (0.0025,) if stochastic else (0.01, 0.005, 0.0025):
-        sim = engine.SimConfig(t_final=20.0, dt=dt, dtype="float64", tail=10.0)
+        sim = config.SimConfig(t_final=20.0, dt=dt, dtype="float64", tail=10.0)
         fast, _ = engine.run(cases, stress, sim, PAPER)
         gen, _ = engine.run(cases, stress, sim, GENERIC)
         assert (fast["status"] == gen["status"]).all() and (
@@ -82,7 +83,7 @@ def test_generic_system_gives_the_fast_kernels_metrics_in_float64(cases, stress)
 
 def test_with_saturation_the_two_agree_to_the_lower_order_of_a_clipped_loop(cases):
     # clipping makes the right-hand side non-smooth, where RK4 loses its order
-    sim = engine.SimConfig(t_final=30.0, dt=0.005, dtype="float64", tail=10.0)
+    sim = config.SimConfig(t_final=30.0, dt=0.005, dtype="float64", tail=10.0)
     stress = {"F_u_max": 400.0, "F_r_max": 100.0}
     fast, _ = engine.run(cases, stress, sim, PAPER)
     gen, _ = engine.run(cases, stress, sim, GENERIC)
@@ -93,7 +94,7 @@ def test_with_saturation_the_two_agree_to_the_lower_order_of_a_clipped_loop(case
 def test_generic_system_in_float32_is_within_float32_drift(cases):
     """In float32 the 12-state form drifts (absolute positions of about 30 m lose digits) by about
     1e-3 m over 1,500 steps; the fast kernel integrates errors and keeps them."""
-    sim = engine.SimConfig(t_final=30.0, dt=0.02, dtype="float32", tail=10.0)
+    sim = config.SimConfig(t_final=30.0, dt=0.02, dtype="float32", tail=10.0)
     fast, _ = engine.run(cases, {}, sim, PAPER)
     gen, _ = engine.run(cases, {}, sim, GENERIC)
     for m in ("final_pos_err", "tail_pos_err", "tail_err"):
@@ -107,11 +108,11 @@ def test_a_system_is_hashable_static_and_compiles_once(cases):
         hash(TwelveState(yang_li.CONTROLLER)) == hash(GENERIC) and TwelveState(yang_li.CONTROLLER) == GENERIC
     )
     assert PAPER.specialise({"F_u_max": 100.0}) != PAPER.specialise({})
-    sim = engine.SimConfig(t_final=2.0, dt=0.02, dtype="float32", tail=1.0)
-    before = engine.TRACE_COUNT
+    sim = config.SimConfig(t_final=2.0, dt=0.02, dtype="float32", tail=1.0)
+    before = kernels.TRACE_COUNT
     engine.run(cases, {}, sim, GENERIC, chunk=5)
     engine.run(cases.iloc[::-1].reset_index(drop=True), {}, sim, TwelveState(yang_li.CONTROLLER), chunk=5)
-    assert engine.TRACE_COUNT - before == 1
+    assert kernels.TRACE_COUNT - before == 1
 
 
 def test_simulate_records_the_inputs_that_were_applied():
@@ -119,13 +120,14 @@ def test_simulate_records_the_inputs_that_were_applied():
     are those the integrated loop applied (its peak equals the engine's), not the law recomputed
     from the saved states with the true current, which is off by hundreds of newtons."""
     case = {"V_C": 0.5, "beta_C": 1.0, "V_C_hat": 0.0, "x0": 6.0, "psi0": 2.0}
-    sim = engine.SimConfig(t_final=20.0, dt=0.01, dtype="float64", tail=5.0)
+    sim = config.SimConfig(t_final=20.0, dt=0.01, dtype="float64", tail=5.0)
     for system in (PAPER, GENERIC):
-        traj = engine.simulate(system, case, sim)
+        traj = kernels.simulate(system, case, sim)
         row, _ = engine.run(pd.DataFrame([case]), {}, sim, system)
-        F_u = np.asarray(traj.controls.F_u)[:, 0]
+        F_u = np.asarray(traj.controls.F_u)  # one case: leaves (n_saved,)
+        assert F_u.shape == traj.t.shape
         assert np.max(np.abs(F_u)) == pytest.approx(row["peak_F_u"][0], rel=1e-12)
-        y = jax.tree.map(lambda a: np.asarray(a)[:, 0], traj.y)
+        y = traj.y
         true_current = Params(current=Current(0.5, 1.0))
         recomputed = np.asarray(control(y, true_current).F_u)
         assert np.max(np.abs(recomputed - F_u)) > 100.0
@@ -137,14 +139,12 @@ def test_saved_trajectories_carry_the_stressors_and_reproduce_the_row():
     """The fast kernel's trajectory (its own states, the 12 rebuilt with the reference's pose)
     gives back the row's metrics, and matches the 12-state System's trajectory."""
     case = {"V_C": 0.4, "beta_C": 2.0, "F_u_max": 300.0, "m11_factor": 1.05, "noise_psi": 0.01, "x0": -2.0}
-    sim = engine.SimConfig(t_final=10.0, dt=0.005, dtype="float64", tail=5.0)
+    sim = config.SimConfig(t_final=10.0, dt=0.005, dtype="float64", tail=5.0)
     n_tail = sim.steps[2]
     for system in (PAPER, GENERIC):
         row, _ = engine.run(pd.DataFrame([case]), {}, sim, system)
-        traj = engine.simulate(system, case, sim)
-        df = paper.timeseries(
-            type(traj)(traj.t, *jax.tree.map(lambda a: np.asarray(a)[:, 0], (traj.y, traj.controls)))
-        )
+        traj = kernels.simulate(system, case, sim)
+        df = paper.timeseries(traj)
         pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()
         assert pos[-1] == pytest.approx(row["final_pos_err"][0], rel=1e-9)
         assert pos[-n_tail - 1 :].max() == pytest.approx(row["tail_pos_err"][0], rel=1e-9)
@@ -160,10 +160,10 @@ def test_saved_trajectories_carry_the_stressors_and_reproduce_the_row():
 def test_the_rebuilt_states_are_the_twelve_state_loops():
     """With the reference's pose carried beside it, the fast kernel's error coordinates map back
     to the same 12 states and errors as the 12-state loop integrates."""
-    sim = engine.SimConfig(t_final=10.0, dt=0.005, dtype="float64", tail=1.0)
+    sim = config.SimConfig(t_final=10.0, dt=0.005, dtype="float64", tail=1.0)
     case = {"V_C": 0.3, "beta_C": 0.7}
-    a = engine.simulate(PAPER, case, sim, save_every=10)
-    b = engine.simulate(GENERIC, case, sim, save_every=10)
+    a = kernels.simulate(PAPER, case, sim, save_every=10)
+    b = kernels.simulate(GENERIC, case, sim, save_every=10)
     for x, y in zip(jax.tree.leaves(a.y), jax.tree.leaves(b.y), strict=True):
         np.testing.assert_allclose(x, y, rtol=1e-8, atol=1e-8)
     ea, eb = errors(a.y, np), errors(b.y, np)

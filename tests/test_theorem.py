@@ -12,9 +12,10 @@ import pandas as pd
 import pytest
 from conftest import PAPER, auvjax_together, judge_claims, random_joint, random_params
 
-from auvjax import Gains, Joint, Vehicle, backstepping, closed_loop, errors
-from auvjax.sim import engine
+from auvjax import Gains, Joint, Vehicle, errors
+from auvjax.sim import config, engine
 from auvjax.systems import theorem
+from auvjax.systems.yang_li import backstepping, closed_loop
 
 
 def test_the_paper_gains_satisfy_every_condition():
@@ -158,7 +159,7 @@ def test_nonlinear_simulation_reaches_the_analytic_asymptotic_gain(k1, r_d, V_C)
     simulated ultimate bound equals the frequency-response amplitude."""
     gains = Gains.tied(k1=k1)
     cases = pd.DataFrame({"beta_C": [0.0, 2.0, 4.0], "x0": [1.0, -3.0, 6.0]})
-    sim = engine.SimConfig(t_final=150.0, dt=0.01, dtype="float64", tail=40.0)
+    sim = config.SimConfig(t_final=150.0, dt=0.01, dtype="float64", tail=40.0)
     table, _ = engine.run(cases, {**gains._asdict(), "r_d": r_d, "V_C": V_C}, sim, PAPER)
     want = theorem.analytic_bound(gains, r_d, V_C)
     np.testing.assert_allclose(table["tail_pos_err"], want, rtol=2e-4)

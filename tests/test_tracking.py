@@ -4,7 +4,9 @@ import jax
 import numpy as np
 from conftest import random_joint, random_params
 
-from auvjax import Inputs, Joint, error_kinematics, errors, plant, reference, reference_inputs
+from auvjax import Inputs, Joint, errors
+from auvjax.systems.model import plant, reference, reference_inputs
+from auvjax.systems.tracking import error_kinematics
 
 
 def flow(y, inputs, params):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy import optimize, stats
 
-from auvjax.sim import engine
+from auvjax.sim import config
 from auvjax.studies import spec as spec_mod
 from auvjax.studies import tune
 from auvjax.systems import registry, theorem
@@ -204,7 +204,7 @@ def test_validation_chooses_the_best_iterate_on_its_own_sample():
 def test_loss_metrics_match_closed_forms():
     k = np.array([0.5, 2.0])
     cols = {"x0": jnp.array([3.0, -1.0]), "y0": jnp.array([0.5, 0.25]), "k1": k[0], "k2": k[1]}
-    sim = engine.SimConfig(t_final=T_FINAL, dt=DT, tail=2.0, settle_tol=0.5, dtype="float64")
+    sim = config.SimConfig(t_final=T_FINAL, dt=DT, tail=2.0, settle_tol=0.5, dtype="float64")
     with jax.enable_x64(True):
         m = tune.loss_metrics(Decay(), cols, sim, np.arange(2))
         x0, y0 = np.asarray(cols["x0"]), np.asarray(cols["y0"])

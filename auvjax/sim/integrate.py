@@ -140,11 +140,11 @@ def trajectory_scan(f: RHS, x0, k, dt, n_steps: int, save_every: int, drive=None
 
 
 @partial(jax.jit, static_argnames=("f", "n_steps", "save_every"))
-def _simulate(f, x0, k, dt, n_steps, save_every):
+def _solve(f, x0, k, dt, n_steps, save_every):
     return trajectory_scan(f, x0, k, dt, n_steps, save_every)
 
 
-def simulate(
+def solve(
     f: RHS,
     x0: Any,
     k: Any,
@@ -155,6 +155,9 @@ def simulate(
     dtype: Any = None,
 ) -> Trajectory:
     """Integrate ``f`` with fixed-step RK4 and return decimated samples with the applied inputs.
+
+    The low-level integrator of any right-hand side; :func:`auvjax.sim.kernels.simulate` runs a
+    System's cases through it.
 
     Args:
         f: right-hand side ``f(x, k, d) -> (dx/dt, inputs)`` (``d`` is None here), e.g.
@@ -176,7 +179,7 @@ def simulate(
         cast = partial(jnp.asarray, dtype=dtype)
         x0, k = jax.tree.map(cast, (x0, k))
     dt = jnp.asarray(dt, jnp.result_type(*jax.tree.leaves(x0)))
-    states, inputs = _simulate(f, x0, k, dt, n_steps, save_every)
+    states, inputs = _solve(f, x0, k, dt, n_steps, save_every)
     t = jnp.arange(0, n_steps + 1, save_every, dtype=dt.dtype) * dt
     return Trajectory(t=t, y=states, controls=inputs)
 
@@ -217,6 +220,8 @@ class Metrics(NamedTuple):
 
 
 STATUS = ("ok", "nonfinite", "diverged")
+#: Columns of a results table besides the inputs: the metrics (``status`` and ``success`` follow).
+METRIC_NAMES = tuple(f for f in Metrics._fields if f != "status")
 
 
 class _Acc(NamedTuple):
@@ -354,3 +359,16 @@ def metrics_run(
         max_V3_rise=acc.v3_rise,
         status=status,
     )
+
+
+def __getattr__(name: str):
+    if name == "simulate":  # its name until 0.3.0, beside the System-level ``auvjax.simulate``
+        import warnings
+
+        warnings.warn(
+            "auvjax.sim.integrate.simulate is auvjax.sim.integrate.solve since 0.3.0",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return solve
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

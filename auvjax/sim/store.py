@@ -1,6 +1,9 @@
 """Outputs on disk: one writer per output folder, and the finished chunks of a sweep, written
-atomically as they finish, so an interrupted run keeps its work and ``--resume`` computes only what
-is missing."""
+atomically as they finish, so an interrupted run keeps its work and a resumed one computes only
+what is missing.
+
+A refusal names the parameters that proceed as ``{resume}``, ``{overwrite}``, ``{out}``, ``{chunk}``
+(:class:`~auvjax.systems.schema.InvalidInput`): the command line writes them as its flags."""
 
 from __future__ import annotations
 
@@ -17,6 +20,9 @@ import numpy as np
 import pandas as pd
 
 from ..systems.schema import InvalidInput
+
+#: How the library writes the switches a refusal names (the command line: its flags).
+SWITCHES = {"resume": "resume=True", "overwrite": "overwrite=True"}
 
 
 def output_folder(path: str | Path) -> Path:
@@ -40,7 +46,7 @@ class FolderLock:
 
     A second writer is refused with one line naming the holder (its PID, host, command and start,
     from ``.auvjax.writer``). The operating system releases the lock when its holder dies, so a
-    lock left by a killed run never blocks ``--resume``.
+    lock left by a killed run never blocks a resume.
     """
 
     def __init__(self, folder: str | Path, command: str | None = None):
@@ -61,7 +67,9 @@ class FolderLock:
         except Timeout:
             raise InvalidInput(
                 f"{self.folder} is being written by another auvjax run ({self._holder()}); wait for it "
-                "to finish or write elsewhere (--out)"
+                "to finish or write elsewhere ({out})",
+                names=("out",),
+                spelled=SWITCHES,
             ) from None
         info = {
             "pid": os.getpid(),
@@ -122,8 +130,10 @@ class ChunkStore:
         fields = {"key": str, "n_cases": int, "chunk": int}
         if not isinstance(old, dict) or not all(isinstance(old.get(k), t) for k, t in fields.items()):
             raise InvalidInput(
-                f"{path} is damaged, so the chunks beside it cannot be trusted; pass --overwrite to "
-                "discard them (or write elsewhere, --out)"
+                f"{path} is damaged, so the chunks beside it cannot be trusted; pass {{overwrite}} to "
+                "discard them (or write elsewhere, {out})",
+                names=("overwrite", "out"),
+                spelled=SWITCHES,
             )
         return old
 
@@ -138,15 +148,23 @@ class ChunkStore:
         if not old:
             return
         if old.pop("finished", False) and not resume:
-            raise InvalidInput(finished_refusal(self.dir, old["n_cases"]))
+            raise InvalidInput(
+                finished_refusal(self.dir, old["n_cases"]),
+                names=("resume", "overwrite", "out"),
+                spelled=SWITCHES,
+            )
         done = list(self.dir.glob("part-*.parquet"))
         if not resume and done:
             raise InvalidInput(
-                f"{self.dir} holds {len(done)} finished chunk(s) of an unfinished run; pass --resume "
-                f"to finish it or --overwrite to discard it"
+                f"{self.dir} holds {len(done)} finished chunk(s) of an unfinished run; pass {{resume}} "
+                "to finish it or {overwrite} to discard it",
+                names=("resume", "overwrite"),
+                spelled=SWITCHES,
             )
         if resume and old != self.manifest:
-            raise InvalidInput(self._other(old))
+            raise InvalidInput(
+                self._other(old), "resume", names=("chunk", "overwrite", "out"), spelled=SWITCHES
+            )
 
     def _other(self, old: dict) -> str:
         """Why an earlier run's chunks cannot be resumed by this one."""
@@ -154,12 +172,13 @@ class ChunkStore:
         if (old.get("key"), old.get("n_cases")) == (now["key"], now["n_cases"]):
             return (
                 f"{self.dir} holds this sweep's chunks of {old.get('chunk')} cases (now {now['chunk']}); "
-                f"resume with --chunk {old.get('chunk')} (on as many devices), or --overwrite to discard them"
+                f"resume with {{chunk}} {old.get('chunk')} (on as many devices), or {{overwrite}} to discard "
+                "them"
             )
         return (
             f"{self.dir} holds chunks of another sweep (spec key {old.get('key')}, {old.get('n_cases')} "
-            f"cases; now {now['key']}, {now['n_cases']}); --resume needs the same spec: use --overwrite to "
-            "discard them, or write elsewhere (--out)"
+            f"cases; now {now['key']}, {now['n_cases']}); {{resume}} needs the same spec: use {{overwrite}} "
+            "to discard them, or write elsewhere ({out})"
         )
 
     def open(self, resume: bool) -> set[int]:
@@ -211,10 +230,10 @@ def write_atomically(path: Path, text: str) -> None:
 
 
 def finished_refusal(where: Path, n_cases: int) -> str:
-    """Why a run into a finished sweep's folder is refused without ``--resume`` or ``--overwrite``."""
+    """Why a run into a finished sweep's folder is refused without resuming or overwriting."""
     return (
-        f"{where} holds the results of a finished sweep ({n_cases:,} cases); pass --resume to keep them "
-        "(same spec; the figures are drawn again), --overwrite to recompute them, or write elsewhere (--out)"
+        f"{where} holds the results of a finished sweep ({n_cases:,} cases); pass {{resume}} to keep them "
+        "(same spec; the figures are drawn again), {overwrite} to recompute them, or write elsewhere ({out})"
     )
 
 
@@ -233,7 +252,7 @@ def _write_arrow(table, path: str | Path, *, kept: bool = True) -> None:
 
     ``kept=False``: a file read once and deleted (a chunk of a table that is joined into one file)
     is written without compression or column statistics. A sweep's chunks are written while the
-    next one computes, on the same cores: 16,384 rows took 4.6 ms instead of 7.2 (AMD EPYC)."""
+    next one computes, on the same cores (the docs' performance page has the figures)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 

@@ -28,11 +28,13 @@ import numpy as np
 import pandas as pd
 
 from ..sim import engine
+from ..sim.config import SimConfig, precision
 from ..sim.integrate import n_steps_for, rk4_step
 from ..systems import registry, yang_li
 from ..systems.base import System
 from ..systems.generic import TwelveState
 from ..systems.params import Joint, Params
+from ..systems.schema import InvalidInput
 from ..systems.tracking import errors
 from ..systems.yang_li import closed_loop
 
@@ -74,7 +76,7 @@ def _pytrees(cases: pd.DataFrame, dtype) -> tuple[Joint, Params]:
 def run_engine(
     cases: pd.DataFrame, dt: float, dtype: str = "float32", system: System | None = None
 ) -> np.ndarray:
-    sim = engine.SimConfig(t_final=T_FINAL, dt=dt, dtype=dtype, tail=0.0)
+    sim = SimConfig(t_final=T_FINAL, dt=dt, dtype=dtype, tail=0.0)
     table, _ = engine.run(cases, {}, sim, system or registry.paper(), chunk=min(len(cases), 16384))
     return table["final_pos_err"].to_numpy()
 
@@ -252,7 +254,7 @@ def benchmark(
     log: Callable[[str], None] = print,
 ) -> list[Row]:
     """Time every method at equal accuracy on the same cases (the slow peers on a prefix)."""
-    with engine.precision("float64"):  # the float64 references and peers
+    with precision("float64"):  # the float64 references and peers
         return _benchmark(n_cases, n_numpy, n_diffrax, tol, n_calib, repeats, seed, log)
 
 
@@ -312,6 +314,46 @@ def _benchmark(n_cases, n_numpy, n_diffrax, tol, n_calib, repeats, seed, log) ->
             lambda sub, s: run_diffrax(sub, s)[1],
         )
     return rows
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """``cases`` for the JAX methods (NumPy on the first 1,024 of them, diffrax on the first
+    2,048), the accuracy every method meets [m], and the timed repeats (their median)."""
+
+    cases: int = 65536
+    tol: float = 1e-4
+    repeats: int = 3
+
+    def validate(self) -> None:
+        if self.cases < 1 or not (math.isfinite(self.tol) and self.tol > 0) or self.repeats < 1:
+            raise InvalidInput(
+                "{cases} and {repeats} must be >= 1 and {tol} > 0", "cases", names=("repeats", "tol")
+            )
+
+    def arguments(self) -> dict:
+        """The keyword arguments of :func:`benchmark`."""
+        return {
+            "n_cases": self.cases,
+            "n_numpy": min(self.cases, 1024),
+            "n_diffrax": min(self.cases, 2048),
+            "tol": self.tol,
+            "repeats": self.repeats,
+        }
+
+
+def write(results: pd.DataFrame, out) -> None:
+    """``bench.csv`` and ``bench.md`` (a Markdown table when tabulate is installed), each naming
+    the machine."""
+    from pathlib import Path
+
+    out = Path(out)
+    results.to_csv(out / "bench.csv", index=False, float_format="%.6g")
+    try:
+        md = results.to_markdown(index=False, floatfmt=",.3g")
+    except ImportError:  # (pandas' to_markdown needs tabulate)
+        md = results.to_string(index=False)
+    (out / "bench.md").write_text(f"Machine: {machine()}\n\n{md}\n")
 
 
 def table(rows: list[Row]) -> pd.DataFrame:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 
-from ..sim.engine import MAX_STEPS_PER_CASE  # (every run's settings refuse more: SimConfig.validate)
+from ..sim.config import MAX_STEPS_PER_CASE  # (every run's settings refuse more: SimConfig.validate)
 from ..systems.schema import InvalidInput
 
 #: Default of ``--max-cases``: a sweep with more cases is refused before they are enumerated.

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from functools import partial
 from typing import NamedTuple
 
@@ -54,11 +54,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..sim.config import Horizon, Timed, timed
 from ..sim.integrate import n_steps_for, rk4_step
 from ..systems import registry
 from ..systems.errorsystem import ErrorState, rhs
 from ..systems.params import Gains, Vehicle
 from ..systems.schema import InvalidInput
+from . import horizon as horizon_mod
 
 #: Relative margin added to every bound for floating-point rounding (not outward rounding).
 MARGIN = 1e-9
@@ -69,8 +71,9 @@ BASES = ("modal", "modal-box", "identity")
 TWO_PI = 2 * math.pi
 
 
+@timed
 @dataclass(frozen=True)
-class CertifyConfig:
+class CertifyConfig(Timed):
     """What is certified: gains, reference, the box of initial errors, the current set, the
     horizon, and the method's resolution."""
 
@@ -85,9 +88,7 @@ class CertifyConfig:
     pos_box: float = 0.5  # |x_e|, |y_e| <= A [m]
     psi_box: float = 0.2  # |psi_e| <= P [rad]
     vel_box: float = 0.2  # |u_e|, |v - v_d| [m/s], |r_e| [rad/s] <= W
-    t_final: float = 80.0
-    tail: float = 30.0
-    dt: float = 0.02
+    horizon: Horizon = horizon_mod.CERTIFY  # its tail: the ultimate bound's window
     partitions: tuple[int, int] = (8, 8)  # cells of the heading box (psi_e, r_e)
     directions: int = 64
     basis: str = "modal"
@@ -97,52 +98,63 @@ class CertifyConfig:
         for name in ("k1", "k2", "k3", "k4"):
             v = float(getattr(self.gains, name))
             if not (math.isfinite(v) and v > 0):
-                raise InvalidInput(f"--{name} must be a finite gain > 0, got {v:g}")
+                raise InvalidInput(f"{{{name}}} must be a finite gain > 0, got {v:g}", name)
         for name, v in self.vehicle._asdict().items():
             if not (math.isfinite(float(v)) and float(v) > 0):
-                raise InvalidInput(f"--{name} must be finite and > 0, got {float(v):g}")
+                raise InvalidInput(f"{{{name}}} must be finite and > 0, got {float(v):g}", name)
         if not (math.isfinite(self.r_d) and 0 < self.r_d):
-            raise InvalidInput(f"--rd must be > 0 rad/s (the controller divides by r_d), got {self.r_d:g}")
+            raise InvalidInput(
+                f"{{r_d}} must be > 0 rad/s (the controller divides by r_d), got {self.r_d:g}", "r_d"
+            )
         if not math.isfinite(self.u_d) or not math.isfinite(self.psi_d0):
-            raise InvalidInput("--ud and the reference heading must be finite")
-        for flag, v in (
-            ("--vc-max", self.vc_max),
-            ("--pos-box", self.pos_box),
-            ("--psi-box", self.psi_box),
-            ("--vel-box", self.vel_box),
-        ):
+            raise InvalidInput("{u_d} and the reference heading must be finite", "u_d")
+        for name in ("vc_max", "pos_box", "psi_box", "vel_box"):
+            v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                raise InvalidInput(f"{flag} must be a finite value >= 0, got {v:g}")
+                raise InvalidInput(f"{{{name}}} must be a finite value >= 0, got {v:g}", name)
         if self.psi_box > math.pi:
-            raise InvalidInput(f"--psi-box must be <= pi (a heading error), got {self.psi_box:g}")
+            raise InvalidInput(
+                f"{{psi_box}} must be <= pi (a heading error), got {self.psi_box:g}", "psi_box"
+            )
         if not (
             math.isfinite(self.beta_min) and math.isfinite(self.beta_max) and self.beta_min <= self.beta_max
         ):
             raise InvalidInput(
-                f"--beta-min <= --beta-max, both finite [rad], got {self.beta_min:g}, {self.beta_max:g}"
+                f"{{beta_min}} <= {{beta_max}}, both finite [rad], got {self.beta_min:g}, {self.beta_max:g}",
+                "beta_min",
+                names=("beta_max",),
             )
         if not (math.isfinite(self.dt) and 0 < self.dt <= 1):
-            raise InvalidInput(f"--dt must be in (0, 1] s, got {self.dt:g}")
+            raise InvalidInput(f"{{dt}} must be in (0, 1] s, got {self.dt:g}", "dt")
         if not (math.isfinite(self.t_final) and self.dt <= self.t_final <= 3600):
-            raise InvalidInput(f"--t-final must be between --dt and 3600 s, got {self.t_final:g}")
+            raise InvalidInput(
+                f"{{t_final}} must be between {{dt}} and 3600 s, got {self.t_final:g}", "t_final"
+            )
         if not (math.isfinite(self.tail) and 0 < self.tail <= self.t_final):
-            raise InvalidInput(f"--tail must be in (0, t_final = {self.t_final:g}] s, got {self.tail:g}")
+            raise InvalidInput(
+                f"{{tail}} must be in (0, t_final = {self.t_final:g}] s, got {self.tail:g}", "tail"
+            )
         steps = n_steps_for(self.t_final, self.dt)[0]
         if steps > 200_000:
-            raise InvalidInput(f"--t-final / --dt = {steps:,} steps; at most 200,000 (raise --dt)")
+            raise InvalidInput(
+                f"{{t_final}} / {{dt}} = {steps:,} steps; at most 200,000 (raise {{dt}})", "dt"
+            )
         if len(self.partitions) != 2 or any(int(p) < 1 or int(p) > 256 for p in self.partitions):
-            raise InvalidInput(f"--partitions must be one or two integers in [1, 256], got {self.partitions}")
+            raise InvalidInput(
+                f"{{partitions}} must be one or two integers in [1, 256], got {self.partitions}", "partitions"
+            )
         if not 8 <= self.directions <= 4096:
-            raise InvalidInput(f"--directions must be in [8, 4096], got {self.directions}")
+            raise InvalidInput(f"{{directions}} must be in [8, 4096], got {self.directions}", "directions")
         cells = int(self.partitions[0]) * int(self.partitions[-1])
         if cells * steps > MAX_CELL_STEPS:
             raise InvalidInput(
-                f"--partitions {self.partitions[0]} {self.partitions[-1]} over {steps:,} steps is "
-                f"{cells * steps:,} cell-steps, more than {MAX_CELL_STEPS:,} (about ten minutes here): "
-                "use fewer partitions, a shorter --t-final or a larger --dt"
+                f"{{partitions}} {self.partitions[0]} {self.partitions[-1]} over {steps:,} steps is "
+                f"{cells * steps:,} cell-steps, more than {MAX_CELL_STEPS:,} (minutes on a CPU): "
+                "use fewer {partitions}, a shorter {t_final} or a larger {dt}",
+                "partitions",
             )
         if self.basis not in BASES:
-            raise InvalidInput(f"--basis must be one of {', '.join(BASES)}, got {self.basis!r}")
+            raise InvalidInput(f"{{basis}} must be one of {', '.join(BASES)}, got {self.basis!r}", "basis")
 
     @property
     def steps(self) -> tuple[int, float]:
@@ -791,7 +803,7 @@ def worst_case(cfg: CertifyConfig, starts: np.ndarray, steps: int = 60, lr: floa
     }
 
 
-def falsify(
+def worst_found(
     cfg: CertifyConfig, samples: int = 2000, restarts: int = 8, steps: int = 40, seed: int = 0
 ) -> dict:
     """The largest tail position error found: ``samples`` cases (corners first) and gradient
@@ -883,31 +895,84 @@ def tube_record(cfg: CertifyConfig, tb: Tube, save_points: int = 1000) -> dict:
     }
 
 
-def run(
-    cfg: CertifyConfig,
-    samples: int = 2000,
-    restarts: int = 8,
-    search_steps: int = 40,
-    sandwich: tuple[float, ...] = (),
-    seed: int = 0,
-    on_tube=None,
-) -> dict:
-    """The tube of ``cfg``, its check against ``samples`` engine trajectories and a gradient
-    search, and the sandwich (found <= certified <= Lyapunov) at the speeds ``sandwich``.
-    ``on_tube(record)`` is called with the tube's record as soon as it is computed (so a caller
-    can keep it if the checks are interrupted)."""
-    speeds = (cfg.vc_max, *(float(V) for V in sandwich))
+#: The most trajectory-steps the checks of a tube may simulate (minutes on a CPU).
+MAX_CHECK_STEPS = 2_000_000_000
+#: The most restart-steps the gradient search may keep for its backward pass (memory).
+MAX_RESTART_STEPS = 4_000_000
+#: The largest currents of the sandwich when none are given, as multiples of ``vc_max``.
+SANDWICH = (0.25, 0.5, 1.0, 2.5, 5.0)
+
+
+@dataclass(frozen=True)
+class Checks:
+    """How a tube is checked: ``samples`` engine trajectories from the box (corners first), a
+    gradient search from the worst ``restarts`` of them for ``search_steps`` steps, and the
+    sandwich (found <= certified <= Lyapunov) at the largest currents ``sandwich`` [m/s] (None:
+    :data:`SANDWICH` times ``vc_max``)."""
+
+    samples: int = 2000
+    restarts: int = 8
+    search_steps: int = 40
+    sandwich: tuple[float, ...] | None = None
+    seed: int = 0
+
+    def speeds(self, cfg: CertifyConfig) -> tuple[float, ...]:
+        if self.sandwich is not None:
+            return tuple(float(v) for v in self.sandwich)
+        return tuple(round(f * cfg.vc_max, 6) for f in SANDWICH)
+
+    def validate(self, cfg: CertifyConfig) -> None:
+        """Refuse checks out of range, or that would take too long or too much memory."""
+        if self.samples < 1 or not 0 <= self.restarts <= self.samples or not 0 <= self.search_steps <= 10_000:
+            raise InvalidInput(
+                "{samples} must be >= 1, {restarts} between 0 and {samples}, {search_steps} between 0 "
+                "and 10000",
+                "samples",
+                names=("restarts", "search_steps"),
+            )
+        speeds = self.speeds(cfg)
+        if any(not (math.isfinite(v) and v >= 0) for v in speeds):
+            raise InvalidInput(f"{{sandwich}} speeds must be finite and >= 0 m/s, got {speeds}", "sandwich")
+        if len(speeds) > 50:
+            raise InvalidInput(f"{{sandwich}} takes at most 50 speeds, got {len(speeds)}", "sandwich")
+        n = cfg.steps[0]
+        if self.search_steps and self.restarts * n > MAX_RESTART_STEPS:
+            raise InvalidInput(
+                f"{{restarts}} {self.restarts} x {n:,} steps: the gradient search keeps every step of its "
+                f"restarts for the backward pass, at most {MAX_RESTART_STEPS:,} restart-steps; use fewer "
+                "{restarts} or {search_steps} 0",
+                "restarts",
+            )
+        work = self.samples * n * (1 + len(speeds))
+        if work > MAX_CHECK_STEPS:
+            raise InvalidInput(
+                f"{{samples}} {self.samples:,} x {n:,} steps x {1 + len(speeds)} speeds is {work:,} "
+                f"trajectory-steps to check, more than {MAX_CHECK_STEPS:,} (minutes on a CPU): use fewer "
+                "{samples} or {sandwich} speeds",
+                "samples",
+            )
+
+
+def certify(cfg: CertifyConfig, checks: Checks = Checks(), on_tube=None) -> dict:
+    """The tube of ``cfg``, its check against sampled engine trajectories and a gradient search,
+    and the sandwich (found <= certified <= Lyapunov) at the checks' speeds. ``on_tube(record)``
+    is called with the tube's record as soon as it is computed (so a caller can keep it if the
+    checks are interrupted). Returns ``{"tube", "found", "record"}``."""
+    cfg.validate()
+    checks.validate(cfg)
+    speeds = (cfg.vc_max, *checks.speeds(cfg))
+    samples, restarts, steps, seed = checks.samples, checks.restarts, checks.search_steps, checks.seed
     all_tubes = tubes(cfg, speeds)
     tb = all_tubes[0]
     record = tube_record(cfg, tb)
     if on_tube is not None:
         on_tube(record)
-    found = falsify(cfg, samples, restarts, search_steps, seed)
+    found = worst_found(cfg, samples, restarts, steps, seed)
     slack = tb.bound - found["peaks"]
     rows = []
     for V, t_V in zip(speeds[1:], all_tubes[1:], strict=True):
         c = _replace(cfg, vc_max=V)
-        f_V = falsify(c, samples, restarts, search_steps, seed)
+        f_V = worst_found(c, samples, restarts, steps, seed)
         ly, an = reference_bounds(c, V)
         rows.append(
             {
@@ -930,6 +995,61 @@ def run(
     return {"tube": tb, "found": found, "record": record}
 
 
+def write(result: dict, cfg: CertifyConfig, checks: Checks, out, base: dict | None = None) -> list[str]:
+    """``certify.json``, ``tube.png`` (the tube, the sampled peaks, 24 sampled and the worst
+    found trajectories) and, with a sandwich, ``sandwich.png``. Returns the files written."""
+    import json
+
+    import pandas as pd
+
+    from ..viz import plots
+    from .scenarios import vehicle_line
+
+    rec, tb, found = result["record"], result["tube"], result["found"]
+    line = vehicle_line(dict(base or {}))
+    (out / "certify.json").write_text(json.dumps(rec, indent=2) + "\n")
+    cases = draw(cfg, checks.samples, checks.seed)
+    shown = series(cases[np.linspace(0, len(cases) - 1, 24).astype(int)], cfg)
+    worst = series(np.array([list(found["worst_case"].values())]), cfg)[:, 0]
+    title = (
+        f"certified tube: |x_e|, |y_e| <= {cfg.pos_box:g} m, |psi_e| <= {cfg.psi_box:g} rad, "
+        f"|u_e|, |v_e|, |r_e| <= {cfg.vel_box:g}, V_C <= {cfg.vc_max:g} m/s; ultimate bound "
+        f"{rec['ultimate_bound']:.4g} m, worst found {found['worst']:.4g} m, "
+        f"Lyapunov {rec['lyapunov_bound']:.4g} m; {line}"
+    )
+    fig, _ = plots.tube(tb.t, tb.bound, found["peaks"], shown, worst, cfg.tail, rec["lyapunov_bound"], title)
+    plots.save(fig, out / "tube.png")
+    written = ["certify.json", "tube.png"]
+    if rec["sandwich"]:
+        fig, _ = plots.sandwich(
+            pd.DataFrame(rec["sandwich"]),
+            f"ultimate bound over the last {cfg.tail:.3g} s of {cfg.t_final:.3g} s across V_C "
+            f"(box as in tube.png; {line})",
+        )
+        plots.save(fig, out / "sandwich.png")
+        written.append("sandwich.png")
+    return written
+
+
+def nominal_only(spec, where: str = "the spec") -> None:
+    """Refuse a spec (read from ``where``) whose loop is not the one certified (the paper's,
+    nominal): a tube covers neither stressors nor another controller."""
+    from ..systems import inputs
+    from ..systems.disturbance import features
+
+    base = dict(spec.base)
+    on = [name for name, active in features(base)._asdict().items() if active]
+    on += [n for n in inputs.FACTORS if inputs.active(base, n)]
+    if spec.system.controllers != (registry.yang_li.NAME,):
+        on.append(f"controller {', '.join(spec.system.controllers)}")
+    if on:
+        raise InvalidInput(
+            f"{where}: auvjax certify covers the paper's nominal loop only; the spec's loop has "
+            f"{', '.join(on)} (saturation, model error, estimates, noise and other controllers are "
+            "not certified: remove them from [base] / [system])"
+        )
+
+
 def _replace(cfg: CertifyConfig, **kw) -> CertifyConfig:
     import dataclasses
 
@@ -938,7 +1058,7 @@ def _replace(cfg: CertifyConfig, **kw) -> CertifyConfig:
 
 def settings(cfg: CertifyConfig) -> dict:
     """``cfg`` as plain JSON values."""
-    d = asdict(cfg)
+    d = cfg.to_dict()
     d["gains"] = {k: float(v) for k, v in cfg.gains._asdict().items()}
     d["vehicle"] = {k: float(v) for k, v in cfg.vehicle._asdict().items()}
     d["partitions"] = list(cfg.partitions)

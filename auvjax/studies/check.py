@@ -24,31 +24,45 @@ violate them and still converge.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from ..sim import engine
+from ..sim import engine, kernels
+from ..sim.config import Horizon, SimConfig, Timed, timed
 from ..systems import inputs, registry, theorem
 from ..systems.base import System
 from ..systems.params import Gains
 from ..systems.schema import InvalidInput
-from . import confidence
+from . import confidence as confidence_mod
+from . import horizon as horizon_mod
+from .budget import MAX_CASES, count
 from .scenarios import BOX, GAIN_BOX, describe, vehicle_of
 
 CLAIMS = ("bounded", "converges", "within_lyapunov_bound", "V3_nonincreasing")
 GAIN_NAMES = ("k1", "k2", "k3", "k4")
 
 
+#: With an ``epsilon`` to certify, the share of a claim's cases assumed judgeable (the horizon
+#: leaves about 5% of the check's cases undecided); a shortfall is reported, never hidden.
+UNDECIDED_MARGIN = 0.9
+
+
+@timed
 @dataclass(frozen=True)
-class CheckConfig:
+class CheckConfig(Timed):
+    """What the check samples and how: ``samples`` gain sets (one case each), the largest current
+    [m/s], the horizon, the share of current-free cases, the claims' tolerances, the confidence
+    their bounds share, and the vehicle and reference every case shares (``base``)."""
+
     samples: int = 512
     seed: int = 0
     vc_max: float = 0.5
-    t_final: float = 120.0
-    dt: float = 0.02
-    tail: float = 30.0
+    horizon: Horizon = horizon_mod.CHECK
     zero_current_share: float = 0.25
     tol_zero: float = 1e-2
     v3_tol: float = 1e-9
@@ -60,6 +74,45 @@ class CheckConfig:
     confidence: float = 0.99
     # the vehicle and reference every case shares (m11 ... d33, u_d); the paper's where not given
     base: dict = field(default_factory=dict)
+
+    @classmethod
+    def certifying(cls, epsilon: float, confidence: float = 0.99, **settings) -> CheckConfig:
+        """A check drawing the fewest cases that certify ``P(a claim fails) <= epsilon`` at
+        ``confidence`` when none fails: enough for the claim judged on the fewest of them (the
+        current-free or the current share of the cases, :data:`UNDECIDED_MARGIN` judgeable)."""
+        if not (math.isfinite(epsilon) and 0 < epsilon < 1):
+            raise InvalidInput(
+                f"{{epsilon}} must be a probability in (0, 1), e.g. 1e-3, got {epsilon}", "epsilon"
+            )
+        _confidence(confidence)
+        cfg = cls(confidence=confidence, **settings)
+        need = confidence_mod.samples_for(epsilon, confidence, len(CLAIMS))
+        share = min(cfg.zero_current_share, 1 - cfg.zero_current_share)
+        samples = math.ceil(need / (share * UNDECIDED_MARGIN))
+        if samples > MAX_CASES:
+            raise InvalidInput(
+                f"{{samples}} must be between 1 and {MAX_CASES:,}, got {count(samples)} (what {{epsilon}} "
+                f"{epsilon:g} needs at {{confidence}} {confidence:g})",
+                "epsilon",
+                names=("samples", "confidence"),
+            )
+        return dataclasses.replace(cfg, samples=samples)
+
+    def validate(self) -> None:
+        """Refuse settings out of range before any compute, naming the setting."""
+        _confidence(self.confidence)
+        if not 1 <= self.samples <= MAX_CASES:
+            raise InvalidInput(
+                f"{{samples}} must be between 1 and {MAX_CASES:,}, got {count(self.samples)}", "samples"
+            )
+        if not (math.isfinite(self.vc_max) and self.vc_max >= 0):
+            raise InvalidInput(f"{{vc_max}} must be a finite speed >= 0 m/s, got {self.vc_max}", "vc_max")
+        self.horizon.validate("float64")
+
+
+def _confidence(value: float) -> None:
+    if not (math.isfinite(value) and 0 < value < 1):
+        raise InvalidInput(f"{{confidence}} must be a number in (0, 1), e.g. 0.99, got {value}", "confidence")
 
 
 def theorem_system(system: System | None) -> System:
@@ -120,10 +173,8 @@ def draw_cases(rng: np.random.Generator, gains: pd.DataFrame, cfg: CheckConfig) 
     return cases
 
 
-def sim_config(cfg: CheckConfig) -> engine.SimConfig:
-    return engine.SimConfig(
-        t_final=cfg.t_final, dt=cfg.dt, dtype="float64", tail=cfg.tail, diverge=cfg.diverge
-    )
+def sim_config(cfg: CheckConfig) -> SimConfig:
+    return SimConfig(t_final=cfg.t_final, dt=cfg.dt, dtype="float64", tail=cfg.tail, diverge=cfg.diverge)
 
 
 def evaluate(cases: pd.DataFrame, cfg: CheckConfig, system: System | None = None) -> pd.DataFrame:
@@ -160,7 +211,7 @@ def reproducer(row: pd.Series, cfg: CheckConfig, claims: list[str]) -> dict:
     return {
         "failed": claims,
         "inputs": {**{k: float(v) for k, v in cfg.base.items()}, **{k: float(row[k]) for k in names}},
-        "sim": asdict(sim_config(cfg)),
+        "sim": sim_config(cfg).to_dict(),
         "seed": cfg.seed,
         "metrics": {
             k: float(row[k])
@@ -199,7 +250,7 @@ def run_check(
 
     # conservatism: gain sets that violate the conditions, current-free, from the same box
     loose = draw_gains(rng, max(1, cfg.samples // 2), satisfying=False, base=cfg.base)
-    lcases = draw_cases(rng, loose, CheckConfig(**{**asdict(cfg), "zero_current_share": 1.0}))
+    lcases = draw_cases(rng, loose, dataclasses.replace(cfg, zero_current_share=1.0))
     ltable = evaluate(lcases, cfg, system)
     converge = ltable["bounded"] & (ltable["final_pos_err"] <= cfg.tol_zero)
     judged_bound = (table["V_C"] > 0) & table["decided"] & table["covers_period"]
@@ -218,7 +269,7 @@ def run_check(
         "violating_conditions": int((~holds).sum()),  # (given gain sets only: drawn ones satisfy them)
         "system": system.describe(),
         "vehicle": describe(cfg.base),
-        "config": asdict(cfg),
+        "config": cfg.to_dict(),
         "claims": {c: int((~table[c]).sum()) for c in CLAIMS},
         "counterexamples": counter,
         "worst_case": int(ratio.idxmax()) if ratio.notna().any() else 0,
@@ -274,7 +325,7 @@ def guarantee(table: pd.DataFrame, cfg: CheckConfig, planted: bool = False) -> d
         claims[c] = {
             "n_cases": n,
             "counterexamples": k,
-            "epsilon": confidence.upper_bound(k, n, per),
+            "epsilon": confidence_mod.upper_bound(k, n, per),
             "judged_on": JUDGED_ON[c],
         }
     gains = (
@@ -304,7 +355,6 @@ def worst_case_frame(
     with the largest tail error relative to its Lyapunov bound (simulated by the check's System)."""
     from ..sim.integrate import Trajectory
     from .paper import timeseries
-    from .trajectory import pick
 
     if report["counterexamples"]:
         inputs = report["counterexamples"][0]["inputs"]
@@ -314,8 +364,8 @@ def worst_case_frame(
         inputs = {**{k: float(v) for k, v in cfg.base.items()}, **{k: float(row[k]) for k in names}}
     sim = sim_config(cfg)
     every = 5 if sim.steps[0] % 5 == 0 else 1
-    traj: Trajectory = engine.simulate(theorem_system(system), inputs, sim, save_every=every)
-    return timeseries(pick(traj, 0)), inputs
+    traj: Trajectory = kernels.simulate(theorem_system(system), inputs, sim, save_every=every)
+    return timeseries(traj), inputs
 
 
 def gradient_search(
@@ -328,7 +378,7 @@ def gradient_search(
 ) -> dict:
     """A stronger falsifier for the bound claim: for the ``top`` sampled gain sets whose simulated
     bound came closest to their Lyapunov bound, search the initial state and the current (speed
-    up to ``vc_max``) by gradient ascent on ``tail_pos_err`` (:mod:`auvjax.falsify`), and test the
+    up to ``vc_max``) by gradient ascent on ``tail_pos_err`` (:mod:`auvjax.studies.falsify`), and test the
     claim on the worst case found. Adds any counterexample to ``report``."""
     from . import falsify
 
@@ -345,9 +395,7 @@ def gradient_search(
             budget=budget,
             restarts=16,
             seed=cfg.seed,
-            t_final=cfg.t_final,
-            dt=cfg.dt,
-            tail=cfg.tail,
+            horizon=cfg.horizon,
             fixed=(*zip(Gains._fields, gains, strict=True), ("r_d", float(row["r_d"])), *cfg.base.items()),
         )
         result = falsify.search(scfg, system)
@@ -370,7 +418,7 @@ def gradient_search(
                     "failed": ["within_lyapunov_bound"],
                     "found_by": "gradient search",
                     "inputs": inputs,
-                    "sim": asdict(sim_config(cfg)),
+                    "sim": sim_config(cfg).to_dict(),
                     "seed": cfg.seed,
                     "metrics": {"tail_pos_err": best["best"], "lyapunov_bound": bound},
                 }
@@ -383,3 +431,76 @@ def gradient_search(
         "cases": found,
     }
     return report
+
+
+def uncertified(report: dict, epsilon: float) -> list[str]:
+    """The claims whose bound on the probability of failing is above ``epsilon``."""
+    return [c for c, v in report["guarantee"]["claims"].items() if v["epsilon"] > epsilon]
+
+
+def read_gains(path: str | Path) -> pd.DataFrame:
+    """A gains CSV (columns k1, k2, k3, k4, r_d, a row per gain set), each value checked as an
+    input of the paper's law; a refusal names the file and the line."""
+    import io
+    import warnings
+
+    from ..systems.inputs import common_schema
+    from ..systems.schema import read_text
+    from ..systems.yang_li import CONTROLLER
+
+    text = read_text(path, "--gains")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", pd.errors.ParserWarning)  # a row longer than the header
+            gains = pd.read_csv(io.StringIO(text), index_col=False, skip_blank_lines=False)
+    except pd.errors.ParserWarning:
+        raise InvalidInput(f"cannot read --gains {path}: a row has more values than its header") from None
+    except ValueError as exc:
+        raise InvalidInput(f"cannot read --gains {path}: {str(exc).strip().splitlines()[0]}") from None
+    cols = ["k1", "k2", "k3", "k4", "r_d"]
+    missing = set(cols) - set(gains.columns)
+    if missing:
+        raise InvalidInput(f"--gains needs the columns k1, k2, k3, k4, r_d; missing {sorted(missing)}")
+    gains = gains[~gains.isna().all(axis=1)]  # blank lines (kept until now: the lines are counted)
+    if gains.empty:
+        raise InvalidInput(f"--gains {path} holds no gain sets (a header, no rows)")
+    try:
+        values = {c: gains[c].to_numpy(float) for c in cols}
+    except (TypeError, ValueError):
+        raise InvalidInput(f"--gains {path}: the columns {', '.join(cols)} must hold numbers") from None
+    schema = common_schema(CONTROLLER.gain_specs())
+    for name, kind, why in CONTROLLER.restrict:
+        schema = schema.restrict(name, kind, why)
+    for name, column in values.items():
+        try:
+            schema[name].check(column)  # the whole column at once; its first bad line if it fails
+        except InvalidInput:
+            for line, value in zip(gains.index + 2, column, strict=True):  # (line 1: the header)
+                try:
+                    schema[name].check(value)
+                except InvalidInput as exc:
+                    raise InvalidInput(f"--gains {path}, line {line}: {exc}") from None
+    return gains[cols].astype(float).reset_index(drop=True)
+
+
+def write(
+    report: dict, table: pd.DataFrame, cfg: CheckConfig, out: Path, system: System | None = None
+) -> None:
+    """``check.json`` and ``worst_case.png``: the first counterexample's time series, else the case
+    with the largest tail error relative to its Lyapunov bound."""
+    import json
+
+    from ..viz import plots
+    from .scenarios import vehicle_line
+
+    system = theorem_system(system)
+    df, inputs = worst_case_frame(report, table, cfg, system)
+    g = Gains(*(inputs[k] for k in Gains._fields))
+    bound = float(theorem.lyapunov_bound(g, inputs["r_d"], inputs["V_C"], vehicle_of(cfg.base)))
+    what = "first counterexample" if report["counterexamples"] else "worst case (largest tail error / bound)"
+    names = [n for n in inputs if n not in cfg.base]
+    lines = [", ".join(f"{k}={inputs[k]:.3g}" for k in part) for part in (names[:5], names[5:])]
+    title = f"auvjax check ({system.name}), {what}\n" + "\n".join(lines) + f"\n{vehicle_line(cfg.base)}"
+    fig, _ = plots.case_figure(df, title, bound)
+    plots.save(fig, out / "worst_case.png")
+    (out / "check.json").write_text(json.dumps(report, indent=2, default=float) + "\n")

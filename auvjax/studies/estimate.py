@@ -16,13 +16,17 @@ carried by a handful of weights, are reported as degenerate, never as a tight in
 
 from __future__ import annotations
 
+import json
 import math
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from scipy import stats
 
 from ..sim import engine
+from ..sim.integrate import METRIC_NAMES
 from ..systems.schema import InvalidInput
 from . import confidence
 from .spec import Spec
@@ -183,19 +187,57 @@ def cross_entropy(spec: Spec, metric: str, threshold: float, budget: int, seed: 
     }
 
 
-def estimate(
-    spec: Spec, metric: str, threshold: float, budget: int, seed: int = 0, method: str = "ce"
-) -> dict:
-    """``P(metric > threshold)`` under the spec's ``[random]`` distributions (see the module)."""
-    check_spec(spec)
-    if metric not in engine.METRIC_NAMES:
-        raise InvalidInput(f"--metric must be one of {', '.join(engine.METRIC_NAMES)}, got {metric!r}")
-    if not math.isfinite(threshold):
-        raise InvalidInput(f"--threshold must be a finite number, got {threshold}")
-    if budget < 1000 and method == "ce":
-        raise InvalidInput(f"--budget must be at least 1000 simulations for cross-entropy, got {budget}")
-    if budget < 1:
-        raise InvalidInput(f"--budget must be >= 1, got {budget}")
-    run = cross_entropy if method == "ce" else monte_carlo
-    out = run(spec, metric, threshold, budget, seed)
-    return {"metric": metric, "threshold": threshold, "seed": seed, **out}
+@dataclass(frozen=True)
+class EstimateConfig:
+    """``P(metric > threshold)`` with ``budget`` simulations in all, by ``method``: ``"ce"``
+    (cross-entropy importance sampling) or ``"mc"`` (plain Monte Carlo)."""
+
+    metric: str = "tail_pos_err"
+    threshold: float = 1.0
+    budget: int = 10_000
+    seed: int = 0
+    method: str = "ce"
+
+    def validate(self, spec: Spec) -> None:
+        """Refuse, before any compute, a setting out of range or a spec that draws nothing."""
+        from .budget import MAX_CASES
+
+        if not 1 <= self.budget <= MAX_CASES:
+            raise InvalidInput(
+                f"{{budget}} must be between 1 and {MAX_CASES:,} cases (held in memory), got {self.budget:,}",
+                "budget",
+            )
+        check_spec(spec)
+        if self.metric not in METRIC_NAMES:
+            raise InvalidInput(
+                f"{{metric}} must be one of {', '.join(METRIC_NAMES)}, got {self.metric!r}", "metric"
+            )
+        if not math.isfinite(self.threshold):
+            raise InvalidInput(f"{{threshold}} must be a finite number, got {self.threshold}", "threshold")
+        if self.method not in ("ce", "mc"):
+            raise InvalidInput(f"{{method}} must be ce or mc, got {self.method!r}", "method")
+        if self.budget < 1000 and self.method == "ce":
+            raise InvalidInput(
+                f"{{budget}} must be at least 1000 simulations for cross-entropy, got {self.budget}", "budget"
+            )
+
+
+def estimate(spec: Spec, cfg: EstimateConfig) -> dict:
+    """``P(metric > threshold)`` under the spec's ``[random]`` distributions (see the module);
+    ``samples`` holds the final draws (with their weights for ``ce``)."""
+    cfg.validate(spec)
+    run = cross_entropy if cfg.method == "ce" else monte_carlo
+    out = run(spec, cfg.metric, cfg.threshold, cfg.budget, cfg.seed)
+    return {"metric": cfg.metric, "threshold": cfg.threshold, "seed": cfg.seed, **out}
+
+
+def write(result: dict, spec: Spec, out: Path) -> None:
+    """``estimate.json``, ``estimate.png`` and the final draws, ``samples.parquet``."""
+    from ..viz import plots
+
+    result = dict(result)
+    samples = result.pop("samples")
+    samples.to_parquet(out / "samples.parquet", index=False)
+    fig, _ = plots.estimate_figure(result, samples, [a.name for a in spec.random], spec.name)
+    plots.save(fig, out / "estimate.png")
+    (out / "estimate.json").write_text(json.dumps(result, indent=2, default=float) + "\n")

@@ -20,20 +20,23 @@ of ``iae_pos`` and keeps the candidate with the largest true settling time.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from ..sim import engine
+from ..sim import engine, kernels
+from ..sim.config import Horizon, SimConfig, Timed, precision, timed
 from ..sim.integrate import metrics_run
 from ..systems import registry
 from ..systems.base import System
 from ..systems.params import Gains, Vehicle
 from ..systems.schema import InvalidInput
+from . import horizon as horizon_mod
 from .scenarios import BOX
+from .search import Box, adam, sweep_points
 
 METRICS = ("tail_pos_err", "final_pos_err", "peak_F_u", "peak_F_r", "iae_pos", "settling_time")
 BOXED = tuple(BOX)  # x0 y0 psi0 u0 v0 r0
@@ -45,17 +48,20 @@ PERIODIC = ("beta_C", "beta_C_hat")
 PAPER_FIXED = (*Gains()._asdict().items(), ("r_d", 0.4))
 
 
+@timed
 @dataclass(frozen=True)
-class SearchConfig:
+class SearchConfig(Timed):
+    """The worst-case search: the metric maximised, the largest current [m/s], the budget of
+    simulations, the restarts, the seed, Adam's step, the horizon (:func:`horizon_for` adapts it
+    to the case), the inputs held fixed and those searched."""
+
     metric: str = "tail_pos_err"
     vc_max: float = 0.5
     budget: int = 3000
     restarts: int = 32
     seed: int = 0
     lr: float = 0.3
-    t_final: float = 40.0
-    dt: float = 0.02
-    tail: float = 16.0  # a period 2 pi / r_d of the circle at r_d = 0.4 (the CLI adapts it to r_d)
+    horizon: Horizon = horizon_mod.SEARCH
     fixed: tuple = PAPER_FIXED  # (input, value) pairs held fixed: gains, r_d, vehicle, u_d, ...
     search: tuple = (*BOXED, "V_C", "beta_C")  # the inputs searched (others at their defaults)
 
@@ -73,43 +79,36 @@ class SearchConfig:
         self.sim.validate()
 
     @property
-    def sim(self) -> engine.SimConfig:
-        return engine.SimConfig(
-            t_final=self.t_final, dt=self.dt, tail=self.tail, dtype="float64", diverge=1e12
-        )
+    def sim(self) -> SimConfig:
+        return SimConfig(t_final=self.t_final, dt=self.dt, tail=self.tail, dtype="float64", diverge=1e12)
 
     def boxes(self) -> dict:
         factors = {f"{n}_factor": (0.8, 1.2) for n in Vehicle._fields}
         return {**BOX, "V_C": (0.0, self.vc_max), "V_C_hat": (0.0, self.vc_max), **factors}
 
 
+def box(cfg: SearchConfig) -> Box:
+    """The searched inputs as a :class:`~auvjax.studies.search.Box` of unconstrained parameters:
+    ``lo + (hi - lo) sigmoid(theta)``, a direction used as is."""
+    boxes = cfg.boxes()
+    ranges = [(0.0, 2 * np.pi) if n in PERIODIC else boxes[n] for n in cfg.search]
+    return Box(
+        tuple(cfg.search),
+        tuple(float(r[0]) for r in ranges),
+        tuple(float(r[1]) for r in ranges),
+        tuple("periodic" if n in PERIODIC else "linear" for n in cfg.search),
+        free="logit",
+    )
+
+
 def decode(theta: jnp.ndarray, cfg: SearchConfig) -> dict:
     """Unconstrained parameters (last axis: ``cfg.search``) -> inputs inside their boxes."""
-    boxes = cfg.boxes()
-    out = {}
-    for j, name in enumerate(cfg.search):
-        t = theta[..., j]
-        if name in PERIODIC:
-            out[name] = t
-        else:
-            lo, hi = boxes[name]
-            out[name] = lo + (hi - lo) * jax.nn.sigmoid(t)
-    return out
+    return box(cfg).decode(theta)
 
 
 def encode(values: dict, cfg: SearchConfig) -> jnp.ndarray:
     """The inverse of :func:`decode` (values strictly inside their boxes)."""
-    boxes = cfg.boxes()
-    cols = []
-    for name in cfg.search:
-        v = jnp.asarray(values[name], jnp.float64)
-        if name in PERIODIC:
-            cols.append(v)
-        else:
-            lo, hi = boxes[name]
-            u = jnp.clip((v - lo) / (hi - lo), 1e-9, 1 - 1e-9)
-            cols.append(jnp.log(u) - jnp.log1p(-u))
-    return jnp.stack(cols, axis=-1)
+    return box(cfg).encode(values)
 
 
 def simulate_metrics(inputs: dict, cfg: SearchConfig, system: System):
@@ -161,60 +160,43 @@ def search(cfg: SearchConfig, system: System | None = None) -> dict:
 
     ``system``: what is simulated (the paper's fast kernel by default; any System works, its
     right-hand side differentiated through)."""
-    import optax
-
     cfg.validate()
     system = specialised(cfg, system)
-    with engine.precision("float64"):
-        return _search(cfg, system, optax)
+    with precision("float64"):
+        return _search(cfg, system)
 
 
-def _search(cfg: SearchConfig, system: System, optax) -> dict:
+def _search(cfg: SearchConfig, system: System) -> dict:
     rng = np.random.default_rng(cfg.seed)
-    boxes = cfg.boxes()
-    lo = np.array([boxes[n][0] if n not in PERIODIC else 0.0 for n in cfg.search])
-    hi = np.array([boxes[n][1] if n not in PERIODIC else 2 * np.pi for n in cfg.search])
-
-    def sample(m):
-        return rng.uniform(lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo), (m, len(cfg.search)))
-
+    space = box(cfg)
     value_grad = jax.jit(jax.vmap(jax.value_and_grad(lambda t: objective(t, cfg, system))))
     evaluate = jax.jit(lambda t: _true_metric(simulate_metrics(decode(t, cfg), cfg, system), cfg))
-    opt = optax.adam(cfg.lr)
-    starts = sample(cfg.restarts)
-    theta = encode({n: starts[:, j] for j, n in enumerate(cfg.search)}, cfg)
-    state = opt.init(theta)
-    n_iter = cfg.budget // (3 * cfg.restarts)
-    best_val, best_theta, history = -np.inf, None, []
-    for it in range(n_iter):
-        vals, grads = value_grad(theta)
-        true = np.asarray(evaluate(theta)) if cfg.metric == "settling_time" else np.asarray(vals)
-        true = np.where(np.isfinite(true), true, -np.inf)
-        i = int(np.argmax(true))
-        if true[i] > best_val:
-            best_val, best_theta = float(true[i]), np.asarray(theta[i])
-        history.append(((it + 1) * 3 * cfg.restarts, best_val))
-        updates, state = opt.update(-grads, state, theta)  # ascent
-        theta = optax.apply_updates(theta, updates)
+    rank = (lambda t, _: evaluate(t)) if cfg.metric == "settling_time" else None
+    per_step = 3 * cfg.restarts  # a forward-and-backward pass costs about three forward ones
+    n_iter = cfg.budget // per_step
+    starts = space.encode(space.as_values(space.sample(rng, cfg.restarts)))
+    found = adam(value_grad, starts, steps=n_iter, lr=cfg.lr, maximize=True, rank=rank)
+    history = [((i + 1) * per_step, best) for i, best in enumerate(found.trace)]
+    best_theta = found.best_u[found.winner] if n_iter else None
 
     # random sampling with the same budget of forward simulations
-    n_random = n_iter * 3 * cfg.restarts
-    points = sample(n_random)
-    rtheta = encode({n: points[:, j] for j, n in enumerate(cfg.search)}, cfg)
-    rvals = np.concatenate([np.asarray(evaluate(rtheta[i : i + 1024])) for i in range(0, n_random, 1024)])
-    rvals = np.where(np.isfinite(rvals), rvals, -np.inf)
+    n_random = n_iter * per_step
+    points = space.encode(space.as_values(space.sample(rng, n_random)))
+    rvals = sweep_points(evaluate, points, 1024, worse=-np.inf)
     rbest = np.maximum.accumulate(rvals)
-    r_history = [
-        (int(n), float(rbest[n - 1])) for n in range(3 * cfg.restarts, n_random + 1, 3 * cfg.restarts)
-    ]
+    r_history = [(int(n), float(rbest[n - 1])) for n in range(per_step, n_random + 1, per_step)]
     ri = int(np.argmax(rvals))
     return {
-        "config": {**asdict(cfg), "fixed": dict(cfg.fixed), "search": list(cfg.search)},
+        "config": {**cfg.to_dict(), "fixed": dict(cfg.fixed), "search": list(cfg.search)},
         "system": system.describe(),
-        "gradient": {"best": best_val, "inputs": _inputs(best_theta, cfg), "history": history},
+        "gradient": {
+            "best": found.trace[-1] if found.trace else -np.inf,
+            "inputs": _inputs(best_theta, cfg),
+            "history": history,
+        },
         "random": {
             "best": float(rvals[ri]),
-            "inputs": _inputs(np.asarray(rtheta[ri]), cfg),
+            "inputs": _inputs(np.asarray(points[ri]), cfg),
             "history": r_history,
         },
         "simulations": n_random,
@@ -241,7 +223,7 @@ def reproducer(result: dict, cfg: SearchConfig, system: System | None = None) ->
         "failed": [f"worst {cfg.metric}"],
         "found_by": best,
         "inputs": inputs,
-        "sim": asdict(cfg.sim),
+        "sim": cfg.sim.to_dict(),
         "seed": cfg.seed,
         "metrics": {k: float(row[k]) for k in METRICS},
         "status": str(row["status"]),
@@ -252,9 +234,55 @@ def trajectory(inputs: dict, cfg: SearchConfig, system: System | None = None, sa
     """The float64 time series of a found case, stressors included, with the inputs the System
     applied (by default the paper's fast kernel, the 12 states rebuilt from its own)."""
     from .paper import timeseries
-    from .trajectory import pick
 
     sim = cfg.sim
     every = save_every if sim.steps[0] % save_every == 0 else 1
-    traj = engine.simulate(system or registry.paper(), inputs, sim, save_every=every)
-    return timeseries(pick(traj, 0))
+    traj = kernels.simulate(system or registry.paper(), inputs, sim, save_every=every)
+    return timeseries(traj)
+
+
+def horizon_for(fixed: dict, system: System, dt: float = horizon_mod.SEARCH.dt) -> Horizon:
+    """The search's horizon for a case: a tail window covering a period ``2 pi / r_d`` of the
+    circle (at least 10 s), and before it at least 24 s and, for a controller with the paper's
+    gains, the time its slowest linear mode needs to decay by e^-8."""
+    from .scenarios import vehicle_of
+
+    r_d = fixed["r_d"]
+    tail = float(max(10, math.ceil(2 * math.pi / r_d)))
+    pre = 24.0
+    if all(k in fixed for k in Gains._fields):
+        gains = Gains(*(fixed[k] for k in Gains._fields))
+        settle = float(horizon_mod.needs(gains, r_d, vehicle_of(fixed))[0])
+        pre = max(pre, float(math.ceil(settle)) if math.isfinite(settle) else pre)
+    return Horizon(tail + pre, dt, tail)
+
+
+def write(
+    result: dict, worst: dict, cfg: SearchConfig, out, system: System | None = None, base: dict | None = None
+) -> None:
+    """``falsify.json``, ``convergence.png`` (both searches' best value against simulations) and
+    ``worst_case.png`` (the worst case's time series)."""
+    import json
+
+    from ..viz import plots
+    from .scenarios import vehicle_line
+
+    system = system or registry.paper()
+    base = dict(base or {})
+    record = {**result, "vehicle": vehicle_line(base), "worst_case": worst}
+    (out / "falsify.json").write_text(json.dumps(record, indent=2, default=float) + "\n")
+    fig, _ = plots.convergence(
+        {
+            "gradient ascent (Adam, vmapped restarts)": result["gradient"]["history"],
+            "random sampling": result["random"]["history"],
+        },
+        cfg.metric,
+        f"worst-case search for {cfg.metric} ({system.name}), V_C <= {cfg.vc_max:g} m/s, seed {cfg.seed}",
+    )
+    plots.save(fig, out / "convergence.png")
+    df = trajectory(worst["inputs"], cfg, system)
+    names = [n for n in worst["inputs"] if n not in base]
+    lines = [", ".join(f"{k}={worst['inputs'][k]:.3g}" for k in part) for part in (names[:8], names[8:])]
+    title = f"worst {cfg.metric} found ({worst['found_by']}, {system.name})\n" + "\n".join(lines)
+    fig, _ = plots.case_figure(df, title + f"\n{vehicle_line(base)}")
+    plots.save(fig, out / "worst_case.png")

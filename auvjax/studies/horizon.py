@@ -12,8 +12,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..sim.config import Horizon
 from ..systems import theorem
 from ..systems.params import Gains
+
+#: Each study's horizon when none is given, stated once. A sweep spec's ``[sim]``: a tail window
+#: covering a period ``2 pi / r_d`` of the paper's circle (15.7 s at ``r_d = 0.4``) with 20 s
+#: before it for the transient (:class:`~auvjax.sim.config.Horizon`'s own defaults).
+SWEEP = Horizon()
+#: The paper's Section 4 (its summary chooses its own tail window, :func:`auvjax.studies.paper.summary_tail`).
+PAPER = Horizon(30.0, 0.01, 10.0)
+#: The check of Theorem 1: the slowest sampled gains decay before the 30 s tail window.
+CHECK = Horizon(120.0, 0.02, 30.0)
+#: The worst-case search at the paper's ``r_d = 0.4`` (a command adapts it to the case's ``r_d``).
+SEARCH = Horizon(40.0, 0.02, 16.0)
+#: A certified tube's, and its ultimate bound's window (a command adapts it to the loop).
+CERTIFY = Horizon(80.0, 0.02, 30.0)
 
 #: Decay of the slowest linear mode before the tail window, for sweep metrics (the check's).
 DECADES = 8.0

@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from ..sim import engine
+from ..sim.config import SimConfig
 from ..systems import registry, theorem
 from ..systems.base import System
 from ..systems.params import Gains
+from ..systems.schema import InputSpec, InvalidInput
 from . import horizon as horizon_mod
 from .scenarios import BOX, vehicle_of
 
@@ -51,16 +55,16 @@ def horizon(
     warning = (
         f"warning: the horizon t_final = {t_final:g} s is short for an ultimate bound: "
         + "; ".join(short)
-        + f" (the empirical bound may be a transient's or a phase's); use --t-final {np.ceil(fix):g}"
-        + (f" --tail {np.ceil(tail_need):g}" if narrow else "")
-        + ", or leave --t-final out to have it chosen"
+        + f" (the empirical bound may be a transient's or a phase's); use {{t_final}} {np.ceil(fix):g}"
+        + (f" {{tail}} {np.ceil(tail_need):g}" if narrow else "")
+        + ", or leave {t_final} out to have it chosen"
     )
     return t_final, tail_, warning
 
 
-def sim_config(t_final: float, tail: float, dt: float = 0.02) -> engine.SimConfig:
+def sim_config(t_final: float, tail: float, dt: float = 0.02) -> SimConfig:
     """How :func:`iss_table` simulates: float64, a loop diverged past 1e12 m."""
-    return engine.SimConfig(t_final=t_final, dt=dt, dtype="float64", tail=tail, diverge=1e12)
+    return SimConfig(t_final=t_final, dt=dt, dtype="float64", tail=tail, diverge=1e12)
 
 
 def iss_table(
@@ -117,3 +121,92 @@ def slope(df: pd.DataFrame, column: str = "empirical_bound") -> tuple[float, flo
         return math.nan, math.nan
     s, c = np.polyfit(df["V_C"][ok], df[column][ok], 1)
     return float(s), float(c)
+
+
+@dataclass(frozen=True)
+class IssConfig:
+    """An ISS curve: the gains, ``r_d`` [rad/s], currents up to ``vc_max`` [m/s], the vehicle and
+    ``u_d`` (``base``), and the horizon: ``t_final`` or ``tail`` [s] left None are chosen
+    (:func:`horizon`)."""
+
+    gains: Gains = Gains()
+    r_d: float = 0.4
+    vc_max: float = 1.0
+    base: dict = field(default_factory=dict)
+    t_final: float | None = None
+    tail: float | None = None
+
+    def validate(self) -> None:
+        """Refuse settings out of range, or a run that would not end, before any compute."""
+        from . import budget
+
+        _positive("vc_max", self.vc_max, "m/s")
+        _positive("r_d", self.r_d, "rad/s", "the controller divides by r_d")
+        for name in ("t_final", "tail"):
+            if getattr(self, name) is not None:
+                _positive(name, getattr(self, name), "s")
+        if self.t_final is not None and self.tail is not None and self.tail >= self.t_final:
+            raise InvalidInput(
+                f"{{tail}} must be shorter than {{t_final}}, got {self.tail} >= {self.t_final}",
+                "tail",
+                names=("t_final",),
+            )
+        t_final, tail, _ = self.chosen()
+        sim = sim_config(t_final, tail)
+        sim.validate()
+        budget.check_steps(sim.steps[0], 1, "shorten {t_final}")
+
+    def chosen(self) -> tuple[float, float, str | None]:
+        """The horizon to run (:func:`horizon`) and what it misses."""
+        return horizon(self.gains, self.r_d, vehicle_of(self.base), self.t_final, self.tail)
+
+
+def _positive(name: str, value: float, unit: str, why: str = "") -> None:
+    if not (math.isfinite(value) and value > 0):
+        reason = f" ({why})" if why else ""
+        raise InvalidInput(f"{{{name}}} must be a finite number > 0 {unit}{reason}, got {value}", name)
+    InputSpec(name, None, "positive", unit).check(value)  # (the inputs' bounds)
+
+
+@dataclass
+class IssResult:
+    """The curve (:func:`iss_table`), the empirical slope and intercept, the horizon run and what
+    it misses, and Theorem 1's verdict on the gains."""
+
+    config: IssConfig
+    table: pd.DataFrame
+    slope: float
+    intercept: float
+    t_final: float
+    tail: float
+    warning: str | None
+    verdict: dict
+
+
+def iss(cfg: IssConfig, system: System | None = None) -> IssResult:
+    """The ISS curve of ``cfg`` (float64, ``system``: the paper's fast kernel by default)."""
+    cfg.validate()
+    t_final, tail, warning = cfg.chosen()
+    verdict = theorem.verdict(cfg.gains, cfg.r_d, vehicle_of(cfg.base))
+    df = iss_table(
+        cfg.gains, r_d=cfg.r_d, vc_max=cfg.vc_max, base=cfg.base, system=system, t_final=t_final, tail=tail
+    )
+    s, c = slope(df)
+    return IssResult(cfg, df, s, c, t_final, tail, warning, verdict)
+
+
+def write(result: IssResult, out: Path) -> None:
+    """``iss.csv`` and ``iss.png``."""
+    from ..viz import plots
+    from .scenarios import vehicle_line
+
+    cfg, v = result.config, result.verdict
+    result.table.to_csv(out / "iss.csv", index=False, float_format="%.6g")
+    g = ", ".join(f"{k}={val:.3g}" for k, val in cfg.gains._asdict().items())
+    verdict = "conditions hold" if v["holds"] else "conditions fail: " + ", ".join(v["failed"])
+    title = (
+        f"ISS bounds for {g}, r_d={cfg.r_d:g} ({verdict})\n{vehicle_line(cfg.base)}; "
+        f"max over the last {result.tail:.3g} s of {result.t_final:.3g} s"
+    )
+    fig, _ = plots.iss_curves(result.table, result.slope, result.intercept, title=title)
+    plots.save(fig, out / "iss.png")

@@ -170,3 +170,41 @@ def areas(df: pd.DataFrame) -> pd.DataFrame:
             row[f"inside_{b}"] = bool((~df[a] | df[b]).all()) if df[a].any() else None
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def run_regions(spec: RegionSpec, base: dict | None = None, system=None) -> list[tuple[Plane, pd.DataFrame]]:
+    """Every plane of ``spec`` evaluated (:func:`evaluate_plane`) for the vehicle of ``base``."""
+    return [
+        (plane, evaluate_plane(plane, spec.samples, spec.vc_max, spec.seed, base, system))
+        for plane in spec.planes
+    ]
+
+
+def write(
+    spec: RegionSpec, planes: list[tuple[Plane, pd.DataFrame]], out: Path, base: dict | None = None
+) -> pd.DataFrame:
+    """Per plane a CSV and a PNG (named after it), and ``areas.csv``: each region's share of each
+    plane and which contains which. Returns the areas' table."""
+    from ..viz import plots
+    from .scenarios import vehicle_line
+
+    base = dict(base or {})
+    all_areas = []
+    for plane, df in planes:
+        df.to_csv(out / f"{plane.name}.csv", index=False, float_format="%.6g")
+        a = areas(df)
+        a.insert(0, "plane", plane.name)
+        all_areas.append(a)
+        fixed = ", ".join(f"{k}={v:g}" for k, v in plane.fixed.items())
+        tied = "" if "k2" in (plane.x, plane.y, *plane.fixed) else ", k2 tied"
+        title = (
+            f"{plane.x} x {plane.y} ({fixed}{tied}): {spec.samples} random initial states per cell, "
+            f"half with V_C <= {spec.vc_max:g} m/s;\n{int(df['counterexample'].sum())} counterexample cells; "
+            f"{vehicle_line(base)}"
+        )
+        line = tie_line(df, base) if (plane.x, plane.y) == ("k1", "k2") else None
+        fig, _ = plots.regions(df, plane.x, plane.y, title, tie_line=line)
+        plots.save(fig, out / f"{plane.name}.png")
+    table_ = pd.concat(all_areas, ignore_index=True)
+    table_.to_csv(out / "areas.csv", index=False, float_format="%.4g")
+    return table_

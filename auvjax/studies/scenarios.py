@@ -32,3 +32,8 @@ def describe(base: dict) -> str:
     v = vehicle_of(base)
     parts = [f"{n}={getattr(v, n):g}" for n in Vehicle._fields]
     return ", ".join([*parts, f"u_d={float(base.get('u_d', 5.0)):g}"])
+
+
+def vehicle_line(base: dict) -> str:
+    """``vehicle m11=50, ..., u_d=5`` (with "(the paper's)" when none is given), for outputs."""
+    return f"vehicle {describe(base)}" + ("" if base else " (the paper's)")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import math
 import threading
@@ -25,14 +26,23 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..sim.engine import CONTROLLER, METRIC_NAMES, SimConfig
+from ..sim.cases import row_labels
+from ..sim.config import SimConfig
+from ..sim.integrate import METRIC_NAMES
 from ..systems import registry
 from ..systems.base import System
-from ..systems.inputs import COMMON, STRESSOR_NAMES
+from ..systems.inputs import LIMITS, STRESSOR_NAMES
 from ..systems.schema import InvalidInput, finite_number, read_text
 from ..systems.schema import seed as seed_value
 from . import budget
+from . import horizon as horizon_mod
 
+#: The text-valued axis that chooses each case's controller, when controllers are compared on
+#: identical cases.
+CONTROLLER = "controller"
+#: The grid axes whose values are names, not numbers: each chooses part of a case's System (the
+#: engine's text-valued columns, :mod:`auvjax.sim.cases`). ``plant`` and ``reference`` are next.
+CHOICES = (CONTROLLER,)
 TOP_KEYS = ("name", "description", "system", "sim", "base", "grid", "random", "plot")
 SYSTEM_KEYS = ("controller", "plant", "kernel")
 SIM_KEYS = (
@@ -64,7 +74,12 @@ PLOT_METRICS = (*METRIC_NAMES, "success")
 @dataclass(frozen=True)
 class GridAxis:
     name: str
-    values: tuple  # floats; names for the controller axis
+    values: tuple  # floats; names for a choice axis (:data:`CHOICES`)
+
+    @property
+    def choice(self) -> bool:
+        """Do its values name a choice (a controller), not numbers?"""
+        return self.name in CHOICES
 
 
 @dataclass(frozen=True)
@@ -174,13 +189,39 @@ class Spec:
         return self.system.systems()
 
     @property
+    def choices(self) -> tuple[str, ...]:
+        """The choice axes of the grid (``controller`` when controllers are compared), in order."""
+        return tuple(a.name for a in self.grid if a.choice)
+
+    @property
     def compared(self) -> bool:
-        """Is the controller a grid axis?"""
-        return any(a.name == CONTROLLER for a in self.grid)
+        """Does a grid axis choose among Systems?"""
+        return bool(self.choices)
 
     def engine_system(self) -> System | dict[str, System]:
-        """What :func:`auvjax.sim.engine.run` takes: one System, or the mapping by controller."""
+        """What :func:`auvjax.sim.engine.run` takes: one System, or the mapping by label (the value
+        of the cases' choice columns)."""
         return self.systems if self.compared else next(iter(self.systems.values()))
+
+    def labels(self, table: pd.DataFrame) -> np.ndarray | None:
+        """Per row of ``table``, the label of its System (None when one System runs)."""
+        return row_labels(table, self.choices)
+
+    def of(self, table: pd.DataFrame, labels) -> np.ndarray:
+        """The rows of ``table`` whose System's label is one of ``labels`` (every row when one
+        System runs and it is one of them)."""
+        labels = set(labels)
+        if not self.compared:
+            return np.full(len(table), next(iter(self.systems)) in labels)
+        if len(self.choices) == 1:
+            return table[self.choices[0]].isin(labels).to_numpy()
+        return np.fromiter((label in labels for label in self.labels(table)), bool, len(table))
+
+    def taking(self, table: pd.DataFrame, name: str) -> np.ndarray:
+        """The rows of ``table`` whose System takes input ``name``."""
+        if not self.compared:
+            return np.ones(len(table), bool)
+        return self.of(table, [label for label, s in self.systems.items() if name in s.schema])
 
     @property
     def key(self) -> str:
@@ -189,6 +230,7 @@ class Spec:
         for k in ("plots", "text", "description", "name", "trajectories", "traj_every", "worst_trajectories"):
             d.pop(k)
         d.pop("chosen")
+        d["sim"] = self.sim.to_dict()
         d["system"] = self.system.fingerprint()
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -205,14 +247,6 @@ class Spec:
 def unchosen_dt(t_final: float) -> float:
     """The step a spec with ``[sim] accuracy`` holds until its pilot chooses one."""
     return min(STEP_LADDER[0], t_final)
-
-
-#: A spec's horizon and tail window [s] when its [sim] sets none.
-#: Inputs whose inf means no limit (shown as "unlimited").
-LIMITS = frozenset(sp.name for sp in COMMON.specs if sp.kind == "limit")
-
-SPEC_T_FINAL = 36.0
-SPEC_TAIL = 16.0
 
 
 def table(where: str, value: Any) -> dict:
@@ -271,18 +305,19 @@ def _number_or_inf(where: str, value: Any) -> float:
     return finite_number(where, value)
 
 
-def _controller_axis(value: Any) -> GridAxis:
-    where = f"[grid].{CONTROLLER}"
+def _choice_axis(name: str, value: Any) -> GridAxis:
+    """A choice axis (:data:`CHOICES`): ``{values = ["name", ...]}``, names or import paths."""
+    where = f"[grid].{name}"
     d = table(where, value)
     args = d.get("values")
     if set(d) != {"values"} or not isinstance(args, list) or not args:
-        raise InvalidInput(f'{where} must be {{values = ["name", ...]}} (controller names or import paths)')
+        raise InvalidInput(f'{where} must be {{values = ["name", ...]}} ({name} names or import paths)')
     for i, v in enumerate(args):
         if not isinstance(v, str) or not v:
-            raise InvalidInput(f"{where}.values[{i}] must be a controller name or import path, got {v!r}")
+            raise InvalidInput(f"{where}.values[{i}] must be a {name} name or import path, got {v!r}")
     if len(set(args)) != len(args):
-        raise InvalidInput(f"{where}.values names a controller twice")
-    return GridAxis(CONTROLLER, tuple(args))
+        raise InvalidInput(f"{where}.values names a {name} twice")
+    return GridAxis(name, tuple(args))
 
 
 def _random_axis(name: str, value: Any) -> RandomAxis:
@@ -348,7 +383,7 @@ def _plot(i: int, value: Any, grid: tuple[GridAxis, ...]) -> Plot:
         if v not in axis.values:
             shown = ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in axis.values)
             raise InvalidInput(f"{where} where.{k} = {v!r} is not one of the axis' values ({shown})")
-        subset.append((k, float(v) if k != CONTROLLER else v))
+        subset.append((k, v if axis.choice else float(v)))
     return Plot(
         kind, metric, d["x"], d.get("y"), reduce, q, log, bound_contour and kind == "heatmap", tuple(subset)
     )
@@ -361,7 +396,7 @@ def _system(data: Any, grid_d: dict, base_dir: str | None) -> SystemChoice:
     if CONTROLLER in grid_d:
         if "controller" in d:
             raise InvalidInput("controller is set in both [system] and [grid]; set it in one place")
-        controllers = _controller_axis(grid_d[CONTROLLER]).values
+        controllers = _choice_axis(CONTROLLER, grid_d[CONTROLLER]).values
     elif isinstance(ctrl, str) and ctrl:
         controllers = (ctrl,)
     else:
@@ -418,11 +453,7 @@ def parse(
     for k in ("t_final", "dt", "tail", "settle_tol", "diverge"):
         if k in sim_d:
             finite_number(f"[sim].{k}", sim_d[k])
-    # unset: a horizon whose tail window covers a period 2 pi / r_d of the paper's circle (15.7 s)
-    # with 20 s before it for the transient (the engine's own defaults are the paper's 30 s and 10 s)
-    sim_d.setdefault("t_final", SPEC_T_FINAL)
-    if "tail" not in sim_d and isinstance(sim_d["t_final"], int | float):
-        sim_d["tail"] = min(SPEC_TAIL, sim_d["t_final"])  # an unset tail fits the horizon
+    # unset: a sweep's horizon (auvjax.studies.horizon.SWEEP; an unset tail fits a shorter one)
     accuracy = extra.get("accuracy")
     if accuracy is not None:
         accuracy = float(finite_number("[sim].accuracy", accuracy))
@@ -430,12 +461,15 @@ def parse(
             raise InvalidInput(f"[sim].accuracy must be > 0 m, got {accuracy}")
         if "dt" in sim_d:
             raise InvalidInput("[sim] sets both dt and accuracy; set one (accuracy chooses dt)")
-        sim_d["dt"] = unchosen_dt(sim_d["t_final"])
+        sim_d["dt"] = unchosen_dt(sim_d.get("t_final", horizon_mod.SWEEP.t_final))
     pilot_samples = int(finite_number("[sim].pilot_samples", extra.get("pilot_samples", 64), integer=True))
     if pilot_samples < 1:
         raise InvalidInput(f"[sim].pilot_samples must be >= 1, got {pilot_samples}")
-    sim = SimConfig(**sim_d)
-    sim.validate()
+    sim = SimConfig(horizon_mod.SWEEP, **sim_d)
+    try:
+        sim.validate()
+    except InvalidInput as exc:
+        raise exc.named(lambda name: f"[sim].{name}") from None
     guard_samples = int(finite_number("[sim].guard_samples", extra.get("guard_samples", 64), integer=True))
     if guard_samples < 0:
         raise InvalidInput(f"[sim].guard_samples must be >= 0, got {guard_samples}")
@@ -457,8 +491,8 @@ def parse(
 
     base = {}
     for k, v in table("[base]", data.get("base", {})).items():
-        if k == CONTROLLER:
-            raise InvalidInput("[base].controller: the controller goes in [system] (or in [grid] to compare)")
+        if k in CHOICES:
+            raise InvalidInput(f"[base].{k}: the {k} goes in [system] (or in [grid] to compare)")
         if k == "k2" and v == "tied":
             _validate("[base]", k, None, systems)
             continue
@@ -466,15 +500,16 @@ def parse(
         _validate("[base]", k, base[k], systems)
 
     grid = tuple(
-        _controller_axis(v) if k == CONTROLLER else grid_axis(k, v, max_cases) for k, v in grid_d.items()
+        _choice_axis(k, v) if k in CHOICES else grid_axis(k, v, max_cases) for k, v in grid_d.items()
     )
     rnd_d = dict(table("[random]", data.get("random", {})))
     samples = int(finite_number("[random].samples", rnd_d.pop("samples", 1), integer=True))
     seed = seed_value("[random].seed", rnd_d.pop("seed", 0))
     if samples < 1:
         raise InvalidInput(f"[random].samples must be >= 1, got {samples}")
-    if CONTROLLER in rnd_d:
-        raise InvalidInput("[random].controller: controllers are compared on a [grid] axis, not drawn")
+    for k in CHOICES:
+        if k in rnd_d:
+            raise InvalidInput(f"[random].{k}: a {k} is compared on a [grid] axis, not drawn")
     random = tuple(_random_axis(k, v) for k, v in rnd_d.items())
     sim = dataclasses.replace(sim, seed=seed)  # the stochastic stressors draw from it too
     if samples > 1 and not random:
@@ -487,7 +522,7 @@ def parse(
                 raise InvalidInput(f"{n} is set in both {seen[n]} and {where}; set it in one place")
             seen[n] = where
     for axis in grid:
-        if axis.name != CONTROLLER:
+        if not axis.choice:
             _validate("[grid]", axis.name, np.array(axis.values), systems)
     for axis in random:
         _validate("[random]", axis.name, np.zeros(0), systems)  # the name; values once drawn
@@ -555,46 +590,56 @@ class SpecCases:
     varying fastest): its grid values are index arithmetic. Its random inputs are keyed by its
     draw index (:meth:`draw_ids`) through generators per (seed, axis, block of
     :data:`DRAW_BLOCK` draws) of numpy's ``SeedSequence``, so a spec always gives the same cases
-    whatever the chunking, and cases that differ only in their controller get the same draws.
+    whatever the chunking, and cases that differ only in their choices (the controller) get the
+    same draws. A System's cases (a label: the value of the one choice axis, or the tuple of
+    several) are every row with its values' indices on the choice axes.
     """
 
     def __init__(self, spec: Spec):
         self.spec = spec
         self.sizes = (*(len(a.values) for a in spec.grid), spec.samples)
         self.n = math.prod(self.sizes)
-        self.names = tuple(a.name for a in (*spec.grid, *spec.random) if a.name != CONTROLLER)
-        self._ctrl = next((j for j, a in enumerate(spec.grid) if a.name == CONTROLLER), None)
-        self.labels = None if self._ctrl is None else np.asarray(spec.grid[self._ctrl].values, object)
+        self.choices = spec.choices
+        self.names = tuple(a.name for a in (*spec.grid, *spec.random) if not getattr(a, "choice", False))
+        self._choice = [j for j, a in enumerate(spec.grid) if a.choice]  # their positions
+        self._other = [j for j in range(len(self.sizes)) if j not in self._choice]
+        combos = list(itertools.product(*(spec.grid[j].values for j in self._choice)))
+        self.labels = None
+        if self._choice:
+            self.labels = np.empty(len(combos), object)
+            self.labels[:] = [c[0] if len(c) == 1 else c for c in combos]
         self._cache: dict = {}  # one block per axis: consecutive chunks mostly need the same
         self._recent: dict = {}  # (first row, size) -> (rows, grid, random columns): _varying's
         self._recent_lock = threading.Lock()
 
-    # which rows: a controller's cases are every row with its index on the controller axis
     def count(self, label) -> int:
         return self.n if label is None else self.n // len(self.labels)
 
     def rows(self, label, start: int, stop: int) -> np.ndarray:
+        """The ``start``-th to ``stop``-th rows of ``label``'s System, ascending."""
         r = np.arange(start, stop, dtype=np.int64)
         if label is None:
             return r
-        c = list(self.labels).index(label)
-        inner = math.prod(self.sizes[self._ctrl + 1 :])
-        return (r // inner) * inner * len(self.labels) + c * inner + r % inner
+        parts = (label,) if len(self._choice) == 1 else label
+        index = dict(zip(self._other, np.unravel_index(r, [self.sizes[j] for j in self._other]), strict=True))
+        for j, value in zip(self._choice, parts, strict=True):
+            index[j] = np.full(len(r), self.spec.grid[j].values.index(value))
+        return np.ravel_multi_index(tuple(index[j] for j in range(len(self.sizes))), self.sizes)
 
     def draw_ids(self, rows: np.ndarray) -> np.ndarray:
-        """Per row, the index of its draws: its row in the sweep without the controller axis."""
+        """Per row, the index of its draws: its row in the sweep without the choice axes."""
         rows = np.asarray(rows, np.int64)
-        if self._ctrl is None:
+        if not self._choice:
             return rows
         index = np.unravel_index(rows, self.sizes)
-        keep = [j for j in range(len(self.sizes)) if j != self._ctrl]
+        keep = self._other
         return np.ravel_multi_index(tuple(index[j] for j in keep), tuple(self.sizes[j] for j in keep))
 
     def grid_columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
         index = np.unravel_index(np.asarray(rows, np.int64), self.sizes)
         out = {}
         for j, axis in enumerate(self.spec.grid):
-            values = np.asarray(axis.values, dtype=object if axis.name == CONTROLLER else np.float64)
+            values = np.asarray(axis.values, dtype=object if axis.choice else np.float64)
             out[axis.name] = values[index[j]]
         return out
 
@@ -653,19 +698,19 @@ class SpecCases:
         return grid, drawn
 
     def columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
-        """The varying inputs of ``rows`` (not the controller), float64."""
+        """The varying inputs of ``rows`` (not the choices), float64."""
         grid, drawn = self._varying(rows)
-        return {**{k: v for k, v in grid.items() if k != CONTROLLER}, **drawn}
+        return {**{k: v for k, v in grid.items() if k not in self.choices}, **drawn}
 
     def take(self, rows: np.ndarray) -> pd.DataFrame:
-        """The cases of ``rows`` as a table (the controller column included)."""
+        """The cases of ``rows`` as a table (the choice columns included)."""
         grid, drawn = self._varying(rows)
         return pd.DataFrame({**grid, **drawn}, index=pd.RangeIndex(len(rows)))  # (rows without columns too)
 
     def summary(self, label) -> dict[str, np.ndarray]:
         """Every value a grid axis takes, and what a random axis's draws may be: its range (uniform)
         or mean and mean + std (normal), so that ``specialise`` compiles in what varies."""
-        out = {a.name: np.asarray(a.values, np.float64) for a in self.spec.grid if a.name != CONTROLLER}
+        out = {a.name: np.asarray(a.values, np.float64) for a in self.spec.grid if not a.choice}
         for a in self.spec.random:
             out[a.name] = np.array([a.a, a.b] if a.dist == "uniform" else [a.a, a.a + a.b])
         return out

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from ..sim import engine
+from ..sim import engine, kernels
 from ..systems.schema import InvalidInput
 from .spec import STEP_LADDER, Spec, SpecCases
 
@@ -36,7 +36,7 @@ def choose_step(spec: Spec) -> tuple[Spec, dict | None]:
 
     def metrics(sim):
         table, _ = engine.run(
-            sub, spec.base, sim, system, chunk=len(sub), devices=engine.local_devices()[:1], draw_ids=keys
+            sub, spec.base, sim, system, chunk=len(sub), devices=kernels.local_devices()[:1], draw_ids=keys
         )
         return table
 

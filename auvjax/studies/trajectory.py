@@ -11,11 +11,10 @@ import jax
 import numpy as np
 import pandas as pd
 
-from ..sim import engine
-from ..sim.engine import CONTROLLER
+from ..sim import engine, kernels
 from ..sim.integrate import Trajectory
 from .paper import timeseries
-from .spec import Spec, SpecCases
+from .spec import CONTROLLER, Spec, SpecCases
 from .step import choose_step
 
 
@@ -40,7 +39,7 @@ def run_cases(spec: Spec, ids: Iterable[int], every: int | None = None):
     """
     out = {}
     for system, columns, keys, cases in _batches(spec, ids):
-        traj = engine.simulate(system, columns, spec.sim, save_every=every_for(spec, every), draw_ids=keys)
+        traj = kernels.simulate(system, columns, spec.sim, save_every=every_for(spec, every), draw_ids=keys)
         for j, c in enumerate(cases):
             out[int(c)] = timeseries(pick(traj, j))
     return out
@@ -50,11 +49,11 @@ def compile_cases(spec: Spec, ids: Iterable[int], every: int | None = None) -> N
     """Compile what :func:`run_cases` runs for these cases without running it: a later call for as
     many cases of each controller, with the same inputs varying, starts at once."""
     for system, columns, keys, _ in _batches(spec, ids):
-        engine.compile_simulate(system, columns, spec.sim, save_every=every_for(spec, every), draw_ids=keys)
+        kernels.compile_simulate(system, columns, spec.sim, save_every=every_for(spec, every), draw_ids=keys)
 
 
 def _batches(spec: Spec, ids: Iterable[int]):
-    """Per controller of the cases: ``(System, the cases' inputs, their draw keys, their indices)``."""
+    """Per System of the cases: ``(System, the cases' inputs, their draw keys, their indices)``."""
     source = SpecCases(spec)
     ids = np.asarray(sorted(set(int(i) for i in ids)), dtype=np.int64)
     if not len(ids):
@@ -63,12 +62,11 @@ def _batches(spec: Spec, ids: Iterable[int]):
         from ..systems.schema import InvalidInput
 
         bad = ids[(ids < 0) | (ids >= source.n)][0]
-        raise InvalidInput(f"--case must be a case index in [0, {source.n}), got {bad}")
+        raise InvalidInput(f"{{case}} must be a case index in [0, {source.n}), got {bad}", "case")
     rows = source.take(ids)
-    labels = rows[CONTROLLER].to_numpy() if CONTROLLER in rows else None
     keys = source.draw_ids(ids)
-    for name, system in spec.systems.items():
-        mine = np.ones(len(ids), bool) if labels is None else labels == name
+    for label, system in spec.systems.items():
+        mine = spec.of(rows, [label])
         if mine.any():
             yield system, _case_columns(spec, system, rows[mine]), keys[mine], ids[mine]
 
@@ -89,9 +87,11 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     system = spec.engine_system()
     base = spec.base
     table, _ = engine.run(row, base, spec.sim, system, draw_ids=source.draw_ids([case]))
-    controller = str(row[CONTROLLER].iloc[0]) if CONTROLLER in row else next(iter(spec.systems))
-    given = {**base, **row.drop(columns=[CONTROLLER], errors="ignore").iloc[0]}
-    inputs = {k: float(v) for k, v in given.items() if k in spec.systems[controller].schema}
+    labels = spec.labels(row)
+    label = labels[0] if labels is not None else next(iter(spec.systems))
+    given = {**base, **row.drop(columns=list(spec.choices)).iloc[0]}
+    inputs = {k: float(v) for k, v in given.items() if k in spec.systems[label].schema}
+    controller = str(row[CONTROLLER].iloc[0]) if CONTROLLER in row else spec.system.controllers[0]
     metrics = {
         k: (v.item() if hasattr(v, "item") else v) for k, v in table.drop(columns="case").iloc[0].items()
     }

@@ -46,6 +46,7 @@ import pandas as pd
 from jax import lax
 
 from ..sim import engine
+from ..sim.config import SimConfig, precision
 from ..sim.integrate import rk4_step
 from ..systems import theorem, yang_li
 from ..systems.base import Controller, System
@@ -54,7 +55,7 @@ from ..systems.params import Gains, Vehicle
 from ..systems.schema import InvalidInput
 from . import confidence
 from .scenarios import vehicle_of
-from .spec import CONTROLLER, Spec, SpecCases, SystemChoice, parse
+from .spec import Spec, SpecCases, SystemChoice, parse
 
 #: Metrics an objective may be a statistic of; ``settling`` is optimised as the time spent above
 #: the tolerance and judged on the fresh sample as the engine's ``settling_time``.
@@ -445,7 +446,7 @@ def conditions_of(gains: dict, r_d: tuple[float, float], base: dict) -> dict | N
 # --- the differentiable objective -----------------------------------------------------------------
 
 
-def loss_metrics(system: System, columns: dict, sim: engine.SimConfig, draw_ids) -> dict:
+def loss_metrics(system: System, columns: dict, sim: SimConfig, draw_ids) -> dict:
     """The metrics an objective can take, as differentiable functions of the inputs (float64 RK4
     at the spec's step, each step rematerialised in the backward pass): the tail maximum and final
     value of the position error, its integral, the soft time above ``settle_tol`` (a sigmoid of
@@ -576,9 +577,9 @@ class Problem:
         check_spec(spec, system)
         self.spec, self.cfg = spec, cfg
         gains = set(controller_of(system).gain_names)
-        self.base = {k: v for k, v in spec.base.items() if k != CONTROLLER}
+        self.base = dict(spec.base)
         self.fixed = {k: v for k, v in self.base.items() if k not in gains}
-        grid = {a.name: a.values[0] for a in spec.grid if a.name != CONTROLLER}
+        grid = {a.name: a.values[0] for a in spec.grid if not a.choice}
         self.fixed.update({k: v for k, v in grid.items() if k not in gains})
         self.r_d = _r_d_range(spec)
         drawn_vehicle = [a.name for a in spec.random if a.name in Vehicle._fields]
@@ -593,7 +594,7 @@ class Problem:
         summary = {**SpecCases(spec).summary(None), **self.fixed}
         system.schema.validate({**summary, **self.defaults})
         self.system = system.specialise({**summary, **self.defaults})
-        self.sim = engine.SimConfig(**{**asdict(spec.sim), "dtype": "float64"})
+        self.sim = spec.sim.replace(dtype="float64")
         self.train = draw(spec, cfg.batch, 0, cfg.seed)
         self.valid = draw(spec, cfg.batch, 3, cfg.seed)
 
@@ -635,7 +636,7 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress: bool = False) ->
     cfg.validate()
     t0 = time.perf_counter()
     spec, chosen = choose_step(spec)  # [sim] accuracy: the step a pilot of the default gains meets it at
-    with engine.precision("float64"):
+    with precision("float64"):
         p = Problem(spec, system, cfg)
         total = (
             _n_iterations(cfg) * 3 * cfg.restarts * cfg.batch
@@ -650,7 +651,7 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress: bool = False) ->
         "space": p.space.describe(),
         "settings": {
             **{k: v for k, v in asdict(cfg).items() if k not in ("objective", "boxes")},
-            "sim": asdict(spec.sim),
+            "sim": spec.sim.to_dict(),
             "step_chosen": chosen,
             "spec": spec.name,
             "spec_text": spec.text,
@@ -819,7 +820,7 @@ def _search(p: Problem, optax, progress) -> dict:
 
 
 def _engine_metrics(
-    p: Problem, gains: dict, fresh: dict, sim: engine.SimConfig, n: int | None = None
+    p: Problem, gains: dict, fresh: dict, sim: SimConfig, n: int | None = None
 ) -> pd.DataFrame:
     cases = pd.DataFrame({k: v[:n] for k, v in fresh.items()})
     for k, v in gains.items():
@@ -884,7 +885,7 @@ def accuracy_check(p: Problem, gains: dict, n: int = 256) -> dict:
     metric = JUDGED_AS.get(p.cfg.objective.metric, p.cfg.objective.metric)
     sim = p.spec.sim
     a = _engine_metrics(p, gains, fresh, sim, n)[metric].to_numpy(float)
-    half = engine.SimConfig(**{**asdict(sim), "dt": sim.steps[1] / 2, "dtype": "float64"})
+    half = sim.replace(dt=sim.steps[1] / 2, dtype="float64")
     b = _engine_metrics(p, gains, fresh, half, n)[metric].to_numpy(float)
     both = np.isfinite(a) & np.isfinite(b)
     change = np.abs(a[both] - b[both])
@@ -920,7 +921,7 @@ def comparison_table(result: dict) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def write_outputs(result: dict, out: Path) -> None:
+def write(result: dict, out: Path) -> None:
     """``tune.json``, ``comparison.csv``, ``convergence.png`` and ``comparison.png`` in ``out``."""
     from ..viz import plots
 

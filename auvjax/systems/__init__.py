@@ -4,6 +4,7 @@ theorem beside its controller, and the System seam the engine runs.
 Lower layer: imports nothing of :mod:`auvjax.sim`, :mod:`auvjax.studies` or :mod:`auvjax.viz`.
 """
 
+from . import ilos, model, theorem, tracking, yang_li
 from .base import Controller, Model, Observation, Plant, System, stateless
 from .disturbance import Features, Stress
 from .errorsystem import ErrorKernel
@@ -39,7 +40,12 @@ __all__ = [
     "paper",
     "paper_initial_state",
     "resolve_controller",
+    "ilos",
+    "model",
     "resolve_plant",
     "stateless",
     "system",
+    "theorem",
+    "tracking",
+    "yang_li",
 ]

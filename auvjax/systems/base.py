@@ -20,6 +20,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from .params import Array, Current, Inputs, Joint, State, Vehicle
 from .schema import InputSpec, InvalidInput, Schema
 
@@ -87,6 +89,15 @@ class Controller:
             InputSpec(n, None if d is None else float(d), "real", units.get(n, ""), f"{self.name} gain")
             for n, d in self.gains
         )
+
+    def derived(self, columns: Mapping[str, Any], vehicle: Vehicle) -> dict:
+        """The gains of a batch of cases that default to a value derived from other inputs
+        (``k2`` tied to ``k1`` by the paper's (10)) and are not given, resolved."""
+        missing = [n for n, d in self.gains if d is None and columns.get(n) is None]
+        if not missing:
+            return {}
+        g = self.gain_values(columns, vehicle, np)
+        return {n: g[n] for n in missing}
 
     def gain_values(self, columns: Mapping[str, Any], vehicle: Vehicle, xp) -> dict:
         """The gains of a batch of cases, defaults and derived values filled in."""
@@ -181,6 +192,11 @@ class System(ABC):
     @abstractmethod
     def joint(self, x: Any, k: Any) -> Joint:
         """The 12-state closed loop (vehicle, reference) at a state of :meth:`tracking`."""
+
+    def derived(self, columns: Mapping[str, Any]) -> dict:
+        """The inputs of a batch of cases that are derived from others when not given (a
+        controller's tied gain), resolved; default: none."""
+        return {}
 
     def specialise(self, columns: Mapping[str, Any]) -> System:
         """This system with the features a batch needs compiled in (static); default: itself."""

@@ -121,6 +121,13 @@ class Drive(NamedTuple):
     n_r: Array
 
 
+def case_keys(draw_ids: Array, seed: Array) -> Array:
+    """Per case, the PRNG key of its random draws: ``fold_in(PRNGKey(seed), draw_id)`` (a case's
+    draws depend only on the seed and its draw index, never on the chunking)."""
+    base = jax.random.PRNGKey(seed)
+    return jax.vmap(lambda c: jax.random.fold_in(base, c))(draw_ids)
+
+
 class DriveState(NamedTuple):
     V: Array  # Gauss-Markov speed [m/s]
     dbeta: Array  # direction's deviation from its mean [rad]

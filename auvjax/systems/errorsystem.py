@@ -309,6 +309,9 @@ class ErrorKernel(System):
             base = base.restrict(name, kind, why)
         return base
 
+    def derived(self, columns: Mapping[str, Any]) -> dict:
+        return yang_li.CONTROLLER.derived(columns, inputs.vehicle(columns))
+
     def specialise(self, columns: Mapping[str, Any]) -> ErrorKernel:
         return ErrorKernel(features(columns), self.track)
 

@@ -84,6 +84,9 @@ class TwelveState(System):
             base = base.restrict(name, kind, why)
         return base
 
+    def derived(self, columns: Mapping[str, Any]) -> dict:
+        return self.controller.derived(columns, inputs.vehicle(columns))
+
     def specialise(self, columns: Mapping[str, Any]) -> TwelveState:
         return TwelveState(self.controller, self.plant, features(columns))
 

@@ -63,6 +63,8 @@ STRESSORS = (
     InputSpec("noise_r", 0.0, "nonnegative", "rad/s", "yaw-rate noise std", "a standard deviation"),
 )
 STRESSOR_NAMES = tuple(s.name for s in STRESSORS)
+#: Inputs whose inf means no limit (shown as "unlimited").
+LIMITS = frozenset(s.name for s in STRESSORS if s.kind == "limit")
 
 
 def common_schema(gains: tuple[InputSpec, ...] = ()) -> Schema:

@@ -9,6 +9,7 @@ specs, the engine's library entry point and the command line all validate throug
 from __future__ import annotations
 
 import math
+import re
 import stat
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, replace
@@ -17,9 +18,50 @@ from typing import Any
 
 import numpy as np
 
+#: A parameter named in a message: ``{name}`` (an identifier in braces).
+_PARAMETER = re.compile(r"\{([A-Za-z_][A-Za-z0-9_]*)\}")
+
+
+def worded(template: str, spell=None) -> str:
+    """A message that names parameters as ``{name}`` (a study's warning, an
+    :class:`InvalidInput`'s template), each written as ``spell(name)`` (a flag, a spec key; None,
+    or no ``spell``: the library's own name)."""
+    return _PARAMETER.sub(lambda m: (spell(m.group(1)) if spell else None) or m.group(1), template)
+
 
 class InvalidInput(ValueError):
-    """A value given by a person (flag, config key, file) is outside what the model allows."""
+    """A value given by a person (flag, config key, file) is outside what the model allows.
+
+    The message names parameters as ``{name}`` (the one at fault is ``key``): ``str`` writes each
+    as the library calls it; whoever knows how the person wrote them (the command line: a flag;
+    the spec parser: a TOML key) rewrites the message with :meth:`named`.
+
+    Args:
+        message: one line; ``{name}`` for each parameter it names.
+        key: the parameter at fault, or None.
+        names: other parameters the message names (what to set instead, say).
+        spelled: how the library writes a parameter where its bare name would not read (a switch:
+            ``{"resume": "resume=True"}``).
+    """
+
+    def __init__(
+        self,
+        message: str,
+        key: str | None = None,
+        *,
+        names: tuple[str, ...] = (),
+        spelled: dict[str, str] | None = None,
+    ):
+        self.template = message
+        self.key = key
+        self.names = tuple(dict.fromkeys((*(() if key is None else (key,)), *names)))
+        self.spelled = dict(spelled or {})
+        super().__init__(worded(message, self.spelled.get))
+
+    def named(self, spell) -> InvalidInput:
+        """The same error worded for a person: each parameter as ``spell(name)`` writes it (a flag,
+        a spec key; None keeps the library's spelling)."""
+        return InvalidInput(worded(self.template, lambda n: spell(n) or self.spelled.get(n)))
 
 
 #: Kinds of values an input may take.
@@ -49,31 +91,35 @@ class InputSpec:
 
     def check(self, value: Any) -> None:
         """Raises :class:`InvalidInput` naming this input when a value is out of its range."""
+        named = self.name.isidentifier()  # (a parameter; else a label such as a flag: as it is)
+        name = "{" + self.name + "}" if named else self.name
+
+        def refuse(message: str):
+            return InvalidInput(message, self.name if named else None)
+
         try:
             a = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
-            raise InvalidInput(f"{self.name} must be a number, got {value!r}") from None
+            raise refuse(f"{name} must be a number, got {value!r}") from None
         finite = np.isfinite(a) | (np.isposinf(a) if self.kind == "limit" else False)
         if not np.all(finite):
             what = "finite (or inf: no limit)" if self.kind == "limit" else "finite"
-            raise InvalidInput(f"{self.name} must be {what}, got a non-finite value")
+            raise refuse(f"{name} must be {what}, got a non-finite value")
         why = f" ({self.why})" if self.why else ""
         if self.kind in ("positive", "limit") and np.any(a <= 0):
-            raise InvalidInput(f"{self.name} must be > 0{why}, got min {a.min():.6g}")
+            raise refuse(f"{name} must be > 0{why}, got min {a.min():.6g}")
         if self.kind == "nonnegative" and np.any(a < 0):
-            raise InvalidInput(f"{self.name} must be >= 0{why}, got min {a.min():.6g}")
+            raise refuse(f"{name} must be >= 0{why}, got min {a.min():.6g}")
         big = np.abs(np.where(np.isfinite(a), a, 0.0))
         if np.any(big > MAX_MAGNITUDE):
             unlimited = "; inf for no limit" if self.kind == "limit" else ""
-            raise InvalidInput(
-                f"{self.name} must be at most {MAX_MAGNITUDE:g} in magnitude (beyond, the model's "
+            raise refuse(
+                f"{name} must be at most {MAX_MAGNITUDE:g} in magnitude (beyond, the model's "
                 f"quantities overflow{unlimited}), got {a.flat[np.argmax(big)]:.6g}"
             )
         if self.kind in ("positive", "limit") and np.any(a < MIN_POSITIVE):
             reason = "; ".join(filter(None, (self.why, "below, dividing by it overflows")))
-            raise InvalidInput(
-                f"{self.name} must be at least {MIN_POSITIVE:g} ({reason}), got min {a.min():.6g}"
-            )
+            raise refuse(f"{name} must be at least {MIN_POSITIVE:g} ({reason}), got min {a.min():.6g}")
 
 
 @dataclass(frozen=True)

@@ -106,7 +106,7 @@ def closed_loop(y: Joint, params: Params) -> Joint:
 
 def closed_loop_inputs(y: Joint, params: Params, d: object = None) -> tuple[Joint, Inputs]:
     """:func:`closed_loop` and the inputs it applies, in the signature of
-    :func:`auvjax.sim.integrate.simulate` (``d``, a per-step drive, is unused)."""
+    :func:`auvjax.sim.integrate.solve` (``d``, a per-step drive, is unused)."""
     F = control(y, params)
     F_d = reference_inputs(y.ref, params.vehicle)
     return Joint(plant(y.vehicle, F, params), reference(y.ref, F_d, params)), F

@@ -20,7 +20,7 @@ import pandas as pd
 from matplotlib import colormaps
 from matplotlib.figure import Figure
 
-from ..systems.inputs import COMMON
+from ..systems.inputs import COMMON, LIMITS
 from ..systems.registry import CONTROLLERS
 
 _FIGSIZE = (6.4, 4.4)
@@ -148,7 +148,6 @@ def label(name: str) -> str:
 
 
 #: Inputs for which ``inf`` means "no limit" (written ``inf`` in TOML, "unlimited" on an axis).
-LIMITS = frozenset(sp.name for sp in COMMON.specs if sp.kind == "limit")
 
 
 def _is_log_spaced(v: np.ndarray) -> bool:

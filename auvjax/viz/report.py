@@ -12,29 +12,11 @@ import html
 import json
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from ..systems.schema import InvalidInput
 
 WORST_COLUMNS = ("status", "tail_pos_err", "final_pos_err", "peak_F_u", "peak_F_r", "settling_time")
-
-
-#: How many worst cases a sweep keeps (``worst.parquet``) and a report lists.
-WORST_SAVED = 20
-
-
-def worst_cases(results: pd.DataFrame, n: int = WORST_SAVED) -> pd.DataFrame:
-    """Cases that are not ok first, then by the largest tail position error (ties: the lowest case
-    index first, so that the worst of a table read in batches are those of the whole)."""
-    not_ok = results["status"] != "ok"
-    # not ok first, then ok, then a missing status (a hand-made table's), as a pandas sort ranks them
-    rank = np.where(not_ok.isna().to_numpy(), 2, np.where(not_ok.fillna(False).to_numpy(bool), 0, 1))
-    tail = results["tail_pos_err"].to_numpy(np.float64)
-    # lexsort sorts by its last key first, stably; a NaN tail sorts last, as a pandas sort puts it
-    # (NumPy's sort of the three columns: a sweep ranks each chunk's rows, and pandas' took 3 ms)
-    order = np.lexsort((results["case"].to_numpy(), -tail, rank))
-    return results.iloc[order[:n]].copy()  # a copy: a slice keeps its whole table alive
 
 
 def _img(png: bytes, name: str, caption: str) -> str:
@@ -95,14 +77,11 @@ def _table(df: pd.DataFrame) -> str:
 def build(out: str | Path) -> str:
     """The HTML page of the sweep written in ``out`` (by ``auvjax sweep``)."""
     out = Path(out)
-    # the sweep's worst cases (worst.parquet), or for a folder without them its one-file table
+    # the sweep's worst cases, ranked by the sweep (worst.parquet)
     meta_path, table_path = out / "metadata.json", out / "worst.parquet"
-    if not table_path.exists():
-        table_path = out / "results.parquet"
     if not meta_path.exists() or not table_path.exists():
         raise InvalidInput(
-            f"{out} holds no finished sweep (metadata.json and worst.parquet or results.parquet); run "
-            "auvjax sweep first"
+            f"{out} holds no finished sweep (metadata.json and worst.parquet); run auvjax sweep first"
         )
     try:
         meta = json.loads(meta_path.read_text())
@@ -139,7 +118,7 @@ def _page(out: Path, meta: dict, results: pd.DataFrame) -> str:
     paths = [_trajectory_figure(out, w) for w in meta.get("worst_trajectories", [])]
     paths = [f for f in paths if f]
     inputs = [c for c in meta.get("varying", []) if c in results]
-    worst = worst_cases(results)[["case", *inputs, *[c for c in WORST_COLUMNS if c in results]]]
+    worst = results[["case", *inputs, *[c for c in WORST_COLUMNS if c in results]]]  # in the sweep's rank
     vehicle = meta.get("vehicle", {})
     facts = {
         "controllers": ", ".join(meta.get("controllers", [])),

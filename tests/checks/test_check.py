@@ -11,6 +11,7 @@ import pytest
 from conftest import PAPER, auvjax_together, judge_claims
 
 from auvjax.sim import engine
+from auvjax.sim.config import SimConfig
 from auvjax.studies import check
 from auvjax.studies.scenarios import vehicle_of
 from auvjax.systems import theorem
@@ -52,7 +53,7 @@ def conservatism(cfg):
     gains = Gains(*(cases[k].to_numpy() for k in ("k1", "k2", "k3", "k4")))
     assert not theorem.all_hold(gains, cases["r_d"].to_numpy(), vehicle).any()
     assert (cases["V_C"] == 0).all()
-    sim = engine.SimConfig(cfg.t_final, cfg.dt, "float64", cfg.tail, diverge=cfg.diverge)
+    sim = SimConfig(cfg.horizon, "float64", diverge=cfg.diverge)
     table, _ = engine.run(cases, cfg.base, sim, PAPER)
     converged = ((table["status"] == "ok") & (table["final_pos_err"] <= cfg.tol_zero)).to_numpy()
     assert np.all(~converged | theorem.is_hurwitz(gains, cases["r_d"].to_numpy(), vehicle))
@@ -82,7 +83,7 @@ def rerun(reproducer, config):
     judge Theorem 1's claims anew on the rerun, with the check's tolerances; returns the rerun's
     row and the claims that failed."""
     inputs = reproducer["inputs"]
-    row, _ = engine.run(pd.DataFrame([inputs]), {}, engine.SimConfig(**reproducer["sim"]), PAPER)
+    row, _ = engine.run(pd.DataFrame([inputs]), {}, SimConfig(**reproducer["sim"]), PAPER)
     judged = judge_claims(
         pd.concat([pd.DataFrame([inputs]), row], axis=1),
         tol_zero=config["tol_zero"],

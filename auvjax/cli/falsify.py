@@ -1,0 +1,101 @@
+"""``auvjax falsify``: the worst case of a metric, searched by gradient ascent through the
+simulation, against random sampling on the same budget."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..systems.schema import InvalidInput
+from ._common import (
+    add_devices,
+    add_seed,
+    add_vehicle_flags,
+    configure_devices,
+    gains_of,
+    spec_base,
+    study_inputs,
+    system_for,
+)
+
+NAME = "falsify"
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    from ..studies.falsify import METRICS
+
+    p = sub.add_parser(
+        NAME,
+        help="search the worst case of a metric by gradient ascent through the simulation",
+        description="Maximise a metric over the initial-state box, the current's speed (up to "
+        "--vc-max) and direction by gradient ascent through the differentiable simulation "
+        "(optax Adam, restarts batched with vmap), and compare with random sampling on the same "
+        "budget of simulations.",
+    )
+    p.add_argument(
+        "--metric", default="tail_pos_err", help=f"one of {', '.join(METRICS)} (default: %(default)s)"
+    )
+    p.add_argument("--vc-max", type=float, default=0.5, help="largest current [m/s] (default: %(default)s)")
+    p.add_argument("--budget", type=int, default=3000, help="simulations (default: %(default)s)")
+    p.add_argument("--restarts", type=int, default=32, help="batched restarts (default: %(default)s)")
+    add_seed(p, "(default: %(default)s)")
+    p.add_argument(
+        "--stressors",
+        action="store_true",
+        help="also search model error (plant parameters within +-20%%) and the controller's current estimate",
+    )
+    p.add_argument(
+        "--controller",
+        help="the controller to search (shipped name or module:function; default: the paper's, or --spec's)",
+    )
+    add_vehicle_flags(p, gains=True, rd=True)
+    add_devices(p)
+    p.add_argument("--out", default="results/falsify", help="output folder (default: %(default)s)")
+    return p
+
+
+def fixed_inputs(args: argparse.Namespace, system) -> tuple[dict, dict]:
+    """``(vehicle, inputs held fixed)``: the vehicle, the paper's gains where the System takes
+    them, ``r_d``, and what ``--spec``'s ``[base]`` sets that the System takes."""
+    vehicle, rest = study_inputs(args)
+    takes_k = all(k in system.schema for k in ("k1", "k2", "k3", "k4"))
+    if not takes_k and any(k in rest for k in ("k1", "k2", "k3", "k4")):
+        raise InvalidInput(f"--k1 .. --k4 are gains of the paper's law; {system.name} does not take them")
+    fixed = dict(vehicle)
+    if takes_k:
+        fixed.update(gains_of(vehicle, rest)._asdict())
+    fixed["r_d"] = rest.get("r_d", 0.4)
+    fixed.update({k: v for k, v in spec_base(args).items() if k in system.schema and k not in fixed})
+    system.schema.validate(fixed)
+    return vehicle, fixed
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..studies import falsify
+    from ..studies.scenarios import vehicle_line
+
+    system = system_for(args)
+    vehicle, fixed = fixed_inputs(args, system)
+    configure_devices(args.devices)
+    cfg = falsify.SearchConfig(
+        horizon=falsify.horizon_for(fixed, system),
+        metric=args.metric,
+        vc_max=args.vc_max,
+        budget=args.budget,
+        restarts=args.restarts,
+        seed=args.seed,
+        fixed=tuple(fixed.items()),
+        search=(*falsify.BOXED, "V_C", "beta_C", *(falsify.STRESSOR_SEARCH if args.stressors else ())),
+    )
+    cfg.validate()
+    out = args.session.out(args.out)  # (before the compute: a refusal loses none)
+    result = falsify.search(cfg, system)
+    worst = falsify.reproducer(result, cfg, system)
+    falsify.write(result, worst, cfg, out, system, vehicle)
+    g, r = result["gradient"]["best"], result["random"]["best"]
+    print(
+        f"{cfg.metric} of {system.name}: gradient ascent {g:.6g}, random sampling {r:.6g} "
+        f"({result['simulations']:,} simulations each; {vehicle_line(vehicle)}; horizon "
+        f"{cfg.t_final:g} s, tail window {cfg.tail:g} s)"
+    )
+    print(f"wrote {out}/falsify.json, convergence.png and worst_case.png")
+    return 0
