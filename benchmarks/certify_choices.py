@@ -64,7 +64,8 @@ def main() -> None:
         key = dataclasses.replace(cfg, partitions=(1, 1), basis="modal", directions=64)
         if key not in found_cache:
             t0 = time.perf_counter()
-            found_cache[key] = (ct.worst_found(cfg, samples=2000, restarts=8, steps=40), time.perf_counter() - t0)
+            found = ct.worst_found(cfg, samples=2000, restarts=8, steps=40)
+            found_cache[key] = (found, time.perf_counter() - t0)
         found, found_s = found_cache[key]
         tail = np.arange(len(tb.t)) >= ct.tail_start(cfg.t_final, cfg.tail, cfg.steps[1])
         lyap, analytic = ct.reference_bounds(cfg, cfg.vc_max)

@@ -23,6 +23,13 @@ from .integrate import METRIC_NAMES, STATUS, Metrics
 from .kernels import round_chunk
 
 
+def pad_rows(a, size: int) -> np.ndarray:
+    """``a`` (rows on its first axis) padded to ``size`` rows with copies of its last row: a
+    batch of one shape, one compilation (the copies' results are dropped, or equal a real row's)."""
+    a = np.asarray(a)
+    return np.pad(a, [(0, size - len(a))] + [(0, 0)] * (a.ndim - 1), mode="edge")
+
+
 def text_columns(table: pd.DataFrame) -> tuple[str, ...]:
     """The columns of a cases table that choose a System (text-valued), in table order."""
     return tuple(
@@ -203,11 +210,9 @@ def chunk_of(cases, base: Mapping[str, Any], item) -> Chunk:
     """The padded inputs of one planned chunk (edge values repeat the last case)."""
     i, g, start, stop, size = item
     idx = cases.rows(g.label, start, stop)
-    pad = size - len(idx)
     arrays = cases.columns(idx)
     cols = {n: base[n] for n in g.inputs if n in base and n not in arrays}
     for n in g.inputs:
         if n in arrays:
-            cols[n] = np.pad(np.asarray(arrays[n], np.float64), (0, pad), mode="edge")
-    ids = np.pad(idx, (0, pad), mode="edge")
-    return Chunk(i, g.system, cols, ids, len(idx), np.pad(cases.draw_ids(idx), (0, pad), mode="edge"))
+            cols[n] = pad_rows(np.asarray(arrays[n], np.float64), size)
+    return Chunk(i, g.system, cols, pad_rows(idx, size), len(idx), pad_rows(cases.draw_ids(idx), size))

@@ -361,6 +361,71 @@ def metrics_run(
     )
 
 
+def smooth_metrics_run(
+    rhs: Callable,
+    x0: Any,
+    k: Any,
+    observe: Callable,
+    *,
+    dt: Array,
+    n_steps: int,
+    n_tail: int,
+    settle_tol: Array,
+    drive: tuple[Any, Callable] | None = None,
+) -> dict:
+    """:func:`metrics_run`'s metrics as smooth functions of the inputs, for gradients: the tail
+    maximum and final value of the position error (smoothed at zero by 1e-12 m^2), its integral
+    (trapezoid rule), the soft time above ``settle_tol`` (a sigmoid of width ``settle_tol / 10``,
+    standing for the settling time, which is piecewise constant), the peak ``|F_u|`` and the
+    energy ``int F_u^2 + F_r^2``. The textbook RK4 step, each step rematerialised in the backward
+    pass so memory does not grow with ``n_steps``. ``x0`` leaves share one batch shape.
+
+    Returns:
+        ``{"tail_pos_err", "final_pos_err", "iae_pos", "settling", "peak_F_u", "energy"}``.
+    """
+    shape = jnp.shape(jax.tree.leaves(x0)[0])
+    tol, width = settle_tol, settle_tol / 10
+
+    @jax.checkpoint
+    def step(carry, i):
+        x, ds, acc = carry
+        d, ds = drive[1](ds, i) if drive is not None else (None, ds)
+        dx, F = rhs(x, k, d)
+        pos2 = observe(x, k).pos2
+        e = jnp.sqrt(pos2 + 1e-12)
+        tail, iae, above, peak, energy = acc
+        acc = (
+            jnp.where(i >= n_steps - n_tail, jnp.maximum(tail, pos2), tail),
+            iae + e,
+            above + jax.nn.sigmoid((e - tol) / width),
+            jnp.maximum(peak, jnp.abs(F.F_u)),
+            energy + F.F_u**2 + F.F_r**2,
+        )
+        return (rk4_step(lambda y, k_: rhs(y, k_, d)[0], x, dt, k, k1=dx), ds, acc), None
+
+    zero = jnp.zeros(shape)
+    acc0 = (zero, zero, zero, zero, zero)
+    ds0 = drive[0] if drive is not None else None
+    (x_n, ds_n, acc), _ = lax.scan(step, (x0, ds0, acc0), jnp.arange(n_steps, dtype=jnp.int32))
+    tail, iae, above, peak, energy = acc
+
+    def at(x, ds, i):  # the position error and the inputs at a sample
+        d = drive[1](ds, jnp.int32(i))[0] if drive is not None else None
+        return jnp.sqrt(observe(x, k).pos2 + 1e-12), rhs(x, k, d)[1]
+
+    e_0, F_0 = at(x0, ds0, 0)
+    e_n, F_n = at(x_n, ds_n, n_steps)
+    # the trapezoid rule over samples 0 .. n (the loop summed 0 .. n - 1)
+    return {
+        "tail_pos_err": jnp.maximum(jnp.sqrt(tail + 1e-12), e_n),
+        "final_pos_err": e_n,
+        "iae_pos": (iae + (e_n - e_0) / 2) * dt,
+        "settling": above * dt,
+        "peak_F_u": jnp.maximum(peak, jnp.abs(F_n.F_u)),
+        "energy": (energy + (F_n.F_u**2 + F_n.F_r**2 - F_0.F_u**2 - F_0.F_r**2) / 2) * dt,
+    }
+
+
 def __getattr__(name: str):
     if name == "simulate":  # its name until 0.3.0, beside the System-level ``auvjax.simulate``
         import warnings

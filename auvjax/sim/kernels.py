@@ -24,7 +24,7 @@ from ..systems.disturbance import case_keys
 from ..systems.schema import InvalidInput
 from . import xla
 from .config import DTYPES, SimConfig, precision
-from .integrate import Metrics, Trajectory, metrics_run, trajectory_scan
+from .integrate import Metrics, Trajectory, metrics_run, smooth_metrics_run, trajectory_scan
 
 TRACE_COUNT = 0
 
@@ -50,6 +50,51 @@ def _metrics_kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n
 _KERNEL_STATIC = ("system", "n_steps", "n_tail")
 _kernel = jax.jit(_metrics_kernel, static_argnames=_KERNEL_STATIC, compiler_options=xla.KERNEL_COMPILE)
 _kernel_light = jax.jit(_metrics_kernel, static_argnames=_KERNEL_STATIC, compiler_options=xla.GUARD_COMPILE)
+
+
+def metrics_of(system: System, columns: Mapping[str, Any], sim: SimConfig, *, draw_ids=None, smooth=False):
+    """The metrics of a batch of cases as a traceable function of their inputs (for gradients:
+    ``jax.grad`` through it, in float64 under :func:`~auvjax.sim.config.precision`), with the
+    System's stressors and their draws (keyed by ``draw_ids``, default 0 .. N-1).
+
+    Args:
+        system: specialised already (:meth:`~auvjax.systems.base.System.specialise`: its features
+            are static).
+        columns: inputs, scalars or arrays (traced) of one batch shape.
+        smooth: :func:`~auvjax.sim.integrate.smooth_metrics_run`'s smooth metrics (a dict), not the
+            engine's :class:`~auvjax.sim.integrate.Metrics`.
+    """
+    n, dt, n_tail = sim.steps
+    x0, k = system.prepare(columns, dt, jnp)
+    shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in jax.tree.leaves((x0, k))))
+    x0 = jax.tree.map(lambda a: jnp.broadcast_to(a, shape), x0)
+    ids = jnp.arange(shape[0] if shape else 1) if draw_ids is None else draw_ids
+    drive = system.drive(k, case_keys(jnp.asarray(ids, jnp.uint32), sim.seed))
+    if smooth:
+        return smooth_metrics_run(
+            system.rhs,
+            x0,
+            k,
+            system.observe,
+            dt=dt,
+            n_steps=n,
+            n_tail=n_tail,
+            settle_tol=sim.settle_tol,
+            drive=drive,
+        )
+    f64 = jnp.float64
+    return metrics_run(
+        system.rhs,
+        x0,
+        k,
+        system.observe,
+        dt=f64(dt),
+        n_steps=n,
+        n_tail=n_tail,
+        settle_tol=f64(sim.settle_tol),
+        diverge=f64(sim.diverge),
+        drive=drive,
+    )
 
 
 def local_devices(n: int | None = None) -> list:

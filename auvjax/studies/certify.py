@@ -54,6 +54,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..sim.cases import pad_rows
 from ..sim.config import Horizon, Timed, timed
 from ..sim.integrate import n_steps_for, rk4_step
 from ..systems import registry
@@ -61,6 +62,7 @@ from ..systems.errorsystem import ErrorState, rhs
 from ..systems.params import Gains, Vehicle
 from ..systems.schema import InvalidInput
 from . import horizon as horizon_mod
+from .search import Box, adam
 
 #: Relative margin added to every bound for floating-point rounding (not outward rounding).
 MARGIN = 1e-9
@@ -635,9 +637,7 @@ def _tube(cfg: CertifyConfig, speeds: np.ndarray):
     parts = []
     for s in range(0, len(centres), chunk):
         part = centres[s : s + chunk]
-        pad = chunk - len(part)
-        full = np.concatenate([part, np.repeat(part[:1], pad, axis=0)]) if pad else part
-        cen, dev = kernel(jnp.asarray(full))
+        cen, dev = kernel(jnp.asarray(pad_rows(part, chunk)))
         parts.append((np.asarray(cen)[: len(part)], np.asarray(dev)[: len(part)]))
     cen = np.concatenate([p[0] for p in parts])
     dev = np.concatenate([p[1] for p in parts])
@@ -733,7 +733,7 @@ def simulate_cases(cases, cfg: CertifyConfig, chunk: int = 8192) -> tuple[np.nda
         for s in range(0, len(cases), chunk):
             part = np.asarray(cases[s : s + chunk])
             pad = chunk - len(part) if len(cases) > chunk else 0
-            part = np.concatenate([part, np.repeat(part[:1], pad, axis=0)]) if pad else part
+            part = pad_rows(part, len(part) + pad)
             x0, k = engine_state(part, cfg)
             p, tail = _pos_run(x0, k, jnp.float64(h), tail_from, steps)
             peaks = np.maximum(peaks, np.asarray(p))
@@ -762,44 +762,39 @@ def _limits(cfg: CertifyConfig) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def box(cfg: CertifyConfig) -> Box:
+    """The cases' inputs (:data:`CASE_NAMES`) as a :class:`~auvjax.studies.search.Box` in units of
+    their ranges (the current's direction periodic when its arc is the full circle)."""
+    lo, hi = _limits(cfg)
+    scale = ("linear",) * 7 + ("periodic" if cfg.full_circle else "linear",)
+    return Box(CASE_NAMES, tuple(map(float, lo)), tuple(map(float, hi)), scale, free="unit")
+
+
 def worst_case(cfg: CertifyConfig, starts: np.ndarray, steps: int = 60, lr: float = 0.05) -> dict:
     """Gradient ascent of the tail's largest position error from ``starts`` (``(R, 8)`` cases),
-    in units of the box (Adam, projected back onto the box after each step; the current's
-    direction is periodic when its arc is the full circle). Returns the best case, its value and
-    the best value after each step."""
-    import optax
-
+    in units of the box (:func:`auvjax.studies.search.adam`, projected back onto the box after
+    each step). Returns the best case, its value and the best value after each step."""
+    space = box(cfg)
     lo, hi = _limits(cfg)
-    span = np.where(hi > lo, hi - lo, 1.0)
-    periodic = cfg.full_circle
     key = _replace(cfg, vc_max=0.0, beta_min=0.0, beta_max=TWO_PI)  # what the simulation depends on
     with jax.enable_x64(True):
-        lo_j, span_j = jnp.asarray(lo), jnp.asarray(span)
-        u = jnp.asarray((np.asarray(starts) - lo) / span)
-        opt = optax.adam(lr)
-        state = opt.init(u)
-        best_val, best_u, history = -np.inf, np.asarray(u[0]), []
-        for step in range(steps + 1):
-            vals, grad = _tails_and_grad(u, lo_j, span_j, key)
-            vals = np.asarray(vals)
-            i = int(np.argmax(vals))
-            if vals[i] > best_val:
-                best_val, best_u = float(vals[i]), np.asarray(u[i])
-            history.append(best_val)
-            if step == steps:
-                break
-            updates, state = opt.update(-grad, state)
-            u = optax.apply_updates(u, updates)
-            u = (
-                jnp.clip(u, 0.0, 1.0)
-                if not periodic
-                else jnp.concatenate([jnp.clip(u[:, :7], 0, 1), u[:, 7:] % 1], 1)
-            )
-    case = lo + span * best_u
+        lo_j, span_j = jnp.asarray(lo), jnp.asarray(hi - lo)
+        u0 = space.encode(space.as_values(np.asarray(starts)))
+        found = adam(
+            lambda u: _tails_and_grad(u, lo_j, span_j, key),
+            u0,
+            steps=steps,
+            lr=lr,
+            maximize=True,
+            project=space.project,
+            final=True,
+        )
+        best_u = found.best_u[found.winner]
+        case = np.array([float(v) for v in space.decode(jnp.asarray(best_u)).values()])
     return {
-        "value": best_val,
+        "value": found.trace[-1],
         "case": dict(zip(CASE_NAMES, map(float, case), strict=True)),
-        "history": history[1:],
+        "history": found.trace[1:],
     }
 
 

@@ -29,7 +29,6 @@ import pandas as pd
 
 from ..sim import engine, kernels
 from ..sim.config import Horizon, SimConfig, Timed, precision, timed
-from ..sim.integrate import metrics_run
 from ..systems import registry
 from ..systems.base import System
 from ..systems.params import Gains, Vehicle
@@ -115,21 +114,7 @@ def simulate_metrics(inputs: dict, cfg: SearchConfig, system: System):
     """The engine's metrics of a batch of inputs, as a differentiable function (float64).
 
     ``system`` must already be specialised (:func:`specialised`): its features are static."""
-    n, dt, n_tail = cfg.sim.steps
-    x0, k = system.prepare({**dict(cfg.fixed), **inputs}, dt, jnp)
-    shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in jax.tree.leaves((x0, k))))
-    x0 = jax.tree.map(lambda a: jnp.broadcast_to(a, shape), x0)
-    return metrics_run(
-        system.rhs,
-        x0,
-        k,
-        system.observe,
-        dt=jnp.float64(dt),
-        n_steps=n,
-        n_tail=n_tail,
-        settle_tol=jnp.float64(cfg.sim.settle_tol),
-        diverge=jnp.float64(cfg.sim.diverge),
-    )
+    return kernels.metrics_of(system, {**dict(cfg.fixed), **inputs}, cfg.sim)
 
 
 def specialised(cfg: SearchConfig, system: System | None = None) -> System:

@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..sim.cases import pad_rows
+
 SCALES = ("linear", "log", "periodic")
 FREE = ("unit", "logit")
 
@@ -214,7 +216,6 @@ def sweep_points(evaluate: Callable, points, batch: int, *, worse: float = np.in
     out = []
     for s in range(0, len(points), batch):
         part = points[s : s + batch]
-        padded = np.concatenate([part, np.repeat(part[-1:], batch - len(part), axis=0)])
-        values = np.asarray(evaluate(jnp.asarray(padded)))[: len(part)]
+        values = np.asarray(evaluate(jnp.asarray(pad_rows(part, batch))))[: len(part)]
         out.append(np.where(np.isfinite(values), values, worse))
     return np.concatenate(out)

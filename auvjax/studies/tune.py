@@ -43,11 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
-from jax import lax
 
-from ..sim import engine
+from ..sim import engine, kernels
 from ..sim.config import SimConfig, precision
-from ..sim.integrate import rk4_step
 from ..systems import theorem, yang_li
 from ..systems.base import Controller, System
 from ..systems.errorsystem import ErrorKernel
@@ -55,6 +53,7 @@ from ..systems.params import Gains, Vehicle
 from ..systems.schema import InvalidInput
 from . import confidence
 from .scenarios import vehicle_of
+from .search import Box, adam, sweep_points
 from .spec import Spec, SpecCases, SystemChoice, parse
 
 #: Metrics an objective may be a statistic of; ``settling`` is optimised as the time spent above
@@ -315,31 +314,27 @@ class Space:
     def log(self) -> tuple[bool, ...]:
         return tuple(a > 0 for a in self.lo)
 
+    @property
+    def box(self) -> Box:
+        """The gains' :class:`~auvjax.studies.search.Box`: free parameters in ``[EPS, 1 - EPS]``."""
+        scale = tuple("log" if lg else "linear" for lg in self.log)
+        return Box(self.names, self.lo, self.hi, scale, free="unit", margin=EPS)
+
     def decode(self, u) -> dict:
         """Free parameters (last axis) -> the gains."""
-        out = {}
-        for j, (name, lo, hi, lg) in enumerate(zip(self.names, self.lo, self.hi, self.log, strict=True)):
-            s = u[..., j]
-            out[name] = lo * (hi / lo) ** s if lg else lo + (hi - lo) * s
+        out = self.box.decode(u)
         if self.tied is not None:
             out["k2"] = self.tied * out["k1"]
         return out
 
     def encode(self, gains: dict) -> np.ndarray:
         """The free parameters of gains, projected into ``[EPS, 1 - EPS]``."""
-        cols = []
-        for name, lo, hi, lg in zip(self.names, self.lo, self.hi, self.log, strict=True):
-            g = float(gains[name])
-            s = math.log(g / lo) / math.log(hi / lo) if lg and g > 0 else (g - lo) / (hi - lo)
-            cols.append(min(max(s, EPS), 1 - EPS))
-        return np.array(cols)
+        return self.box.encode({n: float(gains[n]) for n in self.names})
 
     def cell_centres(self, per_axis: int) -> np.ndarray:
         """Free parameters of the centres of ``per_axis`` equal (log-)cells per axis, every
         combination: strictly inside the box (so on the certified set when it is one)."""
-        axis = (np.arange(per_axis) + 0.5) / per_axis
-        mesh = np.meshgrid(*([axis] * len(self.names)), indexing="ij")
-        return np.stack([m.ravel() for m in mesh], axis=-1)
+        return self.box.cell_centres(per_axis)
 
     def describe(self) -> dict:
         out = {n: [lo, hi] for n, lo, hi in zip(self.names, self.lo, self.hi, strict=True)}
@@ -447,58 +442,9 @@ def conditions_of(gains: dict, r_d: tuple[float, float], base: dict) -> dict | N
 
 
 def loss_metrics(system: System, columns: dict, sim: SimConfig, draw_ids) -> dict:
-    """The metrics an objective can take, as differentiable functions of the inputs (float64 RK4
-    at the spec's step, each step rematerialised in the backward pass): the tail maximum and final
-    value of the position error, its integral, the soft time above ``settle_tol`` (a sigmoid of
-    width ``settle_tol / 10``), the peak ``|F_u|`` and the energy ``int F_u^2 + F_r^2``."""
-    n, dt, n_tail = sim.steps
-    x0, k = system.prepare(columns, dt, jnp)
-    shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in jax.tree.leaves((x0, k))))
-    x0 = jax.tree.map(lambda a: jnp.broadcast_to(a, shape), x0)
-    keys = jax.vmap(lambda c: jax.random.fold_in(jax.random.PRNGKey(sim.seed), c))(
-        jnp.asarray(draw_ids, jnp.uint32)
-    )
-    drive = system.drive(k, keys)
-    tol, width = sim.settle_tol, sim.settle_tol / 10
-
-    @jax.checkpoint
-    def step(carry, i):
-        x, ds, acc = carry
-        d, ds = drive[1](ds, i) if drive is not None else (None, ds)
-        dx, F = system.rhs(x, k, d)
-        pos2 = system.observe(x, k).pos2
-        e = jnp.sqrt(pos2 + 1e-12)
-        tail, iae, above, peak, energy = acc
-        acc = (
-            jnp.where(i >= n - n_tail, jnp.maximum(tail, pos2), tail),
-            iae + e,
-            above + jax.nn.sigmoid((e - tol) / width),
-            jnp.maximum(peak, jnp.abs(F.F_u)),
-            energy + F.F_u**2 + F.F_r**2,
-        )
-        return (rk4_step(lambda y, k_: system.rhs(y, k_, d)[0], x, dt, k, k1=dx), ds, acc), None
-
-    zero = jnp.zeros(shape)
-    acc0 = (zero, zero, zero, zero, zero)
-    ds0 = drive[0] if drive is not None else None
-    (x_n, ds_n, acc), _ = lax.scan(step, (x0, ds0, acc0), jnp.arange(n, dtype=jnp.int32))
-    tail, iae, above, peak, energy = acc
-
-    def at(x, ds, i):  # the position error and the inputs at a sample
-        d = drive[1](ds, jnp.int32(i))[0] if drive is not None else None
-        return jnp.sqrt(system.observe(x, k).pos2 + 1e-12), system.rhs(x, k, d)[1]
-
-    e_0, F_0 = at(x0, ds0, 0)
-    e_n, F_n = at(x_n, ds_n, n)
-    # the trapezoid rule over samples 0 .. n (the loop summed 0 .. n - 1)
-    return {
-        "tail_pos_err": jnp.maximum(jnp.sqrt(tail + 1e-12), e_n),
-        "final_pos_err": e_n,
-        "iae_pos": (iae + (e_n - e_0) / 2) * dt,
-        "settling": above * dt,
-        "peak_F_u": jnp.maximum(peak, jnp.abs(F_n.F_u)),
-        "energy": (energy + (F_n.F_u**2 + F_n.F_r**2 - F_0.F_u**2 - F_0.F_r**2) / 2) * dt,
-    }
+    """The metrics an objective can take, as differentiable functions of the inputs
+    (:func:`auvjax.sim.integrate.smooth_metrics_run` at the spec's step)."""
+    return kernels.metrics_of(system, columns, sim, draw_ids=draw_ids, smooth=True)
 
 
 @dataclass(frozen=True)
@@ -628,7 +574,6 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress: bool = False) ->
     """Gradient descent from ``cfg.restarts`` starts (the first at the default gains) and a grid
     search, each within ``cfg.budget`` simulations on the same training sample, then the default,
     grid and tuned gains judged on a fresh sample by the engine. Returns what ``tune.json`` holds."""
-    import optax
     from tqdm import tqdm
 
     from .step import choose_step
@@ -643,7 +588,7 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress: bool = False) ->
             + len(p.space.cell_centres(_per_axis(p))) * cfg.batch
         )
         with tqdm(total=total, unit="sim", unit_scale=True, disable=None if progress else True) as bar:
-            search = _search(p, optax, bar.update)
+            search = _search(p, bar.update)
     result = {
         "objective": {**asdict(cfg.objective), "name": cfg.objective.name},
         "controller": p.system.name,
@@ -689,7 +634,7 @@ def _per_axis(p: Problem) -> int:
     return max(1, int(math.floor(points ** (1 / len(p.space.names)) + 1e-9)))
 
 
-def _search(p: Problem, optax, progress) -> dict:
+def _search(p: Problem, progress) -> dict:
     cfg = p.cfg
     d = len(p.space.names)
     metrics = jax.jit(jax.vmap(p.metrics))
@@ -703,58 +648,55 @@ def _search(p: Problem, optax, progress) -> dict:
             f"the default gains' objective is {ref['J0']:g}: penalties relative to it are undefined"
         )
     J_default = float(p.value(m0, ref)[0])
-    spent = cfg.batch
+    step_cost, check_cost = 3 * cfg.restarts * cfg.batch, cfg.restarts * cfg.batch
 
     def loss(theta):
         total, bare = p.value(p.metrics(theta), ref)
         return total, bare
 
-    value_grad = jax.jit(jax.vmap(jax.value_and_grad(loss, has_aux=True)))
+    train = jax.jit(jax.vmap(jax.value_and_grad(loss, has_aux=True)))
+    checked = jax.jit(jax.vmap(lambda t: p.value(p.metrics(t, "valid"), ref)[0]))
     rng = np.random.default_rng([cfg.seed, 2])
     starts = rng.uniform(0.1, 0.9, (cfg.restarts, d))  # away from the box's faces
     starts[0] = p.space.encode(p.defaults)
-    theta = jnp.asarray(starts)
-    opt = optax.adam(cfg.lr)
-    state = opt.init(theta)
-    n_iter = _n_iterations(cfg)
-    best = np.full(cfg.restarts, np.inf)
-    best_theta = np.asarray(theta).copy()
-    history, per_restart = [(spent, J_default)], []  # both searches start from the default gains
-    checked = jax.jit(jax.vmap(lambda t: p.value(p.metrics(t, "valid"), ref)[0]))
-    chosen = {"validation": np.inf, "training": np.inf, "theta": np.asarray(theta[0]).copy()}
-    validation_history = []
-    for it in range(n_iter):
-        (vals, _), grads = value_grad(theta)
-        if cfg.validation and (it + 1) % VALIDATE_EVERY == 0:  # early stopping on fresh-like cases
+    chosen = {"validation": np.inf, "training": np.inf, "theta": np.asarray(starts[0]).copy()}
+    validation_history, checks = [], []
+
+    def validate(i, theta, vals):  # early stopping on fresh-like cases, every VALIDATE_EVERY steps
+        if cfg.validation and (i + 1) % VALIDATE_EVERY == 0:
             v = np.asarray(_finite(checked(theta)))
-            spent += cfg.restarts * cfg.batch
             r = int(np.argmin(v))
             if v[r] < chosen["validation"]:
-                chosen = {
-                    "validation": float(v[r]),
-                    "training": float(vals[r]),
-                    "theta": np.asarray(theta[r]),
-                }
-            validation_history.append((spent + 3 * cfg.restarts * cfg.batch, chosen["validation"]))
-            progress(cfg.restarts * cfg.batch)
-        vals = np.asarray(_finite(vals))
-        ok = np.isfinite(vals) & np.all(np.isfinite(np.asarray(grads)), axis=-1)
-        better = ok & (vals < best)
-        best = np.where(better, vals, best)
-        best_theta[better] = np.asarray(theta)[better]
-        spent += 3 * cfg.restarts * cfg.batch
-        history.append((spent, float(best.min())))
-        per_restart.append([float(v) for v in vals])
-        grads = jnp.where(jnp.asarray(ok)[:, None], grads, 0.0)
-        updates, state = opt.update(grads, state, theta)
-        theta = optax.projections.projection_box(optax.apply_updates(theta, updates), EPS, 1 - EPS)
-        theta = jnp.where(
-            jnp.asarray(ok)[:, None], theta, jnp.asarray(best_theta)
-        )  # a failed step restarts from its best
-        progress(3 * cfg.restarts * cfg.batch)
-    i = int(np.argmin(best))
+                chosen.update(validation=float(v[r]), training=float(vals[r]), theta=np.asarray(theta[r]))
+            checks.append(i)
+            spent = cfg.batch + (i + 1) * step_cost + len(checks) * check_cost
+            validation_history.append((spent, chosen["validation"]))
+            progress(check_cost)
+        progress(step_cost)
+
+    def value_and_grad(theta):
+        (vals, _), grads = train(theta)
+        return vals, grads
+
+    n_iter = _n_iterations(cfg)
+    found = adam(
+        value_and_grad,
+        starts,
+        steps=n_iter,
+        lr=cfg.lr,
+        project=p.space.box.project,
+        on_step=validate,
+        restart_failed=True,
+    )
+    history = [(cfg.batch, J_default)]  # both searches start from the default gains
+    history += [
+        (cfg.batch + (i + 1) * step_cost + sum(c <= i for c in checks) * check_cost, best)
+        for i, best in enumerate(found.trace)
+    ]
+    spent = history[-1][0]
+    i = found.winner
     if not cfg.validation:
-        chosen = {"validation": None, "training": float(best[i]), "theta": best_theta[i]}
+        chosen = {"validation": None, "training": float(found.best[i]), "theta": found.best_u[i]}
     u = chosen["theta"]
     tuned = {k: float(v) for k, v in p.space.decode(jnp.asarray(u)).items()}
     faces = {
@@ -768,14 +710,8 @@ def _search(p: Problem, optax, progress) -> dict:
     per_axis = _per_axis(p)
     thetas = p.space.cell_centres(per_axis)
     forward = jax.jit(jax.vmap(lambda t: p.value(p.metrics(t), ref)[0]))
-    gvals = []
-    step = min(len(thetas), max(1, 4096 // cfg.batch))
-    for s in range(0, len(thetas), step):
-        part = thetas[s : s + step]
-        padded = np.concatenate([part, np.repeat(part[-1:], step - len(part), axis=0)])  # one shape
-        gvals.append(np.asarray(_finite(forward(jnp.asarray(padded))))[: len(part)])
-        progress(len(part) * cfg.batch)
-    gvals = np.concatenate(gvals)
+    gvals = sweep_points(forward, thetas, max(1, 4096 // cfg.batch))
+    progress(len(thetas) * cfg.batch)
     g_best = np.minimum.accumulate(gvals)
     j = int(np.argmin(gvals))
     g_valid = None
@@ -795,8 +731,8 @@ def _search(p: Problem, optax, progress) -> dict:
             "training_objective": chosen["training"],
             "validation_objective": chosen["validation"],
             "chosen_by": "validation sample" if cfg.validation else "training sample",
-            "best_training_objective": float(best[i]),
-            "restart_objectives": [float(b) for b in best],
+            "best_training_objective": float(found.best[i]),
+            "restart_objectives": [float(b) for b in found.best],
             "on_box_face": faces,
         },
         "grid": {
@@ -810,7 +746,7 @@ def _search(p: Problem, optax, progress) -> dict:
             "gradient": history,
             "validation": validation_history,
             "grid": grid_hist,
-            "per_restart": per_restart,
+            "per_restart": [[float(v) for v in vals] for vals in found.values],
         },
         "simulations": {
             "gradient": spent,
