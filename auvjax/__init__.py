@@ -21,7 +21,7 @@ import importlib as _importlib
 from .sim.config import Horizon, SimConfig
 from .sim.engine import run
 from .sim.integrate import Trajectory
-from .sim.kernels import simulate
+from .sim.kernels import simulate, use_host_devices
 from .systems import (
     CONTROLLERS,
     PLANTS,
@@ -117,6 +117,7 @@ __all__ = [
     "system",
     "theorem",
     "tracking",
+    "use_host_devices",
     "yang_li",
 ]
 

@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 import pandas as pd
-import pytest
 
 README = Path(__file__).parents[1] / "README.md"
 LIBRARY = README.parent / "docs" / "library.md"
@@ -60,10 +59,6 @@ def test_the_readme_example_runs_as_written(tmp_path):
 def test_the_library_examples_run_without_warnings(tmp_path):
     """docs/library.md's examples, in order in one session, as written (its sweep writes into
     ``out/`` of a fresh folder)."""
-    import auvjax
-
-    if not hasattr(auvjax, "sweep"):  # remove once the library API of issue 26 has landed
-        pytest.xfail("docs/library.md is written against auvjax.sweep, which has not landed yet")
     code = "\n".join(re.findall(r"```python\n(.*?)```", LIBRARY.read_text(), re.S))
     check = "\nassert traj.y.vehicle.x.shape == (3001,) and len(table) == 3\n"
     check += "assert list(compared['case']) == [0, 1, 2]\n"

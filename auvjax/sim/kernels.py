@@ -97,6 +97,36 @@ def metrics_of(system: System, columns: Mapping[str, Any], sim: SimConfig, *, dr
     )
 
 
+def _backend_started() -> bool:
+    try:
+        from jax._src.xla_bridge import backends_are_initialized
+    except ImportError:  # (a private function; without it, assume started: nothing is changed)
+        return True
+    return backends_are_initialized()
+
+
+def use_host_devices(n: int | None = None) -> list:
+    """Run ``n`` host devices on a CPU (default: one per core), so that a run shards over every
+    core as the command line's does; JAX otherwise has one CPU device. It takes effect only
+    before JAX's first computation in the process: later it warns and changes nothing. Returns
+    the local devices."""
+    import os
+    import warnings
+
+    cores = os.cpu_count() or 1
+    n = cores if n is None else n
+    if not _backend_started():
+        jax.config.update("jax_num_cpu_devices", n)
+    elif jax.default_backend() == "cpu" and len(jax.local_devices()) < n:
+        warnings.warn(
+            f"JAX started with {len(jax.local_devices())} CPU device(s) before auvjax could ask for {n}: "
+            "runs use that many cores; call auvjax.use_host_devices() before any JAX work for all of them",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    return jax.local_devices()
+
+
 def local_devices(n: int | None = None) -> list:
     """The first ``n`` local JAX devices (all when None)."""
     devices = jax.local_devices()

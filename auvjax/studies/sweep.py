@@ -612,13 +612,22 @@ def sweep(
         spec: a TOML file's path, a dict of the same tables, or a loaded spec.
         out: the output folder (default: ``results/<name>``, as the command line's).
         resume, overwrite, chunk, progress, scheduler: as ``auvjax sweep``'s flags.
-        devices: the JAX devices to shard over (default: every local device; on a CPU, JAX has
-            one unless told before it starts: :func:`auvjax.use_host_devices`).
+        devices: the JAX devices to shard over (default: one per core on a CPU, as the command
+            line's: :func:`~auvjax.sim.kernels.use_host_devices`, which warns when JAX has
+            already started with fewer; every accelerator otherwise).
     """
+    if devices is None and scheduler is None:
+        devices = kernels.use_host_devices()
     s = load_spec(spec)
     settings = SweepSettings(resume, overwrite, None, chunk, progress, scheduler).with_devices(devices)
     settings.validate(s)
     folder = Path("results") / s.name if out is None else Path(out)
     meta = run_sweep(s, folder, settings)
+    for what in ("horizon", "accuracy_guard"):  # what the command line prints, as warnings
+        found = meta.get(what)
+        if found and found.get("warning"):
+            import warnings
+
+            warnings.warn(found["warning"], RuntimeWarning, stacklevel=2)
     ran = replace(s, sim=s.sim.replace(dt=meta["sim"]["dt"]))
     return SweepResult(Results.in_folder(folder).read(), dict(s.base), meta, folder, ran)
