@@ -1,4 +1,4 @@
-"""A plain-NumPy closed loop written from SPEC.md and docs/model.md in matrix form (Fossen's 3-DOF
+"""A plain-NumPy closed loop written from docs/model.md in matrix form (Fossen's 3-DOF
 notation), stressors included, with the engine's metrics reduced from its samples.
 
 Nothing of auvjax's dynamics is imported here: the plant is M nu' = tau - C(nu) nu - D nu with

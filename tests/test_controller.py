@@ -1,4 +1,4 @@
-"""Closed-loop identities of SPEC.md, checked by forward-mode differentiation along the flow."""
+"""Closed-loop identities of docs/model.md, checked by forward-mode differentiation along the flow."""
 
 import jax
 import jax.numpy as jnp
@@ -54,7 +54,7 @@ def heading_converged(rng, n):
 
 
 def reduced_rhs(y_e, z, v_e, z_u, u_c, r_d, params):
-    """SPEC.md's reduced linear position subsystem, typed in from the page."""
+    """docs/model.md's reduced linear position subsystem, typed in from the page."""
     m11, m22, _, _, d22, _ = params.vehicle
     k1, k2, k3, _ = params.gains
     return (
@@ -80,7 +80,7 @@ def test_full_loop_restricts_to_the_reduced_system(rng):
 
 
 def test_V2_rate_matches_the_symbolic_formula(rng):
-    """d/dt V2 of the code, at heading-converged states, equals SPEC.md's V2' (re-derived in sympy)."""
+    """d/dt V2 of the code, at heading-converged states, equals docs/model.md's V2' (re-derived in sympy)."""
     n = 256
     y, params = heading_converged(rng, n), random_params(rng, n)
     e, b = errors(y), backstepping(y, params)

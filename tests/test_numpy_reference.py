@@ -1,4 +1,4 @@
-"""The plain-NumPy closed loop of tests/numpy_loop.py (Fossen's matrix form, written from SPEC.md and
+"""The plain-NumPy closed loop of tests/numpy_loop.py (Fossen's matrix form, written from docs/model.md and
 docs/model.md, nothing of auvjax's dynamics imported) against auvjax's trajectories: the paper's
 scenario, and stressed runs (saturation, sensor noise with the engine's draws) state by state."""
 

@@ -2,7 +2,7 @@
 it to the integrator's accuracy (say "Exact" below): the initial errors and inputs, the reference's
 closed form, the heading errors' closed form, the settled error as the analytic ISS gain, the decay
 rate without a current. Where only the paper's Figures 3-6 give a number, the test keeps their
-ranges (from SPEC.md) and says so."""
+ranges (from docs/model.md) and says so."""
 
 import json
 import math
@@ -36,7 +36,7 @@ DT = 0.01  # the reproduction's step
 
 def test_initial_errors_and_inputs(df):
     """Exact: the errors are the definitions evaluated at the initial states, and the inputs are
-    laws (3), (4) there (evaluated by hand from SPEC.md); both to round-off."""
+    laws (3), (4) there (evaluated by hand from docs/model.md); both to round-off."""
     first = df.iloc[0]
     c, s = math.cos(PSI0), math.sin(PSI0)
     x_e, y_e = c * (X0 - XD0) + s * (Y0 - YD0), -s * (X0 - XD0) + c * (Y0 - YD0)
@@ -133,7 +133,7 @@ def test_figure4_to_6_ranges(df):
 
 
 def test_errors_settle_in_a_small_neighbourhood(df):
-    # the paper's text: "within about 10 s" (no exact number exists); SPEC.md's ranges, loosened
+    # the paper's text: "within about 10 s" (no exact number exists); docs/model.md's ranges, loosened
     late = df[df["t"] >= 15.0]
     errs = late[["x_e", "y_e", "psi_e", "u_e", "v_e", "r_e"]].abs().to_numpy()
     assert errs.max() < 0.1

@@ -7,7 +7,7 @@ k1, k2, k3, r_d, m11, m22, d22 = sp.symbols("k1 k2 k3 r_d m11 m22 d22", positive
 
 
 def reduced(k2=k2):
-    """SPEC.md's reduced subsystem (heading converged: psi_e = r_e = 0, r = r_d)."""
+    """docs/model.md's reduced subsystem (heading converged: psi_e = r_e = 0, r = r_d)."""
     return sp.Matrix(
         [
             -k1 * r_d * y_e - r_d * z + v_e,

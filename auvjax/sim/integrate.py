@@ -58,8 +58,8 @@ def rk4_step_staged(f: RHS, y: Any, dt: Array, params: Any, k1: Any) -> Any:
     arithmetic (equal to rounding; fused code may contract other multiply-adds), for compiled
     time loops. Written out, XLA's CPU backend emits one fusion per state, each recomputing
     every stage its update depends on (the fused sweep kernel held 6 times the operations of the
-    program); a loop makes each stage's states a value computed once. Measured on the sweep
-    kernel (AMD EPYC, 2 cores): a quarter less time per step and a tenth less compilation."""
+    program); a loop makes each stage's states a value computed once (the docs' performance page
+    has what it saves)."""
     coef = jnp.stack([dt / 2, dt / 2, dt])
     weight = jnp.asarray([2, 2, 1], jnp.result_type(dt))
 
@@ -328,9 +328,8 @@ def metrics_run(
     # Each trip accumulates its sample, then steps: n + 1 trips accumulate samples 0 .. n (the
     # last trip's step, 1/(n + 1) of the work, is not used). Every sample is taken in the loop:
     # taking the first and the final one outside it compiled two more copies of the right-hand
-    # side, a third of the kernel (AMD EPYC: its compilation 1.4 -> 1.0 s). One loop, the tail
-    # window a select: two loops (the tail maxima skipped before the window) compiled two
-    # bodies, which cost a first sweep about a second of compilation, for no measurable speed.
+    # side, a third of the kernel. One loop, the tail window a select: two loops (the tail maxima
+    # skipped before the window) compiled two bodies, for no measurable speed.
     carry, _ = lax.scan(step, carry, None, length=n_steps + 1, unroll=unroll)
     acc = carry[1]
     pos2_n, err2_n = acc.pos2, acc.err2

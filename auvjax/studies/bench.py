@@ -101,7 +101,7 @@ def run_plain(cases: pd.DataFrame, dt: float) -> np.ndarray:
 
 
 def _numpy_rhs(Y: np.ndarray, P: dict) -> np.ndarray:
-    """The 12-state closed loop (SPEC.md), vectorised over the last axis in plain NumPy."""
+    """The 12-state closed loop (docs/model.md), vectorised over the last axis in plain NumPy."""
     x, y, psi, u, v, r, xd, yd, psid, ud, vd, rd = Y
     m11, m22, m33, d11, d22, d33 = (P[k] for k in ("m11", "m22", "m33", "d11", "d22", "d33"))
     k1, k2, k3, k4, VC, bC = (P[k] for k in ("k1", "k2", "k3", "k4", "V_C", "beta_C"))

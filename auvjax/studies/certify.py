@@ -592,7 +592,7 @@ def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit):
 
 #: Heading cells propagated together (a fixed chunk: one compilation for every partition).
 CELL_CHUNK = 16
-#: The most cell-steps a run may take (about 10 minutes on a 2-core CPU).
+#: The most cell-steps a run may take (minutes on a CPU).
 MAX_CELL_STEPS = 20_000_000
 
 

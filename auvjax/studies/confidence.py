@@ -15,7 +15,7 @@ import numpy as np
 
 
 def scipy_stats():
-    """``scipy.stats``, imported on first use (it takes about half a second)."""
+    """``scipy.stats``, imported on first use (it takes a while to import)."""
     from scipy import stats
 
     return stats

@@ -210,8 +210,8 @@ def write_trajectories(spec: Spec, worst: pd.DataFrame, out: Path) -> dict:
 
 def _figure_libraries(spec: Spec) -> None:
     """Import what the sweep's figures and intervals will need before they are needed: matplotlib
-    (through :mod:`auvjax.viz.plots`) for any figure, scipy.stats for an interval (half a second
-    each)."""
+    (through :mod:`auvjax.viz.plots`) for any figure, scipy.stats for an interval (each takes a
+    while to import)."""
     if spec.plots:
         from ..viz import plots  # noqa: F401
     if _needs_intervals(spec):

@@ -8,7 +8,7 @@ Reduced subsystem (heading converged: ``psi_e = r_e = 0``, ``r = r_d``), ``x = (
 
     x' = A x + b u_c,   b = (0, 2, 0, 0),   u_c = V_C cos(beta_C - psi),  psi = psi_d0 + r_d t
 
-with ``A`` from SPEC.md. ``V2 = x^T P x / 2``, ``P = diag(1, 1, m22^2/(m11^2 r_d), 1)``.
+with ``A`` from docs/model.md. ``V2 = x^T P x / 2``, ``P = diag(1, 1, m22^2/(m11^2 r_d), 1)``.
 """
 
 from __future__ import annotations
