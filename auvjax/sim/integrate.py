@@ -331,7 +331,11 @@ def metrics_run(
     # side, a third of the kernel. One loop, the tail window a select: two loops (the tail maxima
     # skipped before the window) compiled two bodies, for no measurable speed.
     carry, _ = lax.scan(step, carry, None, length=n_steps + 1, unroll=unroll)
-    acc = carry[1]
+    return _metrics(carry[1], dt, n_steps, n_tail, bound2, dtype)
+
+
+def _metrics(acc: _Acc, dt, n_steps: int, n_tail: int, bound2, dtype) -> Metrics:
+    """The metrics of what :func:`metrics_run` accumulated over samples 0 .. n."""
     pos2_n, err2_n = acc.pos2, acc.err2
     iae, energy = acc.iae * dt, acc.energy * dt  # trapezoid rule over samples 0 .. n
     # settled: the position error stays below settle_tol over the whole tail window (samples

@@ -74,27 +74,8 @@ def accuracy_guard(
     def rerun(dt: float) -> pd.DataFrame:
         return _rerun(sub, keys, base, sim, system, dt)
 
-    def tol(ref):
-        return atol + rtol * np.abs(ref)
-
     def compare(a: pd.DataFrame, b: pd.DataFrame, rows: np.ndarray) -> dict:
-        ok = ((a["status"] == "ok") & (b["status"] == "ok")).to_numpy() & rows
-        out = {"max_abs_change": {}, "max_rel_change": {}, "exceeds": []}
-        for name in (*GUARDED, "settling_time"):
-            x, y = a[name].to_numpy()[ok], b[name].to_numpy()[ok]
-            finite = np.isfinite(x) & np.isfinite(y)
-            diff, y = np.abs(x[finite] - y[finite]), y[finite]
-            out["max_abs_change"][name] = float(diff.max()) if diff.size else 0.0
-            out["max_rel_change"][name] = (
-                float((diff / np.maximum(np.abs(y), atol)).max()) if diff.size else 0.0
-            )
-            if name in judged and np.any(diff > tol(y)):
-                out["exceeds"].append(name)
-        out["status_changes"] = int(((a["status"] != b["status"]).to_numpy() & rows).sum())
-        return out
-
-    def fails(effect: dict | None) -> bool:
-        return bool(effect and (effect["exceeds"] or effect["status_changes"]))
+        return _compare(a, b, rows, judged, atol, rtol)
 
     got = table(idx) if callable(table) else table.iloc[idx].reset_index(drop=True)
     half = rerun(h / 2) if reference is None else reference
@@ -103,11 +84,11 @@ def accuracy_guard(
     total = compare(got, half, every)
     feats = disturbance.features({**base, **{c: sub[c].to_numpy() for c in sub.columns}})
     precision = step = None
-    if fails(total):  # which is at fault? (a run that agrees with the reference needs no split)
+    if _fails(total):  # which is at fault? (a run that agrees with the reference needs no split)
         same = rerun(h) if sim.dtype != "float64" else got
         precision = compare(got, same, every) if sim.dtype != "float64" else None
         step = compare(same, half, every)
-        if feats.saturation and fails(step) and not feats.stochastic:
+        if feats.saturation and _fails(step) and not feats.stochastic:
             sensitive, order = step_sensitivity(same, half, rerun(h / 4), judged, atol, rtol)
             step = compare(same, half, ~sensitive)
             total = compare(got, half, ~sensitive)
@@ -133,6 +114,28 @@ def accuracy_guard(
     }
     report["warning"] = guard_warning(report)
     return report
+
+
+def _compare(a: pd.DataFrame, b: pd.DataFrame, rows: np.ndarray, judged, atol: float, rtol: float) -> dict:
+    """How far two runs of the same cases apart (on the ``rows`` that are ok in both): per metric
+    the largest absolute and relative change, which ``judged`` metrics move beyond
+    ``atol + rtol |value|``, and how many statuses changed."""
+    ok = ((a["status"] == "ok") & (b["status"] == "ok")).to_numpy() & rows
+    out = {"max_abs_change": {}, "max_rel_change": {}, "exceeds": []}
+    for name in (*GUARDED, "settling_time"):
+        x, y = a[name].to_numpy()[ok], b[name].to_numpy()[ok]
+        finite = np.isfinite(x) & np.isfinite(y)
+        diff, y = np.abs(x[finite] - y[finite]), y[finite]
+        out["max_abs_change"][name] = float(diff.max()) if diff.size else 0.0
+        out["max_rel_change"][name] = float((diff / np.maximum(np.abs(y), atol)).max()) if diff.size else 0.0
+        if name in judged and np.any(diff > atol + rtol * np.abs(y)):
+            out["exceeds"].append(name)
+    out["status_changes"] = int(((a["status"] != b["status"]).to_numpy() & rows).sum())
+    return out
+
+
+def _fails(effect: dict | None) -> bool:
+    return bool(effect and (effect["exceeds"] or effect["status_changes"]))
 
 
 def guard_cases(n: int, samples: int, seed: int) -> np.ndarray:

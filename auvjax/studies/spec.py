@@ -427,6 +427,98 @@ def _validate(where: str, name: str, values: Any, systems: dict[str, System]) ->
             raise InvalidInput(f"{where}.{exc}{also}") from None
 
 
+def _count(where: str, value: Any, least: int) -> int:
+    """An integer setting of at least ``least``."""
+    n = int(finite_number(where, value, integer=True))
+    if n < least:
+        raise InvalidInput(f"{where} must be >= {least}, got {n}")
+    return n
+
+
+def _sim_section(data: Any) -> dict:
+    """``[sim]``: the engine's settings (:class:`~auvjax.sim.config.SimConfig`, a sweep's horizon
+    where unset, an unset tail fitting a shorter one) and the sweep's own (accuracy, pilot, guard,
+    saved trajectories), as :class:`Spec`'s fields; the trajectories are checked against the case
+    count later."""
+    sim_d = dict(table("[sim]", data))
+    unknown_keys("[sim].", sim_d, SIM_KEYS)
+    extra = {k: sim_d.pop(k) for k in SIM_KEYS[6:] if k in sim_d}
+    for k in ("t_final", "dt", "tail", "settle_tol", "diverge"):
+        if k in sim_d:
+            finite_number(f"[sim].{k}", sim_d[k])
+    accuracy = extra.get("accuracy")
+    if accuracy is not None:
+        accuracy = float(finite_number("[sim].accuracy", accuracy))
+        if accuracy <= 0:
+            raise InvalidInput(f"[sim].accuracy must be > 0 m, got {accuracy}")
+        if "dt" in sim_d:
+            raise InvalidInput("[sim] sets both dt and accuracy; set one (accuracy chooses dt)")
+        sim_d["dt"] = unchosen_dt(sim_d.get("t_final", horizon_mod.SWEEP.t_final))
+    pilot_samples = _count("[sim].pilot_samples", extra.get("pilot_samples", 64), 1)
+    sim = SimConfig(horizon_mod.SWEEP, **sim_d)
+    try:
+        sim.validate()
+    except InvalidInput as exc:
+        raise exc.named(lambda name: f"[sim].{name}") from None
+    trajectories = extra.get("trajectories", [])
+    if not isinstance(trajectories, list):
+        raise InvalidInput(f"[sim].trajectories must be a list of case indices, got {trajectories!r}")
+    return {
+        "sim": sim,
+        "guard_samples": _count("[sim].guard_samples", extra.get("guard_samples", 64), 0),
+        "guard_rtol": float(finite_number("[sim].guard_rtol", extra.get("guard_rtol", 1e-2))),
+        "guard_atol": float(finite_number("[sim].guard_atol", extra.get("guard_atol", 1e-3))),
+        "traj_every": _count("[sim].traj_every", extra.get("traj_every", 10), 1),
+        "worst_trajectories": _count("[sim].worst_trajectories", extra.get("worst_trajectories", 3), 0),
+        "trajectories": tuple(trajectories),
+        "accuracy": accuracy,
+        "pilot_samples": pilot_samples,
+    }
+
+
+def _base_section(data: Any, systems: dict[str, System]) -> dict[str, float]:
+    """``[base]``: inputs every case shares (``k2 = "tied"``: derived, as if not given)."""
+    base = {}
+    for k, v in table("[base]", data).items():
+        if k in CHOICES:
+            raise InvalidInput(f"[base].{k}: the {k} goes in [system] (or in [grid] to compare)")
+        if k == "k2" and v == "tied":
+            _validate("[base]", k, None, systems)
+            continue
+        base[k] = float(_number_or_inf(f"[base].{k}", v))  # inf: an unlimited limit
+        _validate("[base]", k, base[k], systems)
+    return base
+
+
+def _random_section(data: Any) -> tuple[int, int, tuple[RandomAxis, ...]]:
+    """``[random]``: ``(samples per grid point, seed, the drawn axes)``."""
+    rnd_d = dict(table("[random]", data))
+    samples = _count("[random].samples", rnd_d.pop("samples", 1), 1)
+    seed = seed_value("[random].seed", rnd_d.pop("seed", 0))
+    for k in CHOICES:
+        if k in rnd_d:
+            raise InvalidInput(f"[random].{k}: a {k} is compared on a [grid] axis, not drawn")
+    random = tuple(_random_axis(k, v) for k, v in rnd_d.items())
+    if samples > 1 and not random:
+        raise InvalidInput("[random].samples > 1 needs at least one random axis")
+    return samples, seed, random
+
+
+def _set_once(base: dict, grid: tuple[GridAxis, ...], random: tuple[RandomAxis, ...], systems) -> None:
+    """Refuse an input set in two sections; check each axis's name (and a grid's values)."""
+    seen: dict[str, str] = {k: "[base]" for k in base}
+    for where, names in (("[grid]", [a.name for a in grid]), ("[random]", [a.name for a in random])):
+        for n in names:
+            if n in seen:
+                raise InvalidInput(f"{n} is set in both {seen[n]} and {where}; set it in one place")
+            seen[n] = where
+    for axis in grid:
+        if not axis.choice:
+            _validate("[grid]", axis.name, np.array(axis.values), systems)
+    for axis in random:
+        _validate("[random]", axis.name, np.zeros(0), systems)  # the name; values once drawn
+
+
 def parse(
     data: dict,
     name: str = "sweep",
@@ -446,102 +538,30 @@ def parse(
     description = data.get("description", "")
     if not isinstance(description, str):
         raise InvalidInput(f"description must be a string, got {description!r}")
-
-    sim_d = dict(table("[sim]", data.get("sim", {})))
-    unknown_keys("[sim].", sim_d, SIM_KEYS)
-    extra = {k: sim_d.pop(k) for k in SIM_KEYS[6:] if k in sim_d}
-    for k in ("t_final", "dt", "tail", "settle_tol", "diverge"):
-        if k in sim_d:
-            finite_number(f"[sim].{k}", sim_d[k])
-    # unset: a sweep's horizon (auvjax.studies.horizon.SWEEP; an unset tail fits a shorter one)
-    accuracy = extra.get("accuracy")
-    if accuracy is not None:
-        accuracy = float(finite_number("[sim].accuracy", accuracy))
-        if accuracy <= 0:
-            raise InvalidInput(f"[sim].accuracy must be > 0 m, got {accuracy}")
-        if "dt" in sim_d:
-            raise InvalidInput("[sim] sets both dt and accuracy; set one (accuracy chooses dt)")
-        sim_d["dt"] = unchosen_dt(sim_d.get("t_final", horizon_mod.SWEEP.t_final))
-    pilot_samples = int(finite_number("[sim].pilot_samples", extra.get("pilot_samples", 64), integer=True))
-    if pilot_samples < 1:
-        raise InvalidInput(f"[sim].pilot_samples must be >= 1, got {pilot_samples}")
-    sim = SimConfig(horizon_mod.SWEEP, **sim_d)
-    try:
-        sim.validate()
-    except InvalidInput as exc:
-        raise exc.named(lambda name: f"[sim].{name}") from None
-    guard_samples = int(finite_number("[sim].guard_samples", extra.get("guard_samples", 64), integer=True))
-    if guard_samples < 0:
-        raise InvalidInput(f"[sim].guard_samples must be >= 0, got {guard_samples}")
-    guard_rtol = finite_number("[sim].guard_rtol", extra.get("guard_rtol", 1e-2))
-    guard_atol = finite_number("[sim].guard_atol", extra.get("guard_atol", 1e-3))
-    traj_every = int(finite_number("[sim].traj_every", extra.get("traj_every", 10), integer=True))
-    if traj_every < 1:
-        raise InvalidInput(f"[sim].traj_every must be >= 1, got {traj_every}")
-    worst = int(finite_number("[sim].worst_trajectories", extra.get("worst_trajectories", 3), integer=True))
-    if worst < 0:
-        raise InvalidInput(f"[sim].worst_trajectories must be >= 0, got {worst}")
-    trajectories = extra.get("trajectories", [])
-    if not isinstance(trajectories, list):
-        raise InvalidInput(f"[sim].trajectories must be a list of case indices, got {trajectories!r}")
-
+    settings = _sim_section(data.get("sim", {}))
     grid_d = table("[grid]", data.get("grid", {}))
     system = _system(data.get("system", {}), grid_d, None if base_dir is None else str(base_dir))
     systems = system.systems()
-
-    base = {}
-    for k, v in table("[base]", data.get("base", {})).items():
-        if k in CHOICES:
-            raise InvalidInput(f"[base].{k}: the {k} goes in [system] (or in [grid] to compare)")
-        if k == "k2" and v == "tied":
-            _validate("[base]", k, None, systems)
-            continue
-        base[k] = float(_number_or_inf(f"[base].{k}", v))  # inf: an unlimited limit
-        _validate("[base]", k, base[k], systems)
-
+    base = _base_section(data.get("base", {}), systems)
     grid = tuple(
         _choice_axis(k, v) if k in CHOICES else grid_axis(k, v, max_cases) for k, v in grid_d.items()
     )
-    rnd_d = dict(table("[random]", data.get("random", {})))
-    samples = int(finite_number("[random].samples", rnd_d.pop("samples", 1), integer=True))
-    seed = seed_value("[random].seed", rnd_d.pop("seed", 0))
-    if samples < 1:
-        raise InvalidInput(f"[random].samples must be >= 1, got {samples}")
-    for k in CHOICES:
-        if k in rnd_d:
-            raise InvalidInput(f"[random].{k}: a {k} is compared on a [grid] axis, not drawn")
-    random = tuple(_random_axis(k, v) for k, v in rnd_d.items())
-    sim = dataclasses.replace(sim, seed=seed)  # the stochastic stressors draw from it too
-    if samples > 1 and not random:
-        raise InvalidInput("[random].samples > 1 needs at least one random axis")
-
-    seen: dict[str, str] = {k: "[base]" for k in base}
-    for where, names in (("[grid]", [a.name for a in grid]), ("[random]", [a.name for a in random])):
-        for n in names:
-            if n in seen:
-                raise InvalidInput(f"{n} is set in both {seen[n]} and {where}; set it in one place")
-            seen[n] = where
-    for axis in grid:
-        if not axis.choice:
-            _validate("[grid]", axis.name, np.array(axis.values), systems)
-    for axis in random:
-        _validate("[random]", axis.name, np.zeros(0), systems)  # the name; values once drawn
-
+    samples, seed, random = _random_section(data.get("random", {}))
+    settings["sim"] = settings["sim"].replace(seed=seed)  # the stochastic stressors draw from it too
+    _set_once(base, grid, random, systems)
     plots_d = data.get("plot", [])
     if not isinstance(plots_d, list):
         raise InvalidInput("plot must be an array of tables: write [[plot]]")
     plots = tuple(_plot(i, p, grid) for i, p in enumerate(plots_d))
     n_cases = math.prod(len(a.values) for a in grid) * samples
-    for c in trajectories:
+    for c in settings["trajectories"]:
         if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < n_cases:
             raise InvalidInput(
                 f"[sim].trajectories entries must be case indices in [0, {n_cases}), got {c!r}"
             )
-
     spec = Spec(
         name=name,
         description=description,
-        sim=sim,
         base=base,
         grid=grid,
         samples=samples,
@@ -549,15 +569,8 @@ def parse(
         random=random,
         plots=plots,
         system=system,
-        guard_samples=guard_samples,
-        guard_rtol=float(guard_rtol),
-        guard_atol=float(guard_atol),
-        trajectories=tuple(trajectories),
-        traj_every=traj_every,
-        worst_trajectories=worst,
-        accuracy=accuracy,
-        pilot_samples=pilot_samples,
         text=text,
+        **settings,
     )
     budget.check_cases(spec.n_cases, max_cases)
     budget.check_steps(spec.sim.steps[0], spec.n_cases, "raise [sim].dt or shorten [sim].t_final")

@@ -706,7 +706,33 @@ def _search(p: Problem, progress) -> dict:
         for f in ["low" if u[j] < FACE else "high"]
     }
 
-    # the grid search: the same budget, forward passes at the cell centres of the same box
+    grid = _grid_search(p, ref, checked, J_default, progress)
+    return {
+        "default": {"gains": p.defaults, "training_objective": J_default},
+        "tuned": {
+            "gains": tuned,
+            "training_objective": chosen["training"],
+            "validation_objective": chosen["validation"],
+            "chosen_by": "validation sample" if cfg.validation else "training sample",
+            "best_training_objective": float(found.best[i]),
+            "restart_objectives": [float(b) for b in found.best],
+            "on_box_face": faces,
+        },
+        "grid": grid["result"],
+        "history": {
+            "gradient": history,
+            "validation": validation_history,
+            "grid": grid["history"],
+            "per_restart": [[float(v) for v in vals] for vals in found.values],
+        },
+        "simulations": {"gradient": spent, "grid": grid["simulations"]},
+    }
+
+
+def _grid_search(p: Problem, ref: dict, checked, J_default: float, progress) -> dict:
+    """The baseline: the same budget of forward passes at the cell centres of the same box (with
+    validation, its best ``restarts`` points judged there as the gradient search's are)."""
+    cfg = p.cfg
     per_axis = _per_axis(p)
     thetas = p.space.cell_centres(per_axis)
     forward = jax.jit(jax.vmap(lambda t: p.value(p.metrics(t), ref)[0]))
@@ -725,33 +751,15 @@ def _search(p: Problem, progress) -> dict:
         (int((n + 2) * cfg.batch), float(g_best[n])) for n in range(len(gvals))
     ]
     return {
-        "default": {"gains": p.defaults, "training_objective": J_default},
-        "tuned": {
-            "gains": tuned,
-            "training_objective": chosen["training"],
-            "validation_objective": chosen["validation"],
-            "chosen_by": "validation sample" if cfg.validation else "training sample",
-            "best_training_objective": float(found.best[i]),
-            "restart_objectives": [float(b) for b in found.best],
-            "on_box_face": faces,
-        },
-        "grid": {
+        "result": {
             "gains": {k: float(v) for k, v in p.space.decode(jnp.asarray(thetas[j])).items()},
             "training_objective": float(gvals[j]),
             "validation_objective": g_valid,
             "per_axis": per_axis,
             "points": len(thetas),
         },
-        "history": {
-            "gradient": history,
-            "validation": validation_history,
-            "grid": grid_hist,
-            "per_restart": [[float(v) for v in vals] for vals in found.values],
-        },
-        "simulations": {
-            "gradient": spent,
-            "grid": (len(thetas) + cfg.validation * cfg.restarts) * cfg.batch,
-        },
+        "history": grid_hist,
+        "simulations": (len(thetas) + cfg.validation * cfg.restarts) * cfg.batch,
     }
 
 
