@@ -184,19 +184,6 @@ class SimConfig(Timed):
         """This configuration with some settings changed (the horizon's fields included)."""
         return dataclasses.replace(self, **changes)
 
-    def to_dict(self) -> dict:
-        """Every setting in one flat dict (``SimConfig(**d)`` rebuilds it)."""
-        h = self.horizon
-        return {
-            "t_final": h.t_final,
-            "dt": h.dt,
-            "dtype": self.dtype,
-            "tail": h.tail,
-            "settle_tol": self.settle_tol,
-            "diverge": self.diverge,
-            "seed": self.seed,
-        }
-
     def validate(self) -> None:
         """Raises :class:`~auvjax.systems.schema.InvalidInput` naming the first setting out of range."""
         if not isinstance(self.horizon, Horizon):
