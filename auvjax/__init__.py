@@ -4,7 +4,8 @@ of Ocean Currents", IJCA 9(1), 2016.
 
 The public API is what this module names: run a sweep (:func:`sweep`, :func:`load_spec`),
 simulate cases (:func:`run`, :func:`simulate`, :class:`SimConfig`, :class:`Horizon`), the System
-seam and the shipped controllers and plants (from :mod:`auvjax.systems`), the paper's law,
+seam and the shipped controllers and plants (from :mod:`auvjax.systems`), the paper's reproduction
+(:func:`reproduce`), the paper's law,
 model and theorem under their own names (:mod:`~auvjax.systems.yang_li`,
 :mod:`~auvjax.systems.model`, :mod:`~auvjax.systems.tracking`, :mod:`~auvjax.systems.theorem`,
 :mod:`~auvjax.systems.ilos`), and each study (:data:`STUDIES`, imported when first used).
@@ -58,9 +59,10 @@ __version__ = "0.3.0"
 
 #: The studies, each a module of :mod:`auvjax.studies` (``auvjax.check.run_check(...)``),
 #: imported when first used: some need optional extras or take a while to import.
-STUDIES = ("bench", "certify", "check", "estimate", "falsify", "iss", "paper", "regions", "tune")
-#: The library's entry points to a sweep (:mod:`auvjax.studies.sweep`).
-_SWEEP = ("sweep", "load_spec", "SweepResult")
+STUDIES = ("bench", "certify", "check", "estimate", "falsify", "iss", "regions", "tune")
+#: The library's entry points to a sweep (:mod:`auvjax.studies.sweep`) and to the paper's
+#: reproduction (:mod:`auvjax.studies.paper`; ``auvjax.paper`` is the paper's loop, a System).
+_LAZY = {"sweep": "sweep", "load_spec": "sweep", "SweepResult": "sweep", "reproduce": "paper"}
 #: Names of 0.2.0 kept for a release (CHANGELOG.md): the paper's law, model and integrator under
 #: generic names.
 _RENAMED = {
@@ -109,6 +111,7 @@ __all__ = [
     "paper",
     "paper_initial_state",
     "resolve_controller",
+    "reproduce",
     "resolve_plant",
     "run",
     "simulate",
@@ -125,8 +128,8 @@ __all__ = [
 def __getattr__(name: str):
     if name in STUDIES:
         return _importlib.import_module(f".studies.{name}", __name__)
-    if name in _SWEEP:
-        return getattr(_importlib.import_module(".studies.sweep", __name__), name)
+    if name in _LAZY:
+        return getattr(_importlib.import_module(f".studies.{_LAZY[name]}", __name__), name)
     if name in _RENAMED:
         import warnings
 

@@ -12,6 +12,7 @@ Python, with the table returned.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
@@ -626,8 +627,6 @@ def sweep(
     for what in ("horizon", "accuracy_guard"):  # what the command line prints, as warnings
         found = meta.get(what)
         if found and found.get("warning"):
-            import warnings
-
             warnings.warn(found["warning"], RuntimeWarning, stacklevel=2)
     ran = replace(s, sim=s.sim.replace(dt=meta["sim"]["dt"]))
     return SweepResult(Results.in_folder(folder).read(), dict(s.base), meta, folder, ran)
