@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_devices, configure_devices
+from ._common import add_devices, add_out, configure_devices
 
 NAME = "bench"
 
@@ -23,7 +23,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--tol", type=float, default=1e-4, help="accuracy to meet [m] (default: %(default)s)")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats, median (default: %(default)s)")
     add_devices(p, "devices for the engine")
-    p.add_argument("--out", default="results/bench", help="output folder (default: %(default)s)")
+    add_out(p, "results/bench")
     return p
 
 

@@ -9,7 +9,7 @@ import math
 import sys
 
 from ..systems.schema import InvalidInput, worded
-from ._common import add_seed, add_vehicle_flags, gains_of, study_inputs
+from ._common import add_out, add_seed, add_vehicle_flags, gains_of, study_inputs
 
 NAME = "certify"
 
@@ -86,7 +86,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     )
     add_seed(p, "(default: %(default)s)")
     add_vehicle_flags(p, gains=True, rd=True)
-    p.add_argument("--out", default="results/certify", help="output folder (default: %(default)s)")
+    add_out(p, "results/certify")
     return p
 
 

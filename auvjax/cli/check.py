@@ -6,7 +6,15 @@ import argparse
 import sys
 
 from ..systems.schema import InvalidInput
-from ._common import add_devices, add_seed, add_vehicle_flags, configure_devices, study_inputs, system_for
+from ._common import (
+    add_devices,
+    add_out,
+    add_seed,
+    add_vehicle_flags,
+    configure_devices,
+    study_inputs,
+    system_for,
+)
 
 NAME = "check"
 
@@ -50,7 +58,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     )
     add_vehicle_flags(p)
     add_devices(p)
-    p.add_argument("--out", default="results/check", help="output folder (default: %(default)s)")
+    add_out(p, "results/check")
     return p
 
 

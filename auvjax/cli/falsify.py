@@ -8,6 +8,7 @@ import argparse
 from ..systems.schema import InvalidInput
 from ._common import (
     add_devices,
+    add_out,
     add_seed,
     add_vehicle_flags,
     configure_devices,
@@ -49,7 +50,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     )
     add_vehicle_flags(p, gains=True, rd=True)
     add_devices(p)
-    p.add_argument("--out", default="results/falsify", help="output folder (default: %(default)s)")
+    add_out(p, "results/falsify")
     return p
 
 

@@ -9,6 +9,7 @@ import sys
 from ..systems.schema import worded
 from ._common import (
     add_devices,
+    add_out,
     add_vehicle_flags,
     configure_devices,
     gains_of,
@@ -40,7 +41,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="window [s] at the end for the empirical bound (default: 30 s or a period 2 pi / r_d)",
     )
     add_devices(p)
-    p.add_argument("--out", default="results/iss", help="output folder (default: %(default)s)")
+    add_out(p, "results/iss")
     return p
 
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from ..systems.schema import worded
-from ._common import add_vehicle_flags, study_inputs
+from ._common import add_out, add_vehicle_flags, study_inputs
 
 NAME = "reproduce"
 
@@ -18,7 +18,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         description="Run the paper's Section 4 simulation (float64, RK4) and write "
         "timeseries.csv, summary.json and Figures 3-6; any vehicle and reference may be given.",
     )
-    p.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
+    add_out(p, "results/paper")
     p.add_argument("--dt", type=float, default=0.01, help="RK4 step [s] (default: %(default)s)")
     p.add_argument("--t-final", type=float, default=30.0, help="horizon [s] (default: %(default)s)")
     p.add_argument(

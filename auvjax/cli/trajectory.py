@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..systems.schema import InvalidInput
 from ._common import add_out, configure_devices
 
 NAME = "trajectory"
@@ -33,10 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from ..studies import trajectory
 
     spec = spec_mod.load(args.spec, max_cases=args.max_cases)
-    if args.every is not None and args.every < 1:
-        raise InvalidInput(f"--every must be >= 1, got {args.every}")
-    if not 0 <= args.case < spec.n_cases:
-        raise InvalidInput(f"--case must be a case index in [0, {spec.n_cases}), got {args.case}")
+    trajectory.check_request(spec, args.case, args.every)
     configure_devices(1)
     out = args.session.out(args.out or Path("results") / spec.name / "trajectories" / f"case_{args.case}")
     rec = trajectory.write(spec, args.case, out, args.every)

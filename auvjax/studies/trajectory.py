@@ -76,6 +76,16 @@ def pick(traj: Trajectory, j: int) -> Trajectory:
     return Trajectory(traj.t, *jax.tree.map(lambda a: np.asarray(a)[:, j], (traj.y, traj.controls)))
 
 
+def check_request(spec: Spec, case: int, every: int | None = None) -> None:
+    """Refuse a case that is not one of the spec's, or a saving stride below 1."""
+    from ..systems.schema import InvalidInput
+
+    if every is not None and every < 1:
+        raise InvalidInput(f"{{every}} must be >= 1, got {every}", "every")
+    if not 0 <= case < spec.n_cases:
+        raise InvalidInput(f"{{case}} must be a case index in [0, {spec.n_cases}), got {case}", "case")
+
+
 def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     """Re-run one case; write ``timeseries.csv``, ``case.json`` (its inputs, its metrics from the
     engine) and the paper-style figures (at the sweep's step: an ``accuracy`` chooses it again, the
