@@ -26,7 +26,8 @@ class Parser(argparse.ArgumentParser):
         self._negative_number_matcher = re.compile(r"^-\.?\d")
 
     def error(self, message: str):
-        raise InvalidInput(f"{self.prog}: error: {message}")
+        command = self.prog.removeprefix("auvjax").strip()
+        raise InvalidInput(f"auvjax: error: {command + ': ' if command else ''}{message}")
 
 
 # --- the session: what a running command holds ----------------------------------------------------
@@ -84,6 +85,18 @@ class Session:
             import gc
 
             gc.freeze()
+
+
+def warn(message: str, spell=None) -> None:
+    """A warning on stderr, ``auvjax: warning: ...``, its parameters written as ``spell`` writes
+    them (the command's flags)."""
+    import sys
+
+    from ..systems.schema import worded
+
+    text = worded(message, spell)
+    text = text[len("warning: ") :] if text.startswith("warning: ") else text
+    print(f"auvjax: warning: {text}", file=sys.stderr)
 
 
 # --- flags several commands take -------------------------------------------------------------------

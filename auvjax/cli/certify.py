@@ -6,10 +6,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 
-from ..systems.schema import InvalidInput, worded
-from ._common import add_out, add_seed, add_vehicle_flags, gains_of, study_inputs
+from ..systems.schema import InvalidInput
+from ._common import add_out, add_seed, add_vehicle_flags, gains_of, study_inputs, warn
 
 NAME = "certify"
 
@@ -148,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     cfg, checks, vehicle, short = configs(args)
     out = args.session.out(args.out)
     if short:  # the tail may still hold a transient: its bound is not an ultimate one
-        print(worded(short.replace("empirical bound", "ultimate bound"), args.spell), file=sys.stderr)
+        warn(short.replace("empirical bound", "ultimate bound"), args.spell)
     print(
         f"certify: {cfg.partitions[0]} x {cfg.partitions[1]} heading cells, {cfg.steps[0]:,} RK4 steps of "
         f"{cfg.steps[1]:g} s, V_C <= {cfg.vc_max:g} m/s; {vehicle_line(vehicle)}",

@@ -14,6 +14,7 @@ from ._common import (
     configure_devices,
     study_inputs,
     system_for,
+    warn,
 )
 
 NAME = "check"
@@ -137,7 +138,7 @@ def summarise(report: dict, cfg, epsilon: float | None, out, name: str) -> None:
         )
     short = check.uncertified(report, epsilon) if epsilon is not None else []
     if short:
-        print(f"warning: --epsilon {epsilon:g} not certified for {', '.join(short)}", file=sys.stderr)
+        warn(f"--epsilon {epsilon:g} not certified for {', '.join(short)}")
     ratio = report["max_tail_over_lyapunov_bound"]
     if ratio is not None:
         print(f"largest empirical ultimate bound / Lyapunov bound: {ratio:.3g}")

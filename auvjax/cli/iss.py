@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 
-from ..systems.schema import worded
 from ._common import (
     add_devices,
     add_out,
@@ -15,6 +13,7 @@ from ._common import (
     gains_of,
     study_inputs,
     system_for,
+    warn,
 )
 
 NAME = "iss"
@@ -64,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     out = args.session.out(args.out)  # (before the compute: a refusal loses none)
     _, _, warning = cfg.chosen()
     if warning:
-        print(worded(warning, args.spell), file=sys.stderr)
+        warn(warning, args.spell)
     result = iss.iss(cfg, system)
     iss.write(result, out)
     last = result.table.iloc[-1]

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
-from ..systems.schema import worded
-from ._common import add_out, add_vehicle_flags, study_inputs
+from ._common import add_out, add_vehicle_flags, study_inputs, warn
 
 NAME = "reproduce"
 
@@ -42,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     out = args.session.out(args.out)
     result = paper.reproduce(cfg)
     if result.warning:
-        print(f"auvjax: warning: {worded(result.warning, args.spell)}", file=sys.stderr)
+        warn(result.warning, args.spell)
     paper.write(result, out)
     s = result.summary
     settle = s["settling_time_s"]
@@ -51,8 +49,11 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"final position error {s['final_pos_err']:.4g} m, "
         f"max over last {s['tail_window_s']:.3g} s {s['tail_pos_err']:.4g} m, "
-        f"below {s['settling_threshold_m']:g} m after "
-        + (f"{settle:.2f} s" if settle is not None else "never")
+        + (
+            f"below {s['settling_threshold_m']:g} m after {settle:.2f} s"
+            if settle is not None
+            else f"never below {s['settling_threshold_m']:g} m"
+        )
         + f"; peak |F_u| {s['peak_abs_F_u']:.1f} N, |F_r| {s['peak_abs_F_r']:.1f} N m"
     )
     return 0

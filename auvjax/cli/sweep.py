@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from ..systems.schema import worded
-from ._common import add_devices, add_out, configure_devices
+from ._common import add_devices, add_out, configure_devices, warn
 
 NAME = "sweep"
 
@@ -105,4 +103,4 @@ def summarise(meta: dict, out: Path, spell) -> None:
     for what in ("horizon", "accuracy_guard"):
         found = meta.get(what)
         if found and found["warning"]:
-            print(f"warning: {worded(found['warning'], spell)}", file=sys.stderr)
+            warn(found["warning"], spell)

@@ -326,10 +326,11 @@ class BenchConfig:
     repeats: int = 3
 
     def validate(self) -> None:
-        if self.cases < 1 or not (math.isfinite(self.tol) and self.tol > 0) or self.repeats < 1:
-            raise InvalidInput(
-                "{cases} and {repeats} must be >= 1 and {tol} > 0", "cases", names=("repeats", "tol")
-            )
+        for name in ("cases", "repeats"):
+            if getattr(self, name) < 1:
+                raise InvalidInput(f"{{{name}}} must be >= 1, got {getattr(self, name)}", name)
+        if not (math.isfinite(self.tol) and self.tol > 0):
+            raise InvalidInput(f"{{tol}} must be a finite number > 0 m, got {self.tol}", "tol")
 
     def arguments(self) -> dict:
         """The keyword arguments of :func:`benchmark`."""

@@ -918,12 +918,17 @@ class Checks:
 
     def validate(self, cfg: CertifyConfig) -> None:
         """Refuse checks out of range, or that would take too long or too much memory."""
-        if self.samples < 1 or not 0 <= self.restarts <= self.samples or not 0 <= self.search_steps <= 10_000:
+        if self.samples < 1:
+            raise InvalidInput(f"{{samples}} must be >= 1, got {self.samples}", "samples")
+        if not 0 <= self.restarts <= self.samples:
             raise InvalidInput(
-                "{samples} must be >= 1, {restarts} between 0 and {samples}, {search_steps} between 0 "
-                "and 10000",
-                "samples",
-                names=("restarts", "search_steps"),
+                f"{{restarts}} must be between 0 and {{samples}} = {self.samples}, got {self.restarts}",
+                "restarts",
+                names=("samples",),
+            )
+        if not 0 <= self.search_steps <= 10_000:
+            raise InvalidInput(
+                f"{{search_steps}} must be between 0 and 10000, got {self.search_steps}", "search_steps"
             )
         speeds = self.speeds(cfg)
         if any(not (math.isfinite(v) and v >= 0) for v in speeds):
