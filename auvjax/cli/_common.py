@@ -46,7 +46,6 @@ class Session:
     def out(self, path: str | Path) -> Path:
         """The command's output folder: created, checked writable, and locked until the command
         ends (a second writer into it is refused, naming this one)."""
-
         out = self.made(path)
         self.lock(out)
         return out
