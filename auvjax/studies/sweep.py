@@ -359,10 +359,7 @@ def run_sweep(
     figure its spec no longer draws) are deleted once this run's are written.
     """
     settings = settings or SweepSettings(**options)
-    if settings.resume and settings.overwrite:
-        raise InvalidInput(
-            "{resume} and {overwrite} exclude each other", "resume", names=("overwrite",), spelled=SWITCHES
-        )
+    settings.validate(spec)  # (before the folder is made or locked)
     t0 = time.perf_counter()
     out = output_folder(out)
     with FolderLock(out):
