@@ -60,7 +60,7 @@ def judge_claims(rows, *, tol_zero, v3_tol, decades, t_final, tail, vehicle=Vehi
     ``within_lyapunov_bound`` (V_C > 0: tail error <= Lyapunov bound + tol_zero, only where the
     tail window covers a period 2 pi / r_d), both only where the slowest linear mode (reduced
     position system; heading loop s^2 + k4 s + 1) has decayed by e^-decades before the tail
-    window, and ``V3_nonincreasing`` (no step rise above
+    window (by ln(peak_err / tol_zero) after a larger transient), and ``V3_nonincreasing`` (no step rise above
     v3_tol (1 + V3(0)), V3(0) with the paper's psi_d(0) = pi/6). Returns a frame of booleans
     (True: the claim holds), with ``decided`` and the recomputed ``lyapunov_bound``."""
     from auvjax.systems import theorem
@@ -72,7 +72,11 @@ def judge_claims(rows, *, tol_zero, v3_tol, decades, t_final, tail, vehicle=Vehi
     heading[:, 0, 1], heading[:, 1, 0], heading[:, 1, 1] = 1.0, -1.0, -col["k4"]
     rate = np.minimum(-np.linalg.eigvals(A).real.max(-1), -np.linalg.eigvals(heading).real.max(-1))
     with np.errstate(divide="ignore"):
-        decided = (rate > 0) & (decades / np.where(rate > 0, rate, 1.0) <= t_final - tail)
+        peak = np.asarray(rows["peak_err"], float)  # a large transient needs more decay: ln(peak / tol)
+        need = np.maximum(
+            decades, np.log(np.where(np.isfinite(peak), np.maximum(peak, tol_zero), np.inf) / tol_zero)
+        )
+        decided = (rate > 0) & (need / np.where(rate > 0, rate, 1.0) <= t_final - tail)
     bound = theorem.lyapunov_bound(gains, col["r_d"], col["V_C"], vehicle)
     v3_0 = 0.5 * ((col["psi0"] - np.pi / 6) ** 2 + (col["r0"] - col["r_d"]) ** 2)
     status = np.asarray(rows["status"])

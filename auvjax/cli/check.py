@@ -26,7 +26,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="test Theorem 1's claims on sampled gain sets; exit 1 on a counterexample",
         description="Sample gain sets that satisfy Theorem 1 (for the given vehicle), currents up "
         "to --vc-max and initial states in a box, simulate them, and test the theorem's claims. "
-        "Exit code 0: no counterexample; 1: at least one, written to check.json with a reproducer.",
+        "Exit code 0: no counterexample, every claim judged and the loop judged to converge; 1: a "
+        "counterexample (written to check.json with a reproducer), a claim judged on no case, or a "
+        "stability verdict other than converges.",
     )
     p.add_argument("--samples", type=int, help="gain sets / cases (default: 512, or what --epsilon needs)")
     p.add_argument(
@@ -57,6 +59,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "--controller",
         help="an implementation of laws (3), (4) to check (gains k1..k4; default: the paper's)",
     )
+    p.add_argument(
+        "--t-final",
+        type=float,
+        help="horizon [s] (default: 120; a case whose slowest linear mode has not decayed by e^-8 "
+        "before the tail window is undecided)",
+    )
+    p.add_argument("--tail", type=float, help="window [s] at the end for the tail metrics (default: 30)")
     add_vehicle_flags(p)
     add_devices(p)
     add_out(p, "results/check")
@@ -68,6 +77,9 @@ def config(args: argparse.Namespace, vehicle: dict):
     from ..studies import check
 
     settings = {"seed": args.seed, "vc_max": args.vc_max, "base": vehicle}
+    for name in ("t_final", "tail"):
+        if getattr(args, name) is not None:
+            settings[name] = getattr(args, name)
     if args.epsilon is not None:
         if args.samples is not None:
             raise InvalidInput("give --samples or --epsilon (which chooses the samples), not both")
@@ -95,15 +107,29 @@ def run(args: argparse.Namespace) -> int:
     if args.search == "gradient":
         report = check.gradient_search(report, table, cfg, system=system)
     check.write(report, table, cfg, out, system)
-    summarise(report, cfg, args.epsilon, out, system.name)
+    summarise(report, cfg, args.epsilon, out, system.name, args.spell)
+    failed = False
     if report["counterexamples"]:
         print(f"COUNTEREXAMPLES: {len(report['counterexamples'])} (see {out}/check.json)", file=sys.stderr)
-        return 1
-    print("no counterexample found")
-    return 0
+        failed = True
+    blind = check.undecided(report)
+    if blind:
+        need = report["horizon_needed"]
+        print(
+            f"UNDECIDED: {', '.join(blind)} judged on 0 cases, so the check says nothing about "
+            f"{'it' if len(blind) == 1 else 'them'}; the horizon that judges every case: "
+            f"{args.spell('t_final')} {need['t_final']:g} {args.spell('tail')} {need['tail']:g}",
+            file=sys.stderr,
+        )
+        failed = True
+    if report["stability"]["verdict"] != "converges":
+        failed = True
+    if not failed:
+        print("no counterexample found, every claim judged, and the judged cases converge")
+    return 1 if failed else 0
 
 
-def summarise(report: dict, cfg, epsilon: float | None, out, name: str) -> None:
+def summarise(report: dict, cfg, epsilon: float | None, out, name: str, spell=None) -> None:
     """What the check prints: what was checked, the claims failed, what the cases license."""
     from ..studies import check
     from ..studies.scenarios import vehicle_line
@@ -118,6 +144,10 @@ def summarise(report: dict, cfg, epsilon: float | None, out, name: str) -> None:
         f"{cfg.tail:g} s tail window (their bound claim is not judged)"
     )
     print(f"claims failed: {report['claims']}")
+    from ..studies.stability import Stability
+
+    st = report["stability"]
+    print(Stability(st["verdict"], st["reason"], helps=tuple(st.get("helps", ()))).line(spell))
     if report["violating_conditions"]:
         print(
             f"note: {report['violating_conditions']} of the given gain sets violate Theorem 1's conditions "
@@ -132,6 +162,9 @@ def summarise(report: dict, cfg, epsilon: float | None, out, name: str) -> None:
         "check's sampling distribution, not a worst case over the box:"
     )
     for c, v in g["claims"].items():
+        if v["undecided"]:
+            print(f"  {c}: undecided (judged on 0 cases; {v['judged_on']})")
+            continue
         print(
             f"  P({c} fails) <= {v['epsilon']:.3g}  ({v['counterexamples']} of {v['n_cases']:,} cases: "
             f"{v['judged_on']})"

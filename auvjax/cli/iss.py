@@ -24,7 +24,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         NAME,
         help="ultimate bound on the position error against the current speed",
         description="Empirical (engine, random initial states and directions), Lyapunov and analytic "
-        "ultimate bounds on |(x_e, y_e)| for V_C from 0 to --vc-max.",
+        "ultimate bounds on |(x_e, y_e)| for V_C from 0 to --vc-max, with the loop's stability "
+        "diagnosis; exits 1 (iss.json still written) when the loop is not judged to converge.",
     )
     add_vehicle_flags(p, gains=True, rd=True)
     p.add_argument("--vc-max", type=float, default=1.0, help="largest current [m/s] (default: %(default)s)")
@@ -65,18 +66,27 @@ def run(args: argparse.Namespace) -> int:
     if warning:
         warn(warning, args.spell)
     result = iss.iss(cfg, system)
-    iss.write(result, out)
+    iss.write(result, out, args.spell)
     last = result.table.iloc[-1]
     s = result.slope
     print(vehicle_line(vehicle))
-    print(
-        f"V_C = {last['V_C']:g} m/s: empirical {last['empirical_bound']:.4g} m, analytic "
-        f"{last['analytic_bound']:.4g} m, Lyapunov {last['lyapunov_bound']:.4g} m; "
-        + (
-            f"empirical slope {s:.4g} m per m/s"
-            if math.isfinite(s)
-            else "no empirical slope: fewer than two currents gave a finite tail error (the loop diverged)"
+    print(result.stability.line(args.spell))
+    if result.stability.converges:
+        print(
+            f"V_C = {last['V_C']:g} m/s: empirical {last['empirical_bound']:.4g} m, analytic "
+            f"{last['analytic_bound']:.4g} m, Lyapunov {last['lyapunov_bound']:.4g} m; "
+            + (
+                f"empirical slope {s:.4g} m per m/s"
+                if math.isfinite(s)
+                else "no empirical slope: fewer than two currents gave a finite tail error"
+            )
         )
+    else:
+        print(
+            f"no ultimate bound and no ISS gain: the loop is not judged to converge; found {result.found()}"
+        )
+    print(
+        f"horizon {result.t_final:.4g} s, tail window {result.tail:.4g} s; "
+        f"wrote {out}/iss.csv, iss.json and iss.png"
     )
-    print(f"horizon {result.t_final:.4g} s, tail window {result.tail:.4g} s; wrote {out}/iss.csv and iss.png")
-    return 0
+    return 0 if result.stability.converges else 1

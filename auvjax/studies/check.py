@@ -10,7 +10,8 @@ Claims tested on every sampled case (float64 engine runs):
 
 The last two are asymptotic. They are judged only where the horizon allows: where the slowest
 linear mode (of the reduced position subsystem and of the heading loop ``s^2 + k4 s + 1``) has
-decayed by ``e^-decades`` before the tail window starts; the other cases are counted as undecided.
+decayed by ``e^-decades`` before the tail window starts, or by more after a large transient: by
+``ln(peak_err / tol_zero)`` (:func:`decay_needed`); the other cases are counted as undecided.
 The bound claim needs the tail window to cover a period ``2 pi / r_d`` of the circle too (the
 steady error rotates with it, and its maximum over a shorter window can miss its peak): cases with
 a slower circle are not judged on it (``covers_period`` False).
@@ -40,6 +41,7 @@ from ..systems.params import Gains
 from ..systems.schema import InvalidInput
 from . import confidence as confidence_mod
 from . import horizon as horizon_mod
+from . import stability
 from .budget import MAX_CASES, count
 from .scenarios import BOX, GAIN_BOX, describe, vehicle_of
 
@@ -188,7 +190,9 @@ def evaluate(cases: pd.DataFrame, cfg: CheckConfig, system: System | None = None
         gains, out["r_d"].to_numpy(), out["V_C"].to_numpy(), vehicle
     )
     v3_0 = 0.5 * ((out["psi0"] - inputs.COMMON.default("psi_d0")) ** 2 + (out["r0"] - out["r_d"]) ** 2)
-    out["settle_time_linear"] = theorem.settle_time_linear(gains, out["r_d"].to_numpy(), cfg.decades, vehicle)
+    out["settle_time_linear"] = theorem.settle_time_linear(
+        gains, out["r_d"].to_numpy(), decay_needed(out["peak_err"], cfg.decades, cfg.tol_zero), vehicle
+    )
     decided = out["settle_time_linear"] <= cfg.t_final - cfg.tail
     out["decided"] = decided
     covers = cfg.tail >= 2 * np.pi / out["r_d"] * (1 - 1e-9)
@@ -203,6 +207,16 @@ def evaluate(cases: pd.DataFrame, cfg: CheckConfig, system: System | None = None
     )
     out["V3_nonincreasing"] = out["max_V3_rise"] <= cfg.v3_tol * (1 + v3_0)
     return out
+
+
+def decay_needed(peak_err, decades: float, tol: float) -> np.ndarray:
+    """How many e-foldings [1] the slowest linear mode needs before the tail window: ``decades``,
+    or more where the transient was large: ``ln(peak_err / tol)``, so that what is left of a
+    transient of ``peak_err`` is below ``tol`` (a transient of 1e6 m decayed by e^-8 is still 335 m:
+    judging it on the horizon would report a false counterexample). Inf where it diverged."""
+    peak = np.asarray(peak_err, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.maximum(decades, np.where(np.isfinite(peak), np.log(np.maximum(peak, tol) / tol), np.inf))
 
 
 def reproducer(row: pd.Series, cfg: CheckConfig, claims: list[str]) -> dict:
@@ -280,8 +294,29 @@ def run_check(
             "share": float(converge.mean()),
         },
         "guarantee": guarantee(table, cfg, planted),
+        "horizon_needed": horizon_needed(table, cfg),
     }
+    need = report["horizon_needed"]
+    helps = (f"a horizon that judges every case: t_final = {need['t_final']:g} s, tail = {need['tail']:g} s",)
+    diagnosis = stability.of_cases(
+        table, sim_config(cfg), cfg.base, system, cfg.decades, helps=helps, tol=cfg.tol_zero
+    )
+    report["stability"] = diagnosis.to_dict()
     return report, table
+
+
+def horizon_needed(table: pd.DataFrame, cfg: CheckConfig) -> dict:
+    """The horizon that would judge every case: ``t_final`` long enough for each case's slowest
+    linear mode to decay by ``e^-decades`` before a tail window covering each circle's period."""
+    settle = table["settle_time_linear"].to_numpy(float)
+    period = 2 * np.pi / table["r_d"].to_numpy(float)
+    t_final, tail = horizon_mod.enough(settle, period, cfg.tail, cfg.t_final - cfg.tail)
+    return {"t_final": float(np.ceil(t_final)), "tail": float(np.ceil(tail))}
+
+
+def undecided(report: dict) -> list[str]:
+    """The claims judged on no case: the check says nothing about them, so it fails."""
+    return [c for c, v in report["guarantee"]["claims"].items() if v["n_cases"] == 0]
 
 
 #: The (conditional) distribution each claim's bound is about.
@@ -323,6 +358,7 @@ def guarantee(table: pd.DataFrame, cfg: CheckConfig, planted: bool = False) -> d
         n = int(masks[c].sum())
         k = int((~table[c].to_numpy() & masks[c]).sum())
         claims[c] = {
+            "undecided": n == 0,
             "n_cases": n,
             "counterexamples": k,
             "epsilon": confidence_mod.upper_bound(k, n, per),

@@ -16,7 +16,8 @@ from ..systems.base import System
 from ..systems.params import Gains
 from ..systems.schema import InputSpec, InvalidInput
 from . import horizon as horizon_mod
-from .scenarios import BOX, vehicle_of
+from . import stability as stability_mod
+from .scenarios import BOX, describe, vehicle_of
 
 COLUMNS = ("V_C", "empirical_bound", "lyapunov_bound", "analytic_bound")
 
@@ -85,7 +86,27 @@ def iss_table(
     current directions x ``samples`` initial states from :data:`auvjax.studies.scenarios.BOX`,
     float64, simulated by ``system``, the paper's fast kernel by default) and the two bounds of
     :mod:`auvjax.systems.theorem` for the vehicle of ``base`` (``m11 ... d33, u_d``). A horizon
-    left None is chosen by :func:`horizon`."""
+    left None is chosen by :func:`horizon`. The empirical column is a bound only where the loop
+    converges (:func:`iss_runs` has the cases to judge that)."""
+    return iss_runs(gains, r_d, vc_max, n_vc, samples, directions, t_final, tail, dt, seed, base, system)[0]
+
+
+def iss_runs(
+    gains: Gains,
+    r_d: float = 0.4,
+    vc_max: float = 1.0,
+    n_vc: int = 11,
+    samples: int = 32,
+    directions: int = 8,
+    t_final: float | None = None,
+    tail: float | None = None,
+    dt: float = 0.02,
+    seed: int = 0,
+    base: dict | None = None,
+    system: System | None = None,
+) -> tuple[pd.DataFrame, pd.DataFrame, SimConfig]:
+    """:func:`iss_table`'s curve, with the cases behind it (inputs and metrics, one row each) and
+    how they were simulated."""
     base = dict(base or {})
     vehicle = vehicle_of(base)
     t_final, tail, _ = horizon(gains, r_d, vehicle, t_final, tail)
@@ -101,9 +122,10 @@ def iss_table(
         }
     )
     shared = {**base, **gains._asdict(), "r_d": r_d}
-    table, _ = engine.run(cases, shared, sim_config(t_final, tail, dt), system or registry.paper())
+    sim = sim_config(t_final, tail, dt)
+    table, _ = engine.run(cases, shared, sim, system or registry.paper())
     empirical = table["tail_pos_err"].groupby(cases["V_C"]).max()
-    return pd.DataFrame(
+    curve = pd.DataFrame(
         {
             "V_C": vcs,
             "empirical_bound": empirical.reindex(vcs).to_numpy(),
@@ -111,6 +133,8 @@ def iss_table(
             "analytic_bound": theorem.analytic_bound(gains, r_d, vcs, vehicle),
         }
     )
+    runs = pd.concat([cases, table.drop(columns="case")], axis=1)
+    return curve, runs, sim
 
 
 def slope(df: pd.DataFrame, column: str = "empirical_bound") -> tuple[float, float]:
@@ -170,8 +194,10 @@ def _positive(name: str, value: float, unit: str, why: str = "") -> None:
 
 @dataclass
 class IssResult:
-    """The curve (:func:`iss_table`), the empirical slope and intercept, the horizon run and what
-    it misses, and Theorem 1's verdict on the gains."""
+    """The curve (:func:`iss_table`), the empirical slope and intercept (NaN unless the loop
+    converges: a line through a loop that does not settle is no ISS gain), the horizon run and
+    what it misses, Theorem 1's verdict on the gains, and the stability diagnosis of the loop
+    (:mod:`auvjax.studies.stability`) from its linearisation and every simulated case."""
 
     config: IssConfig
     table: pd.DataFrame
@@ -181,32 +207,82 @@ class IssResult:
     tail: float
     warning: str | None
     verdict: dict
+    stability: stability_mod.Stability
+
+    def found(self) -> str:
+        """What the simulations showed, in words (for a loop not judged to converge)."""
+        e = self.table["empirical_bound"]
+        finite = e[np.isfinite(e)]
+        if finite.empty:
+            return "every current's cases diverged"
+        return (
+            f"tail errors of {finite.min():.4g} to {finite.max():.4g} m over the last {self.tail:.4g} s of "
+            f"{self.t_final:.4g} s (a simulated tail, not an ultimate bound)"
+        )
+
+    def to_dict(self, spell=None) -> dict:
+        """``iss.json``: the inputs, the horizon, the stability verdict, and the slope only where
+        it is valid."""
+        cfg = self.config
+        ok = self.stability.converges
+        return {
+            "stability": self.stability.to_dict(spell),
+            "gains": cfg.gains._asdict(),
+            "r_d": cfg.r_d,
+            "vc_max": cfg.vc_max,
+            "vehicle": describe(cfg.base),
+            "t_final": self.t_final,
+            "tail": self.tail,
+            "horizon_warning": self.warning,
+            "theorem_1": self.verdict,
+            "empirical_slope": self.slope if ok else None,
+            "empirical_intercept": self.intercept if ok else None,
+            "found": None if ok else self.found(),
+            "curve": {  # (null where a bound does not exist: JSON has no inf)
+                k: [float(x) if math.isfinite(x) else None for x in col] for k, col in self.table.items()
+            },
+        }
 
 
 def iss(cfg: IssConfig, system: System | None = None) -> IssResult:
     """The ISS curve of ``cfg`` (float64, ``system``: the paper's fast kernel by default)."""
     cfg.validate()
     t_final, tail, warning = cfg.chosen()
-    verdict = theorem.verdict(cfg.gains, cfg.r_d, vehicle_of(cfg.base))
-    df = iss_table(
+    vehicle = vehicle_of(cfg.base)
+    verdict = theorem.verdict(cfg.gains, cfg.r_d, vehicle)
+    df, runs, sim = iss_runs(
         cfg.gains, r_d=cfg.r_d, vc_max=cfg.vc_max, base=cfg.base, system=system, t_final=t_final, tail=tail
     )
-    s, c = slope(df)
-    return IssResult(cfg, df, s, c, t_final, tail, warning, verdict)
+    shared = {**cfg.base, **cfg.gains._asdict(), "r_d": cfg.r_d}
+    cases = stability_mod.of_cases(runs, sim, shared, system, decades=DECADES)
+    if stability_mod.has_linearisation(system):
+        diagnosis = stability_mod.combined(stability_mod.of_gains(cfg.gains, cfg.r_d, vehicle), cases)
+    else:
+        diagnosis = cases
+    s, c = slope(df) if diagnosis.converges else (math.nan, math.nan)
+    return IssResult(cfg, df, s, c, t_final, tail, warning, verdict, diagnosis)
 
 
-def write(result: IssResult, out: Path) -> None:
-    """``iss.csv`` and ``iss.png``."""
+def write(result: IssResult, out: Path, spell=None) -> None:
+    """``iss.csv``, ``iss.json`` (with the stability verdict) and ``iss.png``."""
+    import json
+
     from ..viz import plots
     from .scenarios import vehicle_line
 
     cfg, v = result.config, result.verdict
     result.table.to_csv(out / "iss.csv", index=False, float_format="%.6g")
+    text = json.dumps(result.to_dict(spell), indent=2, default=float, allow_nan=False) + "\n"
+    (out / "iss.json").write_text(text)
     g = ", ".join(f"{k}={val:.3g}" for k, val in cfg.gains._asdict().items())
     verdict = "conditions hold" if v["holds"] else "conditions fail: " + ", ".join(v["failed"])
     title = (
         f"ISS bounds for {g}, r_d={cfg.r_d:g} ({verdict})\n{vehicle_line(cfg.base)}; "
         f"max over the last {result.tail:.3g} s of {result.t_final:.3g} s"
     )
-    fig, _ = plots.iss_curves(result.table, result.slope, result.intercept, title=title)
+    if not result.stability.converges:
+        title += f"\nstability: {result.stability.verdict}: no ultimate bound is shown"
+    fig, _ = plots.iss_curves(
+        result.table, result.slope, result.intercept, title=title, converges=result.stability.converges
+    )
     plots.save(fig, out / "iss.png")

@@ -207,3 +207,40 @@ def analytic_bound(gains: Gains, r_d: Array, V_C: Array, vehicle: Vehicle = Vehi
     G = np.stack([W.real, W.imag], axis=-1)
     gain = np.linalg.norm(G, ord=2, axis=(-2, -1))
     return np.where(max_real_eig(A) < 0, gain * np.asarray(V_C, float), np.inf)
+
+
+def largest_r_d(vehicle: Vehicle = Vehicle()) -> np.ndarray:
+    """The supremum of the ``r_d`` [rad/s] at which some ``k1`` satisfies (12) with (10).
+
+    ``C(k1) = -alpha k1^3 + beta k1 - gamma`` (:func:`condition_12`, ``a = m11 - m22 r_d > 0``,
+    ``alpha = 2 r_d m22^2 d22``, ``beta = 4 m22 d22 a``, ``gamma = m11^2 a``) is largest over
+    ``k1 > 0`` at ``k1* = sqrt(beta / (3 alpha))``, where it is ``2 beta k1* / 3 - gamma``; that is
+    positive iff ``4 beta^3 > 27 alpha gamma^2``, i.e. iff
+    ``128 m22 d22^2 (m11 - m22 r_d) > 27 r_d m11^4``, linear in ``r_d``::
+
+        r_d < 128 m11 m22 d22^2 / (27 m11^4 + 128 m22^2 d22^2)   (< m11/m22, so k2 > k1 r_d holds too)
+    """
+    m11, m22, d22 = (np.asarray(v, float) for v in (vehicle.m11, vehicle.m22, vehicle.d22))
+    return 128 * m11 * m22 * d22**2 / (27 * m11**4 + 128 * m22**2 * d22**2)
+
+
+def k1_interval(r_d: Array, vehicle: Vehicle = Vehicle()) -> tuple[np.ndarray, np.ndarray]:
+    """The open interval ``(lo, hi)`` of ``k1`` where (12) holds at ``r_d`` (NaN where none does).
+
+    The two positive roots of ``C(k1) = 0`` (:func:`condition_12`), by the trigonometric solution
+    of the depressed cubic ``k^3 + p k + q = 0``, ``p = -beta/alpha``, ``q = gamma/alpha`` (three
+    real roots exactly when :func:`largest_r_d` exceeds ``r_d``). With (10) (``k2 = k1 m11/m22``)
+    and ``k3, k4 > 0``, every ``k1`` inside satisfies all of Theorem 1's conditions.
+    """
+    m11, m22, d22 = (np.asarray(v, float) for v in (vehicle.m11, vehicle.m22, vehicle.d22))
+    r_d = np.asarray(r_d, float)
+    a = m11 - m22 * r_d
+    ok = (r_d > 0) & (a > 0) & (r_d < largest_r_d(vehicle))
+    alpha = np.where(ok, 2 * r_d * m22**2 * d22, 1.0)
+    p = np.where(ok, -4 * m22 * d22 * a / alpha, -3.0)
+    q = np.where(ok, m11**2 * a / alpha, 1.0)
+    s = 2 * np.sqrt(-p / 3)
+    phi = np.arccos(np.clip(3 * q / (p * s), -1.0, 1.0)) / 3  # cos(3 phi) = (3q / 2p) sqrt(-3/p)
+    hi = s * np.cos(phi)  # (the third root, s cos(phi + 2 pi / 3), is negative)
+    lo = s * np.cos(phi - 2 * np.pi / 3)
+    return np.where(ok, lo, np.nan), np.where(ok, hi, np.nan)

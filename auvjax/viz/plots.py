@@ -462,23 +462,27 @@ def case_figure(df: pd.DataFrame, title: str, bound: float | None = None):
     return fig, (a1, a2)
 
 
-def iss_curves(df: pd.DataFrame, slope: float, intercept: float, title: str = ""):
-    """Empirical, Lyapunov and analytic ultimate bounds on the position error against ``V_C``."""
+def iss_curves(df: pd.DataFrame, slope: float, intercept: float, title: str = "", converges: bool = True):
+    """Empirical, Lyapunov and analytic ultimate bounds on the position error against ``V_C``;
+    where the loop was not judged to converge (``converges`` False) the simulated tail errors are
+    drawn as what they are, not as a bound, and no line is fitted."""
     fig, ax = _figure()
     ax.plot(df["V_C"], df["lyapunov_bound"], "s--", color="tab:red", ms=4, label="Lyapunov bound (Theorem 1)")
     ax.plot(
         df["V_C"], df["analytic_bound"], "-", color="tab:green", lw=2.2, label="analytic (frequency response)"
     )
+    what = "empirical (max tail_pos_err)" if converges else "simulated tail error (not converged: no bound)"
     ax.plot(
-        df["V_C"], df["empirical_bound"], "o", color="tab:blue", ms=5, label="empirical (max tail_pos_err)"
+        df["V_C"], df["empirical_bound"], "o", color="tab:blue" if converges else "tab:gray", ms=5, label=what
     )
-    ax.plot(
-        df["V_C"],
-        slope * df["V_C"] + intercept,
-        ":",
-        color="tab:blue",
-        label=f"fit: {slope:.3g} m per m/s {intercept:+.2g} m",
-    )
+    if converges and np.isfinite(slope):
+        ax.plot(
+            df["V_C"],
+            slope * df["V_C"] + intercept,
+            ":",
+            color="tab:blue",
+            label=f"fit: {slope:.3g} m per m/s {intercept:+.2g} m",
+        )
     ax.set_xlabel(label("V_C"))
     ax.set_ylabel("ultimate bound on |(x_e, y_e)| [m]")
     _set_title(ax, title or "ISS: the position error's ultimate bound as the current grows")
