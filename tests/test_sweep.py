@@ -319,3 +319,67 @@ def test_the_bound_hatching_has_its_one_centimetre_of_slack():
     for excess, hatched in ((0.005, False), (0.015, True), (np.inf, True), (-0.5, False)):
         planted = cases.assign(tail_pos_err=np.asarray(expect) + excess)
         assert table.exceeds_nominal_bound(spec, planted).tolist() == [hatched] * len(cases)
+
+
+AXES = """
+name = "axes"
+[sim]
+t_final = 2.0
+dt = 0.02
+tail = 1.0
+guard_samples = 0
+worst_trajectories = 2
+trajectories = [0]
+[grid]
+r_d = { values = [0.3, 0.4] }
+k1 = { values = [1.0, 2.0] }
+"""
+
+
+def test_a_sweep_over_r_d_saves_its_trajectories_and_draws_any_case(tmp_path):
+    """Found by a new user: a sweep with r_d as an axis computed everything, then died saving the
+    worst cases' trajectories (the reference's heading rate was broadcast to the shape of v_d,
+    still one shared scalar while the shapes settle). The reference's heading is psi_d0 + r_d t."""
+    from auvjax.studies import trajectory
+
+    (tmp_path / "axes.toml").write_text(AXES)
+    res = cli("sweep", str(tmp_path / "axes.toml"), "--out", str(tmp_path / "out"), "--no-progress")
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in (tmp_path / "out" / "trajectories").glob("*.csv")) == [
+        "case_0.csv",
+        "worst_1.csv",
+        "worst_2.csv",
+    ]
+    spec = parse(AXES)
+    series = trajectory.run_cases(spec, range(spec.n_cases))
+    rows = sweep.cases(spec)
+    for case, df in series.items():
+        r_d = rows["r_d"].iloc[case]
+        np.testing.assert_allclose(df["psi_d"], np.pi / 6 + r_d * df["t"], atol=1e-5)
+
+
+@pytest.mark.parametrize("controller", ["yang-li-2016", "ilos", "generic"])
+def test_every_input_varied_alone_can_be_drawn(controller):
+    """Any input can be a grid axis, so each one, varied alone while the others stay shared
+    scalars, must trace through the trajectory kernel (shapes only: no compute)."""
+    import jax
+
+    from auvjax.sim import kernels
+    from auvjax.sim.config import SimConfig
+    from auvjax.systems import registry
+
+    if controller == "generic":
+        system = registry.system(registry.CONTROLLERS["yang-li-2016"], kernel="generic")
+    else:
+        system = registry.system(registry.CONTROLLERS[controller])
+    sim = SimConfig(t_final=0.04, dt=0.02, tail=0.02)
+    failed = []
+    for spec in system.schema.specs:
+        d = spec.default if spec.default is not None else 0.2
+        values = np.array([100.0, 200.0]) if math.isinf(d) else np.array([d, d + 0.1]) * 1.1 + 0.01
+        s, args, static = kernels._trajectory_args(system, {spec.name: values}, sim, 1, None)
+        try:
+            jax.eval_shape(lambda *a, s=s, st=static: kernels._trajectory_kernel(s, *a, **st), *args)
+        except ValueError as exc:
+            failed.append(f"{spec.name}: {exc}")
+    assert not failed

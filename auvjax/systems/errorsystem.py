@@ -339,7 +339,9 @@ class ErrorKernel(System):
         dx, F = rhs(x.x, k, d, self.features)
         c, s = jnp.cos(x.pose.psi), jnp.sin(x.pose.psi)
         v_d = x.x.v_d
-        dpose = Pose(k.u_d * c - v_d * s, k.u_d * s + v_d * c, jnp.broadcast_to(k.r_d, jnp.shape(v_d)))
+        # psi_d' = r_d, per case when r_d is (v_d may still be a shared scalar: settle_shapes)
+        shape = jnp.broadcast_shapes(jnp.shape(k.r_d), jnp.shape(v_d))
+        dpose = Pose(k.u_d * c - v_d * s, k.u_d * s + v_d * c, jnp.broadcast_to(k.r_d, shape))
         return Tracked(dx, dpose), F
 
     def observe(self, x, k) -> Observation:
