@@ -103,3 +103,77 @@ def test_the_cli_writes_the_estimate_and_refuses_bad_flags(tmp_path):
     assert out["n_simulations"] == 1000 and (tmp_path / "o" / "estimate.png").stat().st_size > 20_000
     for (_, message), res in zip(bad, refused, strict=True):
         assert res.returncode == 2 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+# --- calibration over many seeds against the known probability (tests that bite) -----------------
+
+
+def _calibration(spec, seeds, budget=2000):
+    """Cross-entropy estimates of P_TRUE from independent seeds: the point estimates, the stated
+    standard errors, whether each stated 95% interval covers ``truth``-to-be, and how many seeds
+    were reported degenerate (no interval)."""
+    p, se, lo, hi, degenerate = [], [], [], [], 0
+    for seed in seeds:
+        r = estimate.estimate(spec, estimate.EstimateConfig("tail_pos_err", THRESHOLD, budget, seed=seed))
+        if r["degenerate"]:
+            degenerate += 1
+            continue
+        p.append(r["p"])
+        se.append(r["std_error"])
+        lo.append(r["ci_low"])
+        hi.append(r["ci_high"])
+    return np.array(p), np.array(se), np.array(lo), np.array(hi), degenerate
+
+
+def _assert_calibrated(p, se, lo, hi, degenerate, truth, seeds):
+    """The stated 95% interval covers ``truth`` in a share of the seeds that a Binomial(n, 0.95)
+    count allows (two-sided, 0.1% each side: a loosened interval covers every seed, a biased or
+    overconfident one too few), the mean of the point estimates is within 10% of the truth (its
+    own spread over the seeds is about 1.3%), and the stated standard error is the spread of the
+    estimates over the seeds (within 0.7..1.4x)."""
+    from scipy import stats
+
+    n = len(p)
+    assert degenerate <= 0.03 * seeds  # about 0.4% of seeds measured (weights of 1/200 and 1/250)
+    hits = int(np.sum((lo <= truth) & (truth <= hi)))
+    low, high = stats.binom.ppf(0.001, n, 0.95), stats.binom.isf(0.001, n, 0.95)
+    assert low <= hits <= high, f"the 95% interval covered the truth in {hits} of {n} seeds"
+    bias = p.mean() / truth - 1
+    assert abs(bias) < 0.10, f"mean estimate {p.mean():.4g} against {truth:.4g}: bias {bias:+.1%}"
+    spread = se.mean() / p.std(ddof=1)
+    assert 0.7 < spread < 1.4, f"stated standard error / spread of the estimates = {spread:.3g}"
+
+
+def test_calibration_over_seeds_against_an_input_that_decides_the_event(spec, monkeypatch):
+    """The estimator alone (proposal, log-weights with the truncated proposal's normaliser,
+    interval) over 150 seeds: the metric is the exact function of the drawn current that
+    test_the_truth_is_what_the_exact_bound_says checks on the engine, ``GAIN V_C``, so
+    P(metric > THRESHOLD) = P(V_C > 0.4995) = 1e-3 exactly. Measured over 500 seeds: coverage
+    94.4%, bias -0.1%, standard error / spread 1.0; dropping the truncation from the log-weights
+    gives coverage 58% and bias +36%."""
+    monkeypatch.setattr(
+        estimate, "_simulate", lambda spec, x, metric, start: GAIN * x["V_C"].to_numpy(np.float64)
+    )
+    seeds = range(150)
+    _assert_calibrated(*_calibration(spec, seeds), truth=P_TRUE, seeds=len(seeds))
+
+
+@pytest.mark.slow
+def test_calibration_over_seeds_on_the_engine(spec):
+    """The same on the engine (200 seeds, about a minute). Its tail error is GAIN V_C to within
+    1e-4 relative, direction by direction, which moves the threshold in V_C by as much as a few
+    1e-5 m/s and so P by a few percent: the truth is the engine's, recomputed from 64 directions
+    (the tail error is linear in V_C near the threshold: P = mean over beta of
+    P(V_C > THRESHOLD / g(beta)), g = tail error / V_C at V_C = 0.4995)."""
+    import pandas as pd
+
+    from auvjax.sim import engine
+
+    beta = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    cases = pd.DataFrame({"V_C": np.full(64, V_STAR), "beta_C": beta})
+    table, _ = engine.run(cases, spec.base, spec.sim, spec.engine_system())
+    g = table["tail_pos_err"].to_numpy() / V_STAR
+    truth = float(np.mean(np.clip((0.5 - THRESHOLD / g) / 0.5, 0, 1)))
+    assert truth == pytest.approx(P_TRUE, rel=0.05)
+    seeds = range(1000, 1200)
+    _assert_calibrated(*_calibration(spec, seeds), truth=truth, seeds=len(seeds))
