@@ -433,3 +433,54 @@ def test_accuracy_check_flags_a_coarse_step():
             p = tune.Problem(_spec(text), Decay(), cfg)
             acc = tune.accuracy_check(p, {"k1": 3.0, "k2": 1.0}, n=32)
         assert acc["ok"] is not flagged and (acc["cases_moved"] > 0) is flagged, (dt, acc)
+
+
+def test_the_fresh_evaluation_is_the_designs_on_new_draws_and_the_tuned_one_beats_the_default():
+    """The fresh-sample evaluation's numbers, not only its keys: on the decoupled loops every case's
+    integrated error is a closed form of its draw and the gains, so each design's mean on the fresh
+    stream (drawn here as tune.draw documents: numpy's generator seeded ``[seed, 1]``, the
+    ``[random]`` inputs in order) and the paired Student t interval of tuned minus default
+    (scipy's ttest_rel) are known without the tuner. The tuned gains (interior: mean error plus
+    energy) beat the defaults k = (1, 1) by about 1.5 m s, with the paired interval wholly below
+    zero; on the bare error the grid search's (higher gains, more energy) is better, and said so."""
+    n = 200
+    cfg = tune.TuneConfig(
+        objective=tune.parse_objective("mean:iae_pos", energy_weight=0.3),
+        budget=3 * 2 * 16 * 40 + 16,
+        restarts=2,
+        batch=16,
+        validation=False,
+        evaluate=n,
+    )
+    result = tune.tune(_spec(), Decay(), cfg)
+    ev = result["evaluation"]
+    rng = np.random.default_rng([cfg.seed, 1])
+    x0, y0 = rng.uniform(-4.0, 6.0, n), rng.uniform(-1.0, 1.0, n)
+
+    def iae(g):
+        k1, k2 = g["k1"], g["k2"]
+        return np.abs(x0) * -np.expm1(-k1 * T_FINAL) / k1 + np.abs(y0) * -np.expm1(-k2 * T_FINAL) / k2
+
+    gains = {"default": {"k1": 1.0, "k2": 1.0}, "grid search": result["grid"]["gains"]}
+    gains["tuned"] = result["tuned"]["gains"]
+    assert gains["tuned"]["k1"] > 1.2 and gains["tuned"]["k2"] > 1.2  # moved off the defaults
+    exact = {name: iae(g) for name, g in gains.items()}
+    table = tune.comparison_table(result).set_index("design")
+    for name, g in gains.items():
+        assert ev[name]["gains"] == pytest.approx(g, rel=1e-12)
+        want = stats.ttest_1samp(exact[name], 0).confidence_interval(0.95)
+        got = ev[name]["objective"]
+        # the engine's trapezoid rule at dt = 0.01 s: within 1e-4 of the integral
+        assert got["value"] == pytest.approx(exact[name].mean(), rel=1e-4)
+        assert (got["ci_low"], got["ci_high"]) == pytest.approx((want.low, want.high), rel=1e-4)
+        assert table.loc[name, "objective value"] == pytest.approx(exact[name].mean(), rel=1e-4)
+    for other in ("default", "grid search"):
+        d = exact["tuned"] - exact[other]
+        want = stats.ttest_rel(exact["tuned"], exact[other]).confidence_interval(0.95)
+        got = ev["paired"][other]
+        assert got["n"] == n and got["difference"] == pytest.approx(d.mean(), rel=1e-3, abs=1e-5)
+        assert (got["ci_low"], got["ci_high"]) == pytest.approx((want.low, want.high), rel=1e-3, abs=1e-5)
+    assert ev["paired"]["default"]["ci_high"] < -1.0  # wholly below zero, by a margin
+    assert ev["tuned beats"]["default"] == {"intervals apart": True, "paired": True}
+    assert ev["paired"]["grid search"]["ci_low"] > 0  # the grid's higher gains: less error
+    assert ev["tuned beats"]["grid search"] == {"intervals apart": False, "paired": False}
