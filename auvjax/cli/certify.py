@@ -8,7 +8,7 @@ import json
 import math
 
 from ..systems.schema import InvalidInput
-from ._common import add_out, add_seed, add_vehicle_flags, gains_of, study_inputs, warn
+from ._common import add_out, add_seed, add_vehicle_flags, finite, gains_of, study_inputs, warn
 
 NAME = "certify"
 
@@ -35,6 +35,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
         type=float,
         default=2 * math.pi,
         help="current direction to [rad] (default: 2 pi, every direction)",
+    )
+    p.add_argument(
+        "--psi-d0",
+        type=float,
+        help="the reference's initial heading [rad] (the current's direction is absolute; default: "
+        "the spec's [base] psi_d0, else pi/6, the paper's)",
     )
     p.add_argument("--pos-box", type=float, default=0.5, help="|x_e|, |y_e| <= A [m] (default: %(default)s)")
     p.add_argument("--psi-box", type=float, default=0.2, help="|psi_e| <= P [rad] (default: %(default)s)")
@@ -104,10 +110,19 @@ def configs(args: argparse.Namespace):
     from ..studies import certify, iss
     from ..studies import spec as spec_mod
     from ..studies.scenarios import vehicle_of
+    from ..systems.inputs import COMMON
 
     vehicle, rest = study_inputs(args)
+    psi_d0 = args.psi_d0
     if getattr(args, "spec", None):
-        certify.nominal_only(spec_mod.load(args.spec), args.spec)
+        spec = spec_mod.load(args.spec)
+        certify.nominal_only(spec, args.spec)
+        certify.honoured(dict(spec.base), args.spec)
+        if psi_d0 is None:
+            psi_d0 = spec.base.get("psi_d0")
+    if psi_d0 is None:
+        psi_d0 = COMMON.default("psi_d0")
+    finite("--psi-d0", psi_d0)
     if len(args.partitions) not in (1, 2):
         raise InvalidInput(
             f"--partitions takes one or two integers (psi_e and r_e cells), got {len(args.partitions)}"
@@ -123,6 +138,7 @@ def configs(args: argparse.Namespace):
         r_d=r_d,
         vehicle=v,
         u_d=float(vehicle.get("u_d", 5.0)),
+        psi_d0=float(psi_d0),
         vc_max=args.vc_max,
         beta_min=args.beta_min,
         beta_max=args.beta_max,
@@ -161,13 +177,23 @@ def run(args: argparse.Namespace) -> int:
     result = certify.certify(cfg, checks, keep)
     written = certify.write(result, cfg, checks, out, vehicle)
     rec, tb, found = result["record"], result["tube"], result["found"]
-    print(
-        f"ultimate bound over the last {cfg.tail:.3g} s: certified {rec['ultimate_bound']:.6g} m, "
-        f"worst found {found['worst']:.6g} m (ratio {rec['ratio_to_found']:.3f}), "
-        f"Lyapunov {rec['lyapunov_bound']:.6g} m, "
-        f"analytic {rec['analytic_bound']:.6g} m; {found['samples']:,} samples inside the tube: "
-        f"{'yes' if rec['samples_inside'] else 'NO'}; tube in {tb.seconds:.1f} s"
-    )
+    diagnosis = result["stability"]
+    print(diagnosis.line(args.spell))
+    if rec["ultimate_bound"] is not None:
+        print(
+            f"ultimate bound over the last {cfg.tail:.3g} s: certified {rec['ultimate_bound']:.6g} m, "
+            f"worst found {found['worst']:.6g} m (ratio {rec['ratio_to_found']:.3f}), "
+            f"Lyapunov {rec['lyapunov_bound']:.6g} m, "
+            f"analytic {rec['analytic_bound']:.6g} m; {found['samples']:,} samples inside the tube: "
+            f"{'yes' if rec['samples_inside'] else 'NO'}; tube in {tb.seconds:.1f} s"
+        )
+    else:
+        print(
+            f"no ultimate bound: the loop is not judged to converge; the tube bounds |(x_e, y_e)| on "
+            f"[0, {cfg.t_final:g}] s only (its largest value over the last {cfg.tail:.3g} s: "
+            f"{rec['tail_max_of_tube']:.6g} m; worst found there {found['worst']:.6g} m; samples inside: "
+            f"{'yes' if rec['samples_inside'] else 'NO'}); tube in {tb.seconds:.1f} s"
+        )
     for row in rec["sandwich"]:  # the relations as found (a short horizon's tail may exceed Lyapunov's)
         first = "<=" if row["found"] <= row["certified"] else ">"
         second = "<=" if row["certified"] <= row["lyapunov"] else ">"
@@ -176,4 +202,6 @@ def run(args: argparse.Namespace) -> int:
             f"{second} Lyapunov {row['lyapunov']:.4g} m (analytic {row['analytic']:.4g})"
         )
     print(f"wrote {out}/{', '.join(written[:-1])} and {written[-1]}")
-    return 0
+    if not rec["samples_inside"]:
+        warn("a sampled trajectory left the certified tube: the certificate is wrong (please report it)")
+    return 0 if diagnosis.converges and rec["samples_inside"] else 1

@@ -146,8 +146,7 @@ def summarise(report: dict, cfg, epsilon: float | None, out, name: str, spell=No
     print(f"claims failed: {report['claims']}")
     from ..studies.stability import Stability
 
-    st = report["stability"]
-    print(Stability(st["verdict"], st["reason"], helps=tuple(st.get("helps", ()))).line(spell))
+    print(Stability.from_dict(report["stability"]).line(spell))
     if report["violating_conditions"]:
         print(
             f"note: {report['violating_conditions']} of the given gain sets violate Theorem 1's conditions "

@@ -100,6 +100,10 @@ def summarise(meta: dict, out: Path, spell) -> None:
         )
         + f", status {meta['status_counts']}"
     )
+    if meta.get("stability"):
+        from ..studies.stability import Stability
+
+        print(Stability.from_dict(meta["stability"]).line())
     for what in ("horizon", "accuracy_guard"):
         found = meta.get(what)
         if found and found["warning"]:

@@ -157,6 +157,14 @@ class CertifyConfig(Timed):
             )
         if self.basis not in BASES:
             raise InvalidInput(f"{{basis}} must be one of {', '.join(BASES)}, got {self.basis!r}", "basis")
+        growth, largest = rk4_step_growth(self)
+        if growth >= 1:
+            raise InvalidInput(
+                f"{{dt}} {self.dt:g} s makes the RK4 loop unstable (an amplification |R(h lambda)| = "
+                f"{growth:.4g} >= 1 per step for a mode of the linearisation): the tube would certify the "
+                f"discretisation's blow-up, not the loop; use {{dt}} < {largest:.3g}",
+                "dt",
+            )
 
     @property
     def steps(self) -> tuple[int, float]:
@@ -165,6 +173,33 @@ class CertifyConfig(Timed):
     @property
     def full_circle(self) -> bool:
         return self.beta_max - self.beta_min >= TWO_PI * (1 - 1e-12)
+
+
+def rk4_amplification(z: np.ndarray) -> np.ndarray:
+    """``|R(z)|``, ``R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24``: classical RK4's growth per step of
+    the mode ``exp(lambda t)`` at ``z = h lambda``."""
+    return np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
+
+
+def rk4_step_growth(cfg: CertifyConfig) -> tuple[float, float]:
+    """``(largest |R(h lambda)|, the largest stable step)`` over the modes of the loop's
+    linearisation (:func:`auvjax.studies.stability.linearisation`: the reduced position system,
+    the heading loop, and the current's rotation ``+-i r_d`` in the body frame), those stable or
+    neutral in continuous time: below 1 at a small enough step; the largest such step by bisection."""
+    from ..systems import theorem
+
+    A, _ = theorem.reduced_system(cfg.gains, cfg.r_d, cfg.vehicle)
+    k4 = float(cfg.gains.k4)
+    lam = np.concatenate([np.linalg.eigvals(A), np.roots([1.0, k4, 1.0]), [1j * cfg.r_d, -1j * cfg.r_d]])
+    lam = lam[lam.real <= 0]  # (an unstable mode is the loop's, not the step's: stability says so)
+    growth = float(rk4_amplification(cfg.dt * lam).max())
+    lo, hi = 0.0, max(cfg.dt, 1.0)
+    while rk4_amplification(hi * lam).max() < 1:
+        hi *= 2
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if rk4_amplification(mid * lam).max() < 1 else (lo, mid)
+    return growth, lo
 
 
 # -- the model in X coordinates ------------------------------------------------------------
@@ -983,16 +1018,86 @@ def certify(cfg: CertifyConfig, checks: Checks = Checks(), on_tube=None) -> dict
                 "analytic": float(an),
             }
         )
+    inside = bool(np.all(slack >= 0))
+    diagnosis = diagnose(cfg, tb, inside)
+    ultimate = record["ultimate_bound"] if diagnosis.converges else None
     record.update(
         {
+            "stability": diagnosis.to_dict(),
+            "ultimate_bound": ultimate,
+            "tail_max_of_tube": record["ultimate_bound"],  # (a bound over the finite window only)
             "found": {k: found[k] for k in ("sampled", "searched", "worst", "worst_case", "samples")},
-            "ratio_to_found": record["ultimate_bound"] / found["worst"] if found["worst"] > 0 else math.inf,
-            "samples_inside": bool(np.all(slack >= 0)),
+            "ratio_to_found": (
+                ultimate / found["worst"] if ultimate is not None and found["worst"] > 0 else None
+            ),
+            "samples_inside": inside,
             "smallest_slack": float(slack.min()),
-            "sandwich": rows,
+            "sandwich": rows if diagnosis.converges else [],
         }
     )
-    return {"tube": tb, "found": found, "record": record}
+    return {"tube": tb, "found": found, "record": record, "stability": diagnosis}
+
+
+#: How much the tube may grow from the window before the tail to the tail and still count as
+#: contracting (a steady periodic bound repeats; a remainder that still shrinks only lowers it).
+GROWTH_TOL = 1e-3
+
+
+def tube_growth(tb: Tube, tail: float) -> float:
+    """The tube's largest value over the tail window over its largest over the window of the same
+    length just before it (the whole run before the tail if shorter); > 1 where it grows."""
+    h = tb.t[1] - tb.t[0]
+    start = tail_start(tb.t[-1], tail, h)
+    before = tb.bound[max(0, start - (len(tb.t) - start)) : start]
+    if before.size == 0:
+        return math.nan
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(tb.bound[start:].max() / before.max())
+
+
+def diagnose(cfg: CertifyConfig, tb: Tube, samples_inside: bool = True):
+    """The stability verdict behind an ultimate bound (:mod:`auvjax.studies.stability`): the loop's
+    linearisation, the horizon (the slowest mode decays by e^-12 before the tail window, as
+    :func:`auvjax.studies.iss.horizon` asks), and the tube itself: finite, and not growing into the
+    tail (:func:`tube_growth`); and every sampled trajectory inside it."""
+    from . import iss, stability
+
+    prior = stability.of_gains(cfg.gains, cfg.r_d, cfg.vehicle)
+    growth = tube_growth(tb, cfg.tail)
+    finite = bool(np.all(np.isfinite(tb.bound)))
+    _, _, short = iss.horizon(cfg.gains, cfg.r_d, cfg.vehicle, cfg.t_final, cfg.tail)
+    evidence = {**prior.evidence, "tube_finite": finite, "tube_growth_into_tail": growth}
+    evidence["samples_inside"] = samples_inside
+    if prior.verdict == "does-not-converge":
+        return stability.Stability(
+            prior.verdict, prior.reason + ": no ultimate bound exists", evidence, prior.helps
+        )
+    if not finite:
+        return stability.Stability("does-not-converge", "the tube is not finite: no ultimate bound", evidence)
+    if not growth <= 1 + GROWTH_TOL:
+        return stability.Stability(
+            "does-not-converge",
+            f"the tube grows into the tail window (x{growth:.4g} over the window before it): it does not "
+            "contract, so no ultimate bound exists",
+            evidence,
+        )
+    if not samples_inside:
+        return stability.Stability(
+            "undecided",
+            "a sampled trajectory left the tube: the certificate is wrong here (please report it)",
+            evidence,
+        )
+    if short:
+        return stability.Stability(
+            "undecided",
+            "the horizon is too short for the slowest linear mode to decay before the tail window: the "
+            "tail's bound may still hold a transient",
+            evidence,
+            ("leave {t_final} and {tail} out to have them chosen",),
+        )
+    return stability.Stability(
+        "converges", prior.reason + "; the tube contracts into the tail window", evidence
+    )
 
 
 def write(result: dict, cfg: CertifyConfig, checks: Checks, out, base: dict | None = None) -> list[str]:
@@ -1007,15 +1112,19 @@ def write(result: dict, cfg: CertifyConfig, checks: Checks, out, base: dict | No
 
     rec, tb, found = result["record"], result["tube"], result["found"]
     line = vehicle_line(dict(base or {}))
-    (out / "certify.json").write_text(json.dumps(rec, indent=2) + "\n")
+    (out / "certify.json").write_text(json.dumps(rec, indent=2, default=float) + "\n")
     cases = draw(cfg, checks.samples, checks.seed)
     shown = series(cases[np.linspace(0, len(cases) - 1, 24).astype(int)], cfg)
     worst = series(np.array([list(found["worst_case"].values())]), cfg)[:, 0]
+    ultimate = (
+        f"ultimate bound {rec['ultimate_bound']:.4g} m"
+        if rec["ultimate_bound"] is not None
+        else f"NO ultimate bound ({rec['stability']['verdict']}: the tube bounds [0, t_final] only)"
+    )
     title = (
         f"certified tube: |x_e|, |y_e| <= {cfg.pos_box:g} m, |psi_e| <= {cfg.psi_box:g} rad, "
-        f"|u_e|, |v_e|, |r_e| <= {cfg.vel_box:g}, V_C <= {cfg.vc_max:g} m/s; ultimate bound "
-        f"{rec['ultimate_bound']:.4g} m, worst found {found['worst']:.4g} m, "
-        f"Lyapunov {rec['lyapunov_bound']:.4g} m; {line}"
+        f"|u_e|, |v_e|, |r_e| <= {cfg.vel_box:g}, V_C <= {cfg.vc_max:g} m/s; {ultimate}, worst found "
+        f"{found['worst']:.4g} m, Lyapunov {rec['lyapunov_bound']:.4g} m; {line}"
     )
     fig, _ = plots.tube(tb.t, tb.bound, found["peaks"], shown, worst, cfg.tail, rec["lyapunov_bound"], title)
     plots.save(fig, out / "tube.png")
@@ -1047,6 +1156,31 @@ def nominal_only(spec, where: str = "the spec") -> None:
             f"{where}: auvjax certify covers the paper's nominal loop only; the spec's loop has "
             f"{', '.join(on)} (saturation, model error, estimates, noise and other controllers are "
             "not certified: remove them from [base] / [system])"
+        )
+
+
+#: The inputs a spec's ``[base]`` may set that a tube honours: the vehicle, ``u_d``, the gains,
+#: ``r_d``, the reference's initial heading, and its position (the errors do not depend on it).
+HONOURED = (*Vehicle._fields, "u_d", *Gains._fields, "r_d", "psi_d0", "x_d0", "y_d0")
+
+
+def honoured(base: dict, where: str = "the spec") -> None:
+    """Refuse inputs of ``base`` that a tube would silently ignore: the point initial state and
+    current (a tube covers a box and a current set instead), and a reference with ``v_d0 != 0``
+    (the tube's reference starts at ``v_d(0) = 0``). Stressors are :func:`nominal_only`'s."""
+    from ..systems import inputs
+
+    if float(base.get("v_d0", 0.0)) != 0.0:
+        raise InvalidInput(
+            f"{where}: auvjax certify's reference starts with v_d0 = 0; the spec sets v_d0 = "
+            f"{float(base['v_d0']):g} (remove it from [base])"
+        )
+    ignored = [k for k in base if k not in HONOURED and k != "v_d0" and k not in inputs.STRESSOR_NAMES]
+    if ignored:
+        raise InvalidInput(
+            f"{where}: auvjax certify would ignore [base] {', '.join(ignored)}: a tube covers a box of "
+            "initial errors (--pos-box, --psi-box, --vel-box) and a current set (--vc-max, --beta-min, "
+            f"--beta-max); it honours {', '.join(HONOURED)} (remove the others)"
         )
 
 

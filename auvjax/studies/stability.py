@@ -74,6 +74,13 @@ class Stability:
     helps: tuple[str, ...] = ()
     counts: dict | None = None
 
+    @classmethod
+    def from_dict(cls, d: dict) -> Stability:
+        """The inverse of :meth:`to_dict` (its helps as written there)."""
+        return cls(
+            d["verdict"], d["reason"], d.get("evidence", {}), tuple(d.get("helps", ())), d.get("counts")
+        )
+
     @property
     def converges(self) -> bool:
         return self.verdict == "converges"
@@ -172,9 +179,16 @@ def of_gains(gains: Gains, r_d: float, vehicle: Vehicle = Vehicle()) -> Stabilit
 
 
 def _column(table, columns: Mapping[str, Any], name: str, n: int) -> np.ndarray:
+    """One input per case: the table's column, else the shared value, else its default."""
+    from ..systems import yang_li
+
     if name in table:
         return np.asarray(table[name].to_numpy(), float)
-    return np.broadcast_to(np.asarray(inputs.value(columns, name), float), (n,))
+    if name in inputs.COMMON:
+        return np.broadcast_to(np.asarray(inputs.value(columns, name), float), (n,))
+    given = columns.get(name)
+    default = {s.name: s.default for s in yang_li.CONTROLLER.gain_specs()}.get(name)
+    return np.broadcast_to(np.asarray(default if given is None else given, float), (n,))
 
 
 def stressed(table, base: Mapping[str, Any]) -> np.ndarray:
@@ -230,22 +244,20 @@ def judge(
         linear = np.full(n, has_linearisation(system))
     linear &= ~stressed(table, base)
     if linear.any():
-        columns = {**base, **{k: table[k].to_numpy() for k in table.columns if k in inputs.COMMON}}
-        vehicle = Vehicle(*(_column(table, columns, k, n) for k in Vehicle._fields))
-        r_d = _column(table, columns, "r_d", n)
-        gains = _gains(table, columns, vehicle, n)
-        lin = linearisation(gains, r_d, vehicle)
         from .check import decay_needed
 
-        need = (
-            decay_needed(table["peak_err"], decades, sim.settle_tol if tol is None else tol)
-            if "peak_err" in table
-            else decades
-        )
+        rows = table.loc[linear]
+        m = len(rows)
+        columns = {**base, **{k: rows[k].to_numpy() for k in rows.columns if k in inputs.COMMON}}
+        vehicle = Vehicle(*(_column(rows, columns, k, m) for k in Vehicle._fields))
+        r_d = _column(rows, columns, "r_d", m)
+        gains = _gains(rows, columns, vehicle, m)
+        lin = linearisation(gains, r_d, vehicle)
+        tol = sim.settle_tol if tol is None else tol
+        need = decay_needed(rows["peak_err"], decades, tol) if "peak_err" in rows else decades
         settle = theorem.settle_time_linear(gains, r_d, need, vehicle)
-        t_final, tail = sim.t_final, sim.tail
-        out[linear] = np.where(settle[linear] <= t_final - tail, "linearisation-stable", "horizon-short")
-        out[linear & ~lin["stable"]] = "linearisation-unstable"
+        verdicts = np.where(settle <= sim.t_final - sim.tail, "linearisation-stable", "horizon-short")
+        out[linear] = np.where(lin["stable"], verdicts, "linearisation-unstable")
     out[status == "diverged"] = "diverged"
     out[status == "nonfinite"] = "nonfinite"
     return out

@@ -327,6 +327,7 @@ class Metadata:
     asked_key: str
     versions: dict
     table_run: dict | None = field(default=None)  # (a kept table's own run)
+    stability: dict | None = field(default=None)  # (auvjax.studies.stability, over every case)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -517,6 +518,7 @@ def finish(p: Plan, c: Computed, background: ThreadPoolExecutor, t0: float) -> M
     worst.to_parquet(out / "worst.parquet", index=False)
     trajectories = write_trajectories(spec, worst, out)
     status_counts, success_rate = tally.counts.result() if tally.complete else summary(c.results)
+    diagnosis = stability_of(spec, c.results)
     figures = figures.result()
     if c.joined is not None:
         c.joined.result()
@@ -556,12 +558,28 @@ def finish(p: Plan, c: Computed, background: ThreadPoolExecutor, t0: float) -> M
         asked_key=spec.asked_key,
         versions=versions(),
         table_run=p.kept.table_run if p.kept is not None else None,
+        stability=diagnosis.to_dict(),
     )
     p.folder.write_metadata(meta.to_dict())
     if c.joined is not None:  # only now: the table and the metadata mark the finished sweep
         c.store.clear()
     p.folder.remove_stale(meta.to_dict())
     return meta
+
+
+def stability_of(spec: Spec, results):
+    """The stability diagnosis over every row of the table (:mod:`auvjax.studies.stability`): the
+    columns it needs, read out of core; the verdict is recorded, the exit code kept (a map of
+    where a loop fails is a result)."""
+    from ..systems import inputs
+    from . import stability
+
+    have = set(results.columns)
+    need = {"status", "settling_time", "peak_err", "peak_F_u", "peak_F_r", *spec.choices}
+    need |= {n for n in inputs.COMMON.names if n in have}
+    columns = [c for c in results.columns if c in need]
+    table = pd.concat(list(results.batches(columns)), ignore_index=True)
+    return stability.of_cases(table, spec.sim, spec.base, dict(spec.systems), decades=horizon_mod.DECADES)
 
 
 # --- the library's entry point ------------------------------------------------------------------
