@@ -364,3 +364,52 @@ def test_bad_regions_specs_are_refused(text, message):
 
     with pytest.raises(InvalidInput, match=re.escape(message)):
         regions.parse(tomllib.loads(text))
+
+
+def _lyapunov_bound_from_the_page(k1, k2, k3, r_d, V_C, m11=50.0, m22=31.43, d22=262.0):
+    """docs/model.md's Lyapunov bound, built here from the page alone (sympy, none of
+    theorem.py's helpers): the reduced system's rows as the page writes them, V2 with its
+    weights, ``V2' = -x^T Q x`` (current-free) differentiated symbolically, ``q = lambda_min(Q)``,
+    ``|(x_e, y_e)| <= ||M||_2 sqrt(p_max/p_min) 2 V_C / q + V_C / r_d`` with
+    ``(z + k1 y_e, y_e) = M x``."""
+    import sympy as sp
+
+    y, z, v, u = x = sp.symbols("y_e z v_e z_u")
+    K1, K2, K3, R = (sp.nsimplify(a) for a in (k1, k2, k3, r_d))
+    M11, M22, D22 = (sp.nsimplify(a) for a in (m11, m22, d22))
+    rhs = [
+        -K1 * R * y - R * z + v,
+        R * (1 + K1**2) * y + (K1 * R - K2) * z + u - K1 * v,
+        (M11 / M22) * R * K2 * z - (D22 / M22) * v - (M11 / M22) * R * u,
+        -z + (M22 / M11) * v - K3 * u,
+    ]
+    weights = [1, 1, M22**2 / (M11**2 * R), 1]
+    V2 = sum(w * s**2 for w, s in zip(weights, x, strict=True)) / 2
+    rate = sp.expand(sum(sp.diff(V2, s) * f for s, f in zip(x, rhs, strict=True)))
+    Q = -sp.hessian(rate, x) / 2
+    q = min(np.linalg.eigvalsh(np.array(Q.evalf(30), dtype=float)))
+    spread = np.sqrt(float(max(weights)) / float(min(weights)))
+    M_norm = np.linalg.svd(np.array([[k1, 1.0, 0, 0], [1.0, 0, 0, 0]]), compute_uv=False)[0]
+    return M_norm * spread * 2 * V_C / q + V_C / r_d, q
+
+
+def test_lyapunov_bound_is_pinned_at_the_paper_gains():
+    """12.6 m per m/s at the paper's gains (k1 = 1, k2 = k1 m11/m22, k3 = 3, r_d = 0.4, the paper's
+    vehicle), from docs/model.md's construction done here. By hand: under (10), V2' = -x^T Q x with
+    Q's (y_e, z, v_e) block [[k1 r_d, -k1^2 r_d/2, -1/2], [-k1^2 r_d/2, k2 - k1 r_d, 0],
+    [-1/2, 0, m22 d22/(m11^2 r_d)]] = [[0.4, -0.2, -0.5], [-0.2, 1.1908, 0], [-0.5, 0, 8.2347]]
+    and Q_{z_u z_u} = k3 = 3, so q = 0.3223; p = (1, 1, 0.98784, 1), sqrt(p_max/p_min) = 1.0061;
+    ||M||_2 = golden ratio 1.6180 (M = [[1, 1], [1, 0]] on (y_e, z)); 1.6180 x 1.0061 x 2 / 0.3223 +
+    1 / 0.4 = 10.10 + 2.50 = 12.60. Any change of the bound by more than 1e-9, looser or tighter,
+    fails; so do other gains, on and off (10), and the bound is linear in V_C."""
+    tie = 50.0 / 31.43
+    want, q = _lyapunov_bound_from_the_page(1.0, tie, 3.0, 0.4, 1.0)
+    assert q == pytest.approx(0.3223, abs=1e-4)
+    assert want == pytest.approx(12.6007, abs=1e-4)
+    got = theorem.lyapunov_bound(Gains(k1=1.0, k2=tie, k3=3.0, k4=2.0), 0.4, 1.0)
+    assert got == pytest.approx(want, rel=1e-9)
+    assert theorem.lyapunov_bound(Gains.tied(), 0.4, 0.3) == pytest.approx(0.3 * want, rel=1e-9)
+    for k1, k2, k3, r_d in [(0.5, 0.5 * tie, 1.0, 0.3), (1.5, 1.5 * tie, 0.7, 0.9), (1.0, 1.4, 3.0, 0.4)]:
+        want, q = _lyapunov_bound_from_the_page(k1, k2, k3, r_d, 0.5)
+        assert q > 0
+        assert theorem.lyapunov_bound(Gains(k1, k2, k3, 2.0), r_d, 0.5) == pytest.approx(want, rel=1e-9)
