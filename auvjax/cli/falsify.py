@@ -4,6 +4,7 @@ simulation, against random sampling on the same budget."""
 from __future__ import annotations
 
 import argparse
+import math
 
 from ..systems.schema import InvalidInput
 from ._common import (
@@ -91,12 +92,27 @@ def run(args: argparse.Namespace) -> int:
     out = args.session.out(args.out)  # (before the compute: a refusal loses none)
     result = falsify.search(cfg, system)
     worst = falsify.reproducer(result, cfg, system)
-    falsify.write(result, worst, cfg, out, system, vehicle)
+    diagnosis = falsify.diagnose(result, cfg, system)
+    falsify.write(result, worst, cfg, out, system, vehicle, diagnosis.to_dict(args.spell))
     g, r = result["gradient"]["best"], result["random"]["best"]
-    print(
-        f"{cfg.metric} of {system.name}: gradient ascent {g:.6g}, random sampling {r:.6g} "
-        f"({result['simulations']:,} simulations each; {vehicle_line(vehicle)}; horizon "
-        f"{cfg.t_final:g} s, tail window {cfg.tail:g} s)"
-    )
+    print(diagnosis.line(args.spell))
+    if not (math.isfinite(g) or math.isfinite(r)):
+        print(
+            f"{cfg.metric} of {system.name}: no finite value found: every searched case diverged "
+            f"({result['simulations']:,} simulations each; {vehicle_line(vehicle)})"
+        )
+    else:
+        valid = diagnosis.converges or cfg.metric in ("peak_F_u", "peak_F_r")
+        print(
+            f"{cfg.metric} of {system.name}: gradient ascent {g:.6g}, random sampling {r:.6g} "
+            f"({result['simulations']:,} simulations each; {vehicle_line(vehicle)}; horizon "
+            f"{cfg.t_final:g} s, tail window {cfg.tail:g} s)"
+            + (
+                ""
+                if valid
+                else "; the loop is not judged to converge: these are what the horizon showed, "
+                f"not a worst case of {cfg.metric}"
+            )
+        )
     print(f"wrote {out}/falsify.json, convergence.png and worst_case.png")
     return 0

@@ -131,11 +131,16 @@ def run(args: argparse.Namespace) -> int:
 def summarise(result: dict, objective) -> None:
     """What tune prints: each design on the fresh cases, the tuned gains, who beats whom, and the
     gains on a face of their box or past what the step resolves."""
+    from ..studies.stability import Stability
+
     ev = result["evaluation"]
     parts = []
     for name in ("default", "grid search", "tuned"):
         o = ev[name]["objective"]
         parts.append(f"{name} {o['value']:.4g} [{o['ci_low']:.4g}, {o['ci_high']:.4g}]")
+    for name in ("tuned", "default", "grid search"):
+        st = Stability.from_dict(ev[name]["stability"])
+        print(f"{name}: {st.line()}")
     print(
         f"{objective.stat} of {ev['metric']} on {ev['n']:,} fresh cases: "
         + ", ".join(parts)

@@ -215,6 +215,25 @@ def reproducer(result: dict, cfg: SearchConfig, system: System | None = None) ->
     }
 
 
+def diagnose(result: dict, cfg: SearchConfig, system: System | None = None):
+    """The stability diagnosis (:mod:`auvjax.studies.stability`) of the loop searched: its two
+    best cases (gradient, random) re-run by the engine and judged, and where the gains are held
+    fixed, their linearisation. A worst case is a valid one only where the loop converges."""
+    from . import stability
+    from .scenarios import vehicle_of
+
+    system = system or registry.paper()
+    rows = pd.DataFrame([result[k]["inputs"] for k in ("gradient", "random") if result[k]["inputs"]])
+    table, _ = engine.run(rows, {}, cfg.sim, system)
+    table = pd.concat([rows.reset_index(drop=True), table.drop(columns="case")], axis=1)
+    cases = stability.of_cases(table, cfg.sim, {}, system)
+    fixed = dict(cfg.fixed)
+    if stability.has_linearisation(system) and all(k in fixed for k in (*Gains._fields, "r_d")):
+        gains = Gains(*(fixed[k] for k in Gains._fields))
+        return stability.combined(stability.of_gains(gains, fixed["r_d"], vehicle_of(fixed)), cases)
+    return cases
+
+
 def trajectory(inputs: dict, cfg: SearchConfig, system: System | None = None, save_every: int = 5):
     """The float64 time series of a found case, stressors included, with the inputs the System
     applied (by default the paper's fast kernel, the 12 states rebuilt from its own)."""
@@ -243,10 +262,17 @@ def horizon_for(fixed: dict, system: System, dt: float = horizon_mod.SEARCH.dt) 
 
 
 def write(
-    result: dict, worst: dict, cfg: SearchConfig, out, system: System | None = None, base: dict | None = None
+    result: dict,
+    worst: dict,
+    cfg: SearchConfig,
+    out,
+    system: System | None = None,
+    base: dict | None = None,
+    stability: dict | None = None,
 ) -> None:
-    """``falsify.json``, ``convergence.png`` (both searches' best value against simulations) and
-    ``worst_case.png`` (the worst case's time series)."""
+    """``falsify.json`` (with the ``stability`` diagnosis given), ``convergence.png`` (both
+    searches' best value against simulations) and ``worst_case.png`` (the worst case's time
+    series)."""
     import json
 
     from ..viz import plots
@@ -255,6 +281,8 @@ def write(
     system = system or registry.paper()
     base = dict(base or {})
     record = {**result, "vehicle": vehicle_line(base), "worst_case": worst}
+    if stability is not None:
+        record = {"stability": stability, **record}
     (out / "falsify.json").write_text(json.dumps(record, indent=2, default=float) + "\n")
     fig, _ = plots.convergence(
         {

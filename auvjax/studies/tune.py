@@ -51,7 +51,7 @@ from ..systems.base import Controller, System
 from ..systems.errorsystem import ErrorKernel
 from ..systems.params import Gains, Vehicle
 from ..systems.schema import InvalidInput
-from . import confidence
+from . import confidence, stability
 from .scenarios import vehicle_of
 from .search import Box, adam, sweep_points
 from .spec import Spec, SpecCases, SystemChoice, parse
@@ -612,6 +612,9 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress: bool = False) ->
     }
     result["theorem1"] = {k: conditions_of(g, p.r_d, {**p.fixed}) for k, g in designs.items()}
     result["evaluation"] = evaluate(p, designs)
+    result["stability"] = result["evaluation"]["tuned"][
+        "stability"
+    ]  # (the tuned design's, on the fresh cases)
     result["accuracy"] = accuracy_check(p, search["tuned"]["gains"])
     result["wall_s"] = time.perf_counter() - t0
     return result
@@ -771,7 +774,7 @@ def _engine_metrics(
         cases[k] = v
     ids = FRESH_IDS + np.arange(len(cases), dtype=np.int64)
     table, _ = engine.run(cases, p.fixed, sim, p.system, draw_ids=ids)
-    return table
+    return pd.concat([cases.reset_index(drop=True), table.drop(columns="case")], axis=1)
 
 
 def evaluate(p: Problem, designs: dict[str, dict]) -> dict:
@@ -795,6 +798,7 @@ def evaluate(p: Problem, designs: dict[str, dict]) -> dict:
         lo, hi = confidence.interval(ok, len(t))
         out[name] = {
             "gains": gains,
+            "stability": stability.of_cases(t, p.spec.sim, p.fixed, p.system).to_dict(),
             "objective": judged(t[metric].to_numpy(float), cfg.objective.stat),
             "mean peak_F_u": judged(t["peak_F_u"].to_numpy(float), "mean"),
             "mean energy": judged(t["energy"].to_numpy(float), "mean"),
