@@ -150,3 +150,70 @@ def test_the_overall_success_rate_has_an_interval_only_when_its_cases_are_a_samp
     assert n == 40 and 0 < k < n
     assert meta["success_rate_ci"] == pytest.approx(list(confidence.interval(k, n)), abs=1e-12)
     assert "40 i.i.d. cases" in meta["success_rate_is"]
+
+
+# --- the check's guarantee against planted failure rates (tests that bite) -----------------------
+
+#: Per claim, the planted probability that a judged case violates it.
+PLANTED = {"bounded": 0.01, "converges": 0.05, "within_lyapunov_bound": 0.03, "V3_nonincreasing": 0.006}
+
+
+def _planted_table(rng, n=400):
+    """A check's table of ``n`` cases: V_C = 0 in every 4th, undecided every 10th, the tail window
+    short of a period every 5th (fixed, so each claim is judged on a known number of cases), and
+    each claim violated i.i.d. with its PLANTED probability where it is judged; where it is not
+    judged, violated half the time (so that counting those cases would show)."""
+    i = np.arange(n)
+    t = pd.DataFrame(
+        {"V_C": np.where(i % 4 == 0, 0.0, 0.3), "decided": i % 10 != 9, "covers_period": i % 5 != 4}
+    )
+    zero = t["V_C"].to_numpy() == 0
+    judged = {
+        "bounded": np.ones(n, bool),
+        "converges": t["decided"].to_numpy() & zero,
+        "within_lyapunov_bound": t["decided"].to_numpy() & t["covers_period"].to_numpy() & ~zero,
+        "V3_nonincreasing": np.ones(n, bool),
+    }
+    for claim, p in PLANTED.items():
+        t[claim] = np.where(judged[claim], rng.random(n) >= p, rng.random(n) >= 0.5)
+    return t, judged
+
+
+def test_the_checks_guarantee_covers_a_planted_failure_rate_at_its_stated_confidence():
+    """With a planted violation probability p per claim, the guarantee's epsilon is at least p in
+    the share of repetitions its confidence states: each claim's bound is the one-sided exact
+    (Clopper-Pearson) upper bound at 1 - (1 - confidence)/4 (Bonferroni over the four claims),
+    computed here as the Beta quantile ``B^-1(level; k + 1, n - k)``, whose coverage at p is
+    exactly P(K >= k_min) for K ~ Binomial(n, p), k_min the fewest violations whose bound reaches
+    p: at least the level (0.90 here, confidence 0.6, chosen so that coverage is not ~1 and a
+    looser or tighter bound shows). Over 400 repetitions each claim's count of covering bounds
+    lies in the two-sided 0.1% binomial band around that exact coverage."""
+    from scipy import stats
+
+    from auvjax.studies import check
+
+    cfg = check.CheckConfig(confidence=0.6)
+    level = 1 - (1 - 0.6) / 4
+    rng = np.random.default_rng(2016)
+    reps = 400
+    covered = dict.fromkeys(PLANTED, 0)
+    for _ in range(reps):
+        table, judged = _planted_table(rng)
+        g = check.guarantee(table, cfg)
+        assert g["per_claim_confidence"] == pytest.approx(level, rel=1e-12)
+        for claim, p in PLANTED.items():
+            n = int(judged[claim].sum())
+            k = int((~table[claim].to_numpy() & judged[claim]).sum())
+            bound = 1.0 if k == n else stats.beta.ppf(level, k + 1, n - k)
+            got = g["claims"][claim]
+            assert (got["n_cases"], got["counterexamples"]) == (n, k)
+            assert got["epsilon"] == pytest.approx(bound, rel=1e-9), (claim, k, n)
+            covered[claim] += got["epsilon"] >= p
+    for claim, p in PLANTED.items():
+        n = int(judged[claim].sum())
+        ks = np.arange(n + 1)
+        bounds = np.where(ks < n, stats.beta.ppf(level, ks + 1, np.maximum(n - ks, 1)), 1.0)
+        exact = stats.binom.sf(ks[bounds >= p].min() - 1, n, p)
+        assert level <= exact < 0.97, (claim, exact)  # the level is met, and is not trivially 1
+        low, high = stats.binom.ppf(0.001, reps, exact), stats.binom.isf(0.001, reps, exact)
+        assert low <= covered[claim] <= high, f"{claim}: covered p = {p} in {covered[claim]} of {reps}"
