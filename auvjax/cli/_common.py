@@ -228,19 +228,28 @@ def gains_of(vehicle: dict, given: dict):
 
 
 def system_for(args: argparse.Namespace):
-    """The System of ``--controller`` (the paper's law by default, or the spec's)."""
+    """The System of ``--controller`` (the paper's law by default, or the spec's); an import path's
+    module is looked up next to ``--spec`` when one is given, then in the working directory, then
+    on ``sys.path``."""
     from ..systems import registry
 
     name = getattr(args, "controller", None)
-    if name is None and getattr(args, "spec", None):
+    spec = getattr(args, "spec", None)
+    if name is None and spec:
         from ..studies import spec as spec_mod
 
-        s = spec_mod.load(args.spec)
+        s = spec_mod.load(spec)
         if len(s.systems) == 1:
             return next(iter(s.systems.values()))
     if name is None:
         return registry.paper()
-    return registry.system(registry.resolve_controller(name, Path.cwd() if ":" in name else None))
+    return registry.system(registry.resolve_controller(name, controller_folders(spec)))
+
+
+def controller_folders(spec: str | None) -> tuple[Path, ...]:
+    """Where a ``--controller`` import path's module is looked up before ``sys.path``: next to the
+    ``--spec`` file (when one is given), then the working directory."""
+    return (*([Path(spec).resolve().parent] if spec else []), Path.cwd())
 
 
 # --- devices --------------------------------------------------------------------------------------

@@ -131,16 +131,16 @@ class Plot:
 @dataclass(frozen=True)
 class SystemChoice:
     """What a spec simulates: controller names (several when ``controller`` is a grid axis), the
-    plant, the kernel, and the folder import paths are looked up in."""
+    plant, the kernel, and the folder import paths are looked up in first (or several, in order)."""
 
     controllers: tuple[str, ...] = (registry.yang_li.NAME,)
     plant: str = registry.FOSSEN.name
     kernel: str = "auto"
-    base_dir: str | None = None
+    base_dir: str | tuple[str, ...] | None = None
 
     def systems(self) -> dict[str, System]:
         """Controller name -> the System that simulates it."""
-        base = Path(self.base_dir) if self.base_dir else None
+        base = registry.folders(self.base_dir)
         p = registry.resolve_plant(self.plant, base)
         return {
             c: registry.system(registry.resolve_controller(c, base), p, self.kernel) for c in self.controllers
@@ -148,7 +148,7 @@ class SystemChoice:
 
     def fingerprint(self) -> dict:
         """What identifies the simulated code: names, and the source of the user's own modules."""
-        base = Path(self.base_dir) if self.base_dir else None
+        base = registry.folders(self.base_dir)
         out = {"controllers": list(self.controllers), "plant": self.plant, "kernel": self.kernel}
         sources = {}
         for name in (*self.controllers, self.plant):

@@ -4,10 +4,11 @@ user's own, and the System that simulates a pair.
 An import path may name a :class:`~auvjax.systems.base.Controller` or a plain function
 ``control(y, model, *, gain=default, ...) -> Inputs`` (its keyword defaults are its gains); a plant
 path a :class:`~auvjax.systems.base.Plant` or a function ``plant(s, F, vehicle, current, *,
-param=default, ...) -> State``. A module is looked up first next to the spec that names it, then
-on ``sys.path``. Everything is checked before any compute: a name that is not shipped, a module
-that does not import, an attribute that is missing or of the wrong kind, and a law that fails on
-the paper's case all raise :class:`~auvjax.systems.schema.InvalidInput` with one line.
+param=default, ...) -> State``. A module is looked up first in the folders given (next to the spec
+that names it; for a command's ``--controller``, next to its ``--spec``, then the working
+directory), then on ``sys.path``. Everything is checked before any compute: a name that is not
+shipped, a module that does not import, an attribute that is missing or of the wrong kind, and a
+law that fails on the paper's case all raise :class:`~auvjax.systems.schema.InvalidInput` with one line.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import importlib
 import inspect
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,28 +36,40 @@ KERNELS = ("auto", "generic")
 #: Modules imported from a user's file, by name (the Dask executor ships them to its workers).
 USER_MODULES: set[str] = set()
 _RESOLVED: dict[tuple[str, str, str], Any] = {}
+#: Where import paths are looked up before ``sys.path``: a folder, several in order, or none.
+Folders = str | Path | Sequence[str | Path] | None
 
 
-def _import(path: str, what: str, base_dir: Path | None) -> Any:
+def folders(base_dir: Folders) -> tuple[Path, ...]:
+    """``base_dir`` as a tuple of folders, in lookup order (duplicates dropped)."""
+    if base_dir is None:
+        return ()
+    given = [base_dir] if isinstance(base_dir, str | Path) else list(base_dir)
+    return tuple(dict.fromkeys(Path(d) for d in given if d))
+
+
+def _import(path: str, what: str, base_dir: Folders) -> Any:
     if path.count(":") != 1 or not all(path.split(":")):
         raise InvalidInput(f"{what} {path!r} is not an import path; write 'module:attribute'")
     module_name, attr = path.split(":")
-    added = base_dir is not None and str(base_dir) not in sys.path
-    if added:
-        sys.path.insert(0, str(base_dir))
+    dirs = folders(base_dir)
+    added = [str(d) for d in dirs if str(d) not in sys.path]
+    sys.path[:0] = added
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
-        where = f" (looked next to the spec, in {base_dir}, and on sys.path)" if base_dir else ""
-        raise InvalidInput(f"{what} {path!r}: no module {exc.name!r}{where}") from None
+        where = "".join(f"{d}, then " for d in dirs)
+        raise InvalidInput(
+            f"{what} {path!r}: no module {exc.name!r} (looked in {where}on sys.path)"
+        ) from None
     except Exception as exc:  # a user's module may fail to import in any way
         msg = str(exc).splitlines()[0] if str(exc) else ""
         raise InvalidInput(
             f"{what} {path!r}: importing {module_name} failed: {type(exc).__name__}: {msg}"
         ) from None
     finally:
-        if added:
-            sys.path.remove(str(base_dir))
+        for d in added:
+            sys.path.remove(d)
     if not hasattr(module, attr):
         raise InvalidInput(f"{what} {path!r}: module {module_name} has no attribute {attr!r}")
     top = module_name.split(".")[0]
@@ -64,7 +78,7 @@ def _import(path: str, what: str, base_dir: Path | None) -> Any:
     return getattr(module, attr)
 
 
-def _resolve(kind: str, name: str, base_dir: Path | None, shipped: dict, cls: type, from_function, check):
+def _resolve(kind: str, name: str, base_dir: Folders, shipped: dict, cls: type, from_function, check):
     """A shipped object by name, or the object an import path names (made from a function if it
     is one), checked once and cached so that every resolution returns the same (jit-static) object."""
     if not isinstance(name, str) or not name:
@@ -92,8 +106,9 @@ def _resolve(kind: str, name: str, base_dir: Path | None, shipped: dict, cls: ty
     return _RESOLVED[key]
 
 
-def resolve_controller(name: str, base_dir: Path | None = None) -> Controller:
-    """The controller a spec names: a shipped name or ``"module:attribute"``."""
+def resolve_controller(name: str, base_dir: Folders = None) -> Controller:
+    """The controller a spec names: a shipped name or ``"module:attribute"``, its module looked up
+    in ``base_dir`` (a folder, or several in order) first, then on ``sys.path``."""
 
     def check(c: Controller) -> None:
         _check_gains(c, name)
@@ -104,7 +119,7 @@ def resolve_controller(name: str, base_dir: Path | None = None) -> Controller:
     )
 
 
-def resolve_plant(name: str, base_dir: Path | None = None) -> Plant:
+def resolve_plant(name: str, base_dir: Folders = None) -> Plant:
     """The plant a spec names: a shipped name or ``"module:attribute"``."""
 
     def check(p: Plant) -> None:
@@ -179,7 +194,7 @@ def paper() -> System:
     return ErrorKernel()
 
 
-def source_hash(path: str, base_dir: Path | None = None) -> str:
+def source_hash(path: str, base_dir: Folders = None) -> str:
     """A hash of the source file an import path's module comes from (so a resumed sweep notices
     an edited controller); empty when it has none."""
     import hashlib

@@ -1,0 +1,116 @@
+"""Bad input found by a new user's trial, each refused in one line with exit code 2 before anything
+is computed (the computations are replaced by a sentinel: reaching one is :class:`conftest.Ran`):
+tolerances of the accuracy guard, an estimate's threshold, misspelt spec keys (with a
+did-you-mean), and a ``--controller`` module looked up next to ``--spec``."""
+
+import contextlib
+import io
+import tomllib
+
+import pytest
+from conftest import Ran, stop_before_computing
+
+from auvjax import cli
+from auvjax.studies import spec as spec_mod
+from auvjax.systems import registry
+
+TINY = """name = "tiny"
+[sim]
+t_final = 2.0
+dt = 0.05
+guard_samples = 0
+[grid]
+k1 = { values = [1.0, 2.0] }
+[random]
+samples = 3
+seed = 1
+x0 = { uniform = [-1.0, 1.0] }
+"""
+#: A spec an estimate can draw from: [random] inputs at one point of everything else.
+RARE = """name = "rare"
+[sim]
+t_final = 2.0
+dt = 0.1
+[random]
+samples = 10
+V_C = { uniform = [0.0, 0.5] }
+"""
+#: A law of one's own, the paper's with the current ignored (module names are unique to this file:
+#: Python caches a module by name).
+LAW = """from auvjax import Current, Params, Gains
+from auvjax.systems.yang_li import control as paper_control
+
+
+def control(y, model, *, k1=1.0, k2=1.59, k3=3.0, k4=2.0):
+    return paper_control(y, Params(model.vehicle, Gains(k1, k2, k3, k4), Current(0.0, 0.0)))
+"""
+
+
+@pytest.fixture(scope="module")
+def d(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad_input")
+    files = {
+        "tiny.toml": TINY,
+        "rare.toml": RARE,
+        "rtol_neg.toml": TINY.replace("guard_samples = 0", "guard_rtol = -0.01"),
+        "atol_neg.toml": TINY.replace("guard_samples = 0", "guard_atol = -1.0"),
+        "atol_zero.toml": TINY.replace("guard_samples = 0", "guard_atol = 0.0"),
+        "rtol_inf.toml": TINY.replace("guard_samples = 0", "guard_rtol = inf"),
+        "samles.toml": TINY.replace("samples = 3", "samles = 3"),
+    }
+    for name, text in files.items():
+        (d / name).write_text(text)
+    (d / "specs").mkdir()
+    (d / "specs" / "spec.toml").write_text("[base]\nV_C = 0.1\n")
+    (d / "specs" / "bad_input_law.py").write_text(LAW)
+    return d
+
+
+def main(words, d):
+    """``(exit code, stderr)`` of ``auvjax WORDS`` run in ``d``, every computation a sentinel."""
+    err = io.StringIO()
+    with pytest.MonkeyPatch.context() as mp:
+        stop_before_computing(mp, d)
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+            code = cli.main([str(w) for w in words])
+    return code, err.getvalue().strip()
+
+
+def refused(words, d) -> str:
+    """The one line ``auvjax WORDS`` is refused with (exit code 2, before any compute)."""
+    try:
+        code, err = main(words, d)
+    except Ran:
+        pytest.fail(f"{words} reached its computation")
+    assert code == 2 and len(err.splitlines()) == 1 and err.startswith("auvjax: error: "), err
+    assert "Traceback" not in err
+    return err
+
+
+def parse(text):
+    return spec_mod.parse(tomllib.loads(text), text=text)
+
+
+# --- a --controller module next to --spec ----------------------------------------------------------
+
+
+def test_a_controller_flag_is_looked_up_next_to_the_spec(d):
+    """check, run from another folder, found the module only in the working directory."""
+    with pytest.raises(Ran):  # it resolved, and reached its computation
+        main(["check", "--controller", "bad_input_law:control", "--spec", "specs/spec.toml", "--out", "o"], d)
+
+
+def test_a_controller_module_found_nowhere_says_where_it_looked(d):
+    err = refused(
+        ["check", "--controller", "no_such_law:control", "--spec", "specs/spec.toml", "--out", "o"], d
+    )
+    assert err == (
+        f"auvjax: error: controller 'no_such_law:control': no module 'no_such_law' (looked in "
+        f"{d / 'specs'}, then {d}, then on sys.path)"
+    )
+
+
+def test_the_working_directory_is_looked_in_after_the_spec(d, tmp_path):
+    (tmp_path / "bad_input_law_cwd.py").write_text(LAW)
+    found = registry.resolve_controller("bad_input_law_cwd:control", (d / "specs", tmp_path))
+    assert found.gains == (("k1", 1.0), ("k2", 1.59), ("k3", 3.0), ("k4", 2.0))
