@@ -11,8 +11,10 @@ import pytest
 from conftest import Ran, stop_before_computing
 
 from auvjax import cli
+from auvjax.studies import guard
 from auvjax.studies import spec as spec_mod
 from auvjax.systems import registry
+from auvjax.systems.schema import InvalidInput
 
 TINY = """name = "tiny"
 [sim]
@@ -89,6 +91,37 @@ def refused(words, d) -> str:
 
 def parse(text):
     return spec_mod.parse(tomllib.loads(text), text=text)
+
+
+# --- the accuracy guard's tolerances --------------------------------------------------------------
+
+GUARD = [
+    (
+        "rtol_neg.toml",
+        "[sim].guard_rtol must be a finite number >= 0 (0: the absolute tolerance alone), got -0.01",
+    ),
+    ("atol_neg.toml", "[sim].guard_atol must be a finite number > 0, got -1.0"),
+    ("atol_zero.toml", "[sim].guard_atol must be a finite number > 0, got 0.0"),
+    ("rtol_inf.toml", "[sim].guard_rtol must be a finite number, got inf"),
+]
+
+
+@pytest.mark.parametrize(("spec", "says"), GUARD, ids=[s for s, _ in GUARD])
+def test_a_guard_tolerance_that_judges_nothing_or_everything_is_refused(spec, says, d):
+    """A negative tolerance made every sampled case 'move' (and the warning blamed float32)."""
+    assert says in refused(["sweep", spec, "--out", "o"], d)
+
+
+def test_a_relative_tolerance_of_zero_is_the_absolute_one_alone():
+    """(What a sweep with an accuracy judges by.)"""
+    spec = parse(TINY.replace("guard_samples = 0", "guard_rtol = 0.0\nguard_atol = 0.05"))
+    assert (spec.guard_rtol, spec.guard_atol) == (0.0, 0.05)
+
+
+@pytest.mark.parametrize(("rtol", "atol", "says"), [(-0.01, 1e-3, "rtol"), (1e-2, -1.0, "atol")])
+def test_the_guard_refuses_such_tolerances_from_python_too(rtol, atol, says):
+    with pytest.raises(InvalidInput, match=f"^{says} must be a finite number"):
+        guard.accuracy_guard(None, {}, None, None, None, rtol=rtol, atol=atol)
 
 
 # --- a --controller module next to --spec ----------------------------------------------------------

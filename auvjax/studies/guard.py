@@ -67,6 +67,7 @@ def accuracy_guard(
         for a float64 run), ``"step": {...}`` (the same), ``"nonsmooth", "observed_order",
         "step_sensitive_cases", "stochastic_drive", "warning": str | None}``.
     """
+    _check_tolerances(rtol, atol)
     idx, sub, keys = _guard_sample(cases, samples, seed, draw_ids)
     h = sim.steps[1]
     judged = tuple(judged or GUARDED)
@@ -114,6 +115,16 @@ def accuracy_guard(
     }
     report["warning"] = guard_warning(report)
     return report
+
+
+def _check_tolerances(rtol: float, atol: float) -> None:
+    """Refuse a tolerance that judges nothing or everything: ``rtol >= 0``, ``atol > 0``, finite."""
+    from ..systems.schema import InvalidInput
+
+    if not (np.isfinite(rtol) and rtol >= 0):
+        raise InvalidInput(f"{{rtol}} must be a finite number >= 0, got {rtol!r}", "rtol")
+    if not (np.isfinite(atol) and atol > 0):
+        raise InvalidInput(f"{{atol}} must be a finite number > 0, got {atol!r}", "atol")
 
 
 def _compare(a: pd.DataFrame, b: pd.DataFrame, rows: np.ndarray, judged, atol: float, rtol: float) -> dict:

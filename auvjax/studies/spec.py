@@ -435,6 +435,16 @@ def _count(where: str, value: Any, least: int) -> int:
     return n
 
 
+def _tolerance(where: str, value: Any, *, zero: bool) -> float:
+    """A tolerance of the accuracy guard: finite and > 0 (>= 0 where ``zero``: a relative tolerance
+    of 0 leaves the absolute one alone, as a sweep with an ``accuracy`` judges)."""
+    v = float(finite_number(where, value))
+    if v < 0 or (v == 0 and not zero):
+        allowed = "a finite number >= 0 (0: the absolute tolerance alone)" if zero else "a finite number > 0"
+        raise InvalidInput(f"{where} must be {allowed}, got {value!r}")
+    return v
+
+
 def _sim_section(data: Any) -> dict:
     """``[sim]``: the engine's settings (:class:`~auvjax.sim.config.SimConfig`, a sweep's horizon
     where unset, an unset tail fitting a shorter one) and the sweep's own (accuracy, pilot, guard,
@@ -466,8 +476,8 @@ def _sim_section(data: Any) -> dict:
     return {
         "sim": sim,
         "guard_samples": _count("[sim].guard_samples", extra.get("guard_samples", 64), 0),
-        "guard_rtol": float(finite_number("[sim].guard_rtol", extra.get("guard_rtol", 1e-2))),
-        "guard_atol": float(finite_number("[sim].guard_atol", extra.get("guard_atol", 1e-3))),
+        "guard_rtol": _tolerance("[sim].guard_rtol", extra.get("guard_rtol", 1e-2), zero=True),
+        "guard_atol": _tolerance("[sim].guard_atol", extra.get("guard_atol", 1e-3), zero=False),
         "traj_every": _count("[sim].traj_every", extra.get("traj_every", 10), 1),
         "worst_trajectories": _count("[sim].worst_trajectories", extra.get("worst_trajectories", 3), 0),
         "trajectories": tuple(trajectories),
