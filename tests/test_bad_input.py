@@ -11,7 +11,7 @@ import pytest
 from conftest import Ran, stop_before_computing
 
 from auvjax import cli
-from auvjax.studies import guard
+from auvjax.studies import estimate, guard
 from auvjax.studies import spec as spec_mod
 from auvjax.systems import registry
 from auvjax.systems.schema import InvalidInput
@@ -122,6 +122,53 @@ def test_a_relative_tolerance_of_zero_is_the_absolute_one_alone():
 def test_the_guard_refuses_such_tolerances_from_python_too(rtol, atol, says):
     with pytest.raises(InvalidInput, match=f"^{says} must be a finite number"):
         guard.accuracy_guard(None, {}, None, None, None, rtol=rtol, atol=atol)
+
+
+# --- an estimate's threshold -----------------------------------------------------------------------
+
+
+def test_a_threshold_every_case_exceeds_is_refused_before_any_simulation(d):
+    """--threshold -1 spent the whole budget to report P = 1."""
+    err = refused(["estimate", "rare.toml", "--metric", "tail_pos_err", "--threshold", "-1", "--out", "o"], d)
+    assert err == (
+        "auvjax: error: --threshold must be > 0 for tail_pos_err, which is never negative "
+        "(a threshold <= 0 leaves nothing to estimate: P = 1), got -1"
+    )
+
+
+#: The engine's metrics that are never negative: norms, peaks of |F|, a time, integrals of norms and
+#: squares (+inf for a case that is not ok).
+NONNEGATIVE = (
+    "final_pos_err",
+    "tail_pos_err",
+    "tail_err",
+    "peak_F_u",
+    "peak_F_r",
+    "settling_time",
+    "iae_pos",
+    "energy",
+    "peak_err",
+)
+
+
+@pytest.mark.parametrize("metric", NONNEGATIVE)
+def test_a_threshold_of_zero_is_refused_for_every_nonnegative_metric(metric, d):
+    err = refused(["estimate", "rare.toml", "--metric", metric, "--threshold", "0", "--out", "o"], d)
+    assert f"--threshold must be > 0 for {metric}" in err
+
+
+def test_the_nonnegative_metrics_are_every_engine_metric_but_the_lyapunov_rise():
+    """Error norms, peaks of |F|, times and integrals of squares are >= 0 (+inf when not ok); the
+    largest step-to-step rise of V3 is <= 0 for the paper's law, so a negative threshold is a
+    question there."""
+    from auvjax.sim.integrate import METRIC_NAMES
+
+    assert set(estimate.NONNEGATIVE) == set(NONNEGATIVE) == set(METRIC_NAMES) - {"max_V3_rise"}
+
+
+def test_a_negative_threshold_of_a_metric_that_may_be_negative_runs(d):
+    with pytest.raises(Ran):
+        main(["estimate", "rare.toml", "--metric", "max_V3_rise", "--threshold", "-1", "--out", "o"], d)
 
 
 # --- a --controller module next to --spec ----------------------------------------------------------

@@ -35,6 +35,9 @@ from .spec import Spec
 RHO, MAX_ITERATIONS, SMOOTHING = 0.1, 6, 0.8
 #: Failures whose effective number is below this make the estimate degenerate.
 MIN_FAILURE_ESS = 10.0
+#: Metrics that are never negative (errors, peaks, times, integrals; +inf for a case not ok): every
+#: case exceeds a threshold <= 0, so P = 1 is known without a simulation. ``max_V3_rise`` may be.
+NONNEGATIVE = tuple(m for m in METRIC_NAMES if m != "max_V3_rise")
 
 
 def check_spec(spec: Spec) -> None:
@@ -214,6 +217,12 @@ class EstimateConfig:
             )
         if not math.isfinite(self.threshold):
             raise InvalidInput(f"{{threshold}} must be a finite number, got {self.threshold}", "threshold")
+        if self.metric in NONNEGATIVE and self.threshold <= 0:
+            raise InvalidInput(
+                f"{{threshold}} must be > 0 for {self.metric}, which is never negative (a threshold "
+                f"<= 0 leaves nothing to estimate: P = 1), got {self.threshold:g}",
+                "threshold",
+            )
         if self.method not in ("ce", "mc"):
             raise InvalidInput(f"{{method}} must be ce or mc, got {self.method!r}", "method")
         if self.budget < 1000 and self.method == "ce":
