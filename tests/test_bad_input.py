@@ -171,6 +171,81 @@ def test_a_negative_threshold_of_a_metric_that_may_be_negative_runs(d):
         main(["estimate", "rare.toml", "--metric", "max_V3_rise", "--threshold", "-1", "--out", "o"], d)
 
 
+# --- misspelt spec keys: a did-you-mean ------------------------------------------------------------
+
+PLOT = "[grid]\nk1 = { values = [1.0] }\nV_C = { values = [0.0] }\n[[plot]]\n"
+LINE = "kind = 'line'\nx = 'k1'\n"
+MISSPELT = [
+    (
+        "[random]\nsamles = 64\nx0 = { uniform = [0.0, 1.0] }",
+        "unknown key [random].samles; did you mean samples?",
+    ),
+    ("[random]\nseeed = 3\nx0 = { uniform = [0.0, 1.0] }", "unknown key [random].seeed; did you mean seed?"),
+    (
+        "[random]\nsamples = 2\nV_c = { uniform = [0.0, 1.0] }",
+        "unknown input [random].V_c; did you mean V_C?",
+    ),
+    ("[random]\nx0 = { unifrom = [0.0, 1.0] }", "got {'unifrom': [0.0, 1.0]}; did you mean uniform?"),
+    ("[sim]\nt_fianl = 2.0", "unknown key [sim].t_fianl; did you mean t_final?"),
+    ("[sim]\nguard_rtl = 0.1", "unknown key [sim].guard_rtl; did you mean guard_rtol?"),
+    ("[base]\nm111 = 50.0", "unknown input [base].m111; did you mean m11?"),
+    ("[grid]\nk11 = 3", "unknown input [grid].k11; did you mean k1?"),
+    ("[grid]\nk11 = { values = [1.0] }", "unknown input [grid].k11; did you mean k1?"),
+    ("[grid]\ncontroler = { values = ['ilos'] }", "unknown input [grid].controler; did you mean controller?"),
+    ("[grid]\nk1 = { linspce = [0.5, 2.0, 3] }", "got {'linspce': [0.5, 2.0, 3]}; did you mean linspace?"),
+    ("[system]\nkernl = 'auto'", "unknown key [system].kernl; did you mean kernel?"),
+    ("[system]\nkernel = 'generc'", "got 'generc'; did you mean generic?"),
+    ("[system]\ncontroller = 'yang-li'", "unknown controller 'yang-li'; did you mean yang-li-2016?"),
+    ("[systm]\ncontroller = 'ilos'", "unknown key systm; did you mean system?"),
+    (
+        PLOT + LINE + "metrc = 'success'",
+        "unknown key [[plot]] #1 metrc; did you mean metric?",
+    ),
+    (
+        PLOT + "kind = 'lin'\nx = 'k1'\nmetric = 'success'",
+        "got 'lin'; did you mean line?",
+    ),
+    (
+        PLOT + LINE + "metric = 'tail_pos_er'",
+        "got 'tail_pos_er'; did you mean tail_pos_err?",
+    ),
+    (
+        PLOT + "kind = 'line'\nx = 'k_1'\nmetric = 'success'",
+        "got 'k_1'; did you mean k1?",
+    ),
+    (
+        PLOT + LINE + "metric = 'success'\nreduce = 'maen'",
+        "got 'maen'; did you mean mean?",
+    ),
+    (
+        PLOT + LINE + "metric = 'success'\nwhere = { V_c = 0.0 }",
+        "where.V_c must be a [grid] axis other than the plot's own; did you mean V_C?",
+    ),
+]
+
+
+@pytest.mark.parametrize(("text", "says"), MISSPELT, ids=[s.split(";")[0] for _, s in MISSPELT])
+def test_a_misspelt_name_is_refused_with_the_name_it_is_closest_to(text, says):
+    with pytest.raises(InvalidInput) as exc:
+        parse(text)
+    message = str(exc.value)
+    assert says in message and len(message.splitlines()) == 1, message
+
+
+def test_a_name_close_to_nothing_gets_no_guess():
+    with pytest.raises(InvalidInput) as exc:
+        parse("[base]\nspeed = 1.0")
+    assert str(exc.value).startswith("unknown input [base].speed (allowed: ") and "did you mean" not in str(
+        exc.value
+    )
+
+
+def test_the_cli_refuses_a_misspelt_random_key_in_one_line(d):
+    """It read '[random].samles must be a table, got 3'."""
+    err = refused(["sweep", "samles.toml", "--out", "o"], d)
+    assert err.startswith("auvjax: error: unknown key [random].samles; did you mean samples?")
+
+
 # --- a --controller module next to --spec ----------------------------------------------------------
 
 

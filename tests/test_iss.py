@@ -23,8 +23,11 @@ def test_the_chosen_horizon_reaches_the_exact_bound_where_a_fixed_one_does_not(t
             for name, flags in runs.items()
         ]
     )
-    for res in (short, chosen):
-        assert res.returncode == 0, res.stderr
+    # the short horizon is undecided (its slowest mode has not decayed): no slope, no bound, exit 1
+    assert short.returncode == 1 and chosen.returncode == 0, (short.stderr, chosen.stderr)
+    assert "stability: undecided" in short.stdout and "no ultimate bound and no ISS gain" in short.stdout
+    assert "empirical slope" not in short.stdout
+    assert "stability: converges" in chosen.stdout and "empirical slope" in chosen.stdout
     fixed, adapted = (pd.read_csv(tmp_path / name / "results" / "iss" / "iss.csv") for name in runs)
     assert "warning: the horizon t_final = 80 s is short" in short.stderr
     assert "shorter than the period 2 pi / r_d = 62.8 s" in short.stderr

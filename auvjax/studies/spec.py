@@ -12,6 +12,7 @@ that names the key and what is allowed.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import hashlib
 import itertools
 import json
@@ -65,6 +66,9 @@ GRID_KINDS = ("linspace", "logspace", "values")
 RANDOM_KINDS = ("uniform", "normal")
 PLOT_KINDS = ("heatmap", "line")
 REDUCTIONS = ("max", "mean", "min", "median", "quantile")
+PLOT_KEYS = ("kind", "metric", "x", "y", "reduce", "q", "log", "bound_contour", "where")
+#: ``[random]``'s own settings; its other keys are inputs to draw.
+RANDOM_KEYS = ("samples", "seed")
 #: The steps [s] an ``accuracy`` chooses from, largest first (halvings).
 STEP_LADDER = (0.1, 0.05, 0.025, 0.0125, 0.00625, 0.003125)
 #: Metrics a plot may show: the engine's, and ``success`` (its mean is the success rate).
@@ -256,11 +260,21 @@ def table(where: str, value: Any) -> dict:
     return value
 
 
+def did_you_mean(name: Any, known) -> str:
+    """``"; did you mean X?"`` for the known name closest to a misspelt ``name`` (difflib), or ""."""
+    if not isinstance(name, str):
+        return ""
+    close = difflib.get_close_matches(name, [str(k) for k in known], n=1)
+    return f"; did you mean {close[0]}?" if close else ""
+
+
 def unknown_keys(where: str, keys, allowed) -> None:
-    """Refuse the first key not in ``allowed``."""
+    """Refuse the first key not in ``allowed`` (with the allowed key it is closest to)."""
     for k in keys:
         if k not in allowed:
-            raise InvalidInput(f"unknown key {where}{k}; allowed: {', '.join(allowed)}")
+            raise InvalidInput(
+                f"unknown key {where}{k}{did_you_mean(k, allowed)} (allowed: {', '.join(allowed)})"
+            )
 
 
 def grid_axis(name: str, value: Any, max_n: int = budget.MAX_CASES) -> GridAxis:
@@ -269,7 +283,10 @@ def grid_axis(name: str, value: Any, max_n: int = budget.MAX_CASES) -> GridAxis:
     where = f"[grid].{name}"
     d = table(where, value)
     if len(d) != 1 or next(iter(d)) not in GRID_KINDS:
-        raise InvalidInput(f"{where} must be exactly one of {{{', '.join(GRID_KINDS)} = [...]}}, got {d!r}")
+        hint = did_you_mean(next(iter(d)), GRID_KINDS) if len(d) == 1 else ""
+        raise InvalidInput(
+            f"{where} must be exactly one of {{{', '.join(GRID_KINDS)} = [...]}}, got {d!r}{hint}"
+        )
     kind, args = next(iter(d.items()))
     if not isinstance(args, list):
         raise InvalidInput(f"{where}.{kind} must be a list, got {args!r}")
@@ -324,8 +341,10 @@ def _random_axis(name: str, value: Any) -> RandomAxis:
     where = f"[random].{name}"
     d = table(where, value)
     if len(d) != 1 or next(iter(d)) not in RANDOM_KINDS:
+        hint = did_you_mean(next(iter(d)), RANDOM_KINDS) if len(d) == 1 else ""
         raise InvalidInput(
-            f"{where} must be exactly one of {{uniform = [low, high]}} or {{normal = [mean, std]}}"
+            f"{where} must be exactly one of {{uniform = [low, high]}} or {{normal = [mean, std]}}, "
+            f"got {d!r}{hint}"
         )
     dist, args = next(iter(d.items()))
     if not isinstance(args, list) or len(args) != 2:
@@ -342,7 +361,7 @@ def _plot(i: int, value: Any, grid: tuple[GridAxis, ...]) -> Plot:
     grid_names = tuple(a.name for a in grid)
     where = f"[[plot]] #{i + 1}"
     d = table(where, value)
-    unknown_keys(f"{where} ", d, ("kind", "metric", "x", "y", "reduce", "q", "log", "bound_contour", "where"))
+    unknown_keys(f"{where} ", d, PLOT_KEYS)
     log = d.get("log", False)
     bound_contour = d.get("bound_contour", False)
     for key, v in (("log", log), ("bound_contour", bound_contour)):
@@ -350,10 +369,16 @@ def _plot(i: int, value: Any, grid: tuple[GridAxis, ...]) -> Plot:
             raise InvalidInput(f"{where} {key} must be true or false, got {v!r}")
     kind = d.get("kind")
     if kind not in PLOT_KINDS:
-        raise InvalidInput(f"{where} kind must be one of {', '.join(PLOT_KINDS)}, got {kind!r}")
+        raise InvalidInput(
+            f"{where} kind must be one of {', '.join(PLOT_KINDS)}, got {kind!r}"
+            f"{did_you_mean(kind, PLOT_KINDS)}"
+        )
     metric = d.get("metric")
     if metric not in PLOT_METRICS:
-        raise InvalidInput(f"{where} metric must be one of {', '.join(PLOT_METRICS)}, got {metric!r}")
+        raise InvalidInput(
+            f"{where} metric must be one of {', '.join(PLOT_METRICS)}, got {metric!r}"
+            f"{did_you_mean(metric, PLOT_METRICS)}"
+        )
     axes = ("x", "y") if kind == "heatmap" else ("x",)
     if kind == "line" and "y" in d:
         raise InvalidInput(f"{where} is a line; it takes x only, not y")
@@ -361,13 +386,16 @@ def _plot(i: int, value: Any, grid: tuple[GridAxis, ...]) -> Plot:
         if d.get(ax) not in grid_names:
             raise InvalidInput(
                 f"{where} {ax} must be a [grid] axis ({', '.join(grid_names) or 'none defined'}), "
-                f"got {d.get(ax)!r}"
+                f"got {d.get(ax)!r}{did_you_mean(d.get(ax), grid_names)}"
             )
     if kind == "heatmap" and d["x"] == d["y"]:
         raise InvalidInput(f"{where} x and y must be different axes")
     reduce = d.get("reduce", "max")
     if reduce not in REDUCTIONS:
-        raise InvalidInput(f"{where} reduce must be one of {', '.join(REDUCTIONS)}, got {reduce!r}")
+        raise InvalidInput(
+            f"{where} reduce must be one of {', '.join(REDUCTIONS)}, got {reduce!r}"
+            f"{did_you_mean(reduce, REDUCTIONS)}"
+        )
     q = d.get("q")
     if reduce == "quantile":
         if q is None or isinstance(q, bool) or not (isinstance(q, int | float) and 0 <= q <= 1):
@@ -379,7 +407,10 @@ def _plot(i: int, value: Any, grid: tuple[GridAxis, ...]) -> Plot:
     for k, v in table(f"{where} where", d.get("where", {})).items():
         axis = next((a for a in grid if a.name == k), None)
         if axis is None or k in (d.get("x"), d.get("y")):
-            raise InvalidInput(f"{where} where.{k} must be a [grid] axis other than the plot's own")
+            others = [a for a in grid_names if a not in (d.get("x"), d.get("y"))]
+            raise InvalidInput(
+                f"{where} where.{k} must be a [grid] axis other than the plot's own{did_you_mean(k, others)}"
+            )
         if v not in axis.values:
             shown = ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in axis.values)
             raise InvalidInput(f"{where} where.{k} = {v!r} is not one of the axis' values ({shown})")
@@ -407,7 +438,10 @@ def _system(data: Any, grid_d: dict, base_dir: str | None) -> SystemChoice:
     plant = d.get("plant", registry.FOSSEN.name)
     kernel = d.get("kernel", "auto")
     if kernel not in registry.KERNELS:
-        raise InvalidInput(f"[system].kernel must be one of {', '.join(registry.KERNELS)}, got {kernel!r}")
+        raise InvalidInput(
+            f"[system].kernel must be one of {', '.join(registry.KERNELS)}, got {kernel!r}"
+            f"{did_you_mean(kernel, registry.KERNELS)}"
+        )
     choice = SystemChoice(tuple(controllers), plant, kernel, base_dir)
     choice.systems()  # resolve now: an unknown name or a path that does not import is refused here
     return choice
@@ -417,14 +451,26 @@ def _validate(where: str, name: str, values: Any, systems: dict[str, System]) ->
     """Check an input against the schema of every System that takes it; refuse it if none does."""
     takers = {c: s for c, s in systems.items() if name in s.schema}
     if not takers:
-        allowed = sorted({n for s in systems.values() for n in s.schema.names})
-        raise InvalidInput(f"unknown input {where}.{name}; allowed: {', '.join(allowed)}")
+        raise _unknown_input(where, name, systems)
     for c, s in takers.items():
         try:
             s.schema.validate({name: values})
         except InvalidInput as exc:
             also = f" (controller {c})" if len(systems) > 1 else ""
             raise InvalidInput(f"{where}.{exc}{also}") from None
+
+
+def _input_names(systems: dict[str, System]) -> list[str]:
+    return sorted({n for s in systems.values() for n in s.schema.names})
+
+
+def _unknown_input(where: str, name: str, systems: dict[str, System], also=()) -> InvalidInput:
+    """The refusal of a name that no System takes as an input (nor is one of ``also``, the
+    section's own keys), with the closest known name."""
+    inputs = _input_names(systems)
+    own = f"{', '.join(also)}, or an input: " if also else ""
+    hint = did_you_mean(name, (*also, *inputs))
+    return InvalidInput(f"unknown input {where}.{name}{hint} (allowed: {own}{', '.join(inputs)})")
 
 
 def _count(where: str, value: Any, least: int) -> int:
@@ -500,9 +546,17 @@ def _base_section(data: Any, systems: dict[str, System]) -> dict[str, float]:
     return base
 
 
-def _random_section(data: Any) -> tuple[int, int, tuple[RandomAxis, ...]]:
+def _random_section(data: Any, systems: dict[str, System]) -> tuple[int, int, tuple[RandomAxis, ...]]:
     """``[random]``: ``(samples per grid point, seed, the drawn axes)``."""
     rnd_d = dict(table("[random]", data))
+    for k, v in rnd_d.items():  # a misspelt setting is not an input either: refused by name first
+        if k not in RANDOM_KEYS and k not in CHOICES and not any(k in s.schema for s in systems.values()):
+            if isinstance(v, dict):
+                raise _unknown_input("[random]", k, systems, RANDOM_KEYS)
+            raise InvalidInput(
+                f"unknown key [random].{k}{did_you_mean(k, (*RANDOM_KEYS, *_input_names(systems)))} "
+                f"([random] takes {', '.join(RANDOM_KEYS)}, and inputs to draw as tables)"
+            )
     samples = _count("[random].samples", rnd_d.pop("samples", 1), 1)
     seed = seed_value("[random].seed", rnd_d.pop("seed", 0))
     for k in CHOICES:
@@ -553,10 +607,13 @@ def parse(
     system = _system(data.get("system", {}), grid_d, None if base_dir is None else str(base_dir))
     systems = system.systems()
     base = _base_section(data.get("base", {}), systems)
+    for k in grid_d:  # an unknown name is refused by name before its values are read
+        if k not in CHOICES and not any(k in s.schema for s in systems.values()):
+            raise _unknown_input("[grid]", k, systems, CHOICES)
     grid = tuple(
         _choice_axis(k, v) if k in CHOICES else grid_axis(k, v, max_cases) for k, v in grid_d.items()
     )
-    samples, seed, random = _random_section(data.get("random", {}))
+    samples, seed, random = _random_section(data.get("random", {}), systems)
     settings["sim"] = settings["sim"].replace(seed=seed)  # the stochastic stressors draw from it too
     _set_once(base, grid, random, systems)
     plots_d = data.get("plot", [])

@@ -86,11 +86,14 @@ def _resolve(kind: str, name: str, base_dir: Folders, shipped: dict, cls: type, 
     if name in shipped:
         return shipped[name]
     if ":" not in name:
-        raise InvalidInput(
-            f"unknown {kind} {name!r}; shipped: {', '.join(shipped)}, or an import path "
-            "'module:function' to your own"
-        )
-    key = (kind, name, str(base_dir))
+        import difflib
+
+        close = difflib.get_close_matches(name, list(shipped), n=1)
+        known = f"shipped: {', '.join(shipped)}, or an import path 'module:function' to your own"
+        if close:
+            raise InvalidInput(f"unknown {kind} {name!r}; did you mean {close[0]}? ({known})")
+        raise InvalidInput(f"unknown {kind} {name!r}; {known}")
+    key = (kind, name, str(folders(base_dir)))
     if key not in _RESOLVED:
         obj = _import(name, kind, base_dir)
         if isinstance(obj, cls):
