@@ -1,0 +1,101 @@
+"""Fast twins of slow tests: each guarantee a ``@pytest.mark.slow`` test alone carried, asserted
+again in the default suite on a smaller problem (fewer cases, a shorter horizon, the guard's own
+light kernels), so that a fault there fails ``make test`` and not only ``make test-all``."""
+
+import tomllib
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import PAPER
+
+from auvjax.sim import config, engine, executors, kernels
+from auvjax.studies import guard, step
+from auvjax.studies import spec as spec_mod
+from auvjax.systems.schema import InvalidInput
+
+
+@pytest.fixture(scope="module")
+def cases():
+    """Three of tests/test_guard.py's cases (the same draws)."""
+    rng = np.random.default_rng(1)
+    n = 6
+    return pd.DataFrame(
+        {
+            "x0": rng.uniform(-4, 10, n),
+            "y0": rng.uniform(-2, 12, n),
+            "psi0": rng.uniform(-3, 3, n),
+            "V_C": 0.2,
+            "beta_C": rng.uniform(0, 6.28, n),
+        }
+    )[:3]
+
+
+def _guarded(cases, base, sim, **kw):
+    """The run's rows with the guard's light kernel (rows equal to the default kernel's to
+    round-off, tests/test_guard.py), then the guard on every case."""
+    one = executors.Local(kernels.local_devices()[:1], light=True)
+    table, _ = engine.run(cases, base, sim, PAPER, executor=one)
+    return guard.accuracy_guard(cases, base, sim, table, PAPER, samples=len(cases), **kw)
+
+
+def test_twin_a_saturated_loop_reports_its_observed_order(cases):
+    """Twin of test_guard.py::test_a_saturated_loop_reports_its_observed_order (10 s, 3 cases):
+    saturation makes the loop non-smooth, the guard re-runs at dt/4 and reports RK4's observed
+    order, well below 4 (measured 1.9 here, 1.8 on the slow test's six cases over 20 s)."""
+    base = {"F_u_max": 400.0, "F_r_max": 100.0}
+    sim = config.SimConfig(t_final=10.0, dt=0.1, dtype="float64", tail=5.0)
+    r = _guarded(cases, base, sim, atol=1e-4, rtol=0.0, judged=("final_pos_err", "tail_pos_err"))
+    assert r["nonsmooth"] and r["step"]["exceeds"]
+    assert 1.0 < r["observed_order"] < 3.5
+    assert f"observed order of RK4 on this saturated loop: {r['observed_order']:.2g}" in r["warning"]
+
+
+def test_twin_noise_is_judged_on_the_precision_only_and_drawn_alike_in_both(cases):
+    """Twin of test_guard.py::test_noise_is_judged_on_the_precision_only_and_drawn_alike_in_both
+    (6 s, 3 cases): with measurement noise the float32 run and its float64 re-run draw the same
+    realisation (only round-off apart), halving the step draws another (a change well above the
+    tolerance), which is reported and not judged."""
+    base = {"noise_pos": 0.05}
+    r = _guarded(cases, base, config.SimConfig(t_final=6.0, dt=0.05, dtype="float32", tail=3.0))
+    assert r["stochastic_drive"]
+    assert r["precision"]["max_abs_change"]["tail_pos_err"] < 1e-4
+    assert r["step"]["max_abs_change"]["tail_pos_err"] > 1e-3 and r["step"]["exceeds"] == []
+    assert r["warning"] is None
+
+
+#: tests/test_step.py's spec at an accuracy of 1e-9 m over one coarse step.
+ONE_STEP = """
+[sim]
+t_final = 0.00625
+accuracy = 1e-9
+pilot_samples = 8
+[grid]
+V_C = { values = [0.0, 0.5] }
+[random]
+samples = 24
+seed = 3
+x0 = { uniform = [-4.0, 6.0] }
+psi0 = { uniform = [-3.0, 3.0] }
+"""
+
+
+def test_twin_an_accuracy_float32_cannot_meet_is_refused_naming_the_finest_change():
+    """Twin of test_step.py::test_an_accuracy_float32_cannot_meet_is_refused_naming_the_finest_change:
+    a horizon of one coarse step keeps the ladder to its last two rungs (0.00625 and 0.003125 s,
+    the steps no longer than t_final), so the pilot runs 4 times instead of 12. float32 rounds
+    the position errors by about 3e-7 m at every step, above 1e-9: refused, naming the finest
+    step and its change and float64 as a way out."""
+    with pytest.raises(InvalidInput) as exc:
+        step.choose_step(spec_mod.parse(tomllib.loads(ONE_STEP)))
+    msg = str(exc.value)
+    assert "no step down to 0.003125 s meets it" in msg and "dtype = 'float64'" in msg and "\n" not in msg
+    change = float(msg.split("the position errors by ")[1].split(" m")[0])
+    assert 1e-9 < change < 1e-5  # float32's rounding, not a wrong model
+
+
+def test_the_same_accuracy_in_float64_is_met():
+    """The refusal above is float32's, not every spec's: in float64 the coarsest rung meets 1e-9."""
+    as64 = ONE_STEP.replace("[sim]\n", '[sim]\ndtype = "float64"\n')
+    chosen, evidence = step.choose_step(spec_mod.parse(tomllib.loads(as64)))
+    assert chosen.sim.dt == evidence["dt"] == 0.00625 and evidence["trials"][-1]["max_change_m"] <= 1e-9
