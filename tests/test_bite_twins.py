@@ -99,3 +99,31 @@ def test_the_same_accuracy_in_float64_is_met():
     as64 = ONE_STEP.replace("[sim]\n", '[sim]\ndtype = "float64"\n')
     chosen, evidence = step.choose_step(spec_mod.parse(tomllib.loads(as64)))
     assert chosen.sim.dt == evidence["dt"] == 0.00625 and evidence["trials"][-1]["max_change_m"] <= 1e-9
+
+
+def test_twin_gradients_of_the_peak_force_and_the_integrated_error_match_finite_differences():
+    """Twin of test_falsify.py::test_gradients_through_the_simulation_match_finite_differences's
+    slow cases (peak_F_u, iae_pos; only tail_pos_err runs by default): the gradient through the
+    simulation against central differences, both metrics from one compiled function over a 3 s
+    horizon (the transient, where the peak force and most of the integrated error are)."""
+    import jax
+    import jax.numpy as jnp
+
+    from auvjax.studies import falsify
+
+    c = falsify.SearchConfig(t_final=3.0, tail=1.0)
+    system = falsify.specialised(c)
+
+    def f(t):
+        m = falsify.simulate_metrics(falsify.decode(t, c), c, system)
+        return jnp.stack([m.peak_F_u, m.iae_pos])
+
+    theta = jnp.array([0.3, -0.2, 0.5, 0.1, -0.4, 0.2, 0.7, 1.0])
+    g = np.asarray(jax.jit(jax.jacrev(f))(theta))
+    eps = 1e-6
+    steps = eps * np.eye(len(theta))
+    values = np.asarray(jax.jit(jax.vmap(f))(jnp.concatenate([theta + steps, theta - steps])))
+    fd = ((values[: len(theta)] - values[len(theta) :]) / (2 * eps)).T
+    for name, gi, fdi in zip(("peak_F_u", "iae_pos"), g, fd, strict=True):
+        assert np.abs(fdi).max() > 1e-2, name  # the inputs move the metric
+        np.testing.assert_allclose(gi, fdi, rtol=1e-5, atol=1e-7 * np.abs(fdi).max(), err_msg=name)
