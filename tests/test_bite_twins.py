@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from conftest import PAPER
+from test_systems import GENERIC, rel_diff
 
 from auvjax.sim import config, engine, executors, kernels
 from auvjax.studies import guard, step
@@ -127,3 +128,45 @@ def test_twin_gradients_of_the_peak_force_and_the_integrated_error_match_finite_
     for name, gi, fdi in zip(("peak_F_u", "iae_pos"), g, fd, strict=True):
         assert np.abs(fdi).max() > 1e-2, name  # the inputs move the metric
         np.testing.assert_allclose(gi, fdi, rtol=1e-5, atol=1e-7 * np.abs(fdi).max(), err_msg=name)
+
+
+@pytest.mark.parametrize(
+    "stress",
+    [
+        {"V_C_hat": 0.3, "beta_C_hat": 1.0},
+        {"noise_pos": 0.05, "noise_psi": 0.01, "noise_vel": 0.02, "noise_r": 0.005},
+    ],
+    ids=["estimate", "noise"],
+)
+def test_twin_the_generic_system_gives_the_fast_kernels_metrics_under_a_current_estimate_and_noise(stress):
+    """Twin of test_systems.py::test_generic_system_gives_the_fast_kernels_metrics_in_float64's slow
+    cases (a wrong current estimate, sensor noise): the 12-state System with the paper's law and
+    the fast error kernel, two discretisations of one ODE, agree to 1e-8 (1e-7 with noise, the
+    same draws in both) and, deterministic, their difference falls with order 4 in dt (a quarter
+    of the step: 256x at order 4; > 50 asked, measured 264); six of its cases over 5 s, on the
+    light kernels."""
+    rng = np.random.default_rng(1)
+    n = 24
+    cases = pd.DataFrame(
+        {
+            "x0": rng.uniform(-4, 10, n),
+            "y0": rng.uniform(-2, 12, n),
+            "psi0": rng.uniform(-3, 3, n),
+            "V_C": rng.uniform(0, 1, n),
+            "beta_C": rng.uniform(0, 6, n),
+            "k1": rng.uniform(0.5, 2, n),
+        }
+    )[:6]
+    one = executors.Local(kernels.local_devices()[:1], light=True)
+    stochastic = "noise_pos" in stress
+    diffs = []
+    for dt in (0.0025,) if stochastic else (0.01, 0.0025):
+        sim = config.SimConfig(t_final=5.0, dt=dt, dtype="float64", tail=2.5)
+        fast, _ = engine.run(cases, stress, sim, PAPER, executor=one)
+        gen, _ = engine.run(cases, stress, sim, GENERIC, executor=one)
+        assert (fast["status"] == gen["status"]).all()
+        assert (fast["settling_time"] == gen["settling_time"]).all()
+        diffs.append(rel_diff(fast, gen))
+    assert diffs[-1] < (1e-7 if stochastic else 1e-8)
+    if not stochastic:
+        assert diffs[0] / diffs[1] > 50
