@@ -170,3 +170,86 @@ def test_twin_the_generic_system_gives_the_fast_kernels_metrics_under_a_current_
     assert diffs[-1] < (1e-7 if stochastic else 1e-8)
     if not stochastic:
         assert diffs[0] / diffs[1] > 50
+
+
+def test_twin_the_checks_gradient_search_tests_the_bound_on_the_cases_it_finds(monkeypatch):
+    """Twin of test_falsify.py::test_check_with_gradient_search_tests_the_bound_on_the_worst_cases_found
+    (which runs a 120 s check and a 16-restart search): check.gradient_search's own logic, with
+    the search (tested against known worst cases in test_falsify.py) replaced by one that reports
+    a planted worst case. It searches the judged gain set whose tail error came closest to its
+    Lyapunov bound (not a current-free or undecided one, whatever their ratio), holds that row's
+    gains and r_d fixed, and judges the case found against the Lyapunov bound at the found
+    current: above bound + tol_zero it is a counterexample, found by the gradient search; below,
+    none, and the ratio is reported."""
+    from auvjax import Gains
+    from auvjax.studies import check, falsify
+    from auvjax.systems import theorem
+
+    gains = [Gains.tied(k1=k1, k3=k3, k4=2.0) for k1, k3 in ((0.6, 1.0), (1.2, 3.0), (0.9, 2.0), (1.5, 0.5))]
+    table = pd.DataFrame([g._asdict() for g in gains]).assign(
+        r_d=[0.3, 0.4, 0.5, 0.35],
+        V_C=[0.0, 0.3, 0.3, 0.3],  # row 0: no current (the bound claim is not judged there)
+        decided=[True, True, False, True],  # row 2: undecided
+        covers_period=True,
+    )
+    table["lyapunov_bound"] = theorem.lyapunov_bound(
+        Gains(*(table[k] for k in Gains._fields)), table["r_d"], 0.3
+    )
+    table["tail_pos_err"] = table["lyapunov_bound"] * [5.0, 0.5, 9.0, 0.2]  # judged: rows 1 (0.5), 3
+    cfg = check.CheckConfig(samples=4)
+    want = theorem.lyapunov_bound(gains[1], 0.4, 0.45)
+    for found, counter in ((1.2 * want, True), (0.9 * want, False)):
+        searched = []
+
+        def search(scfg, system=None, found=found, searched=searched):
+            searched.append(dict(scfg.fixed))
+            case = {**dict(scfg.fixed), "V_C": 0.45, "beta_C": 1.0}
+            return {"gradient": {"best": found, "inputs": case}, "random": {"best": 0.0, "inputs": case}}
+
+        monkeypatch.setattr(falsify, "search", search)
+        report = check.gradient_search({"counterexamples": []}, table, cfg, top=1, budget=48)
+        assert len(searched) == 1 and searched[0]["r_d"] == 0.4
+        assert {k: searched[0][k] for k in Gains._fields} == pytest.approx(gains[1]._asdict(), rel=1e-12)
+        gs = report["gradient_search"]
+        assert gs["gain_sets"] == 1 and gs["max_tail_over_lyapunov_bound"] == pytest.approx(found / want)
+        assert gs["cases"][0]["lyapunov_bound"] == pytest.approx(want, rel=1e-12)
+        if counter:
+            (c,) = report["counterexamples"]
+            assert c["failed"] == ["within_lyapunov_bound"] and c["found_by"] == "gradient search"
+        else:
+            assert report["counterexamples"] == []
+
+
+def test_twin_a_stressed_worst_case_reproduces_in_the_engine_and_the_twelve_state_loop():
+    """Twin of test_falsify.py::test_stressor_search_reproduces_in_the_engine_and_the_twelve_state_loop
+    without the search (its gradient with twenty searched inputs takes 20 s to compile): a point
+    of the stressor search's space (model error, a current estimate), reported as the search
+    reports its best (falsify._inputs, with gains and r_d held fixed off the defaults), the value
+    the search ascends there; the reproducer's engine run gives that value, and the 12-state
+    System's trajectory's tail its maximum."""
+    import jax
+    import jax.numpy as jnp
+
+    from auvjax import TwelveState
+    from auvjax.studies import falsify
+    from auvjax.systems import yang_li
+
+    fixed = (("k1", 1.5), ("k2", 1.5 * 50.0 / 31.43), ("k3", 2.0), ("k4", 1.5), ("r_d", 0.3))
+    cfg = falsify.SearchConfig(
+        t_final=4.0,
+        tail=1.0,
+        dt=0.005,
+        fixed=fixed,
+        search=(*falsify.BOXED, "V_C", "beta_C", *falsify.STRESSOR_SEARCH),
+    )
+    theta = jnp.asarray(np.random.default_rng(5).normal(0, 1, len(cfg.search)))
+    value = float(jax.jit(lambda t: falsify.objective(t, cfg))(theta))
+    inputs = falsify._inputs(np.asarray(theta), cfg)
+    assert {"m11_factor", "V_C_hat", "beta_C_hat"} <= set(inputs) and inputs["k1"] == 1.5
+    result = {"gradient": {"best": value, "inputs": inputs}, "random": {"best": -np.inf, "inputs": None}}
+    worst = falsify.reproducer(result, cfg)
+    assert worst["found_by"] == "gradient" and worst["status"] == "ok"
+    assert worst["metrics"]["tail_pos_err"] == pytest.approx(value, rel=1e-6)  # the engine agrees
+    df = falsify.trajectory(worst["inputs"], cfg, TwelveState(yang_li.CONTROLLER), save_every=1)
+    pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()
+    assert pos[-round(1.0 / 0.005) - 1 :].max() == pytest.approx(value, rel=1e-3)  # and the 12-state loop
