@@ -173,7 +173,7 @@ COMPUTATIONS = (
     ("auvjax.studies.bench", "benchmark"),
     ("auvjax.studies.tune", "tune"),
     ("auvjax.studies.certify", "certify"),
-    ("auvjax.studies.iss", "iss_table"),
+    ("auvjax.studies.iss", "iss_runs"),
 )
 
 

@@ -269,3 +269,10 @@ def test_the_working_directory_is_looked_in_after_the_spec(d, tmp_path):
     (tmp_path / "bad_input_law_cwd.py").write_text(LAW)
     found = registry.resolve_controller("bad_input_law_cwd:control", (d / "specs", tmp_path))
     assert found.gains == (("k1", 1.0), ("k2", 1.59), ("k3", 3.0), ("k4", 2.0))
+
+
+def test_tune_looks_up_a_controller_flag_next_to_the_spec(d):
+    """tune, run from another folder, found the module only in the working directory."""
+    (d / "specs" / "tune.toml").write_text("[random]\nsamples = 8\nV_C = { uniform = [0.0, 0.3] }\n")
+    with pytest.raises(Ran):  # it resolved, and reached its computation
+        main(["tune", "specs/tune.toml", "--controller", "bad_input_law:control", "--out", "o"], d)

@@ -203,7 +203,7 @@ def _cli(capsys, *words):
 
 def test_cli_writes_the_tube_and_the_sandwich(tmp_path, capsys):
     out = tmp_path / "c"
-    words = ["--t-final", "8", "--tail", "4", "--dt", "0.05", "--partitions", "2", "--samples", "300"]
+    words = ["--dt", "0.05", "--partitions", "2", "--samples", "300", "--no-progress"]
     code, stdout, err = _cli(
         capsys, *words, "--restarts", "2", "--search-steps", "2", "--sandwich", "0.3", "--out", str(out)
     )
@@ -211,12 +211,34 @@ def test_cli_writes_the_tube_and_the_sandwich(tmp_path, capsys):
     rec = json.loads((out / "certify.json").read_text())
     for key in ("t", "pos_err_bound", "ultimate_bound", "soundness", "settings", "partitions", "wall_time_s"):
         assert key in rec
-    assert len(rec["t"]) == len(rec["pos_err_bound"]) and rec["t"][-1] == pytest.approx(8.0)
+    assert rec["stability"]["verdict"] == "converges" and rec["covers"] == ["rk4-steps"]
+    assert rec["not_covered"] == ["ode", "rounding", "for-ever"]
+    assert len(rec["t"]) == len(rec["pos_err_bound"]) and rec["t"][-1] == pytest.approx(80.0)
     assert rec["samples_inside"] and rec["found"]["worst"] <= rec["ultimate_bound"]
     assert [r["V_C"] for r in rec["sandwich"]] == [0.3]
     assert all(r["found"] <= r["certified"] for r in rec["sandwich"])
     assert (out / "tube.png").stat().st_size > 10_000 and (out / "sandwich.png").stat().st_size > 10_000
     assert "certified" in stdout
+
+
+def test_a_tube_on_a_short_horizon_or_an_unstable_loop_gives_no_ultimate_bound(tmp_path, capsys):
+    """8 s, where the slowest mode needs 21 s to decay: the tube is kept (it bounds [0, 8] s) but no
+    ultimate bound is printed as valid, exit 1; likewise for a loop whose linearisation is unstable
+    (the weakly damped vehicle at r_d = 0.4), whose tube grows."""
+    short = ["--t-final", "8", "--tail", "4", "--dt", "0.05", "--partitions", "2", "--samples", "50"]
+    code, stdout, err = _cli(
+        capsys, *short, "--restarts", "0", "--sandwich", "", "--out", str(tmp_path / "s")
+    )
+    rec = json.loads((tmp_path / "s" / "certify.json").read_text())
+    assert code == 1 and rec["ultimate_bound"] is None and rec["stability"]["verdict"] == "undecided"
+    assert "no ultimate bound" in stdout and "certified" not in stdout.split("no ultimate bound")[0]
+    weak = ["--m11", "31.9", "--m22", "60.5", "--m33", "7.45", "--d11", "1.6", "--d22", "3", "--d33", "7.5"]
+    words = [*weak, "--ud", "1.5", "--dt", "0.05", "--partitions", "2", "--samples", "50", "--restarts", "0"]
+    code, stdout, err = _cli(capsys, *words, "--sandwich", "", "--out", str(tmp_path / "w"))
+    rec = json.loads((tmp_path / "w" / "certify.json").read_text())
+    assert code == 1 and rec["ultimate_bound"] is None and rec["stability"]["verdict"] == "does-not-converge"
+    assert rec["stability"]["evidence"]["tube_growth_into_tail"] > 1  # the tube itself grows
+    assert rec["samples_inside"] and "no ultimate bound exists" in stdout
 
 
 @pytest.mark.parametrize(

@@ -186,10 +186,12 @@ def test_conditions_cli_json_and_exit_codes():
     assert ok.returncode == 0
     v = json.loads(ok.stdout)
     assert v["holds"] is True and v["failed"] == [] and set(v["margins"]) == set(theorem.CONDITIONS)
-    assert bad.returncode == 0
+    assert bad.returncode == 1  # a failed condition: exit 1, so that a script can test it
     v = json.loads(bad.stdout)
     assert v["holds"] is False and "k2>k1*r_d" in v["failed"] and v["margins"]["k2>k1*r_d"] < 0
-    assert text.returncode == 0 and "FAILS  (12) C>0" in text.stdout
+    assert text.returncode == 1 and "FAILS  (12) C>0" in text.stdout
+    lo, hi = theorem.k1_interval(0.4)  # k1 = 3 is outside; the interval is said
+    assert f"for {lo:.4g} < k1 < {hi:.4g}" in text.stdout and not lo < 3 < hi
     for args, res in zip(refusals, refused, strict=True):
         assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, args
 

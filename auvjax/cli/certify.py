@@ -90,6 +90,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="comma-separated speeds for sandwich.png ('' for none; default: 0.25, 0.5, 1, 2.5, 5 x vc-max)",
     )
     add_seed(p, "(default: %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar over the tube's cells")
     add_vehicle_flags(p, gains=True, rd=True)
     add_out(p, "results/certify")
     return p
@@ -174,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
         pending = "the sampled check, the search and the sandwich had not finished"
         (out / "certify.json").write_text(json.dumps({**record, "checks": pending}, indent=2) + "\n")
 
-    result = certify.certify(cfg, checks, keep)
+    result = certify.certify(cfg, checks, keep, progress=not args.no_progress)
     written = certify.write(result, cfg, checks, out, vehicle)
     rec, tb, found = result["record"], result["tube"], result["found"]
     diagnosis = result["stability"]

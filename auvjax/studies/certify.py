@@ -36,10 +36,13 @@ makes most of the problem exact:
    ``L``. It shrinks with the square of the cells' width. Boxes would wrap as the loop rotates;
    the modal 2-norm contracts as the loop does. The tube is the maximum over cells.
 
-Soundness: for the RK4-discretised model at the step used, at every step, computed in float64
-without outward rounding (a relative margin of :data:`MARGIN` is added for rounding). The ODE
-itself is not enclosed (RK4's truncation error is not bounded here). Saturation is not supported:
-it breaks the linearity of 2.
+Soundness (:data:`SOUNDNESS`, and ``covers`` in ``certify.json``: ``"rk4-steps"``): for the
+RK4-discretised model at the step used, at every step, computed in float64 without outward
+rounding (a relative margin of :data:`MARGIN` is added for rounding). Not covered: the ODE
+(RK4's truncation error is not enclosed, nor the times between steps), rounding rigorously, and
+the time after ``t_final`` (the ultimate bound is the tube's largest value over the tail window;
+it is reported only when the loop is judged to converge and the tube contracts into that
+window, :func:`diagnose`). Saturation is not supported: it breaks the linearity of 2.
 """
 
 from __future__ import annotations
@@ -550,16 +553,17 @@ def tube(cfg: CertifyConfig) -> Tube:
     return tubes(cfg, (cfg.vc_max,))[0]
 
 
-def tubes(cfg: CertifyConfig, speeds) -> list[Tube]:
+def tubes(cfg: CertifyConfig, speeds, progress: bool = False) -> list[Tube]:
     """The tubes of ``cfg`` with each of ``speeds`` as the largest current, in one pass: only the
     support function and the remainder's weights depend on the speed (the loop is linear in the
-    current), so the propagation is shared. ``seconds`` is the whole pass's."""
+    current), so the propagation is shared. ``seconds`` is the whole pass's; ``progress``: a bar
+    over the heading cells, with its estimate of the time left."""
     cfg.validate()
     for V in speeds:
         _replace(cfg, vc_max=float(V)).validate()
     t0 = time.perf_counter()
     with jax.enable_x64(True):
-        t, total, cen, dev, n_cells = _tube(cfg, np.asarray(speeds, float))
+        t, total, cen, dev, n_cells = _tube(cfg, np.asarray(speeds, float), progress)
     seconds = time.perf_counter() - t0
     return [Tube(t, total[i], cen[i], dev[i], n_cells, seconds) for i in range(len(speeds))]
 
@@ -631,7 +635,7 @@ CELL_CHUNK = 16
 MAX_CELL_STEPS = 20_000_000
 
 
-def _tube(cfg: CertifyConfig, speeds: np.ndarray):
+def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False):
     n, h = cfg.steps
     mats = jnp.asarray(system_matrices(cfg))
     T, blocks = basis(cfg, np.asarray(mats[0]))
@@ -667,13 +671,18 @@ def _tube(cfg: CertifyConfig, speeds: np.ndarray):
         eps0 = _col_norms(absTinv @ E0, idx)
         return propagate(sys, centre, half, Psi0, J0, eps0, T, blocks, emit)
 
+    from tqdm import tqdm
+
     kernel = jax.jit(jax.vmap(run_cell))
     chunk = min(CELL_CHUNK, len(centres))
     parts = []
-    for s in range(0, len(centres), chunk):
-        part = centres[s : s + chunk]
-        cen, dev = kernel(jnp.asarray(pad_rows(part, chunk)))
-        parts.append((np.asarray(cen)[: len(part)], np.asarray(dev)[: len(part)]))
+    bar = tqdm(total=len(centres), unit="cell", desc="tube", disable=None if progress else True)
+    with bar:
+        for s in range(0, len(centres), chunk):
+            part = centres[s : s + chunk]
+            cen, dev = kernel(jnp.asarray(pad_rows(part, chunk)))
+            parts.append((np.asarray(cen)[: len(part)], np.asarray(dev)[: len(part)]))
+            bar.update(len(part))
     cen = np.concatenate([p[0] for p in parts])
     dev = np.concatenate([p[1] for p in parts])
     total = (cen + dev) * (1 + MARGIN) + MARGIN  # (cells, n + 1, k)
@@ -887,12 +896,15 @@ def reference_bounds(cfg: CertifyConfig, V_C) -> tuple[np.ndarray, np.ndarray]:
 
 
 SOUNDNESS = (
-    "For every case in the box and current set, |(x_e, y_e)| of the paper's nominal loop integrated "
-    "by the engine's classical RK4 at the step dt is at most pos_err_bound at every step; each entry "
-    "of t stands for the steps since the previous entry (the bound is their largest). Guaranteed for "
-    "the RK4-discretised model, not the ODE (RK4's truncation error is not enclosed), computed in "
-    "float64 without outward rounding (a relative margin of {margin:g} is added for rounding)."
+    "For every case in the box and the current set, |(x_e, y_e)| of the paper's nominal loop as the "
+    "engine integrates it (classical RK4 at the step dt) is at most pos_err_bound at every step time "
+    "from 0 to t_final; not covered: the ODE between or at the steps (RK4's truncation error is not "
+    "enclosed), rounding (float64 without outward rounding, a relative margin of {margin:g} added), "
+    "and any time after t_final (ultimate_bound is the largest bound over the tail window)."
 )
+#: What a tube's guarantee covers, by name (``covers``), of everything a proof could cover.
+COVERS = ("rk4-steps",)
+GUARANTEES = ("rk4-steps", "ode", "rounding", "for-ever")
 
 
 def tube_record(cfg: CertifyConfig, tb: Tube, save_points: int = 1000) -> dict:
@@ -912,6 +924,8 @@ def tube_record(cfg: CertifyConfig, tb: Tube, save_points: int = 1000) -> dict:
         "ultimate_bound": tb.ultimate(cfg.tail),
         "tail": cfg.tail,
         "soundness": SOUNDNESS.format(margin=MARGIN),
+        "covers": list(COVERS),
+        "not_covered": [g for g in GUARANTEES if g not in COVERS],
         "lyapunov_bound": float(lyap),
         "analytic_bound": float(analytic),
         "tail_parts": {
@@ -988,16 +1002,17 @@ class Checks:
             )
 
 
-def certify(cfg: CertifyConfig, checks: Checks = Checks(), on_tube=None) -> dict:
+def certify(cfg: CertifyConfig, checks: Checks = Checks(), on_tube=None, progress: bool = False) -> dict:
     """The tube of ``cfg``, its check against sampled engine trajectories and a gradient search,
     and the sandwich (found <= certified <= Lyapunov) at the checks' speeds. ``on_tube(record)``
     is called with the tube's record as soon as it is computed (so a caller can keep it if the
-    checks are interrupted). Returns ``{"tube", "found", "record"}``."""
+    checks are interrupted); ``progress``: a bar over the tube's cells. Returns ``{"tube", "found",
+    "record", "stability"}``."""
     cfg.validate()
     checks.validate(cfg)
     speeds = (cfg.vc_max, *checks.speeds(cfg))
     samples, restarts, steps, seed = checks.samples, checks.restarts, checks.search_steps, checks.seed
-    all_tubes = tubes(cfg, speeds)
+    all_tubes = tubes(cfg, speeds, progress)
     tb = all_tubes[0]
     record = tube_record(cfg, tb)
     if on_tube is not None:

@@ -256,7 +256,8 @@ def judge(
         tol = sim.settle_tol if tol is None else tol
         need = decay_needed(rows["peak_err"], decades, tol) if "peak_err" in rows else decades
         settle = theorem.settle_time_linear(gains, r_d, need, vehicle)
-        verdicts = np.where(settle <= sim.t_final - sim.tail, "linearisation-stable", "horizon-short")
+        short = settle * (1 - 1e-9) > sim.t_final - sim.tail  # (the tolerance of horizon.shortfalls)
+        verdicts = np.where(short, "horizon-short", "linearisation-stable")
         out[linear] = np.where(lin["stable"], verdicts, "linearisation-unstable")
     out[status == "diverged"] = "diverged"
     out[status == "nonfinite"] = "nonfinite"

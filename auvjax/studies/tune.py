@@ -100,9 +100,13 @@ def default_spec() -> Spec:
 
 
 def with_controller(spec: Spec, name: str) -> Spec:
-    """The spec with another controller (a shipped name, or an import path looked up in the
-    working directory)."""
-    base_dir = str(Path.cwd()) if ":" in name else spec.system.base_dir
+    """The spec with another controller (a shipped name, or an import path looked up next to the
+    spec, then in the working directory, then on ``sys.path``)."""
+    if ":" in name:
+        own = spec.system.base_dir
+        base_dir = (*((own,) if isinstance(own, str) else tuple(own or ())), str(Path.cwd()))
+    else:
+        base_dir = spec.system.base_dir
     choice = SystemChoice((name,), spec.system.plant, spec.system.kernel, base_dir)
     choice.systems()  # refused here if it does not resolve
     return dataclasses.replace(spec, system=choice)
