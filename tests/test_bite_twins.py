@@ -8,7 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 from conftest import PAPER
-from test_systems import GENERIC, rel_diff
+from test_sweep import KILL_SPEC
+from test_systems import GENERIC, STRESSORS, rel_diff
 
 from auvjax.sim import config, engine, executors, kernels
 from auvjax.studies import guard, step
@@ -132,10 +133,7 @@ def test_twin_gradients_of_the_peak_force_and_the_integrated_error_match_finite_
 
 @pytest.mark.parametrize(
     "stress",
-    [
-        {"V_C_hat": 0.3, "beta_C_hat": 1.0},
-        {"noise_pos": 0.05, "noise_psi": 0.01, "noise_vel": 0.02, "noise_r": 0.005},
-    ],
+    [STRESSORS[2], STRESSORS[4]],
     ids=["estimate", "noise"],
 )
 def test_twin_the_generic_system_gives_the_fast_kernels_metrics_under_a_current_estimate_and_noise(stress):
@@ -253,3 +251,49 @@ def test_twin_a_stressed_worst_case_reproduces_in_the_engine_and_the_twelve_stat
     df = falsify.trajectory(worst["inputs"], cfg, TwelveState(yang_li.CONTROLLER), save_every=1)
     pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()
     assert pos[-round(1.0 / 0.005) - 1 :].max() == pytest.approx(value, rel=1e-3)  # and the 12-state loop
+
+
+class Killed(BaseException):
+    """The run stopped between two chunks (a BaseException: no handler of the sweep's catches it)."""
+
+
+def test_twin_resume_after_an_interruption_reuses_every_finished_chunk_and_equals_an_uninterrupted_run(
+    tmp_path, monkeypatch
+):
+    """Twin of test_sweep.py::test_resume_after_a_kill_equals_an_uninterrupted_run (a SIGKILLed
+    256-chunk CLI sweep), in this process on its spec at 256 cases over 2 s: the run stops after
+    its third chunk is written; the same sweep into that folder is refused without resume, naming
+    it, and resumed reuses exactly the chunks that were written and gives the uninterrupted run's
+    table. (A real kill, a stale lock and damaged chunks: test_safety.py's default test.)"""
+    from auvjax.sim import store as store_mod
+    from auvjax.studies import sweep
+
+    text = KILL_SPEC.replace("t_final = 30.0", "t_final = 2.0").replace("dt = 0.01", "dt = 0.02")
+    spec = spec_mod.parse(
+        tomllib.loads(text.replace("linspace = [0.0, 1.0, 64]", "linspace = [0.0, 1.0, 4]"))
+    )
+    same = {"chunk": 16, "progress": False, "devices": kernels.local_devices()[:1]}
+    write = store_mod.ChunkStore.write
+    written = []
+
+    def stop_after_three(self, i, df):
+        if len(written) == 3:
+            raise Killed
+        write(self, i, df)
+        written.append(i)
+
+    out = tmp_path / "killed"
+    with monkeypatch.context() as m:
+        m.setattr(store_mod.ChunkStore, "write", stop_after_three)
+        with pytest.raises(Killed):
+            sweep.run_sweep(spec, out, **same)
+    assert not (out / "results.parquet").exists()
+    assert len(list((out / "results").glob("part-*.parquet"))) == 3 < spec.n_cases // 16
+    with pytest.raises(InvalidInput, match="3 finished chunk\\(s\\) of an unfinished run; pass resume"):
+        sweep.run_sweep(spec, out, **same)
+    meta = sweep.run_sweep(spec, out, resume=True, **same)
+    assert meta["chunks_resumed"] == 3  # every finished chunk reused, none lost
+    sweep.run_sweep(spec, tmp_path / "clean", **same)
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(out / "results.parquet"), pd.read_parquet(tmp_path / "clean" / "results.parquet")
+    )
