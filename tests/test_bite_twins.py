@@ -297,3 +297,32 @@ def test_twin_resume_after_an_interruption_reuses_every_finished_chunk_and_equal
     pd.testing.assert_frame_equal(
         pd.read_parquet(out / "results.parquet"), pd.read_parquet(tmp_path / "clean" / "results.parquet")
     )
+
+
+def test_twin_falsify_searches_the_vehicle_its_flags_give(tmp_path, monkeypatch, capsys):
+    """Twin of test_cli_vehicle.py::test_studies_run_the_given_vehicle_and_name_it[falsify] (a
+    48-simulation search in a subprocess): the command, run in this process up to its search
+    (conftest.stop_before_computing), hands the search the vehicle, u_d and r_d of its flags and
+    the paper's gains with k2 tied for that vehicle (10), not the paper's vehicle."""
+    from conftest import Ran, stop_before_computing
+    from test_cli_vehicle import FLAGS, REMUS
+
+    from auvjax import cli
+    from auvjax.studies import falsify
+
+    searched = []
+
+    def search(cfg, system=None):
+        searched.append(cfg)
+        raise Ran
+
+    stop_before_computing(monkeypatch, tmp_path)
+    monkeypatch.setattr(falsify, "search", search)
+    with pytest.raises(Ran):
+        cli.main(["falsify", "--rd", "0.2", "--budget", "48", "--restarts", "8", *FLAGS, "--out", "o"])
+    (cfg,) = searched
+    fixed = dict(cfg.fixed)
+    assert {k: fixed[k] for k in REMUS} == REMUS and fixed["u_d"] == 1.5 and fixed["r_d"] == 0.2
+    assert (fixed["k1"], fixed["k3"], fixed["k4"]) == (1.0, 3.0, 2.0)
+    assert fixed["k2"] == pytest.approx(REMUS["m11"] / REMUS["m22"], rel=1e-12)
+    assert (cfg.budget, cfg.restarts) == (48, 8)
