@@ -191,3 +191,27 @@ def test_the_commands_say_the_weak_loop_does_not_converge(tmp_path):
     ):
         assert res.returncode == 2 and words in res.stderr, res.stderr
         assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+USER_LAW = """from auvjax import Params, Gains
+from auvjax.systems.yang_li import control as paper_control
+
+
+def control(y, model, *, k1=1.0, k2=1.59, k3=3.0, k4=2.0):
+    return paper_control(y, Params(model.vehicle, Gains(k1, k2, k3, k4), model.current))
+"""
+
+
+def test_check_does_not_count_a_missing_v3_as_a_counterexample(tmp_path):
+    """A user's implementation of laws (3), (4) reports no V3 (NaN): the claim is not judged
+    (it counted as failed: 'COUNTEREXAMPLES: 4' where the paper's law on the same cases had none)."""
+    (tmp_path / "user_law.py").write_text(USER_LAW)
+    (res,) = auvjax_together(
+        [(["check", "--controller", "user_law:control", "--samples", "24", "--out", "o"], {"cwd": tmp_path})],
+        timeout=600,
+    )
+    report = json.loads((tmp_path / "o" / "check.json").read_text())
+    v3 = report["guarantee"]["claims"]["V3_nonincreasing"]
+    assert v3["applies"] is False and v3["n_cases"] == 0 and not v3["undecided"]
+    assert report["counterexamples"] == [] and "V3_nonincreasing: not judged" in res.stdout
+    assert res.returncode == 0, res.stderr

@@ -161,6 +161,9 @@ def summarise(report: dict, cfg, epsilon: float | None, out, name: str, spell=No
         "check's sampling distribution, not a worst case over the box:"
     )
     for c, v in g["claims"].items():
+        if not v.get("applies", True):
+            print(f"  {c}: not judged ({name} reports no V3)")
+            continue
         if v["undecided"]:
             print(f"  {c}: undecided (judged on 0 cases; {v['judged_on']})")
             continue

@@ -205,7 +205,8 @@ def evaluate(cases: pd.DataFrame, cfg: CheckConfig, system: System | None = None
         | (out["V_C"] == 0)
         | (out["tail_pos_err"] <= out["lyapunov_bound"] + cfg.tol_zero)
     )
-    out["V3_nonincreasing"] = out["max_V3_rise"] <= cfg.v3_tol * (1 + v3_0)
+    # NaN: a law without the paper's V3 (a user's implementation of (3), (4)): not judged, not failed
+    out["V3_nonincreasing"] = out["max_V3_rise"].isna() | (out["max_V3_rise"] <= cfg.v3_tol * (1 + v3_0))
     return out
 
 
@@ -316,7 +317,7 @@ def horizon_needed(table: pd.DataFrame, cfg: CheckConfig) -> dict:
 
 def undecided(report: dict) -> list[str]:
     """The claims judged on no case: the check says nothing about them, so it fails."""
-    return [c for c, v in report["guarantee"]["claims"].items() if v["n_cases"] == 0]
+    return [c for c, v in report["guarantee"]["claims"].items() if v["undecided"]]
 
 
 #: The (conditional) distribution each claim's bound is about.
@@ -325,12 +326,13 @@ JUDGED_ON = {
     "converges": "cases with V_C = 0 whose slowest linear mode decays within the horizon",
     "within_lyapunov_bound": "cases with V_C > 0 whose slowest linear mode decays within the horizon "
     "and whose tail window covers a period 2 pi / r_d",
-    "V3_nonincreasing": "every case",
+    "V3_nonincreasing": "every case whose law reports the paper's V3 (a law without it: none)",
 }
 
 
 def judged(table: pd.DataFrame) -> dict[str, np.ndarray]:
-    """Per claim, the cases it is judged on: every case for ``bounded`` and ``V3_nonincreasing``;
+    """Per claim, the cases it is judged on: every case for ``bounded``, every case with a V3 for
+    ``V3_nonincreasing``;
     the current-free decided cases for ``converges``, the decided ones under a current whose tail
     window covers a period ``2 pi / r_d`` for
     ``within_lyapunov_bound``."""
@@ -341,7 +343,7 @@ def judged(table: pd.DataFrame) -> dict[str, np.ndarray]:
         "bounded": every,
         "converges": decided & zero,
         "within_lyapunov_bound": decided & table["covers_period"].to_numpy() & ~zero,
-        "V3_nonincreasing": every,
+        "V3_nonincreasing": ~table["max_V3_rise"].isna().to_numpy(),
     }
 
 
@@ -357,8 +359,10 @@ def guarantee(table: pd.DataFrame, cfg: CheckConfig, planted: bool = False) -> d
     for c in CLAIMS:
         n = int(masks[c].sum())
         k = int((~table[c].to_numpy() & masks[c]).sum())
+        applies = c != "V3_nonincreasing" or table["max_V3_rise"].notna().any()
         claims[c] = {
-            "undecided": n == 0,
+            "undecided": n == 0 and applies,
+            "applies": bool(applies),
             "n_cases": n,
             "counterexamples": k,
             "epsilon": confidence_mod.upper_bound(k, n, per),
