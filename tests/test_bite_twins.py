@@ -326,3 +326,28 @@ def test_twin_falsify_searches_the_vehicle_its_flags_give(tmp_path, monkeypatch,
     assert (fixed["k1"], fixed["k3"], fixed["k4"]) == (1.0, 3.0, 2.0)
     assert fixed["k2"] == pytest.approx(REMUS["m11"] / REMUS["m22"], rel=1e-12)
     assert (cfg.budget, cfg.restarts) == (48, 8)
+
+
+def test_twin_any_case_of_a_stressed_sweep_can_be_rerun(tmp_path):
+    """Twin of test_cli_vehicle.py::test_any_case_of_a_stressed_sweep_can_be_rerun_and_drawn (a CLI
+    sweep and two CLI re-runs with their figures), in this process over 4 s: one case of each
+    controller of a float32 sweep under saturation, a wrong current estimate, heading noise and a
+    Gauss-Markov current, re-run by the trajectory study with its draw keys, gives back its row:
+    the peak surge force (within the limit) and the final position error."""
+    from test_cli_vehicle import STRESSED
+
+    from auvjax.studies import sweep, trajectory
+
+    text = STRESSED.replace("t_final = 10.0", "t_final = 4.0").replace("tail = 5.0", "tail = 2.0")
+    # no trajectories saved by the sweep (the re-run is what is tested): two compilations fewer
+    spec = spec_mod.parse(tomllib.loads(text.replace("trajectories = [1]\n", "worst_trajectories = 0\n")))
+    sweep.run_sweep(spec, tmp_path / "sw", progress=False, devices=kernels.local_devices()[:1])
+    table = pd.read_parquet(tmp_path / "sw" / "results.parquet")
+    series = trajectory.run_cases(spec, [1, 6], every=1)
+    assert table["controller"].iloc[1] != table["controller"].iloc[6]
+    for c, ts in series.items():
+        row = table.iloc[c]
+        assert row["peak_F_u"] <= 350.0
+        # a float32 sweep: other compiled shapes round differently, to about 1e-6 relative
+        assert np.abs(ts["F_u"]).max() == pytest.approx(row["peak_F_u"], rel=2e-5)
+        assert np.hypot(ts["x_e"], ts["y_e"]).iloc[-1] == pytest.approx(row["final_pos_err"], rel=2e-5)
