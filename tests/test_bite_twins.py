@@ -351,3 +351,67 @@ def test_twin_any_case_of_a_stressed_sweep_can_be_rerun(tmp_path):
         # a float32 sweep: other compiled shapes round differently, to about 1e-6 relative
         assert np.abs(ts["F_u"]).max() == pytest.approx(row["peak_F_u"], rel=2e-5)
         assert np.hypot(ts["x_e"], ts["y_e"]).iloc[-1] == pytest.approx(row["final_pos_err"], rel=2e-5)
+
+
+#: tests/test_distributed.py's user law, in a module of another name (the two may share a process).
+BLIND_LAW = """
+from auvjax import Current, Gains, Params
+from auvjax.systems.yang_li import control as paper_control
+
+
+def control(y, model, *, k1=1.0, k3=3.0, k4=2.0):
+    gains = Gains(k1, k1 * model.vehicle.m11 / model.vehicle.m22, k3, k4)
+    return paper_control(y, Params(model.vehicle, gains, Current(0.0, 0.0)))
+"""
+
+#: A worker's part, in a fresh process: unpickle the engine's arguments, run them, pickle the rows.
+WORKER = """
+import sys, cloudpickle
+from auvjax.sim import engine
+system, cases, base, sim = cloudpickle.loads(sys.stdin.buffer.read())
+sys.stdout.buffer.write(cloudpickle.dumps(engine.run(cases, base, sim, system)[0]))
+"""
+
+
+def test_twin_a_users_controller_file_travels_by_value_to_a_process_that_cannot_import_it(tmp_path):
+    """Twin of test_distributed.py::test_a_users_controller_file_runs_on_workers_that_cannot_import_it
+    without a cluster: what the Dask executor ships (executors._ship_user_modules registers the
+    modules imported from the user's files with cloudpickle by value) is unpickled and run in a
+    fresh process in another folder, which cannot import the user's module, and gives the rows
+    computed here."""
+    import subprocess
+    import sys
+
+    import cloudpickle
+
+    from auvjax.sim import executors
+
+    folder, elsewhere = tmp_path / "spec", tmp_path / "elsewhere"
+    folder.mkdir()
+    elsewhere.mkdir()
+    (folder / "bite_blind_law.py").write_text(BLIND_LAW)
+    text = (
+        '[system]\ncontroller = "bite_blind_law:control"\n'
+        "[sim]\nt_final = 2.0\ndt = 0.02\nguard_samples = 0\nworst_trajectories = 0\n"
+        "[grid]\nV_C = { values = [0.0, 0.5] }\nk1 = { values = [0.8, 1.2] }\n"
+    )
+    spec = spec_mod.parse(tomllib.loads(text), text=text, base_dir=folder)
+    system, cases = spec.engine_system(), spec_mod.cases(spec)
+    here, _ = engine.run(cases, spec.base, spec.sim, system)
+    executors._ship_user_modules()
+    payload = cloudpickle.dumps((system, cases, spec.base, spec.sim))
+    env = {k: v for k, v in __import__("os").environ.items() if k != "PYTHONPATH"}
+    blind = subprocess.run(
+        [sys.executable, "-c", "import bite_blind_law"], cwd=elsewhere, capture_output=True, env=env
+    )
+    assert blind.returncode != 0 and b"No module named 'bite_blind_law'" in blind.stderr
+    remote = subprocess.run(
+        [sys.executable, "-c", WORKER],
+        input=payload,
+        cwd=elsewhere,
+        capture_output=True,
+        env=env,
+        timeout=120,
+    )
+    assert remote.returncode == 0, remote.stderr.decode()[-2000:]
+    pd.testing.assert_frame_equal(cloudpickle.loads(remote.stdout), here)
