@@ -415,3 +415,38 @@ def test_twin_a_users_controller_file_travels_by_value_to_a_process_that_cannot_
     )
     assert remote.returncode == 0, remote.stderr.decode()[-2000:]
     pd.testing.assert_frame_equal(cloudpickle.loads(remote.stdout), here)
+
+
+def test_twin_a_sweep_on_a_dask_scheduler_equals_the_local_sweep(tmp_path):
+    """Twin of test_distributed.py::test_sweep_cli_on_a_cluster (a CLI sweep against a scheduler
+    and two worker processes): the same spec run by run_sweep with ``scheduler`` the address of a
+    scheduler whose workers are threads of this process (nothing to start or import), its chunks
+    computed as Dask tasks, equals the local sweep's table."""
+    from conftest import require_module
+
+    distributed = require_module("distributed", "pip install 'auvjax[distributed]'")
+    from auvjax.studies import sweep
+
+    text = (
+        "[sim]\nt_final = 5.0\ndt = 0.02\nguard_samples = 0\nworst_trajectories = 0\n"
+        "[grid]\nV_C = { linspace = [0.0, 1.0, 5] }\n"
+        "[random]\nsamples = 20\nseed = 2\nx0 = { uniform = [-2.0, 2.0] }\n"
+    )
+    spec = spec_mod.parse(tomllib.loads(text), text=text)
+    with distributed.LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=False,
+        protocol="tcp://",
+        host="127.0.0.1",
+        dashboard_address=None,
+    ) as cluster:
+        meta = sweep.run_sweep(
+            spec, tmp_path / "c", chunk=16, progress=False, scheduler=cluster.scheduler_address
+        )
+    assert any("dask worker" in d for d in meta["devices"]), meta["devices"]
+    sweep.run_sweep(spec, tmp_path / "l", chunk=16, progress=False)
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(tmp_path / "c" / "results.parquet"),
+        pd.read_parquet(tmp_path / "l" / "results.parquet"),
+    )
