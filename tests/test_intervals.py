@@ -155,24 +155,26 @@ def test_the_overall_success_rate_has_an_interval_only_when_its_cases_are_a_samp
 # --- the check's guarantee against planted failure rates (tests that bite) -----------------------
 
 #: Per claim, the planted probability that a judged case violates it.
-PLANTED = {"bounded": 0.01, "converges": 0.05, "within_lyapunov_bound": 0.03, "V3_nonincreasing": 0.006}
+PLANTED = {"bounded": 0.01, "converges": 0.05, "within_lyapunov_bound": 0.03, "V3_nonincreasing": 0.007}
 
 
 def _planted_table(rng, n=400):
     """A check's table of ``n`` cases: V_C = 0 in every 4th, undecided every 10th, the tail window
-    short of a period every 5th (fixed, so each claim is judged on a known number of cases), and
-    each claim violated i.i.d. with its PLANTED probability where it is judged; where it is not
-    judged, violated half the time (so that counting those cases would show)."""
+    short of a period every 5th, no V3 reported (a law without one) every 8th (fixed, so each
+    claim is judged on a known number of cases), and each claim violated i.i.d. with its PLANTED
+    probability where it is judged; where it is not judged, violated half the time (so that
+    counting those cases would show)."""
     i = np.arange(n)
     t = pd.DataFrame(
         {"V_C": np.where(i % 4 == 0, 0.0, 0.3), "decided": i % 10 != 9, "covers_period": i % 5 != 4}
     )
+    t["max_V3_rise"] = np.where(i % 8 == 7, np.nan, 0.0)
     zero = t["V_C"].to_numpy() == 0
     judged = {
         "bounded": np.ones(n, bool),
         "converges": t["decided"].to_numpy() & zero,
         "within_lyapunov_bound": t["decided"].to_numpy() & t["covers_period"].to_numpy() & ~zero,
-        "V3_nonincreasing": np.ones(n, bool),
+        "V3_nonincreasing": i % 8 != 7,
     }
     for claim, p in PLANTED.items():
         t[claim] = np.where(judged[claim], rng.random(n) >= p, rng.random(n) >= 0.5)
