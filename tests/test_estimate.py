@@ -110,8 +110,8 @@ def test_the_cli_writes_the_estimate_and_refuses_bad_flags(tmp_path):
 
 def _calibration(spec, seeds, budget=2000):
     """Cross-entropy estimates of P_TRUE from independent seeds: the point estimates, the stated
-    standard errors, whether each stated 95% interval covers ``truth``-to-be, and how many seeds
-    were reported degenerate (no interval)."""
+    standard errors, the stated 95% intervals' ends, and how many seeds were reported degenerate
+    (no interval)."""
     p, se, lo, hi, degenerate = [], [], [], [], 0
     for seed in seeds:
         r = estimate.estimate(spec, estimate.EstimateConfig("tail_pos_err", THRESHOLD, budget, seed=seed))
