@@ -69,6 +69,7 @@ nav:
       - The paper, reproduced: reproduce.md
       - Sweeps: sweep.md
       - Comparing controllers: compare.md
+      - Does it converge? One diagnosis: stability.md
       - Theorem 1, checked: check.md
       - ISS bounds: iss.md
       - Validity regions: regions.md

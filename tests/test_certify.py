@@ -211,8 +211,8 @@ def test_cli_writes_the_tube_and_the_sandwich(tmp_path, capsys):
     rec = json.loads((out / "certify.json").read_text())
     for key in ("t", "pos_err_bound", "ultimate_bound", "soundness", "settings", "partitions", "wall_time_s"):
         assert key in rec
-    assert rec["stability"]["verdict"] == "converges" and rec["covers"] == ["rk4-steps"]
-    assert rec["not_covered"] == ["ode", "rounding", "for-ever"]
+    assert rec["stability"]["verdict"] == "converges" and rec["covers"] == ["rk4-steps", "for-ever"]
+    assert rec["not_covered"] == ["ode", "rounding"]
     assert len(rec["t"]) == len(rec["pos_err_bound"]) and rec["t"][-1] == pytest.approx(80.0)
     assert rec["samples_inside"] and rec["found"]["worst"] <= rec["ultimate_bound"]
     assert [r["V_C"] for r in rec["sandwich"]] == [0.3]
@@ -290,3 +290,31 @@ def test_without_restarts_the_worst_case_found_is_the_sampled_one():
     _, tails = ct.simulate_cases(cases, cfg)
     worst = cases[np.argmax(tails)]
     assert found["worst_case"] == dict(zip(ct.CASE_NAMES, map(float, worst), strict=True))
+
+
+def test_the_bound_after_t_final_holds_for_ever_and_is_the_exact_steady_state():
+    """The invariant set after t_final: trajectories run ten times as long never exceed it from
+    t_final on, and it is within 0.5% of the RK4 loop's exact steady-state worst case (the analytic
+    bound), which the samples reach."""
+    cfg = ct.CertifyConfig(horizon=Horizon(20.0, 0.05, 10.0), partitions=(2, 2))
+    tb = ct.tube(cfg)
+    long = ct._replace(cfg, horizon=Horizon(200.0, 0.05, 180.0))
+    peaks, _ = ct.simulate_cases(ct.draw(long, 3000, seed=6), long)
+    after = peaks[cfg.steps[0] :]
+    _, analytic = ct.reference_bounds(cfg, cfg.vc_max)
+    assert np.all(after <= tb.after), (after.max(), tb.after)
+    assert analytic * 0.999 <= after.max() <= tb.after <= analytic * 1.005
+    assert tb.ultimate(cfg.tail) == max(tb.window(cfg.tail), tb.after)
+    # the steady-state basis is sound at every step too, and tighter than the plain one late
+    peaks_h, _ = ct.simulate_cases(ct.draw(cfg, 3000, seed=6), cfg)
+    assert np.all(peaks_h <= tb.bound)
+
+
+def test_without_an_invariant_set_there_is_no_ultimate_bound():
+    """A horizon so short that what is left of the transient keeps the invariant set from being
+    shown would have no bound for ever; the diagnosis says so rather than report the window's."""
+    cfg = ct.CertifyConfig(horizon=Horizon(10.0, 0.05, 5.0), partitions=(2, 2))
+    tb = ct.tube(cfg)
+    bad = ct.Tube(tb.t, tb.bound, tb.centre, tb.deviation, tb.cells, tb.seconds, math.inf)
+    st = ct.diagnose(cfg, bad)
+    assert st.verdict != "converges" and bad.ultimate(cfg.tail) == math.inf

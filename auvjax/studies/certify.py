@@ -36,13 +36,22 @@ makes most of the problem exact:
    ``L``. It shrinks with the square of the cells' width. Boxes would wrap as the loop rotates;
    the modal 2-norm contracts as the loop does. The tube is the maximum over cells.
 
-Soundness (:data:`SOUNDNESS`, and ``covers`` in ``certify.json``: ``"rk4-steps"``): for the
-RK4-discretised model at the step used, at every step, computed in float64 without outward
-rounding (a relative margin of :data:`MARGIN` is added for rounding). Not covered: the ODE
-(RK4's truncation error is not enclosed, nor the times between steps), rounding rigorously, and
-the time after ``t_final`` (the ultimate bound is the tube's largest value over the tail window;
-it is reported only when the loop is judged to converge and the tube contracts into that
-window, :func:`diagnose`). Saturation is not supported: it breaks the linearity of 2.
+5. **For ever.** Once the heading has converged, the RK4 step is ``P_inf`` (``r_e = 0``,
+   ``v_d = v*``), under which the position loop is driven by the neutral part (carriers, current,
+   1) and has the steady state ``x = Z n`` (:func:`limit`). In coordinates measured from it
+   (``basis(steady=True)``) the remainder stops feeding the position loop through the current; the
+   tube is the smaller of the two bases' at every step. From the enclosure at ``t_final`` on,
+   :func:`forever` bounds what is left of the transient and of the heading's and ``v_d``'s
+   convergence for all later steps, so ``ultimate_bound = max(window, after t_final)`` holds at
+   every step from ``t_final - tail`` on, for ever (the steady state's part is the exact largest
+   error of the RK4 model's periodic steady state, whatever the current's direction).
+
+Soundness (:data:`SOUNDNESS`; ``covers`` in ``certify.json``: ``"rk4-steps"``, ``"for-ever"``):
+for the RK4-discretised model at the step used, at every step, computed in float64 without
+outward rounding (a relative margin of :data:`MARGIN` is added for rounding). Not covered: the ODE
+(RK4's truncation error is not enclosed, nor the times between steps) and rounding rigorously.
+The ultimate bound is reported only when the loop is judged to converge and the tube contracts
+into the tail window (:func:`diagnose`). Saturation is not supported: it breaks the linearity of 2.
 """
 
 from __future__ import annotations
@@ -390,7 +399,7 @@ def _modal(A: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
     return np.stack(cols, axis=1), groups
 
 
-def basis(cfg: CertifyConfig, A00: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
+def basis(cfg: CertifyConfig, A00: np.ndarray, steady: bool = False) -> tuple[np.ndarray, list[list[int]]]:
     """``(T, blocks)``: the change of basis of X for the deviation bound and its blocks (each of
     at most two coordinates).
 
@@ -398,7 +407,11 @@ def basis(cfg: CertifyConfig, A00: np.ndarray) -> tuple[np.ndarray, list[list[in
     carriers ``(cos psi_e - 1, sin psi_e)`` and ``(u_c, v_c)`` as 2-blocks; ``modal-box``: the same
     basis, every coordinate its own block (boxes); ``identity``: X itself, boxes. A modal basis
     conditioned worse than :data:`MAX_COND` (a nearly defective loop) is replaced by X itself with
-    the position loop in two 2-blocks (sound, looser).
+    the position loop in two 2-blocks (sound, looser). ``steady``: the position loop's coordinates
+    measured from its steady state ``x = Z n`` (:func:`limit`), ``T = [[T_x, Z], [0, I]]``: once the
+    heading has converged the loop is block diagonal in it, so its remainder no longer feeds the
+    position loop through the current (tighter late, looser in the first seconds; :func:`tubes`
+    takes the smaller of the two at every step).
     """
     T = np.eye(9)
     groups: list[list[int]] = [[0], [1], [2], [3]]
@@ -407,6 +420,8 @@ def basis(cfg: CertifyConfig, A00: np.ndarray) -> tuple[np.ndarray, list[list[in
         if not np.linalg.cond(T4) < MAX_COND:  # (nearly) defective: fall back to X itself, 2-blocks
             T4, groups = np.eye(4), [[0, 1], [2, 3]]
         T[:4, :4] = T4
+        if steady:  # the position loop's coordinates measured from its steady state x = Z n
+            T[:4, 4:] = limit(cfg)["Z"]
     rest = [[4, 5], [6, 7], [8]]
     blocks = groups + rest
     if cfg.basis != "modal":
@@ -537,10 +552,16 @@ class Tube:
     deviation: np.ndarray  # its heading remainder
     cells: int
     seconds: float
+    after: float = math.inf  # a bound at every step from t_final on, for ever (:func:`forever`)
 
-    def ultimate(self, tail: float) -> float:
+    def window(self, tail: float) -> float:
         """The bound's maximum over the last ``tail`` seconds (the steps from :func:`tail_start`)."""
         return float(self.bound[tail_start(self.t[-1], tail, self.t[1] - self.t[0]) :].max())
+
+    def ultimate(self, tail: float) -> float:
+        """A bound at every step from ``t_final - tail`` on, for ever: the larger of the window's
+        (:meth:`window`) and the invariant set's after ``t_final`` (inf where that is not shown)."""
+        return max(self.window(tail), float(self.after))
 
 
 def tail_start(t_final: float, tail: float, h: float) -> int:
@@ -563,9 +584,9 @@ def tubes(cfg: CertifyConfig, speeds, progress: bool = False) -> list[Tube]:
         _replace(cfg, vc_max=float(V)).validate()
     t0 = time.perf_counter()
     with jax.enable_x64(True):
-        t, total, cen, dev, n_cells = _tube(cfg, np.asarray(speeds, float), progress)
+        t, total, cen, dev, n_cells, after = _tube(cfg, np.asarray(speeds, float), progress)
     seconds = time.perf_counter() - t0
-    return [Tube(t, total[i], cen[i], dev[i], n_cells, seconds) for i in range(len(speeds))]
+    return [Tube(t, total[i], cen[i], dev[i], n_cells, seconds, float(after[i])) for i in range(len(speeds))]
 
 
 class Linear(NamedTuple):
@@ -580,7 +601,7 @@ class Linear(NamedTuple):
     h: float
 
 
-def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit):
+def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final: bool = False):
     """A first-order Taylor model of ``Phi_n(y) Psi_0(y)`` over the cell ``|y - centre| <= half``.
 
     Carries the centre's ``Psi_n``, its derivatives ``J_n`` (2, m, k) in ``y`` and a bound
@@ -589,7 +610,8 @@ def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit):
     bounded by :func:`second_order`), ``E_{n+1} = P_n E_n + P'_n dy (J_n dy + E_n) + Q_n (Psi_n +
     J_n dy + E_n)``, so ``eps_{n+1} = (N + N1 + N2) eps_n + N1 psi^J_n + N2 (psi_n + psi^J_n)`` with
     ``N``, ``N1``, ``N2`` the block norms of ``P_n``, ``|P'_n| half`` and ``Q_n``. Returns
-    ``emit(Psi_n, J_n, eps_n)`` stacked over ``n = 0 .. n_steps``.
+    ``emit(Psi_n, J_n, eps_n)`` stacked over ``n = 0 .. n_steps`` (with ``final``, and the last
+    ``(Psi_n, J_n, eps_n)``).
     """
     Tinv = np.linalg.inv(T)
     idx = jnp.asarray(_padded_index(blocks))
@@ -625,8 +647,127 @@ def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit):
         return (Psi, J, eps), emit(Psi, J, eps)
 
     first = emit(Psi0, J0, eps0)
-    _, rest = jax.lax.scan(step, (Psi0, J0, eps0), (sys.a, rho, sys.v))
-    return jax.tree.map(lambda f, r: jnp.concatenate([f[None], r]), first, rest)
+    last, rest = jax.lax.scan(step, (Psi0, J0, eps0), (sys.a, rho, sys.v))
+    stacked = jax.tree.map(lambda f, r: jnp.concatenate([f[None], r]), first, rest)
+    return (stacked, last) if final else stacked
+
+
+def _power_sup(M: np.ndarray, limit: int = 1_000_000) -> tuple[float, float]:
+    """``(sup_k ||M^k||_2, sum_k ||M^k||_2)`` over ``k >= 0``: from the powers up to the first
+    ``K`` with ``||M^K|| <= 1/2`` (submultiplicativity: ``||M^(qK + r)|| <= 2^-q ||M^r||``);
+    ``(inf, inf)`` if none is found within ``limit`` steps."""
+    if not np.abs(np.linalg.eigvals(M)).max() < 1:  # (its powers do not decay)
+        return math.inf, math.inf
+    P = np.eye(len(M))
+    norms = []
+    for _ in range(limit):
+        norms.append(np.linalg.norm(P, 2))
+        if not norms[-1] < 1e100:
+            break
+        if norms[-1] <= 0.5 and len(norms) > 1:
+            head = norms[:-1]
+            return max(head), sum(head) / (1 - norms[-1])
+        P = M @ P
+    return math.inf, math.inf
+
+
+def limit(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
+    """The loop's RK4 step once the heading has converged (``r_e = 0``) and ``v_d`` has reached
+    ``v* = -m11 u_d r_d / d22``: ``P_inf``, split into the position loop ``x`` (X's first four
+    coordinates) and the neutral part ``n`` (the carriers, the current in the body frame, 1), which
+    drives it and is not driven back (``P_inf[n, x] = 0``). The steady state ``x = Z n`` solves
+    ``P_xx Z + P_xn = Z P_nn`` (a Sylvester equation: ``P_xx``'s spectrum is inside the unit
+    circle, ``P_nn``'s on it), and the position error on it is ``G n``, ``G = C_x Z + C_n``."""
+    mats = system_matrices(cfg) if mats is None else np.asarray(mats)
+    h = cfg.steps[1]
+    veh = cfg.vehicle
+    v_star = -float(veh.m11) * cfg.u_d * cfg.r_d / float(veh.d22)
+    A = mats[0] + v_star * mats[2]
+    _, P = _rk4_stage_maps(A, h)
+    pp, pn, n_p, nn = P[:4, :4], P[:4, 4:], P[4:, :4], P[4:, 4:]
+    if np.abs(n_p).max() != 0.0:
+        raise RuntimeError("the loop's neutral part is driven by the position loop: cannot certify for ever")
+    K = np.kron(np.eye(5), pp) - np.kron(nn.T, np.eye(4))
+    Z = np.linalg.solve(K, -pn.reshape(-1, order="F")).reshape(4, 5, order="F")
+    C = position_map(cfg)
+    return {"A": A, "P": P, "Z": Z, "G": C[:, :4] @ Z + C[:, 4:], "v_star": v_star}
+
+
+def forever(cfg: CertifyConfig, lim: dict, speeds, transient, neutral) -> np.ndarray:
+    """A bound on ``|(x_e, y_e)|`` at every step from ``t_final`` on, for ever, of the RK4 model,
+    per largest current speed (inf where it cannot be shown).
+
+    After ``t_final`` the step is ``P_inf + dP_j``, ``dP_j`` from what is left of the heading error
+    and of ``v_d - v*`` (both decay geometrically, exactly as RK4 computes them; ``||dP_j|| <=
+    f(a + d_j) - f(a)``, ``f(x) = sum_{k=1..4} (h x)^k / k!``, ``a = ||A_inf||``, ``d_j`` the stage
+    matrices' largest deviation). Write ``x = Z n + delta``: ``delta_{j+1} = P_xx delta_j + [I, -Z]
+    dP_j X_j`` and ``n_{j+1} = P_nn n_j + [0, I] dP_j X_j`` with ``P_nn`` non-expansive. With
+    ``S = sum_j ||dP_j||``, ``kappa = sup_k ||P_xx^k||``, and ``delta_N``, ``n_N`` bounded over the
+    box at ``t_final`` (``transient``, ``neutral``: per speed, over the cells), ``sup_j |X_j| <=
+    Xbar = (kappa |delta_N| + (1 + ||Z||) |n_N|) / (1 - S (kappa ||[I, -Z]|| + 1 + ||Z||))`` and
+
+        |p_j| <= sup |G n| + ||G|| Xbar S + ||C_x|| kappa (|delta_N| + ||[I, -Z]|| Xbar S),
+
+    the first term over every rotation of the current (``|current| <= V``), the carriers within
+    what is left of the heading error, the constant: the exact steady state's largest error (the
+    analytic bound of the RK4 model, whatever the current's direction).
+    """
+    n, h = cfg.steps
+    veh = cfg.vehicle
+    mats = system_matrices(cfg)
+    A, Z, G = lim["A"], lim["Z"], lim["G"]
+    pp, nn = lim["P"][:4, :4], lim["P"][4:, 4:]
+    speeds = np.asarray(speeds, float)
+    if np.linalg.norm(nn, 2) > 1 + 1e-12:
+        return np.full(len(speeds), math.inf)
+    kappa, _ = _power_sup(pp)
+    # what is left of the heading at t_final, and how its RK4 steps decay
+    S_h, P_h = _rk4_stage_maps(np.array([[0.0, 1.0], [-1.0, -float(cfg.gains.k4)]]), h)
+    heading_N = np.linalg.matrix_power(P_h, n)
+    z_N = np.linalg.norm(heading_N, 2) * math.hypot(cfg.psi_box, cfg.vel_box)  # |(psi_e, r_e)(t_final)|
+    _, sum_h = _power_sup(P_h)
+    stage_r = max(np.linalg.norm(S_h[k][1, :]) for k in range(4))
+    lam = float(veh.d22) / float(veh.m22)
+    v_star = lim["v_star"]
+    S_v, P_v = _rk4_stage_maps(np.array([[-lam]]), h)  # v_d - v*: RK4 of e' = -lam e
+    q_v = abs(P_v[0, 0])
+    if not (kappa < math.inf and sum_h < math.inf and q_v < 1):
+        return np.full(len(speeds), math.inf)
+    dev_v_N = abs(v_star) * q_v**n  # |v_d - v*| at t_final (v_d(0) = 0)
+    stage_v = max(abs(S_v[k][0, 0]) for k in range(4))
+    nAr, nAv, nArv = (np.linalg.norm(mats[i], 2) for i in (1, 2, 3))
+    v_big = abs(v_star) + stage_v * dev_v_N
+    d_N = stage_r * z_N * (nAr + v_big * nArv) + stage_v * dev_v_N * nAv  # the largest deviation
+    sum_d = stage_r * z_N * sum_h * (nAr + v_big * nArv) + stage_v * nAv * dev_v_N / (1 - q_v)
+    a = np.linalg.norm(A, 2)
+    f_prime = sum(h**k * (a + d_N) ** (k - 1) / math.factorial(k - 1) for k in range(1, 5))
+    S = f_prime * sum_d  # >= sum_j f(a + d_j) - f(a) (f convex, d_j <= d_N)
+    nZ = np.linalg.norm(Z, 2)
+    nIZ = np.linalg.norm(np.hstack([np.eye(4), -Z]), 2)
+    c = kappa * nIZ + 1 + nZ
+    if not S * c < 1:
+        return np.full(len(speeds), math.inf)
+    transient, neutral = np.asarray(transient, float), np.asarray(neutral, float)
+    Xbar = (kappa * transient + (1 + nZ) * neutral) / (1 - S * c)
+    psi_N = z_N
+    c1 = math.hypot(psi_N**2 / 2, psi_N)  # |(cos psi_e - 1, sin psi_e)| at t_final
+    D = cfg.directions
+    ang = 2 * np.pi * np.arange(D) / D
+    dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    G_c1, G_cur, G_one = G[:, 0:2], G[:, 2:4], G[:, 4]
+    sup_d = (
+        dirs @ G_one
+        + c1 * np.linalg.norm(dirs @ G_c1, axis=1)
+        + speeds[:, None] * np.linalg.norm(dirs @ G_cur, axis=1)[None]
+    )
+    steady = np.max(sup_d, axis=1) / math.cos(math.pi / D)
+    C = position_map(cfg)
+    bound = (
+        steady
+        + np.linalg.norm(G, 2) * Xbar * S
+        + np.linalg.norm(C[:, :4], 2) * kappa * (transient + nIZ * Xbar * S)
+    )
+    return bound * (1 + MARGIN) + MARGIN
 
 
 #: Heading cells propagated together (a fixed chunk: one compilation for every partition).
@@ -638,7 +779,28 @@ MAX_CELL_STEPS = 20_000_000
 def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False):
     n, h = cfg.steps
     mats = jnp.asarray(system_matrices(cfg))
-    T, blocks = basis(cfg, np.asarray(mats[0]))
+    lim = limit(cfg, np.asarray(mats))
+    variants = (False, True) if cfg.basis == "modal" else (False,)
+    runs = [
+        _tube_in(cfg, speeds, mats, lim, basis(cfg, np.asarray(mats[0]), steady), progress)
+        for steady in variants
+    ]
+    totals = np.stack([r[0] for r in runs])  # (bases, cells, n + 1, k): each a sound bound
+    best = np.argmin(totals, axis=0)[None]
+    take = lambda i: np.take_along_axis(np.stack([r[i] for r in runs]), best, axis=0)[0]  # noqa: E731
+    total, cen, dev = take(0), take(1), take(2)
+    worst = np.argmax(total, axis=0)[None]
+    pick = lambda a: np.take_along_axis(a, worst, axis=0)[0].T  # noqa: E731  (k, n + 1)
+    t = np.arange(n + 1) * h
+    after = np.min(np.stack([forever(cfg, lim, speeds, r[3], r[4]) for r in runs]), axis=0)
+    return t, pick(total), pick(cen), pick(dev), totals.shape[1], after
+
+
+def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, progress: bool):
+    """One basis's tube: per cell, step and speed the bound, its parts, and at t_final the bounds
+    :func:`forever` starts from."""
+    T, blocks = T_blocks
+    h = cfg.steps[1]
     C, Lp = position_map(cfg), initial_parts(cfg)
     c_blocks = jnp.asarray([np.linalg.norm(C @ T[:, b], 2) for b in blocks])
     a, v_d, _ = upstream(cfg)
@@ -654,6 +816,23 @@ def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False):
     Cj = jnp.asarray(C)
     idx = jnp.asarray(_padded_index(blocks))
     absTinv = jnp.asarray(np.abs(np.linalg.inv(T)))
+    # rows of X at t_final: the transient [I, -Z] X and the neutral part [0, I] X (4 + 5 rows)
+    rows = np.concatenate([np.hstack([np.eye(4), -lim["Z"]]), np.eye(9)[4:]])
+    # |R E w| <= sum_b ||R T[:, b]||_2 sum_j eps[b, j] |w_j| for the remainder E's columns
+    block_T = [jnp.asarray([np.linalg.norm(r @ T[:, b], 2) for b in blocks]) for r in (rows[:4], rows[4:])]
+    rows = jnp.asarray(rows)
+
+    def at_end(Psi, J, eps):
+        """Per speed: bounds on |[I, -Z] X| and |[0, I] X| over the cell and the box (triangle
+        inequality over w's coordinates; the first-order model's corners; the remainder's blocks)."""
+        halfj = jnp.asarray(half)
+
+        def part(R, c):
+            cols = jnp.linalg.norm(R @ Psi, axis=0)  # (7,)
+            cols = cols + sum(halfj[i] * jnp.linalg.norm(R @ J[i], axis=0) for i in range(2))
+            return w @ cols + w @ (c @ eps)  # (k,)
+
+        return part(rows[:4], block_T[0]), part(rows[4:], block_T[1])
 
     def emit(Psi, J, eps):
         # exact over w for each corner of the cell's dy (the first-order model is bilinear)
@@ -669,27 +848,28 @@ def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False):
         # |cos(p0 + d) - cos p0 + sin(p0) d| <= d^2 / 2, and likewise for sin
         E0 = 0.5 * half[0] ** 2 * (np.abs(Lp[1]) + np.abs(Lp[2]))
         eps0 = _col_norms(absTinv @ E0, idx)
-        return propagate(sys, centre, half, Psi0, J0, eps0, T, blocks, emit)
+        stacked, last = propagate(sys, centre, half, Psi0, J0, eps0, T, blocks, emit, final=True)
+        return stacked, at_end(*last)
 
     from tqdm import tqdm
 
     kernel = jax.jit(jax.vmap(run_cell))
     chunk = min(CELL_CHUNK, len(centres))
-    parts = []
+    parts, ends = [], []
     bar = tqdm(total=len(centres), unit="cell", desc="tube", disable=None if progress else True)
     with bar:
         for s in range(0, len(centres), chunk):
             part = centres[s : s + chunk]
-            cen, dev = kernel(jnp.asarray(pad_rows(part, chunk)))
+            (cen, dev), end = kernel(jnp.asarray(pad_rows(part, chunk)))
             parts.append((np.asarray(cen)[: len(part)], np.asarray(dev)[: len(part)]))
+            ends.append([np.asarray(e)[: len(part)] for e in end])
             bar.update(len(part))
     cen = np.concatenate([p[0] for p in parts])
     dev = np.concatenate([p[1] for p in parts])
+    transient = np.concatenate([e[0] for e in ends]).max(axis=0)  # (k,) over the cells
+    neutral = np.concatenate([e[1] for e in ends]).max(axis=0)
     total = (cen + dev) * (1 + MARGIN) + MARGIN  # (cells, n + 1, k)
-    worst = np.argmax(total, axis=0)[None]
-    pick = lambda a: np.take_along_axis(a, worst, axis=0)[0].T  # noqa: E731  (k, n + 1)
-    t = np.arange(n + 1) * h
-    return t, pick(total), pick(cen), pick(dev), len(centres)
+    return total, cen, dev, transient, neutral
 
 
 # -- sampled and searched trajectories of the same model ---------------------------------------
@@ -898,12 +1078,12 @@ def reference_bounds(cfg: CertifyConfig, V_C) -> tuple[np.ndarray, np.ndarray]:
 SOUNDNESS = (
     "For every case in the box and the current set, |(x_e, y_e)| of the paper's nominal loop as the "
     "engine integrates it (classical RK4 at the step dt) is at most pos_err_bound at every step time "
-    "from 0 to t_final; not covered: the ODE between or at the steps (RK4's truncation error is not "
-    "enclosed), rounding (float64 without outward rounding, a relative margin of {margin:g} added), "
-    "and any time after t_final (ultimate_bound is the largest bound over the tail window)."
+    "from 0 to t_final and at most ultimate_bound at every step time from t_final - tail on, for "
+    "ever; not covered: the ODE between or at the steps (RK4's truncation error is not enclosed) and "
+    "rounding (float64 without outward rounding, a relative margin of {margin:g} added)."
 )
 #: What a tube's guarantee covers, by name (``covers``), of everything a proof could cover.
-COVERS = ("rk4-steps",)
+COVERS = ("rk4-steps", "for-ever")
 GUARANTEES = ("rk4-steps", "ode", "rounding", "for-ever")
 
 
@@ -922,6 +1102,8 @@ def tube_record(cfg: CertifyConfig, tb: Tube, save_points: int = 1000) -> dict:
         "t": tb.t[ends].tolist(),
         "pos_err_bound": between.tolist(),
         "ultimate_bound": tb.ultimate(cfg.tail),
+        "window_bound": tb.window(cfg.tail),
+        "bound_after_t_final": tb.after if math.isfinite(tb.after) else None,
         "tail": cfg.tail,
         "soundness": SOUNDNESS.format(margin=MARGIN),
         "covers": list(COVERS),
@@ -1040,7 +1222,7 @@ def certify(cfg: CertifyConfig, checks: Checks = Checks(), on_tube=None, progres
         {
             "stability": diagnosis.to_dict(),
             "ultimate_bound": ultimate,
-            "tail_max_of_tube": record["ultimate_bound"],  # (a bound over the finite window only)
+            "tail_max_of_tube": record["window_bound"],  # (a bound over the finite window only)
             "found": {k: found[k] for k in ("sampled", "searched", "worst", "worst_case", "samples")},
             "ratio_to_found": (
                 ultimate / found["worst"] if ultimate is not None and found["worst"] > 0 else None
@@ -1082,6 +1264,7 @@ def diagnose(cfg: CertifyConfig, tb: Tube, samples_inside: bool = True):
     finite = bool(np.all(np.isfinite(tb.bound)))
     _, _, short = iss.horizon(cfg.gains, cfg.r_d, cfg.vehicle, cfg.t_final, cfg.tail)
     evidence = {**prior.evidence, "tube_finite": finite, "tube_growth_into_tail": growth}
+    evidence["bound_after_t_final"] = tb.after if math.isfinite(tb.after) else None
     evidence["samples_inside"] = samples_inside
     if prior.verdict == "does-not-converge":
         return stability.Stability(
@@ -1095,6 +1278,14 @@ def diagnose(cfg: CertifyConfig, tb: Tube, samples_inside: bool = True):
             f"the tube grows into the tail window (x{growth:.4g} over the window before it): it does not "
             "contract, so no ultimate bound exists",
             evidence,
+        )
+    if not math.isfinite(tb.after):
+        return stability.Stability(
+            "undecided",
+            "no invariant set after t_final was found (what is left of the transient is too "
+            "large): the window's bound is not one for ever",
+            evidence,
+            ("a longer {t_final}",),
         )
     if not samples_inside:
         return stability.Stability(
