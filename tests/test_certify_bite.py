@@ -10,7 +10,6 @@ step from which it changes); the engine check catches a tube for another referen
 the loop's (cases leave a tube too small, and a tube too loose fails its tightness check).
 """
 
-import inspect
 import math
 
 import numpy as np
@@ -115,12 +114,10 @@ def _support(g, cfg):
 
 def _bases(cfg, mats):
     """The bases ``tube()`` bounds the remainder in (:func:`~auvjax.studies.certify.basis`): the
-    chosen one; for the modal basis also the same basis about the loop's steady state where
-    ``basis`` offers it (``steady``: the tube is the smaller of the two per cell and step)."""
-    out = [ct.basis(cfg, mats[0])]
-    if cfg.basis == "modal" and "steady" in inspect.signature(ct.basis).parameters:
-        out.append(ct.basis(cfg, mats[0], steady=True))
-    return out
+    chosen one, and for the modal basis also the same basis about the loop's steady state
+    (``steady``: the tube is the smaller of the two per cell and step)."""
+    steady = (False, True) if cfg.basis == "modal" else (False,)
+    return [ct.basis(cfg, mats[0], s) for s in steady]
 
 
 def reference_cells(cfg, mats, T, blocks):
