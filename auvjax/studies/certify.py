@@ -160,11 +160,13 @@ class CertifyConfig(Timed):
         if not 8 <= self.directions <= 4096:
             raise InvalidInput(f"{{directions}} must be in [8, 4096], got {self.directions}", "directions")
         cells = int(self.partitions[0]) * int(self.partitions[-1])
-        if cells * steps > MAX_CELL_STEPS:
+        bases = 2 if self.basis == "modal" else 1  # (the modal tube runs in two bases, _tube)
+        if bases * cells * steps > MAX_CELL_STEPS:
             raise InvalidInput(
-                f"{{partitions}} {self.partitions[0]} {self.partitions[-1]} over {steps:,} steps is "
-                f"{cells * steps:,} cell-steps, more than {MAX_CELL_STEPS:,} (minutes on a CPU): "
-                "use fewer {partitions}, a shorter {t_final} or a larger {dt}",
+                f"{{partitions}} {self.partitions[0]} {self.partitions[-1]} over {steps:,} steps"
+                + (" in two bases" if bases == 2 else "")
+                + f" is {bases * cells * steps:,} cell-steps, more than {MAX_CELL_STEPS:,} (minutes on "
+                "a CPU): use fewer {partitions}, a shorter {t_final} or a larger {dt}",
                 "partitions",
             )
         if self.basis not in BASES:

@@ -541,6 +541,12 @@ def write(
     names = [n for n in inputs if n not in cfg.base]
     lines = [", ".join(f"{k}={inputs[k]:.3g}" for k in part) for part in (names[:5], names[5:])]
     title = f"auvjax check ({system.name}), {what}\n" + "\n".join(lines) + f"\n{vehicle_line(cfg.base)}"
+    peak = float(np.hypot(df["x_e"], df["y_e"]).max()) if {"x_e", "y_e"} <= set(df.columns) else math.nan
+    if math.isfinite(peak) and peak > 100 * max(1.0, bound if math.isfinite(bound) else 1.0):
+        title += (
+            f"\nits transient reaches {peak:.3g} m: ISS allows transients that grow with the initial "
+            f"error; the claims judge what is left after it (bounded: below {cfg.diverge:g})"
+        )
     fig, _ = plots.case_figure(df, title, bound)
     plots.save(fig, out / "worst_case.png")
     (out / "check.json").write_text(json.dumps(report, indent=2, default=float) + "\n")

@@ -307,6 +307,14 @@ def of_cases(
     words = "; ".join(
         f"{c} of {n} cases {REASONS[k][1]}" for k, c in sorted(by_reason.items(), key=lambda kc: -kc[1])
     )
+    peaks = [(k, evidence.get(f"{k}_not_ok")) for k in ("peak_F_u", "peak_F_r")]
+    if any(v is not None for _, v in peaks):  # (how large the failed cases' inputs grew)
+        unit = {"peak_F_u": "N", "peak_F_r": "N m"}
+        words += (
+            " (their inputs reached "
+            + ", ".join(f"{k} {v:.3g} {unit[k]}" for k, v in peaks if v is not None)
+            + ")"
+        )
     if by_verdict["does-not-converge"]:
         verdict = "does-not-converge"
     elif not by_verdict["converges"]:
