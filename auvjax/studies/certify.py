@@ -437,11 +437,12 @@ def _padded_index(blocks: list[list[int]]) -> np.ndarray:
 
 
 def _norm2x2(M):
-    """Spectral norms of a batch of 2 x 2 matrices (closed form)."""
+    """Spectral norms of a batch of 2 x 2 matrices (closed form without cancellation):
+    ``sigma_max = (hypot(a + d, c - b) + hypot(a - d, b + c)) / 2``. (The form through
+    ``s^2 - 4 det^2`` lost half the digits where the two singular values nearly coincide, as for
+    the scaled rotation of a complex pair's modal block: 2e-9 relative, above :data:`MARGIN`.)"""
     a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
-    s = a * a + b * b + c * c + d * d
-    det = a * d - b * c
-    return jnp.sqrt(0.5 * (s + jnp.sqrt(jnp.maximum(s * s - 4 * det * det, 0.0))))
+    return 0.5 * (jnp.hypot(a + d, c - b) + jnp.hypot(a - d, b + c))
 
 
 def _blocks_of(M, idx):

@@ -11,7 +11,8 @@ Claims tested on every sampled case (float64 engine runs):
 The last two are asymptotic. They are judged only where the horizon allows: where the slowest
 linear mode (of the reduced position subsystem and of the heading loop ``s^2 + k4 s + 1``) has
 decayed by ``e^-decades`` before the tail window starts, or by more after a large transient: by
-``ln(peak_err / tol_zero)`` (:func:`decay_needed`); the other cases are counted as undecided.
+``ln(peak_err / tol_zero)`` (:func:`auvjax.studies.horizon.decay_needed`); the other cases are
+counted as undecided.
 The bound claim needs the tail window to cover a period ``2 pi / r_d`` of the circle too (the
 steady error rotates with it, and its maximum over a shorter window can miss its peak): cases with
 a slower circle are not judged on it (``covers_period`` False).
@@ -191,7 +192,10 @@ def evaluate(cases: pd.DataFrame, cfg: CheckConfig, system: System | None = None
     )
     v3_0 = 0.5 * ((out["psi0"] - inputs.COMMON.default("psi_d0")) ** 2 + (out["r0"] - out["r_d"]) ** 2)
     out["settle_time_linear"] = theorem.settle_time_linear(
-        gains, out["r_d"].to_numpy(), decay_needed(out["peak_err"], cfg.decades, cfg.tol_zero), vehicle
+        gains,
+        out["r_d"].to_numpy(),
+        horizon_mod.decay_needed(out["peak_err"], cfg.decades, cfg.tol_zero),
+        vehicle,
     )
     decided = out["settle_time_linear"] <= cfg.t_final - cfg.tail
     out["decided"] = decided
@@ -208,16 +212,6 @@ def evaluate(cases: pd.DataFrame, cfg: CheckConfig, system: System | None = None
     # NaN: a law without the paper's V3 (a user's implementation of (3), (4)): not judged, not failed
     out["V3_nonincreasing"] = out["max_V3_rise"].isna() | (out["max_V3_rise"] <= cfg.v3_tol * (1 + v3_0))
     return out
-
-
-def decay_needed(peak_err, decades: float, tol: float) -> np.ndarray:
-    """How many e-foldings [1] the slowest linear mode needs before the tail window: ``decades``,
-    or more where the transient was large: ``ln(peak_err / tol)``, so that what is left of a
-    transient of ``peak_err`` is below ``tol`` (a transient of 1e6 m decayed by e^-8 is still 335 m:
-    judging it on the horizon would report a false counterexample). Inf where it diverged."""
-    peak = np.asarray(peak_err, float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.maximum(decades, np.where(np.isfinite(peak), np.log(np.maximum(peak, tol) / tol), np.inf))
 
 
 def reproducer(row: pd.Series, cfg: CheckConfig, claims: list[str]) -> dict:

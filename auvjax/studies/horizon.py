@@ -69,3 +69,13 @@ def enough(settle, period, min_tail: float = 0.0, min_settle: float = 0.0) -> tu
     tail = max(min_tail, float(period.max()))
     finite = settle[np.isfinite(settle)]
     return tail + max(min_settle, float(finite.max()) if finite.size else 0.0), tail
+
+
+def decay_needed(peak_err, decades: float, tol: float) -> np.ndarray:
+    """How many e-foldings [1] the slowest linear mode needs before the tail window: ``decades``,
+    or more where the transient was large: ``ln(peak_err / tol)``, so that what is left of a
+    transient of ``peak_err`` is below ``tol`` (a transient of 1e6 m decayed by e^-8 is still 335 m:
+    judging it on the horizon would report a false counterexample). Inf where it diverged."""
+    peak = np.asarray(peak_err, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.maximum(decades, np.where(np.isfinite(peak), np.log(np.maximum(peak, tol) / tol), np.inf))

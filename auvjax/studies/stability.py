@@ -14,7 +14,7 @@ The evidence, strongest first:
   ``A`` not Hurwitz, or ``k4 <= 0``: the loop does not converge, whatever a finite simulation
   shows. ``A`` Hurwitz: it converges, and a simulated case is judged converged once its slowest
   mode has decayed by ``e^-decades`` before the tail window, or by more after a large transient
-  (:func:`auvjax.studies.check.decay_needed`); else the horizon is too short to judge it.
+  (:func:`auvjax.studies.horizon.decay_needed`); else the horizon is too short to judge it.
 - **Theorem 1's conditions**: sufficient, not necessary; when they hold the Lyapunov bound applies.
 - **the simulated tail**: a case that diverged or went non-finite does not converge; a case with
   no linearisation (another controller or plant, or a stressor that changes the loop) converges
@@ -38,6 +38,7 @@ from ..systems import inputs, theorem
 from ..systems.base import System
 from ..systems.params import Gains, Vehicle
 from ..systems.schema import worded
+from . import horizon
 
 VERDICTS = ("converges", "does-not-converge", "undecided")
 
@@ -244,8 +245,6 @@ def judge(
         linear = np.full(n, has_linearisation(system))
     linear &= ~stressed(table, base)
     if linear.any():
-        from .check import decay_needed
-
         rows = table.loc[linear]
         m = len(rows)
         columns = {**base, **{k: rows[k].to_numpy() for k in rows.columns if k in inputs.COMMON}}
@@ -254,7 +253,7 @@ def judge(
         gains = _gains(rows, columns, vehicle, m)
         lin = linearisation(gains, r_d, vehicle)
         tol = sim.settle_tol if tol is None else tol
-        need = decay_needed(rows["peak_err"], decades, tol) if "peak_err" in rows else decades
+        need = horizon.decay_needed(rows["peak_err"], decades, tol) if "peak_err" in rows else decades
         settle = theorem.settle_time_linear(gains, r_d, need, vehicle)
         short = settle * (1 - 1e-9) > sim.t_final - sim.tail  # (the tolerance of horizon.shortfalls)
         verdicts = np.where(short, "horizon-short", "linearisation-stable")
