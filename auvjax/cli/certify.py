@@ -182,7 +182,8 @@ def run(args: argparse.Namespace) -> int:
     print(diagnosis.line(args.spell))
     if rec["ultimate_bound"] is not None:
         print(
-            f"ultimate bound over the last {cfg.tail:.3g} s: certified {rec['ultimate_bound']:.6g} m, "
+            f"ultimate bound from t = {cfg.t_final - cfg.tail:.3g} s on, for ever: certified "
+            f"{rec['ultimate_bound']:.6g} m, "
             f"worst found {found['worst']:.6g} m (ratio {rec['ratio_to_found']:.3f}), "
             f"Lyapunov {rec['lyapunov_bound']:.6g} m, "
             f"analytic {rec['analytic_bound']:.6g} m; {found['samples']:,} samples inside the tube: "
