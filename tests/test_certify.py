@@ -54,7 +54,7 @@ def test_without_heading_uncertainty_the_bound_is_the_exact_worst_case(beta):
     equals the brute-force maximum over the box's corners and the current set's extreme points
     (its circle or arc) to within the direction grid's factor, with no remainder."""
     cfg = ct.CertifyConfig(**SHORT, vc_max=0.3, psi_box=0.0, vel_box=0.0, beta_min=beta[0], beta_max=beta[1])
-    tb = ct.tube(cfg)
+    tb = ct.tube(cfg, ode=False)  # (RK4's steps: the ODE's tube adds its truncation error)
     assert np.all(tb.deviation == 0)
     m = 720
     if cfg.full_circle:
@@ -96,8 +96,9 @@ def test_no_sampled_trajectory_leaves_the_tube_and_a_shrunk_tube_is_caught(kw, s
         == [1.0, 1.0, 0.2, 0.2, cfg.psi_box, 0.2] * np.array([cfg.pos_box] * 2 + [1] * 4)
     )
     peaks, _ = ct.simulate_cases(cases, cfg)
-    assert np.all(peaks <= tb.bound), (peaks - tb.bound).max()
-    assert np.any(peaks > shrink * tb.bound)
+    assert np.all(peaks <= tb.at_steps), (peaks - tb.at_steps).max()
+    assert np.any(peaks > shrink * tb.at_steps)
+    assert np.all(tb.at_steps <= tb.bound)
 
 
 @pytest.mark.parametrize("basis", ["modal-box", "identity"])
@@ -211,8 +212,8 @@ def test_cli_writes_the_tube_and_the_sandwich(tmp_path, capsys):
     rec = json.loads((out / "certify.json").read_text())
     for key in ("t", "pos_err_bound", "ultimate_bound", "soundness", "settings", "partitions", "wall_time_s"):
         assert key in rec
-    assert rec["stability"]["verdict"] == "converges" and rec["covers"] == ["rk4-steps", "for-ever"]
-    assert rec["not_covered"] == ["ode", "rounding"]
+    assert rec["stability"]["verdict"] == "converges"
+    assert rec["covers"] == ["rk4-steps", "ode", "for-ever"] and rec["not_covered"] == ["rounding"]
     assert len(rec["t"]) == len(rec["pos_err_bound"]) and rec["t"][-1] == pytest.approx(80.0)
     assert rec["samples_inside"] and rec["found"]["worst"] <= rec["ultimate_bound"]
     assert [r["V_C"] for r in rec["sandwich"]] == [0.3]
@@ -303,7 +304,14 @@ def test_the_bound_after_t_final_holds_for_ever_and_is_the_exact_steady_state():
     after = peaks[cfg.steps[0] :]
     _, analytic = ct.reference_bounds(cfg, cfg.vc_max)
     assert np.all(after <= tb.after), (after.max(), tb.after)
-    assert analytic * 0.999 <= after.max() <= tb.after <= analytic * 1.005
+    # RK4's steps alone: within 0.5% of the exact steady state; with the ODE at every time the
+    # between-step term (h/2) |p'| adds 1.7% at dt = 0.05
+    rk4_after = ct.tube(cfg, ode=False).after
+    assert analytic * 0.999 <= after.max() <= rk4_after <= analytic * 1.005
+    assert rk4_after <= tb.after <= analytic * 1.03
+    # the ODE (scipy) at every time from t_final on: 16 of the box's corners, 4 samples per step
+    times, p = _ode_positions(long, ct.draw(long, 16, seed=6), per_step=4)
+    assert np.all(p[times >= cfg.t_final] <= tb.after), (p[times >= cfg.t_final].max(), tb.after)
     assert tb.ultimate(cfg.tail) == max(tb.window(cfg.tail), tb.after)
     # the steady-state basis is sound at every step too, and tighter than the plain one late
     peaks_h, _ = ct.simulate_cases(ct.draw(cfg, 3000, seed=6), cfg)
@@ -318,3 +326,135 @@ def test_without_an_invariant_set_there_is_no_ultimate_bound():
     bad = ct.Tube(tb.t, tb.bound, tb.centre, tb.deviation, tb.cells, tb.seconds, math.inf)
     st = ct.diagnose(cfg, bad)
     assert st.verdict != "converges" and bad.ultimate(cfg.tail) == math.inf
+
+
+# -- the ODE: against scipy's integration of the engine's right-hand side ----------------------
+
+
+def _ode_positions(cfg, cases, per_step=20):
+    """``|(x_e, y_e)|`` of the engine's right-hand side (:func:`auvjax.systems.errorsystem.rhs`,
+    the full state, heading included) integrated by scipy's DOP853 (rtol = atol = 1e-12) from
+    ``cases``, sampled ``per_step`` times per RK4 step: ``(times, |p|)`` ``(s,)``, ``(s, cases)``."""
+    from scipy.integrate import solve_ivp
+
+    from auvjax.systems.errorsystem import ErrorState, rhs
+
+    n, h = cfg.steps
+    with jax.enable_x64(True):
+        x0, k = ct.engine_state(cases, cfg)
+        m = len(cases)
+
+        @jax.jit
+        def f(y):
+            dx, _ = rhs(ErrorState(*y.reshape(len(ErrorState._fields), m)), k)
+            return jnp.concatenate([jnp.ravel(d) for d in dx])
+
+        y0 = np.concatenate([np.ravel(v) for v in x0])
+        times = np.linspace(0.0, n * h, n * per_step + 1)
+        sol = solve_ivp(lambda t, y: np.asarray(f(jnp.asarray(y))), (0.0, n * h), y0, method="DOP853",
+                        t_eval=times, rtol=1e-12, atol=1e-12)  # fmt: skip
+    assert sol.success
+    y = sol.y.reshape(len(ErrorState._fields), m, -1)
+    return times, np.hypot(y[0], y[1]).T
+
+
+def _interval_of(times, h):
+    """The tube's entry for each time: ``n`` with ``t`` in ``[t_{n-1}, t_n]`` (``bound[n]``)."""
+    return np.clip(np.ceil(times / h - 1e-9).astype(int), 0, None)
+
+
+def test_the_odes_trajectories_stay_inside_the_tube_at_and_between_the_steps():
+    """The tube is a statement about the ODE: 200 cases (the box's corners first) integrated by
+    scipy to 1e-12 and sampled 20 times per RK4 step never leave ``bound`` over the interval
+    containing each sample, nor ``at_steps`` at the step times; the tube is RK4's moved by its
+    truncation error and the times between steps only (about 1% and 3% at dt = 0.05 here)."""
+    cfg = ct.CertifyConfig(horizon=Horizon(6.0, 0.05, 3.0), partitions=(2, 2))
+    tb = ct.tube(cfg)
+    assert tb.ode
+    rk4 = ct.tube(cfg, ode=False)
+    times, p = _ode_positions(cfg, ct.draw(cfg, 200, seed=7))
+    n = _interval_of(times, cfg.dt)
+    assert np.all(p <= tb.bound[n][:, None]), (p - tb.bound[n][:, None]).max()
+    on_steps = slice(None, None, 20)
+    assert np.all(p[on_steps] <= tb.at_steps[:, None])
+    assert np.all(rk4.bound <= tb.at_steps) and np.all(tb.at_steps <= rk4.bound * 1.02)
+    assert np.all(tb.at_steps <= tb.bound) and np.median(tb.bound / tb.at_steps) < 1.05
+    assert p.max() > 0.5 * tb.bound.max()  # (the samples reach the tube's scale)
+
+
+#: No heading uncertainty and a fine direction grid: RK4's tube is its exact worst case (to 3e-7),
+#: so RK4's error decides; dt = 0.2 is a stable RK4 step for this loop (``rk4_step_growth`` < 1).
+EXACT = dict(
+    horizon=Horizon(6.0, 0.2, 3.0), partitions=(1, 1), psi_box=0.0, vel_box=0.0, vc_max=0.2, directions=4096
+)
+
+
+def test_without_the_truncation_error_or_the_times_between_steps_the_ode_leaves_the_tube(monkeypatch):
+    """The check bites. The box's position corners at the largest current in 128 directions: the
+    ODE stays inside the tube; with Delta_n zeroed (the tube of RK4's steps, then its exact worst
+    case) the ODE's values leave it at some step times (by 2e-5 m), and its values between the
+    steps leave the larger of the two ends' step bounds by far more (4e-4 m): what the between-step
+    term (h/2) L_n covers."""
+    cfg = ct.CertifyConfig(**EXACT)
+    growth, _ = ct.rk4_step_growth(cfg)
+    assert growth < 1
+    betas = np.linspace(0, 2 * math.pi, 128, endpoint=False)
+    grid = np.meshgrid([-0.5, 0.5], [-0.5, 0.5], [0.2], betas, indexing="ij")
+    cases = np.zeros((512, 8))
+    cases[:, [0, 1, 6, 7]] = np.array(grid).reshape(4, -1).T
+    times, p = _ode_positions(cfg, cases)
+    n = _interval_of(times, cfg.dt)
+    tb = ct.tube(cfg)
+    assert np.all(p <= tb.bound[n][:, None]) and np.all(p[::20] <= tb.at_steps[:, None])
+    real = ct.ode_defect
+
+    def no_delta(cfg_, mats=None):
+        d = real(cfg_, mats)
+        return {**d, "delta": np.zeros_like(d["delta"])}
+
+    monkeypatch.setattr(ct, "ode_defect", no_delta)
+    cut = ct.tube(cfg)
+    at_steps = p[::20].max(axis=1) - cut.at_steps
+    assert np.sum(at_steps > 0) > 0, at_steps.max()
+    ends = np.maximum(cut.at_steps[np.maximum(n - 1, 0)], cut.at_steps[n])
+    between = (p.max(axis=1) - ends)[n > 0]
+    assert between.max() > 10 * at_steps.max() > 0
+
+
+def _exact_flow(mats, H, lam, v_star, y, t0, h):
+    """``Phi`` over ``[t0, t0 + h]`` of ``X' = A(r_e(t), v_d(t)) X``, the heading ``expm(H t) y`` and
+    ``v_d = v* (1 - exp(-lam t))`` exact, by scipy's DOP853 on the 9 x 9 matrix ODE (to 1e-13)."""
+    from scipy.integrate import solve_ivp
+    from scipy.linalg import expm
+
+    def f(t, P):
+        r, v = (expm(H * t) @ y)[1], v_star * (1 - math.exp(-lam * t))
+        return ((mats[0] + r * mats[1] + v * mats[2] + r * v * mats[3]) @ P.reshape(9, 9)).ravel()
+
+    sol = solve_ivp(f, (t0, t0 + h), np.eye(9).ravel(), method="DOP853", rtol=1e-13, atol=1e-15)
+    return sol.y[:, -1].reshape(9, 9)
+
+
+def test_delta_bounds_the_exact_flows_difference_from_rk4s_step_and_is_not_far_above_it():
+    """``ode_defect``'s Delta_n against the exact flow ``Phi_n`` (scipy) minus the engine's RK4 step
+    ``P_n`` (stage values from RK4's heading and v_d) at heading corners and inside the box, at a
+    few steps, dt = 0.02 and 0.2: Delta_n >= |Phi_n - P_n| entrywise, and within 1e3 of it where
+    the difference is visible (measured: 1.2x to 9x)."""
+    for dt in (0.02, 0.2):
+        cfg = ct.CertifyConfig(horizon=Horizon(6.0, dt, 3.0))
+        mats = ct.system_matrices(cfg)
+        d = ct.ode_defect(cfg, mats)
+        n, h = cfg.steps
+        a, v_rk, _ = ct.upstream(cfg)
+        H = np.array([[0.0, 1.0], [-1.0, -float(cfg.gains.k4)]])
+        veh = cfg.vehicle
+        lam, v_star = veh.d22 / veh.m22, -veh.m11 * cfg.u_d * cfg.r_d / veh.d22
+        for y in ([0.2, 0.2], [-0.2, 0.2], [0.07, -0.13]):
+            y = np.array(y)
+            for i in (0, 3, n - 1):
+                Phi = _exact_flow(mats, H, lam, v_star, y, i * h, h)
+                stages = ct.stage_matrices(jnp.asarray(a[i] @ y), jnp.asarray(v_rk[i]), mats)
+                diff = np.abs(Phi - np.asarray(ct.step_matrix(stages, h)))
+                assert np.all(diff <= d["delta"][i]), (dt, i, (diff - d["delta"][i]).max())
+                seen = diff > 1e-3 * diff.max()
+                assert np.all(d["delta"][i][seen] <= 1e3 * diff[seen])

@@ -128,6 +128,8 @@ def reference_cells(cfg, mats, T, blocks):
     Tinv = np.linalg.inv(T)
     C, (L0, Lc, Ls) = ct.position_map(cfg), ct.initial_parts(cfg)
     a, v_d, _ = ct.upstream(cfg)
+    # the ODE's Delta_n (certify's own, checked against scipy in test_certify) joins Q_n
+    delta = ct.ode_defect(cfg, mats)["delta"]
     centres, half = ct.cells(cfg)
     w = ct.weights(cfg)
     D = cfg.directions
@@ -154,7 +156,7 @@ def reference_cells(cfg, mats, T, blocks):
             r_c = a[i] @ y
             P = _rk4_matrix(_stage_A(mats, r_c, v_d[i]), h).real
             dP = [_d_step(mats, r_c, a[i, :, j], v_d[i], h) for j in range(2)]
-            Q = _second_order(r_c, np.abs(a[i]) @ half, v_d[i], mats, h)
+            Q = _second_order(r_c, np.abs(a[i]) @ half, v_d[i], mats, h) + delta[i]
             similar = [Tinv @ M @ T for M in (P, *dP)] + [np.abs(Tinv) @ Q @ np.abs(T)]
             N, N1a, N1b, N2 = _block_norms(np.stack(similar), blocks)
             N1 = half[0] * N1a + half[1] * N1b
@@ -220,7 +222,8 @@ def test_the_tube_is_the_plain_numpy_reference_of_its_recursion(certified):
     assert np.all(deviation[1:] > 0.05 * bound[1:])  # the remainder is a visible part of the bound
     np.testing.assert_allclose(tb.centre, centre, rtol=1e-12, atol=0)
     np.testing.assert_allclose(tb.deviation, deviation, rtol=REMAINDER_RTOL, atol=0)
-    np.testing.assert_allclose(tb.bound, bound, rtol=REMAINDER_RTOL, atol=0)
+    np.testing.assert_allclose(tb.at_steps, bound, rtol=REMAINDER_RTOL, atol=0)
+    assert np.all(tb.bound >= tb.at_steps)  # (the interval's bound adds the times between steps)
 
 
 # -- the engine ---------------------------------------------------------------------------------

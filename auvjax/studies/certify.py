@@ -46,10 +46,20 @@ makes most of the problem exact:
    every step from ``t_final - tail`` on, for ever (the steady state's part is the exact largest
    error of the RK4 model's periodic steady state, whatever the current's direction).
 
-Soundness (:data:`SOUNDNESS`; ``covers`` in ``certify.json``: ``"rk4-steps"``, ``"for-ever"``):
-for the RK4-discretised model at the step used, at every step, computed in float64 without
-outward rounding (a relative margin of :data:`MARGIN` is added for rounding). Not covered: the ODE
-(RK4's truncation error is not enclosed, nor the times between steps) and rounding rigorously.
+6. **The ODE.** The ODE's step from the exact heading and ``v_d`` is the flow ``Phi_n``; an
+   entrywise bound ``Delta_n >= |Phi_n - P_n|`` uniform over the heading box (:func:`ode_defect`:
+   RK4's local error from the exact state by majorant series, and the step matrix at the exact
+   against RK4's stage values) is added to the second-order bound, so the Taylor model encloses
+   the ODE's ``X`` at every step as well as RK4's. Between the steps, ``|p(t)| <= max(bound_n,
+   bound_{n+1}) + (h/2) L_n`` on ``[t_n, t_{n+1}]``, ``L_n`` a bound on ``|p'| = |C A X|`` over the
+   step (exact in ``w`` for the model at ``t_n``, majorants for the variation within the step):
+   ``Tube.bound[n]`` is for the interval ``[t_{n-1}, t_n]``, ``Tube.at_steps[n]`` for ``t_n``.
+   :func:`forever` shows the invariant set after ``t_final`` for the exact flow too (``ode=True``).
+
+Soundness (:data:`SOUNDNESS`; ``covers`` in ``certify.json``: ``"rk4-steps"``, ``"ode"``,
+``"for-ever"``): for the RK4-discretised model at every step time and for the ODE at every time,
+computed in float64 without outward rounding (a relative margin of :data:`MARGIN` is added for
+rounding). Not covered: rounding rigorously (``tube(cfg, ode=False)``: RK4's steps alone).
 The ultimate bound is reported only when the loop is judged to converge and the tube contracts
 into the tail window (:func:`diagnose`). Saturation is not supported: it breaks the linearity of 2.
 """
@@ -547,7 +557,9 @@ def cells(cfg: CertifyConfig) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class Tube:
-    """A certified tube: ``bound[n] >= |(x_e, y_e)|`` at ``t[n]`` for every case, and its parts."""
+    """A certified tube: ``bound[n] >= |(x_e, y_e)|`` over ``[t[n-1], t[n]]`` (``t[0]`` alone for
+    ``n = 0``) for every case, of the ODE and at the step times of RK4 (with ``ode``; else RK4's
+    steps only), ``at_steps[n]`` at ``t[n]``, and the parts of ``at_steps``."""
 
     t: np.ndarray
     bound: np.ndarray
@@ -556,6 +568,8 @@ class Tube:
     cells: int
     seconds: float
     after: float = math.inf  # a bound at every step from t_final on, for ever (:func:`forever`)
+    at_steps: np.ndarray | None = None  # the bound at the step times t[n] (bound: on [t[n-1], t[n]])
+    ode: bool = False  # whether it encloses the ODE (at and between the steps) as well as RK4's steps
 
     def window(self, tail: float) -> float:
         """The bound's maximum over the last ``tail`` seconds (the steps from :func:`tail_start`)."""
@@ -572,12 +586,13 @@ def tail_start(t_final: float, tail: float, h: float) -> int:
     return max(0, math.ceil((t_final - tail) / h - 1e-9))
 
 
-def tube(cfg: CertifyConfig) -> Tube:
-    """The certified tube of ``cfg`` at every RK4 step (see the module's docstring)."""
-    return tubes(cfg, (cfg.vc_max,))[0]
+def tube(cfg: CertifyConfig, ode: bool = True) -> Tube:
+    """The certified tube of ``cfg`` (see the module's docstring); ``ode=False``: of the RK4
+    steps only (no truncation error, no times between steps)."""
+    return tubes(cfg, (cfg.vc_max,), ode=ode)[0]
 
 
-def tubes(cfg: CertifyConfig, speeds, progress: bool = False) -> list[Tube]:
+def tubes(cfg: CertifyConfig, speeds, progress: bool = False, ode: bool = True) -> list[Tube]:
     """The tubes of ``cfg`` with each of ``speeds`` as the largest current, in one pass: only the
     support function and the remainder's weights depend on the speed (the loop is linear in the
     current), so the propagation is shared. ``seconds`` is the whole pass's; ``progress``: a bar
@@ -587,9 +602,12 @@ def tubes(cfg: CertifyConfig, speeds, progress: bool = False) -> list[Tube]:
         _replace(cfg, vc_max=float(V)).validate()
     t0 = time.perf_counter()
     with jax.enable_x64(True):
-        t, total, cen, dev, n_cells, after = _tube(cfg, np.asarray(speeds, float), progress)
+        t, interval, total, cen, dev, n_cells, after = _tube(cfg, np.asarray(speeds, float), progress, ode)
     seconds = time.perf_counter() - t0
-    return [Tube(t, total[i], cen[i], dev[i], n_cells, seconds, float(after[i])) for i in range(len(speeds))]
+    return [
+        Tube(t, interval[i], cen[i], dev[i], n_cells, seconds, float(after[i]), total[i], ode)
+        for i in range(len(speeds))
+    ]
 
 
 class Linear(NamedTuple):
@@ -602,9 +620,10 @@ class Linear(NamedTuple):
     a: jnp.ndarray  # (n, 4, 2)
     v: jnp.ndarray  # (n, 4)
     h: float
+    defect: jnp.ndarray | None = None  # (n, m, m): added to the second-order bound (the ODE's Delta_n)
 
 
-def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final: bool = False):
+def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final: bool = False, emit_xs=None):
     """A first-order Taylor model of ``Phi_n(y) Psi_0(y)`` over the cell ``|y - centre| <= half``.
 
     Carries the centre's ``Psi_n``, its derivatives ``J_n`` (2, m, k) in ``y`` and a bound
@@ -614,7 +633,10 @@ def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final:
     J_n dy + E_n)``, so ``eps_{n+1} = (N + N1 + N2) eps_n + N1 psi^J_n + N2 (psi_n + psi^J_n)`` with
     ``N``, ``N1``, ``N2`` the block norms of ``P_n``, ``|P'_n| half`` and ``Q_n``. Returns
     ``emit(Psi_n, J_n, eps_n)`` stacked over ``n = 0 .. n_steps`` (with ``final``, and the last
-    ``(Psi_n, J_n, eps_n)``).
+    ``(Psi_n, J_n, eps_n)``). With ``sys.defect`` (an entrywise bound ``Delta_n`` of ``|Phi_n - P_n|``,
+    another map the model must enclose, :func:`ode_defect`) ``Q_n + Delta_n`` stands for ``Q_n``:
+    the model then encloses both ``P_n``'s and ``Phi_n``'s products. ``emit_xs``: per-step inputs of
+    ``emit`` (leading axis ``n_steps + 1``), passed as its fourth argument.
     """
     Tinv = np.linalg.inv(T)
     idx = jnp.asarray(_padded_index(blocks))
@@ -630,7 +652,7 @@ def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final:
 
     def step(carry, xs):
         Psi, J, eps = carry
-        a_n, rho_n, v_n = xs
+        a_n, rho_n, v_n, defect_n, ex = xs
         r_c = a_n @ centre  # (4,) the centre's stage values
 
         def P_of(r):
@@ -639,6 +661,8 @@ def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final:
         P = P_of(r_c)
         dP = jnp.stack([jax.jvp(P_of, (r_c,), (a_n[:, i],))[1] for i in range(2)])
         Q = second_order(r_c, rho_n, v_n, sys.mats, sys.h)
+        if defect_n is not None:
+            Q = Q + defect_n
         N = blocknorm(P)
         N1 = halfj[0] * blocknorm(dP[0]) + halfj[1] * blocknorm(dP[1])
         N2 = _norm2x2(_blocks_of(absTinv @ Q @ absT, idx))
@@ -647,10 +671,14 @@ def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final:
         eps = (N + N1 + N2) @ eps + N1 @ psi_J + N2 @ (psi_hat + psi_J)
         J = jnp.einsum("ab,ibk->iak", P, J) + jnp.einsum("iab,bk->iak", dP, Psi)
         Psi = P @ Psi
-        return (Psi, J, eps), emit(Psi, J, eps)
+        return (Psi, J, eps), (emit(Psi, J, eps) if ex is None else emit(Psi, J, eps, ex))
 
-    first = emit(Psi0, J0, eps0)
-    last, rest = jax.lax.scan(step, (Psi0, J0, eps0), (sys.a, rho, sys.v))
+    if emit_xs is None:
+        first, rest_xs = emit(Psi0, J0, eps0), None
+    else:
+        first = emit(Psi0, J0, eps0, jax.tree.map(lambda x: x[0], emit_xs))
+        rest_xs = jax.tree.map(lambda x: x[1:], emit_xs)
+    last, rest = jax.lax.scan(step, (Psi0, J0, eps0), (sys.a, rho, sys.v, sys.defect, rest_xs))
     stacked = jax.tree.map(lambda f, r: jnp.concatenate([f[None], r]), first, rest)
     return (stacked, last) if final else stacked
 
@@ -696,7 +724,7 @@ def limit(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
     return {"A": A, "P": P, "Z": Z, "G": C[:, :4] @ Z + C[:, 4:], "v_star": v_star}
 
 
-def forever(cfg: CertifyConfig, lim: dict, speeds, transient, neutral) -> np.ndarray:
+def forever(cfg: CertifyConfig, lim: dict, speeds, transient, neutral, ode: bool = False) -> np.ndarray:
     """A bound on ``|(x_e, y_e)|`` at every step from ``t_final`` on, for ever, of the RK4 model,
     per largest current speed (inf where it cannot be shown).
 
@@ -714,25 +742,50 @@ def forever(cfg: CertifyConfig, lim: dict, speeds, transient, neutral) -> np.nda
     the first term over every rotation of the current (``|current| <= V``), the carriers within
     what is left of the heading error, the constant: the exact steady state's largest error (the
     analytic bound of the RK4 model, whatever the current's direction).
+
+    ``ode``: the same for the ODE at every time from ``t_final`` on: the exact flow's step
+    ``expm(h A_inf)`` for ``P_inf`` (its steady state ``Z``; ``transient`` measured from RK4's ``Z``
+    gains ``||Z_ode - Z|| neutral``), ``f(x) = exp(h x) - 1``, the heading's ``expm(H h)``, ``v_d``'s
+    ``exp(-lam h)``, the stage values replaced by the step's largest values; and between the
+    steps ``(h/2)`` times a bound on ``|p'| = |G A_nn n + C_x A_xx delta + C dA X|`` (the current's
+    ``|V|`` and the carriers' ``|psi_e|`` for ``n``; ``delta`` and ``X`` grown within the step by
+    ``exp(||A|| h)``).
     """
     n, h = cfg.steps
     veh = cfg.vehicle
     mats = system_matrices(cfg)
     A, Z, G = lim["A"], lim["Z"], lim["G"]
     pp, nn = lim["P"][:4, :4], lim["P"][4:, 4:]
+    if ode:
+        from scipy.linalg import expm
+
+        P_o = expm(h * A)
+        pp, pn, nn = P_o[:4, :4], P_o[:4, 4:], P_o[4:, 4:]
+        Kron = np.kron(np.eye(5), pp) - np.kron(nn.T, np.eye(4))
+        Z_o = np.linalg.solve(Kron, -pn.reshape(-1, order="F")).reshape(4, 5, order="F")
+        transient = np.asarray(transient, float) + np.linalg.norm(Z_o - Z, 2) * np.asarray(neutral, float)
+        Z = Z_o
+        G = position_map(cfg)[:, :4] @ Z + position_map(cfg)[:, 4:]
     speeds = np.asarray(speeds, float)
     if np.linalg.norm(nn, 2) > 1 + 1e-12:
         return np.full(len(speeds), math.inf)
     kappa, _ = _power_sup(pp)
     # what is left of the heading at t_final, and how its RK4 steps decay
-    S_h, P_h = _rk4_stage_maps(np.array([[0.0, 1.0], [-1.0, -float(cfg.gains.k4)]]), h)
+    Hh = np.array([[0.0, 1.0], [-1.0, -float(cfg.gains.k4)]])
+    S_h, P_h = _rk4_stage_maps(Hh, h)
+    lam = float(veh.d22) / float(veh.m22)
+    S_v, P_v = _rk4_stage_maps(np.array([[-lam]]), h)  # v_d - v*: RK4 of e' = -lam e
+    stage_r = max(np.linalg.norm(S_h[k][1, :]) for k in range(4))
+    if ode:  # the exact flows; the largest value within a step for the stage values
+        from scipy.linalg import expm
+
+        P_h, P_v = expm(Hh * h), np.array([[math.exp(-lam * h)]])
+        stage_r = math.exp(np.linalg.norm(Hh, 2) * h)
+        S_v = np.ones((4, 1, 1))
     heading_N = np.linalg.matrix_power(P_h, n)
     z_N = np.linalg.norm(heading_N, 2) * math.hypot(cfg.psi_box, cfg.vel_box)  # |(psi_e, r_e)(t_final)|
-    _, sum_h = _power_sup(P_h)
-    stage_r = max(np.linalg.norm(S_h[k][1, :]) for k in range(4))
-    lam = float(veh.d22) / float(veh.m22)
+    kappa_h, sum_h = _power_sup(P_h)
     v_star = lim["v_star"]
-    S_v, P_v = _rk4_stage_maps(np.array([[-lam]]), h)  # v_d - v*: RK4 of e' = -lam e
     q_v = abs(P_v[0, 0])
     if not (kappa < math.inf and sum_h < math.inf and q_v < 1):
         return np.full(len(speeds), math.inf)
@@ -744,6 +797,8 @@ def forever(cfg: CertifyConfig, lim: dict, speeds, transient, neutral) -> np.nda
     sum_d = stage_r * z_N * sum_h * (nAr + v_big * nArv) + stage_v * nAv * dev_v_N / (1 - q_v)
     a = np.linalg.norm(A, 2)
     f_prime = sum(h**k * (a + d_N) ** (k - 1) / math.factorial(k - 1) for k in range(1, 5))
+    if ode:
+        f_prime = h * math.exp(h * (a + d_N))
     S = f_prime * sum_d  # >= sum_j f(a + d_j) - f(a) (f convex, d_j <= d_N)
     nZ = np.linalg.norm(Z, 2)
     nIZ = np.linalg.norm(np.hstack([np.eye(4), -Z]), 2)
@@ -765,12 +820,207 @@ def forever(cfg: CertifyConfig, lim: dict, speeds, transient, neutral) -> np.nda
     )
     steady = np.max(sup_d, axis=1) / math.cos(math.pi / D)
     C = position_map(cfg)
-    bound = (
-        steady
-        + np.linalg.norm(G, 2) * Xbar * S
-        + np.linalg.norm(C[:, :4], 2) * kappa * (transient + nIZ * Xbar * S)
-    )
+    delta_bar = kappa * (transient + nIZ * Xbar * S)
+    bound = steady + np.linalg.norm(G, 2) * Xbar * S + np.linalg.norm(C[:, :4], 2) * delta_bar
+    if ode:  # between the steps: (h/2) |p'|
+        GA = G @ A[4:, 4:]
+        psi_sup = z_N * kappa_h * math.exp(np.linalg.norm(Hh, 2) * h)  # |psi_e(t)|, t >= t_final
+        X_cont = Xbar * math.exp((a + d_N) * h)
+        delta_cont = math.exp(np.linalg.norm(A[:4, :4], 2) * h) * (delta_bar + h * nIZ * d_N * X_cont)
+        rate = (
+            np.linalg.norm(GA[:, 0:2], 2) * psi_sup
+            + speeds * np.linalg.norm(GA[:, 2:4], 2)
+            + np.linalg.norm(GA[:, 4])
+            + np.linalg.norm(C[:, :4] @ A[:4, :4], 2) * delta_cont
+            + np.linalg.norm(C, 2) * d_N * X_cont
+        )
+        bound = bound + h / 2 * rate
     return bound * (1 + MARGIN) + MARGIN
+
+
+# -- the ODE: RK4's truncation error and the times between steps --------------------------------
+
+#: Taylor order of the exact flow's majorant series (the rest by a Cauchy estimate).
+ODE_ORDER = 24
+
+
+def _heading_matrix(cfg: CertifyConfig) -> np.ndarray:
+    return np.array([[0.0, 1.0], [-1.0, -float(cfg.gains.k4)]])
+
+
+def _exp_tail(x, m: int):
+    """``sum_{j > m} x^j / j!`` bounded by ``x^(m+1) / (m+1)! e^x`` (x >= 0)."""
+    return x ** (m + 1) / math.factorial(m + 1) * np.exp(x)
+
+
+def _np_step_and_tangent(A, dA, h):
+    """RK4's step matrix of the stage matrices ``A`` (..., 4, m, m) and its derivative along ``dA``."""
+    eye = np.eye(A.shape[-1])
+    K1, d1 = A[..., 0, :, :], dA[..., 0, :, :]
+    B = eye + h / 2 * K1
+    K2, d2 = A[..., 1, :, :] @ B, dA[..., 1, :, :] @ B + h / 2 * A[..., 1, :, :] @ d1
+    B = eye + h / 2 * K2
+    K3, d3 = A[..., 2, :, :] @ B, dA[..., 2, :, :] @ B + h / 2 * A[..., 2, :, :] @ d2
+    B = eye + h * K3
+    K4, d4 = A[..., 3, :, :] @ B, dA[..., 3, :, :] @ B + h * A[..., 3, :, :] @ d3
+    return eye + h / 6 * (K1 + 2 * K2 + 2 * K3 + K4), h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
+
+
+def _poly_mul(a, b):
+    """Product of matrix polynomials ``(n, da, m, m) x (n, db, m, m)`` (coefficients, lowest first)."""
+    out = np.zeros((a.shape[0], a.shape[1] + b.shape[1] - 1, *a.shape[2:]))
+    for i in range(a.shape[1]):
+        out[:, i : i + b.shape[1]] += a[:, i : i + 1] @ b
+    return out
+
+
+def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
+    """Entrywise bounds, uniform over the heading box, of what separates the ODE from the engine's
+    RK4 steps, per step ``n`` (arrays ``(n, 9, 9)``).
+
+    ``delta``: ``|Phi_n - P_n|``, ``Phi_n`` the exact flow of ``X' = A(r_e(t), v_d(t)) X`` over
+    ``[t_n, t_n + h]`` from the exact heading ``expm(H t_n) y`` and ``v_d(t_n) = v* (1 - e^(-lam
+    t_n))``, ``P_n`` the engine's RK4 step (stage values from RK4's heading and ``v_d``). It is
+    ``A_n + B_n``: ``B_n`` the step matrix at the exact against RK4's stage values (the majorant
+    ``F(s)`` of :func:`second_order` with the stage values' deviation, bounded by ``F'(1) >= F(1)
+    - F(0)``); ``A_n`` RK4's local error from the exact state, ``sum_{k >= 5} h^k (Phi^_k +
+    P^_k)``: ``Phi`` and RK4's ``P(s)`` (a polynomial in the step ``s``) agree to order 4, ``Phi^_k``
+    the majorant of the flow's Taylor coefficients (``(k+1) Phi^_{k+1} = sum_j A^_j Phi^_{k-j}``,
+    ``A^_j`` entrywise bounds of ``A(t_n + tau)``'s, up to :data:`ODE_ORDER`; the rest by the
+    scalar majorant ``exp(g)`` and a Cauchy estimate), ``P^_k`` exact polynomial arithmetic on
+    the stage matrices' majorant coefficients.
+
+    ``flow``: ``|Phi(tau) - I|`` for ``tau`` in ``[0, h]``; ``rate``: ``|A(t_n + tau) Phi(tau) -
+    A(t_n)|`` there (the variation of ``p'`` within the step). ``r_row`` (``(n + 1, 2)``):
+    ``r_e(t_n) = r_row[n] . y`` exactly; ``v_d`` (``(n + 1,)``) exactly."""
+    mats = system_matrices(cfg) if mats is None else np.asarray(mats)
+    n, h = cfg.steps
+    K = ODE_ORDER
+    veh = cfg.vehicle
+    H = _heading_matrix(cfg)
+    ymax = np.array([cfg.psi_box, cfg.vel_box])
+    lam = float(veh.d22) / float(veh.m22)
+    v_star = -float(veh.m11) * cfg.u_d * cfg.r_d / float(veh.d22)
+    t = np.arange(n + 1) * h
+    # expm(H t_n) for every n (scipy's, per n: no powers accumulated)
+    from scipy.linalg import expm
+
+    E = expm(H[None] * t[:, None, None])  # (n + 1, 2, 2)
+    c_all = v_star * np.exp(-lam * t)  # v_d(t) = v* - c(t)
+    r_row, v_ex = E[:, 1, :], v_star - c_all
+    E, c = E[:-1], c_all[:-1]
+    v0 = v_star - c
+    Hn = np.abs(H).sum(axis=1).max()  # ||H||_inf
+    m_n = (np.abs(E) @ ymax).max(axis=1)  # >= |h(t_n)|_inf over the box
+    # Taylor coefficients of r_e(t_n + tau) (rho_j) and v_d(t_n + tau) (nu_j), bounded over the box
+    Hp = [np.linalg.matrix_power(H, j) for j in range(K + 1)]
+    rho = np.stack([np.abs((Hp[j] @ E)[:, 1, :]) @ ymax / math.factorial(j) for j in range(K + 1)], 1)
+    nu = np.stack([np.abs(v0)] + [np.abs(c) * lam**j / math.factorial(j) for j in range(1, K + 1)], 1)
+    rn = np.stack([sum(rho[:, i] * nu[:, j - i] for i in range(j + 1)) for j in range(K + 1)], 1)
+    aA = np.abs(mats)
+    Ahat = (
+        rho[:, :, None, None] * aA[1] + nu[:, :, None, None] * aA[2] + rn[:, :, None, None] * aA[3]
+    )  # (n, K + 1, 9, 9)
+    Ahat[:, 0] += aA[0]
+    # the flow's majorant coefficients, scaled: F_k = h^k Phi^_k
+    Ah = Ahat * (h ** np.arange(K + 1))[None, :, None, None]
+    F = [np.broadcast_to(np.eye(9), (n, 9, 9))]
+    for k in range(K):
+        F.append(h / (k + 1) * sum(Ah[:, j] @ F[k - j] for j in range(k + 1)))
+    F = np.stack(F, 1)  # (n, K + 1, 9, 9)
+    # the rest, k > K: the scalar majorant exp(g(tau)), g' >= sum_j ||A_j||_inf tau^j, by Cauchy at R
+    nA = [np.abs(m).sum(axis=1).max() for m in mats]
+    lam_ = max(lam, 1e-300)
+
+    def g(R):
+        eH = (np.expm1(Hn * R) / Hn) if Hn > 0 else R
+        ev = np.expm1(lam_ * R) / lam_
+        eHv = np.expm1((Hn + lam_) * R) / (Hn + lam_)
+        return (
+            nA[0] * R
+            + nA[1] * m_n * eH
+            + nA[2] * (np.abs(v0) * R + np.abs(c) * ev)
+            + nA[3] * m_n * (np.abs(v0) * eH + np.abs(c) * (eHv - eH))
+        )
+
+    tail = np.full(n, np.inf)
+    for f in (2.0, 3.0, 5.0, 10.0, 20.0, 50.0):
+        with np.errstate(over="ignore"):
+            tail = np.minimum(tail, np.exp(g(f * h)) * (1 / f) ** (K + 1) / (1 - 1 / f))
+    tail = tail[:, None, None]
+    # RK4's step as a polynomial in s from the exact state: stage values' coefficients (scaled by h^i)
+    cs = [[1.0], [1.0, 0.5], [1.0, 0.5, 0.25], [1.0, 1.0, 0.5, 0.25]]
+    stages = []
+    for ck in cs:
+        rs = np.stack([ck[i] * math.factorial(i) * rho[:, i] * h**i for i in range(len(ck))], 1)
+        vs = np.stack([np.abs(v0)] + [np.abs(c) * ck[i] * (lam * h) ** i for i in range(1, len(ck))], 1)
+        rv = np.stack([sum(rs[:, i] * vs[:, j - i] for i in range(j + 1) if i < len(ck) and j - i < len(ck))
+                       for j in range(2 * len(ck) - 1)], 1)  # fmt: skip
+        St = np.zeros((n, 2 * len(ck) - 1, 9, 9))
+        St[:, : len(ck)] += rs[:, :, None, None] * aA[1] + vs[:, :, None, None] * aA[2]
+        St += rv[:, :, None, None] * aA[3]
+        St[:, 0] += aA[0]
+        stages.append(St)  # the coefficient of sigma^i is h^i times that of s^i
+
+    def shift(p, c_):  # c_ s p(s) in the scaled coefficients (s = h sigma)
+        return np.concatenate([np.zeros_like(p[:, :1]), c_ * h * p], 1)
+
+    one = np.zeros((n, 1, 9, 9))
+    one[:, 0] = np.eye(9)
+
+    def plus(a, b):
+        m = max(a.shape[1], b.shape[1])
+        return np.pad(a, ((0, 0), (0, m - a.shape[1]), (0, 0), (0, 0))) + np.pad(
+            b, ((0, 0), (0, m - b.shape[1]), (0, 0), (0, 0))
+        )
+
+    K1 = stages[0]
+    K2 = _poly_mul(stages[1], plus(one, shift(K1, 0.5)))
+    K3 = _poly_mul(stages[2], plus(one, shift(K2, 0.5)))
+    K4 = _poly_mul(stages[3], plus(one, shift(K3, 1.0)))
+    Phat = shift(plus(plus(K1, 2 * K2), plus(2 * K3, K4)), 1 / 6)  # (P~ - I)'s majorant
+    local = F[:, 5:].sum(1) + tail + Phat[:, 5:].sum(1)
+    # the stage values at the exact state against RK4's: their deviation, and F'(1) >= F(1) - F(0)
+    S, _ = _rk4_stage_maps(H, h)
+    a, v_rk, heading = upstream(cfg)
+    dr = np.abs(np.einsum("kj,njl->nkl", S[:, 1, :], E - heading[:-1])) @ ymax  # (n, 4)
+    vd_a = -float(veh.m11) / float(veh.m22) * cfg.u_d * cfg.r_d
+    Sv, Pv = _rk4_stage_maps(np.array([[-lam, vd_a], [0.0, 0.0]]), h)
+    v_rk_n = np.empty(n + 1)
+    v_rk_n[0] = 0.0
+    w = np.array([0.0, 1.0])
+    for i in range(n):
+        w = Pv @ w
+        v_rk_n[i + 1] = w[0]
+    dv = np.abs(Sv[:, 0, 0])[None] * np.abs(v_ex[:-1] - v_rk_n[:-1])[:, None]  # (n, 4)
+    rmax = np.abs(a) @ ymax  # (n, 4)
+    v4 = v_rk[:, :, None, None]
+    Br = np.abs(mats[1] + v4 * mats[3])
+    Ac = np.abs(mats[0] + v4 * mats[2]) + rmax[:, :, None, None] * Br
+    Bm = (
+        dr[:, :, None, None] * Br
+        + dv[:, :, None, None] * (aA[2] + rmax[:, :, None, None] * aA[3])
+        + (dr * dv)[:, :, None, None] * aA[3]
+    )
+    _, discrete = _np_step_and_tangent(Ac + Bm, Bm, h)
+    # the flow and the rate within the step
+    flow = F[:, 1:].sum(1) + tail
+    dA = Ahat[:, 1:] * (h ** np.arange(1, K + 1))[None, :, None, None]
+    half = K // 2
+    tr = m_n * _exp_tail(Hn * h, half)
+    tv = np.abs(c) * _exp_tail(lam * h, half)
+    rfull, vfull = m_n * np.exp(Hn * h), np.abs(v0) + np.abs(c) * np.exp(lam * h)
+    dA = dA.sum(1) + (tr * nA[1] + tv * nA[2] + (rfull * tv + tr * vfull) * nA[3])[:, None, None]
+    rate = (Ahat[:, 0] + dA) @ flow + dA
+    return {
+        "delta": local + discrete,
+        "local": local,
+        "discrete": discrete,
+        "flow": flow,
+        "rate": rate,
+        "r_row": r_row,
+        "v_d": v_ex,
+    }
 
 
 #: Heading cells propagated together (a fixed chunk: one compilation for every partition).
@@ -779,13 +1029,14 @@ CELL_CHUNK = 16
 MAX_CELL_STEPS = 20_000_000
 
 
-def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False):
+def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False, ode: bool = True):
     n, h = cfg.steps
     mats = jnp.asarray(system_matrices(cfg))
     lim = limit(cfg, np.asarray(mats))
+    defect = ode_defect(cfg, np.asarray(mats)) if ode else None
     variants = (False, True) if cfg.basis == "modal" else (False,)
     runs = [
-        _tube_in(cfg, speeds, mats, lim, basis(cfg, np.asarray(mats[0]), steady), progress)
+        _tube_in(cfg, speeds, mats, lim, basis(cfg, np.asarray(mats[0]), steady), progress, defect)
         for steady in variants
     ]
     totals = np.stack([r[0] for r in runs])  # (bases, cells, n + 1, k): each a sound bound
@@ -796,18 +1047,24 @@ def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False):
     pick = lambda a: np.take_along_axis(a, worst, axis=0)[0].T  # noqa: E731  (k, n + 1)
     t = np.arange(n + 1) * h
     after = np.min(np.stack([forever(cfg, lim, speeds, r[3], r[4]) for r in runs]), axis=0)
-    return t, pick(total), pick(cen), pick(dev), totals.shape[1], after
+    if ode:  # for ever for both: RK4's steps and the ODE at every time
+        after_ode = np.min(np.stack([forever(cfg, lim, speeds, r[3], r[4], ode=True) for r in runs]), axis=0)
+        after = np.maximum(after, after_ode)
+    interval = np.min(np.stack([r[5] for r in runs]), axis=0).max(axis=0).T  # (k, n + 1)
+    return t, interval, pick(total), pick(cen), pick(dev), totals.shape[1], after
 
 
-def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, progress: bool):
+def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, progress: bool, ode=None):
     """One basis's tube: per cell, step and speed the bound, its parts, and at t_final the bounds
-    :func:`forever` starts from."""
+    :func:`forever` starts from; with ``ode`` (:func:`ode_defect`) the model encloses the ODE at
+    the steps too, and per cell, step and speed a bound on ``|p'|`` over the step after it."""
     T, blocks = T_blocks
-    h = cfg.steps[1]
+    n_steps, h = cfg.steps
     C, Lp = position_map(cfg), initial_parts(cfg)
     c_blocks = jnp.asarray([np.linalg.norm(C @ T[:, b], 2) for b in blocks])
     a, v_d, _ = upstream(cfg)
-    sys = Linear(mats, jnp.asarray(a), jnp.asarray(v_d), h)
+    defect = None if ode is None else jnp.asarray(ode["delta"])
+    sys = Linear(mats, jnp.asarray(a), jnp.asarray(v_d), h, defect)
     centres, half = cells(cfg)
     D = cfg.directions
     ang = 2 * np.pi * np.arange(D) / D
@@ -844,6 +1101,42 @@ def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, 
         h = support(g, cfg, speeds_j)  # (4, D, k)
         return jnp.max(h, axis=(0, 1)) * inflate, w @ (c_blocks @ eps)
 
+    Tj, absT = jnp.asarray(T), jnp.asarray(np.abs(T))
+    absC = jnp.asarray(np.abs(C))
+    member = np.zeros((9, len(blocks)))  # coordinate i of T^-1 X lies in block b
+    for b, blk in enumerate(blocks):
+        member[blk, b] = 1.0
+    member = jnp.asarray(member)
+    matsj = jnp.asarray(mats)
+
+    def block_norms_2(R):  # per block b: the spectral norm of R T[:, b] (R: 2 x 9)
+        RT = jnp.pad(R @ Tj, ((0, 0), (0, 1)))[:, idx]  # (2, nb, 2)
+        return _norm2x2(jnp.transpose(RT, (1, 0, 2)))
+
+    def emit_ode(Psi, J, eps, ex):
+        """``emit``'s, and a bound on ``|p'| = |C A(t) X(t)|`` over ``[t_n, t_n + h]``: exact over
+        ``w`` for ``C A(r_c, v_d) (Psi + J dy)`` (``r_c`` the exact ``r_e(t_n)`` at the cell's
+        centre), the remainder's blocks, ``r_e(t_n) - r_c`` times ``|C B X_n|`` by the triangle
+        inequality, and the variation within the step ``|C| rate |X_n|`` entrywise."""
+        centre_part, dev_part = emit(Psi, J, eps)
+        row, v_n, rate, centre = ex
+        r_c = row @ centre
+        A_c = matsj[0] + r_c * matsj[1] + v_n * matsj[2] + r_c * v_n * matsj[3]
+        B = matsj[1] + v_n * matsj[3]
+        CA, CB = Cj @ A_c, Cj @ B
+        M = Psi[None] + jnp.einsum("ci,ijk->cjk", corners, J)
+        g = jnp.einsum("dp,pj,cjk->cdk", dirs, CA, M)
+        lead = jnp.max(support(g, cfg, speeds_j), axis=(0, 1)) * inflate + w @ (block_norms_2(CA) @ eps)
+        dr = jnp.abs(row) @ jnp.asarray(half)  # |r_e(t_n) - r_c| over the cell
+        cols = jnp.linalg.norm(CB @ Psi, axis=0) + sum(
+            half[i] * jnp.linalg.norm(CB @ J[i], axis=0) for i in range(2)
+        )
+        spread = dr * (w @ cols + w @ (block_norms_2(CB) @ eps))
+        absX = (jnp.abs(Psi) + sum(half[i] * jnp.abs(J[i]) for i in range(2))) @ w.T  # (9, k)
+        absX = absX + absT @ (member @ (eps @ w.T))
+        vary = jnp.linalg.norm(absC @ rate @ absX, axis=0)  # (k,)
+        return centre_part, dev_part, lead + spread + vary
+
     def run_cell(centre):
         p0 = centre[0]
         Psi0 = jnp.asarray(Lp[0]) + jnp.cos(p0) * Lp[1] + jnp.sin(p0) * Lp[2]
@@ -851,8 +1144,18 @@ def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, 
         # |cos(p0 + d) - cos p0 + sin(p0) d| <= d^2 / 2, and likewise for sin
         E0 = 0.5 * half[0] ** 2 * (np.abs(Lp[1]) + np.abs(Lp[2]))
         eps0 = _col_norms(absTinv @ E0, idx)
-        stacked, last = propagate(sys, centre, half, Psi0, J0, eps0, T, blocks, emit, final=True)
+        if ode is None:
+            stacked, last = propagate(sys, centre, half, Psi0, J0, eps0, T, blocks, emit, final=True)
+            return stacked, at_end(*last)
+        xs = (ode_xs[0], ode_xs[1], ode_xs[2], jnp.broadcast_to(centre, (n_steps + 1, 2)))
+        stacked, last = propagate(
+            sys, centre, half, Psi0, J0, eps0, T, blocks, emit_ode, final=True, emit_xs=xs
+        )
         return stacked, at_end(*last)
+
+    if ode is not None:
+        rate = np.concatenate([ode["rate"], np.zeros((1, 9, 9))])  # (no step after t_final)
+        ode_xs = (jnp.asarray(ode["r_row"]), jnp.asarray(ode["v_d"]), jnp.asarray(rate))
 
     from tqdm import tqdm
 
@@ -863,8 +1166,8 @@ def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, 
     with bar:
         for s in range(0, len(centres), chunk):
             part = centres[s : s + chunk]
-            (cen, dev), end = kernel(jnp.asarray(pad_rows(part, chunk)))
-            parts.append((np.asarray(cen)[: len(part)], np.asarray(dev)[: len(part)]))
+            out, end = kernel(jnp.asarray(pad_rows(part, chunk)))
+            parts.append([np.asarray(o)[: len(part)] for o in out])
             ends.append([np.asarray(e)[: len(part)] for e in end])
             bar.update(len(part))
     cen = np.concatenate([p[0] for p in parts])
@@ -872,7 +1175,13 @@ def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, 
     transient = np.concatenate([e[0] for e in ends]).max(axis=0)  # (k,) over the cells
     neutral = np.concatenate([e[1] for e in ends]).max(axis=0)
     total = (cen + dev) * (1 + MARGIN) + MARGIN  # (cells, n + 1, k)
-    return total, cen, dev, transient, neutral
+    if ode is None:
+        return total, cen, dev, transient, neutral, total
+    rate = np.concatenate([p[2] for p in parts])  # (cells, n + 1, k): |p'| over the step after t_n
+    # |p(t)| on [t_{n-1}, t_n]: the larger end's bound plus half the step times |p'| there
+    interval = total.copy()
+    interval[:, 1:] = np.maximum(total[:, :-1], total[:, 1:]) + (h / 2) * rate[:, :-1] * (1 + MARGIN)
+    return total, cen, dev, transient, neutral, interval
 
 
 # -- sampled and searched trajectories of the same model ---------------------------------------
@@ -1079,14 +1388,15 @@ def reference_bounds(cfg: CertifyConfig, V_C) -> tuple[np.ndarray, np.ndarray]:
 
 
 SOUNDNESS = (
-    "For every case in the box and the current set, |(x_e, y_e)| of the paper's nominal loop as the "
-    "engine integrates it (classical RK4 at the step dt) is at most pos_err_bound at every step time "
-    "from 0 to t_final and at most ultimate_bound at every step time from t_final - tail on, for "
-    "ever; not covered: the ODE between or at the steps (RK4's truncation error is not enclosed) and "
-    "rounding (float64 without outward rounding, a relative margin of {margin:g} added)."
+    "For every case in the box and the current set, |(x_e, y_e)| of the paper's nominal loop, both "
+    "as the engine integrates it (classical RK4 at the step dt, at every step time) and as the ODE "
+    "evolves (at every time, RK4's truncation error and the times between steps enclosed), is at "
+    "most pos_err_bound over each stretch of time from 0 to t_final and at most ultimate_bound from "
+    "t_final - tail on, for ever; not covered: rounding (float64 without outward rounding, a "
+    "relative margin of {margin:g} added)."
 )
 #: What a tube's guarantee covers, by name (``covers``), of everything a proof could cover.
-COVERS = ("rk4-steps", "for-ever")
+COVERS = ("rk4-steps", "ode", "for-ever")
 GUARANTEES = ("rk4-steps", "ode", "rounding", "for-ever")
 
 
