@@ -89,8 +89,7 @@ def judge_claims(rows, *, tol_zero, v3_tol, decades, t_final, tail, vehicle=Vehi
             "within_lyapunov_bound": ~(decided & (tail >= 2 * np.pi / col["r_d"] * (1 - 1e-9)))
             | ~current
             | (tail_err <= bound + tol_zero),
-            # (NaN: a law without the paper's V3, not judged)
-            "V3_nonincreasing": ~(np.asarray(rows["max_V3_rise"], float) > v3_tol * (1 + v3_0)),
+            "V3_nonincreasing": np.asarray(rows["max_V3_rise"], float) <= v3_tol * (1 + v3_0),
             "decided": decided,
             "lyapunov_bound": bound,
         }

@@ -169,6 +169,7 @@ def _planted_table(rng, n=400):
         {"V_C": np.where(i % 4 == 0, 0.0, 0.3), "decided": i % 10 != 9, "covers_period": i % 5 != 4}
     )
     t["max_V3_rise"] = np.where(i % 8 == 7, np.nan, 0.0)
+    t["reports_v3"] = i % 8 != 7  # (as check.evaluate records it per case)
     zero = t["V_C"].to_numpy() == 0
     judged = {
         "bounded": np.ones(n, bool),

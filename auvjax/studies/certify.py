@@ -1651,8 +1651,8 @@ def write(result: dict, cfg: CertifyConfig, checks: Checks, out, base: dict | No
     if rec["sandwich"]:
         fig, _ = plots.sandwich(
             pd.DataFrame(rec["sandwich"]),
-            f"ultimate bound over the last {cfg.tail:.3g} s of {cfg.t_final:.3g} s across V_C "
-            f"(box as in tube.png; {line})",
+            f"ultimate bound from t = {cfg.t_final - cfg.tail:.3g} s on, for ever (the ODE and RK4's "
+            f"steps), across V_C (box as in tube.png; {line})",
         )
         plots.save(fig, out / "sandwich.png")
         written.append("sandwich.png")

@@ -209,9 +209,19 @@ def evaluate(cases: pd.DataFrame, cfg: CheckConfig, system: System | None = None
         | (out["V_C"] == 0)
         | (out["tail_pos_err"] <= out["lyapunov_bound"] + cfg.tol_zero)
     )
-    # NaN: a law without the paper's V3 (a user's implementation of (3), (4)): not judged, not failed
-    out["V3_nonincreasing"] = out["max_V3_rise"].isna() | (out["max_V3_rise"] <= cfg.v3_tol * (1 + v3_0))
+    # a law without the paper's V3 (a user's implementation of (3), (4)) reports NaN: not judged;
+    # for one with it, NaN is a case that went non-finite: the claim fails there
+    out["reports_v3"] = reports_v3(system)
+    out["V3_nonincreasing"] = ~out["reports_v3"] | (out["max_V3_rise"] <= cfg.v3_tol * (1 + v3_0))
     return out
+
+
+def reports_v3(system: System) -> bool:
+    """Does the simulated law report the paper's heading Lyapunov function V3 (``max_V3_rise``)?
+    The paper's fast kernel does; a generic System's controller does when it has a Lyapunov
+    function."""
+    controller = getattr(system, "controller", None)
+    return controller is None or getattr(controller, "lyapunov", None) is not None
 
 
 def reproducer(row: pd.Series, cfg: CheckConfig, claims: list[str]) -> dict:
@@ -337,7 +347,11 @@ def judged(table: pd.DataFrame) -> dict[str, np.ndarray]:
         "bounded": every,
         "converges": decided & zero,
         "within_lyapunov_bound": decided & table["covers_period"].to_numpy() & ~zero,
-        "V3_nonincreasing": ~table["max_V3_rise"].isna().to_numpy(),
+        "V3_nonincreasing": (
+            table["reports_v3"].to_numpy(bool)
+            if "reports_v3" in table
+            else table["max_V3_rise"].notna().to_numpy()
+        ),
     }
 
 
@@ -353,7 +367,7 @@ def guarantee(table: pd.DataFrame, cfg: CheckConfig, planted: bool = False) -> d
     for c in CLAIMS:
         n = int(masks[c].sum())
         k = int((~table[c].to_numpy() & masks[c]).sum())
-        applies = c != "V3_nonincreasing" or table["max_V3_rise"].notna().any()
+        applies = c != "V3_nonincreasing" or bool(masks[c].any())
         claims[c] = {
             "undecided": n == 0 and applies,
             "applies": bool(applies),

@@ -727,7 +727,7 @@ def tube(
     return fig, axes
 
 
-def sandwich(df: pd.DataFrame, title: str = "", goal: float = 1.5):
+def sandwich(df: pd.DataFrame, title: str = "", goal: float = 1.15):
     """Worst case found <= certified bound <= Lyapunov bound across the current's speed, with the
     analytic asymptotic gain (columns ``V_C, found, certified, lyapunov, analytic``), and each
     bound's ratio to the worst case found."""
@@ -739,7 +739,7 @@ def sandwich(df: pd.DataFrame, title: str = "", goal: float = 1.5):
     )
     ax.plot(df["V_C"], df["analytic"], ":", color="tab:green", lw=2, label="analytic asymptotic gain x V_C")
     ax.set_xlabel(label("V_C"))
-    ax.set_ylabel("ultimate bound on |(x_e, y_e)| over the tail [m]")
+    ax.set_ylabel("ultimate bound on |(x_e, y_e)| [m]")
     ax.set_ylim(0, None)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
