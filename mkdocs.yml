@@ -79,6 +79,7 @@ nav:
       - Designing gains: tune.md
       - Robustness: robustness.md
   - The model: model.md
+  - REMUS 100: remus100.md
   - Your own controller: controller.md
   - The library: library.md
   - Performance: performance.md

@@ -458,3 +458,14 @@ def test_delta_bounds_the_exact_flows_difference_from_rk4s_step_and_is_not_far_a
                 assert np.all(diff <= d["delta"][i]), (dt, i, (diff - d["delta"][i]).max())
                 seen = diff > 1e-3 * diff.max()
                 assert np.all(d["delta"][i][seen] <= 1e3 * diff[seen])
+
+
+@pytest.mark.parametrize("k4", [0.5, 2.0, 3.0])
+def test_the_heading_flow_in_closed_form_is_scipys_expm(k4):
+    """Under-, critically and over-damped heading loops: the closed form equals scipy's expm."""
+    from scipy.linalg import expm
+
+    H = np.array([[0.0, 1.0], [-1.0, -k4]])
+    t = np.linspace(0.0, 60.0, 25)
+    ref = np.stack([expm(H * s) for s in t])
+    assert np.abs(ct.heading_flow(H, t) - ref).max() <= 1e-13 * np.abs(ref).max()

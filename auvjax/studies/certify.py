@@ -848,6 +848,26 @@ def _heading_matrix(cfg: CertifyConfig) -> np.ndarray:
     return np.array([[0.0, 1.0], [-1.0, -float(cfg.gains.k4)]])
 
 
+def heading_flow(H: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``expm(H t)`` for a real 2x2 ``H`` at every time of ``t`` (shape ``(len(t), 2, 2)``), in
+    closed form: with ``mu = tr(H) / 2`` and ``delta^2 = mu^2 - det(H)``, ``expm(H t) = e^(mu t)
+    (c(t) I + s(t) (H - mu I))``, ``(c, s) = (cosh(delta t), sinh(delta t) / delta)`` (``delta^2
+    > 0``), ``(cos(w t), sin(w t) / w)`` with ``w^2 = -delta^2`` (``< 0``), ``(1, t)`` (``= 0``)."""
+    t = np.asarray(t, float)
+    mu = 0.5 * (H[0, 0] + H[1, 1])
+    d2 = mu * mu - (H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    if d2 > 0:
+        d = math.sqrt(d2)
+        c, s = np.cosh(d * t), np.sinh(d * t) / d
+    elif d2 < 0:
+        w = math.sqrt(-d2)
+        c, s = np.cos(w * t), np.sin(w * t) / w
+    else:
+        c, s = np.ones_like(t), t
+    N = H - mu * np.eye(2)
+    return np.exp(mu * t)[:, None, None] * (c[:, None, None] * np.eye(2) + s[:, None, None] * N)
+
+
 def _exp_tail(x, m: int):
     """``sum_{j > m} x^j / j!`` bounded by ``x^(m+1) / (m+1)! e^x`` (x >= 0)."""
     return x ** (m + 1) / math.factorial(m + 1) * np.exp(x)
@@ -902,10 +922,7 @@ def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
     lam = float(veh.d22) / float(veh.m22)
     v_star = -float(veh.m11) * cfg.u_d * cfg.r_d / float(veh.d22)
     t = np.arange(n + 1) * h
-    # expm(H t_n) for every n (scipy's, per n: no powers accumulated)
-    from scipy.linalg import expm
-
-    E = expm(H[None] * t[:, None, None])  # (n + 1, 2, 2)
+    E = heading_flow(H, t)  # (n + 1, 2, 2): expm(H t_n) in closed form (no powers accumulated)
     c_all = v_star * np.exp(-lam * t)  # v_d(t) = v* - c(t)
     r_row, v_ex = E[:, 1, :], v_star - c_all
     E, c = E[:-1], c_all[:-1]
