@@ -24,6 +24,7 @@ from . import (
     estimate,
     falsify,
     iss,
+    plants,
     regions,
     report,
     reproduce,
@@ -49,6 +50,7 @@ COMMANDS = (
     certify,
     tune,
     controllers,
+    plants,
 )
 
 

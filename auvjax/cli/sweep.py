@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     settings = settings.with_devices(configure_devices(args.devices))
     out = output_folder(args.out or Path("results") / spec.name)  # run_sweep locks it
     where = f"the dask cluster {args.scheduler}" if args.scheduler else f"{len(settings.devices)} device(s)"
-    systems = ", ".join(f"{c} ({type(s).__name__})" for c, s in spec.systems.items())
+    systems = "; ".join(f"{sweep.label_name(c)} ({type(s).__name__})" for c, s in spec.systems.items())
 
     def announce(spec, step) -> None:  # once the folder is ours (a second writer prints nothing)
         if step is not None:

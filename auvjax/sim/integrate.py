@@ -33,6 +33,7 @@ class Trajectory(NamedTuple):
     t: Array
     y: Any
     controls: Any
+    extras: Any = None  # name -> samples: what the System adds (:meth:`System.extras`), or None
 
 
 def rk4_step(f: RHS, y: Any, dt: Array, params: Any, k1: Any = None) -> Any:

@@ -211,7 +211,8 @@ def _trajectory_kernel(system, x0, k, draw_ids, seed, dt, *, n_steps, save_every
         return jnp.broadcast_to(jnp.reshape(a, a.shape + (1,) * (len(shape) - a.ndim)), shape)
 
     states, inputs = jax.tree.map(per_case, (states, inputs))
-    return jax.tree.map(per_case, system.joint(states, k)), inputs
+    extras = jax.tree.map(per_case, system.extras(states, k))
+    return jax.tree.map(per_case, system.joint(states, k)), inputs, extras
 
 
 _TRAJECTORY_STATIC = ("system", "n_steps", "save_every")
@@ -260,12 +261,12 @@ def simulate(
     with precision(sim.dtype):
         system, args, static = _trajectory_args(system, columns, sim, save_every, draw_ids)
         kernel = _trajectory_for(args[2].shape[0], static["n_steps"])
-        y, F = jax.device_get(kernel(system, *args, **static))
+        y, F, ex = jax.device_get(kernel(system, *args, **static))
     n_steps, dt, _ = sim.steps
     t = np.arange(0, n_steps + 1, save_every, dtype=np.float64) * dt
     if draw_ids is None and all(np.ndim(v) == 0 for v in columns.values()):  # one case
-        y, F = jax.tree.map(lambda a: np.asarray(a)[:, 0], (y, F))
-    return Trajectory(t=t.astype(DTYPES[sim.dtype]), y=y, controls=F)
+        y, F, ex = jax.tree.map(lambda a: np.asarray(a)[:, 0], (y, F, ex))
+    return Trajectory(t=t.astype(DTYPES[sim.dtype]), y=y, controls=F, extras=ex or None)
 
 
 def compile_simulate(

@@ -156,6 +156,18 @@ def plot_values(
     return values, n, contour, stats.reindex(values.index)
 
 
+def _joined(a, levels: list[str], name: str):
+    """``a`` (indexed by the plot's keys) with the index levels ``levels`` joined into one, ``name``."""
+    if a is None or not isinstance(getattr(a, "index", None), pd.MultiIndex):
+        return a
+    idx = a.index.to_frame(index=False)
+    idx[name] = idx[levels].astype(str).agg(", ".join, axis=1)
+    idx = idx.drop(columns=levels)
+    out = a.copy()
+    out.index = pd.MultiIndex.from_frame(idx) if idx.shape[1] > 1 else pd.Index(idx[name], name=name)
+    return out
+
+
 def write_plots(spec: Spec, results: Results, out: Path, rows: int = 1 << 18) -> list[str]:
     """Draw the spec's ``[[plot]]`` entries from the results table (read out of core); each PNG
     comes with a CSV of the plotted values. When controllers are compared and a plot does not use
@@ -166,9 +178,13 @@ def write_plots(spec: Spec, results: Results, out: Path, rows: int = 1 << 18) ->
     written = []
     for plot in spec.plots:
         by = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
-        facet = next((c for c in spec.choices if c not in by), None)  # a panel or line per value
-        keys = [*by, facet] if facet else by
+        facets = [c for c in spec.choices if c not in by]  # a panel or line per value (pair)
+        keys = [*by, *facets]
         values, n, contour, stats = plot_values(spec, plot, results, source, keys, rows, with_stats=True)
+        facet = facets[0] if facets else None
+        if len(facets) > 1:  # one level naming both choices: "ilos, remus100"
+            facet = ", ".join(facets)
+            values, contour, stats = (_joined(a, facets, facet) for a in (values, contour, stats))
         values = values.rename(f"{plot.metric}_{plot.reduce}")
         interval = has_interval(plot)
         what = (

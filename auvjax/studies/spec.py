@@ -31,6 +31,8 @@ from ..sim.cases import row_labels
 from ..sim.config import SimConfig
 from ..sim.integrate import METRIC_NAMES
 from ..systems import registry
+from ..systems.actuated import REFUSED as REFUSED_ON_ACTUATED
+from ..systems.actuated import ActuatedPlant, OnDesignModel
 from ..systems.base import System
 from ..systems.inputs import LIMITS, STRESSOR_NAMES
 from ..systems.schema import InvalidInput, finite_number, read_text
@@ -41,9 +43,11 @@ from . import horizon as horizon_mod
 #: The text-valued axis that chooses each case's controller, when controllers are compared on
 #: identical cases.
 CONTROLLER = "controller"
+#: The text-valued axis that chooses each case's plant, when plants are compared on identical cases.
+PLANT = "plant"
 #: The grid axes whose values are names, not numbers: each chooses part of a case's System (the
 #: engine's text-valued columns, :mod:`auvjax.sim.cases`). ``plant`` and ``reference`` are next.
-CHOICES = (CONTROLLER,)
+CHOICES = (CONTROLLER, PLANT)
 TOP_KEYS = ("name", "description", "system", "sim", "base", "grid", "random", "plot")
 SYSTEM_KEYS = ("controller", "plant", "kernel")
 SIM_KEYS = (
@@ -134,28 +138,56 @@ class Plot:
 
 @dataclass(frozen=True)
 class SystemChoice:
-    """What a spec simulates: controller names (several when ``controller`` is a grid axis), the
-    plant, the kernel, and the folder import paths are looked up in first (or several, in order)."""
+    """What a spec simulates: controller names (several when ``controller`` is a grid axis), plant
+    names (several when ``plant`` is), the kernel, the folder import paths are looked up in first
+    (or several, in order), and the choice axes in the grid's order (what labels a case's System).
+
+    With a plant that has its own state and actuators (``remus100``) among the plants, every
+    System runs on that plant's design model (:class:`~auvjax.systems.actuated.OnDesignModel`):
+    identical cases on both plants isolate what the 3-DOF model leaves out."""
 
     controllers: tuple[str, ...] = (registry.yang_li.NAME,)
-    plant: str = registry.FOSSEN.name
+    plants: tuple[str, ...] = (registry.FOSSEN.name,)
     kernel: str = "auto"
     base_dir: str | tuple[str, ...] | None = None
+    axes: tuple[str, ...] = ()
 
-    def systems(self) -> dict[str, System]:
-        """Controller name -> the System that simulates it."""
+    @property
+    def plant(self) -> str:
+        """The plant, when one runs (the first otherwise)."""
+        return self.plants[0]
+
+    def systems(self) -> dict:
+        """Label -> the System that simulates it: the controller's name (one plant), the plant's
+        (one controller, ``plant`` an axis), or the tuple of both in the grid's order."""
         base = registry.folders(self.base_dir)
-        p = registry.resolve_plant(self.plant, base)
-        return {
-            c: registry.system(registry.resolve_controller(c, base), p, self.kernel) for c in self.controllers
-        }
+        plants = {p: registry.resolve_plant(p, base) for p in self.plants}
+        actuated = next((p for p in plants.values() if isinstance(p, ActuatedPlant)), None)
+        out = {}
+        for c in self.controllers:
+            ctrl = registry.resolve_controller(c, base)
+            for pn, p in plants.items():
+                system = registry.system(ctrl, p, self.kernel)
+                if actuated is not None and not isinstance(p, ActuatedPlant):
+                    system = OnDesignModel(system, actuated)
+                names = {CONTROLLER: c, PLANT: pn}
+                if len(self.axes) == 1:
+                    label = names[self.axes[0]]
+                elif len(self.axes) == 2:
+                    label = tuple(names[a] for a in self.axes)
+                else:
+                    label = c
+                out[label] = system
+        return out
 
     def fingerprint(self) -> dict:
         """What identifies the simulated code: names, and the source of the user's own modules."""
         base = registry.folders(self.base_dir)
         out = {"controllers": list(self.controllers), "plant": self.plant, "kernel": self.kernel}
+        if len(self.plants) > 1:
+            out["plants"] = list(self.plants)
         sources = {}
-        for name in (*self.controllers, self.plant):
+        for name in (*self.controllers, *self.plants):
             if ":" in name:
                 sources[name] = registry.source_hash(name, base)
         return {**out, "sources": sources}
@@ -435,20 +467,40 @@ def _system(data: Any, grid_d: dict, base_dir: str | None) -> SystemChoice:
             f"[system].controller must be a controller name or import path, got {ctrl!r}; to compare "
             "several, write controller = { values = [...] } in [grid]"
         )
-    plant = d.get("plant", registry.FOSSEN.name)
+    if PLANT in grid_d:
+        if "plant" in d:
+            raise InvalidInput("plant is set in both [system] and [grid]; set it in one place")
+        plants = _choice_axis(PLANT, grid_d[PLANT]).values
+    else:
+        plant = d.get("plant", registry.FOSSEN.name)
+        if not isinstance(plant, str) or not plant:
+            raise InvalidInput(
+                f"[system].plant must be a plant name or import path, got {plant!r}; to compare "
+                "several, write plant = { values = [...] } in [grid]"
+            )
+        plants = (plant,)
     kernel = d.get("kernel", "auto")
     if kernel not in registry.KERNELS:
         raise InvalidInput(
             f"[system].kernel must be one of {', '.join(registry.KERNELS)}, got {kernel!r}"
             f"{did_you_mean(kernel, registry.KERNELS)}"
         )
-    choice = SystemChoice(tuple(controllers), plant, kernel, base_dir)
+    axes = tuple(k for k in grid_d if k in CHOICES)
+    choice = SystemChoice(tuple(controllers), tuple(plants), kernel, base_dir, axes)
     choice.systems()  # resolve now: an unknown name or a path that does not import is refused here
     return choice
 
 
 def _validate(where: str, name: str, values: Any, systems: dict[str, System]) -> None:
     """Check an input against the schema of every System that takes it; refuse it if none does."""
+    six = next(
+        (s.plant.name for s in systems.values() if isinstance(getattr(s, "plant", None), ActuatedPlant)), None
+    )
+    if six is not None and name in REFUSED_ON_ACTUATED:
+        raise InvalidInput(
+            f"{where}.{name}: model-error factors scale a 3-DOF plant's m11 ... d33; {six} has its own "
+            "parameters, so they are refused for a sweep with it (set the design model m11 ... d33 instead)"
+        )
     takers = {c: s for c, s in systems.items() if name in s.schema}
     if not takers:
         raise _unknown_input(where, name, systems)

@@ -235,10 +235,12 @@ def judge(
     settled = np.isfinite(np.asarray(table["settling_time"], float))
     out[settled] = "settled"
     if isinstance(system, Mapping):
-        names = table["controller"].astype(str).to_numpy() if "controller" in table else None
+        from ..sim.cases import row_labels, text_columns
+
+        labels = row_labels(table, tuple(c for c in text_columns(table) if c in ("controller", "plant")))
         linear = (
-            np.array([has_linearisation(system[c]) for c in names])
-            if names is not None
+            np.array([has_linearisation(system[c]) for c in labels])
+            if labels is not None
             else np.full(n, all(has_linearisation(s) for s in system.values()))
         )
     else:

@@ -163,12 +163,23 @@ def horizon_check(spec: Spec, sample: int = 4096) -> dict | None:
     }
 
 
+def label_name(label) -> str:
+    """A System's label as text: its name, or the names of its choices joined (``ilos, remus100``)."""
+    return label if isinstance(label, str) else ", ".join(map(str, label))
+
+
 def vehicle_used(spec: Spec) -> dict:
-    """The nominal vehicle and the reference's ``u_d``, ``r_d``: a value, or "varies"."""
+    """The nominal vehicle (a 6-DOF plant's: its design model) and the reference's ``u_d``,
+    ``r_d``: a value, or "varies"."""
     varying = {a.name for a in spec.grid} | {a.name for a in spec.random}
+    system = next(iter(spec.systems.values()))  # (compared Systems share the design model)
+    derived = system.derived(dict(spec.base))
     out = {}
     for n in (*inputs_mod.Vehicle._fields, "u_d", "r_d"):
-        out[n] = "varies" if n in varying else float(spec.base.get(n, inputs_mod.COMMON.default(n)))
+        default = system.schema.default(n) if n in system.schema else inputs_mod.COMMON.default(n)
+        value = spec.base.get(n, default if default is not None else derived.get(n))
+        follows = default is None and n not in spec.base and bool(varying & {"u_d", "r_d"})
+        out[n] = "varies" if n in varying or follows else float(value)
     return out
 
 
@@ -307,6 +318,7 @@ class Metadata:
     horizon: dict | None
     systems: dict
     controllers: list
+    plants: list
     vehicle: dict
     base: dict
     varying: list
@@ -537,8 +549,9 @@ def finish(p: Plan, c: Computed, background: ThreadPoolExecutor, t0: float) -> M
         dt_used=info.dt_used,
         step_from_accuracy=p.step,
         horizon=p.horizon,
-        systems={c_: s.describe() for c_, s in spec.systems.items()},
-        controllers=list(spec.systems),
+        systems={label_name(c_): s.describe() for c_, s in spec.systems.items()},
+        controllers=list(spec.system.controllers),
+        plants=list(spec.system.plants),
         vehicle=vehicle_used(spec),
         base=spec.base,
         varying=[a.name for a in (*spec.grid, *spec.random)],

@@ -73,7 +73,8 @@ def _batches(spec: Spec, ids: Iterable[int]):
 
 def pick(traj: Trajectory, j: int) -> Trajectory:
     """Case ``j`` of a batch of saved trajectories."""
-    return Trajectory(traj.t, *jax.tree.map(lambda a: np.asarray(a)[:, j], (traj.y, traj.controls)))
+    parts = (traj.y, traj.controls, traj.extras)
+    return Trajectory(traj.t, *jax.tree.map(lambda a: np.asarray(a)[:, j], parts))
 
 
 def check_request(spec: Spec, case: int, every: int | None = None) -> None:

@@ -54,7 +54,7 @@ from ..systems.schema import InvalidInput
 from . import confidence, stability
 from .scenarios import vehicle_of
 from .search import Box, adam, sweep_points
-from .spec import Spec, SpecCases, SystemChoice, parse
+from .spec import Spec, SpecCases, parse
 
 #: Metrics an objective may be a statistic of; ``settling`` is optimised as the time spent above
 #: the tolerance and judged on the fresh sample as the engine's ``settling_time``.
@@ -107,7 +107,7 @@ def with_controller(spec: Spec, name: str) -> Spec:
         base_dir = (*((own,) if isinstance(own, str) else tuple(own or ())), str(Path.cwd()))
     else:
         base_dir = spec.system.base_dir
-    choice = SystemChoice((name,), spec.system.plant, spec.system.kernel, base_dir)
+    choice = dataclasses.replace(spec.system, controllers=(name,), base_dir=base_dir)
     choice.systems()  # refused here if it does not resolve
     return dataclasses.replace(spec, system=choice)
 

@@ -211,6 +211,11 @@ class System(ABC):
         the reference; its trajectories of the shared states equal this one's. Default: itself."""
         return self
 
+    def extras(self, x: Any, k: Any) -> dict:
+        """Channels a saved trajectory carries beside the 12-state loop (a 6-DOF plant's depth,
+        pitch, fin angles, rpm), name -> batch-shaped array; default: none."""
+        return {}
+
     def describe(self) -> dict:
         """What outputs record about the system."""
         return {"name": self.name, "kind": type(self).__name__}

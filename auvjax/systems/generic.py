@@ -35,6 +35,20 @@ def fossen_3dof(s: State, F: Inputs, vehicle: Vehicle, current: Current) -> Stat
     return model.plant(s, F, Params(vehicle=vehicle, current=current))
 
 
+def measured(s: State, d) -> State:
+    """What a controller measures of ``s`` under this step's sensor noise ``d`` (a
+    :class:`~auvjax.systems.disturbance.Drive`): position noise drawn in {B} and rotated into {I}."""
+    c, sn = jnp.cos(s.psi), jnp.sin(s.psi)
+    return State(
+        s.x + c * d.n_x - sn * d.n_y,
+        s.y + sn * d.n_x + c * d.n_y,
+        s.psi + d.n_psi,
+        s.u + d.n_u,
+        s.v + d.n_v,
+        s.r + d.n_r,
+    )
+
+
 #: The paper's plant, eq. (1).
 FOSSEN = Plant("fossen-3dof", fossen_3dof, doc="eq. (1): diagonal inertia, linear damping, constant current")
 
@@ -108,19 +122,7 @@ class TwelveState(System):
         y, xc = x
         f = self.features
         cur = Current(d.V, k.current.beta_C + d.dbeta) if f.gauss_markov else k.current
-        meas = y
-        if f.noise:
-            s = y.vehicle
-            c, sn = jnp.cos(s.psi), jnp.sin(s.psi)
-            seen = State(
-                s.x + c * d.n_x - sn * d.n_y,
-                s.y + sn * d.n_x + c * d.n_y,
-                s.psi + d.n_psi,
-                s.u + d.n_u,
-                s.v + d.n_v,
-                s.r + d.n_r,
-            )
-            meas = Joint(seen, y.ref)
+        meas = Joint(measured(y.vehicle, d), y.ref) if f.noise else y
         known = k.estimate if f.estimate else cur
         F, dxc = self.controller.law(meas, Model(k.vehicle, known), k.gains, xc)
         if f.saturation:

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from . import ilos, yang_li
+from .actuated import REMUS100, Actuated, ActuatedPlant
 from .base import Controller, Model, Plant, System, stateless
 from .errorsystem import ErrorKernel
 from .generic import FOSSEN, TwelveState
@@ -29,7 +30,7 @@ from .schema import InvalidInput
 #: Controllers that ship with auvjax, by the name specs use.
 CONTROLLERS: dict[str, Controller] = {c.name: c for c in (yang_li.CONTROLLER, ilos.CONTROLLER)}
 #: Plants that ship with auvjax.
-PLANTS: dict[str, Plant] = {FOSSEN.name: FOSSEN}
+PLANTS: dict[str, Plant | ActuatedPlant] = {FOSSEN.name: FOSSEN, REMUS100.name: REMUS100}
 #: Kernels: "auto" takes the fast error-coordinate kernel where one exists (the paper's law on the
 #: paper's plant), "generic" always the 12-state System.
 KERNELS = ("auto", "generic")
@@ -122,7 +123,7 @@ def resolve_controller(name: str, base_dir: Folders = None) -> Controller:
     )
 
 
-def resolve_plant(name: str, base_dir: Folders = None) -> Plant:
+def resolve_plant(name: str, base_dir: Folders = None) -> Plant | ActuatedPlant:
     """The plant a spec names: a shipped name or ``"module:attribute"``."""
 
     def check(p: Plant) -> None:
@@ -182,11 +183,14 @@ def _dry_run(system: System, name: str) -> None:
         raise InvalidInput(f"{name!r} fails on the paper's case: {type(exc).__name__}: {msg}") from None
 
 
-def system(c: Controller, plant_: Plant = FOSSEN, kernel: str = "auto") -> System:
+def system(c: Controller, plant_: Plant | ActuatedPlant = FOSSEN, kernel: str = "auto") -> System:
     """The System that simulates ``c`` on ``plant_``: the fast kernel for the paper's law on the
-    paper's plant (unless ``kernel = "generic"``), else :class:`TwelveState`."""
+    paper's plant (unless ``kernel = "generic"``), :class:`Actuated` for a plant with its own
+    state and actuators, else :class:`TwelveState`."""
     if kernel not in KERNELS:
         raise InvalidInput(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
+    if isinstance(plant_, ActuatedPlant):
+        return Actuated(c, plant_)
     if kernel == "auto" and c is yang_li.CONTROLLER and plant_ is FOSSEN:
         return ErrorKernel()
     return TwelveState(c, plant_)
