@@ -192,3 +192,26 @@ def test_a_model_error_factor_is_refused_for_remus_in_one_line(tmp_path, capsys)
         code = main(["sweep", str(tmp_path / "p.toml"), "--out", str(tmp_path / "o"), "--no-progress"])
         err = capsys.readouterr().err.strip()
         assert code == 2 and len(err.splitlines()) == 1 and "m11_factor" in err and "remus100" in err, err
+
+
+@pytest.mark.parametrize("command", ["conditions", "iss", "regions", "certify", "reproduce"])
+def test_the_theorem_tools_refuse_a_6dof_plant_in_one_line(tmp_path, capsys, command):
+    """They speak for the 3-DOF design model (Theorem 1's): a spec on REMUS is refused, saying so."""
+    from auvjax.cli import main
+
+    (tmp_path / "s.toml").write_text('[system]\nplant = "remus100"\n[base]\nV_C = 0.2\n')
+    out = [] if command == "conditions" else ["--out", str(tmp_path / "o")]
+    code = main([command, "--spec", str(tmp_path / "s.toml"), *out])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert "speaks for the 3-DOF design model" in err and "remus100" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_plants_lists_remus_with_its_states_actuators_and_design_model(capsys):
+    from auvjax.cli import main
+
+    assert main(["plants"]) == 0
+    out = capsys.readouterr().out
+    assert "remus100" in out and "fossen-3dof" in out and "delta_s [rad]" in out
+    assert f"m22={float(A.design_vehicle(1.5, 0.05).m22):.4g}" in out

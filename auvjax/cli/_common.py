@@ -177,11 +177,35 @@ def spec_base(args: argparse.Namespace) -> dict:
     return dict(spec_mod.load(args.spec).base)
 
 
-def study_inputs(args: argparse.Namespace, keys=("k1", "k2", "k3", "k4", "r_d")) -> tuple[dict, dict]:
+def design_model_only(args: argparse.Namespace, command: str) -> None:
+    """Refuse a ``--spec`` whose plant has its own state and actuators (REMUS 100): ``command``
+    reasons about the 3-DOF design model only (Theorem 1's), in one line that says what to run."""
+    if not getattr(args, "spec", None):
+        return
+    from ..studies import spec as spec_mod
+    from ..systems import registry
+    from ..systems.actuated import ActuatedPlant
+
+    plants = spec_mod.load(args.spec).system.plants
+    six = [p for p in plants if isinstance(registry.PLANTS.get(p), ActuatedPlant)]
+    if six:
+        raise InvalidInput(
+            f"{args.spec}: auvjax {command} speaks for the 3-DOF design model (Theorem 1's), not for "
+            f"the plant {six[0]}; give the design model instead (its m11 ... d33 are in the sweep's "
+            "metadata.json or `auvjax plants`), and run check, falsify, estimate or tune on the vehicle"
+        )
+
+
+def study_inputs(
+    args: argparse.Namespace, keys=("k1", "k2", "k3", "k4", "r_d"), theory: str | None = None
+) -> tuple[dict, dict]:
     """``(vehicle and u_d, gains and r_d)`` from the flags, then ``--spec``'s ``[base]``, then the
-    paper's; checked against the inputs' ranges."""
+    paper's; checked against the inputs' ranges. ``theory``: the command, when it speaks for the
+    design model only (a 6-DOF plant in ``--spec`` is refused)."""
     from ..systems.inputs import COMMON
 
+    if theory:
+        design_model_only(args, theory)
     base = spec_base(args)
     vehicle = {}
     for name in (*Vehicle._fields, "u_d"):

@@ -113,7 +113,7 @@ def configs(args: argparse.Namespace):
     from ..studies.scenarios import vehicle_of
     from ..systems.inputs import COMMON
 
-    vehicle, rest = study_inputs(args)
+    vehicle, rest = study_inputs(args, theory=NAME)
     psi_d0 = args.psi_d0
     if getattr(args, "spec", None):
         spec = spec_mod.load(args.spec)

@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from ..studies.scenarios import vehicle_line, vehicle_of
     from ..systems import theorem
 
-    vehicle, rest = study_inputs(args)
+    vehicle, rest = study_inputs(args, theory=NAME)
     if "k1" not in rest:
         raise InvalidInput("--k1 is required (or a k1 in --spec's [base])")
     if "r_d" not in rest:

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from ..studies import iss
     from ..studies.scenarios import vehicle_line
 
-    vehicle, rest = study_inputs(args)
+    vehicle, rest = study_inputs(args, theory=NAME)
     cfg = iss.IssConfig(
         gains=gains_of(vehicle, rest),
         r_d=rest.get("r_d", 0.4),

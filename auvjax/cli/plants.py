@@ -13,7 +13,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from ..systems import registry
-    from ..systems.actuated import DEPTH_INPUTS, ActuatedPlant
+    from ..systems.actuated import DEPTH_INPUTS, ActuatedPlant, design_vehicle
     from ..systems.params import Inputs, State
 
     for name, p in registry.PLANTS.items():
@@ -24,7 +24,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"    actuators: {acts}")
             print("        from a 3-DOF law's F_u, F_r through the allocation, or the law's own Actuators")
             print(f"    defaults: {', '.join(f'{k}={v:g}' for k, v in p.defaults)}")
-            print("    design model m11 ... d33: its reduction at u_d, r_d (unless given)")
+            d = dict(p.defaults)
+            veh = design_vehicle(d["u_d"], d["r_d"], p.params)
+            print(
+                f"    design model at u_d={d['u_d']:g}, r_d={d['r_d']:g} (its reduction, unless given): "
+                + ", ".join(f"{n}={float(getattr(veh, n)):.4g}" for n in veh._fields)
+            )
             print(f"    depth autopilot inputs: {', '.join(s.name for s in DEPTH_INPUTS)}")
         else:
             print(f"    states ({len(State._fields)}): {', '.join(State._fields)}")

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from ..studies.scenarios import vehicle_line
 
     spec = regions.load(args.regions_spec)
-    vehicle, _ = study_inputs(args, keys=())
+    vehicle, _ = study_inputs(args, keys=(), theory=NAME)
     configure_devices(args.devices)
     out = args.session.out(args.out or Path("results") / spec.name)
     print(vehicle_line(vehicle))

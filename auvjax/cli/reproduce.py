@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from ..studies import paper
     from ..studies.scenarios import vehicle_line
 
-    vehicle, rest = study_inputs(args, keys=("r_d",))
+    vehicle, rest = study_inputs(args, keys=("r_d",), theory=NAME)
     horizon = paper.horizon_mod.PAPER.replace(t_final=args.t_final, dt=args.dt, tail=None)
     cfg = paper.ReproduceConfig({**vehicle, **rest}, horizon=horizon, csv_dt=args.csv_dt)
     cfg.validate()
