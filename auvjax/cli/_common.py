@@ -177,17 +177,24 @@ def spec_base(args: argparse.Namespace) -> dict:
     return dict(spec_mod.load(args.spec).base)
 
 
+def six_dof_plant(args: argparse.Namespace):
+    """The plant with its own state and actuators that ``--spec`` runs (REMUS 100), or None."""
+    if not getattr(args, "spec", None):
+        return None
+    from ..studies import spec as spec_mod
+    from ..systems import registry
+    from ..systems.actuated import ActuatedPlant
+
+    plants = [registry.PLANTS.get(p) for p in spec_mod.load(args.spec).system.plants]
+    return next((p for p in plants if isinstance(p, ActuatedPlant)), None)
+
+
 def design_model_only(args: argparse.Namespace, command: str) -> None:
     """Refuse a ``--spec`` whose plant has its own state and actuators (REMUS 100): ``command``
     reasons about the 3-DOF design model only (Theorem 1's), in one line that says what to run."""
     if not getattr(args, "spec", None):
         return
-    from ..studies import spec as spec_mod
-    from ..systems import registry
-    from ..systems.actuated import ActuatedPlant
-
-    plants = spec_mod.load(args.spec).system.plants
-    six = [p for p in plants if isinstance(registry.PLANTS.get(p), ActuatedPlant)]
+    six = [p.name for p in [six_dof_plant(args)] if p is not None]
     if six:
         raise InvalidInput(
             f"{args.spec}: auvjax {command} speaks for the 3-DOF design model (Theorem 1's), not for "
@@ -221,6 +228,16 @@ def study_inputs(
         if value is not None:
             finite(f"--{'rd' if name == 'r_d' else name}", value)
             rest[name] = float(value)
+    plant = None if theory else six_dof_plant(args)
+    if plant is not None:  # the design model is the plant's own reduction, where not given
+        from ..systems.actuated import design_vehicle
+
+        defaults = dict(plant.defaults)
+        vehicle.setdefault("u_d", float(base.get("u_d", defaults["u_d"])))
+        r_d = float(rest.get("r_d", base.get("r_d", defaults["r_d"])))
+        veh = design_vehicle(vehicle["u_d"], r_d, plant.params)
+        for n in Vehicle._fields:
+            vehicle.setdefault(n, float(getattr(veh, n)))
     return vehicle, rest
 
 

@@ -97,10 +97,10 @@ def config(args: argparse.Namespace, vehicle: dict):
 def run(args: argparse.Namespace) -> int:
     from ..studies import check
 
+    configure_devices(args.devices)  # (first: a 6-DOF plant's design model is computed with JAX)
     vehicle, _ = study_inputs(args, keys=())
     cfg = config(args, vehicle)
     system = system_for(args)
-    configure_devices(args.devices)
     gains = check.read_gains(args.gains) if args.gains else None
     out = args.session.out(args.out)  # (before the compute: a refusal loses none)
     report, table = check.run_check(cfg, gains=gains, system=system)

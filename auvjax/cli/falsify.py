@@ -65,7 +65,7 @@ def fixed_inputs(args: argparse.Namespace, system) -> tuple[dict, dict]:
     fixed = dict(vehicle)
     if takes_k:
         fixed.update(gains_of(vehicle, rest)._asdict())
-    fixed["r_d"] = rest.get("r_d", 0.4)
+    fixed["r_d"] = rest.get("r_d", system.schema.default("r_d") if "r_d" in system.schema else 0.4)
     fixed.update({k: v for k, v in spec_base(args).items() if k in system.schema and k not in fixed})
     system.schema.validate(fixed)
     return vehicle, fixed
@@ -75,9 +75,9 @@ def run(args: argparse.Namespace) -> int:
     from ..studies import falsify
     from ..studies.scenarios import vehicle_line
 
+    configure_devices(args.devices)  # (first: a 6-DOF plant's design model is computed with JAX)
     system = system_for(args)
     vehicle, fixed = fixed_inputs(args, system)
-    configure_devices(args.devices)
     cfg = falsify.SearchConfig(
         horizon=falsify.horizon_for(fixed, system),
         metric=args.metric,

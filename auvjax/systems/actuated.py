@@ -171,6 +171,10 @@ def design_vehicle(
     with the cross-flow drag's secants at the reference's own steady sway speed
     (:func:`sway_amplitude`) and yaw rate ``|r_d|`` (without them, sway damping at ``v = 0`` is
     ``0.034 kg/s`` at 1.5 m/s and the reference would sideslip at ``m11 u_d r_d / d22``, 140 m/s)."""
+    u_d, r_d = jnp.broadcast_arrays(jnp.asarray(u_d), jnp.asarray(r_d))
+    if u_d.ndim:  # a batch of cases: one reduction each
+        flat = jax.vmap(lambda a, b: design_vehicle(a, b, params))(u_d.ravel(), r_d.ravel())
+        return Vehicle(*(jnp.reshape(v, u_d.shape) for v in flat))
     v_amp = sway_amplitude(u_d, r_d, params)
     return remus100.design_model(u_d, params, v_amp=v_amp, r_amp=jnp.abs(r_d))
 
@@ -355,7 +359,11 @@ def design_columns(schema: Schema, plant: ActuatedPlant, columns: Mapping[str, A
     missing = [n for n in Vehicle._fields if columns.get(n) is None]
     if missing:
         u_d, r_d = (xp.asarray(cols[n], dtype=xp.float64) for n in ("u_d", "r_d"))
-        veh = design_vehicle(u_d, r_d, plant.params)
+        if xp is np:  # on the host: in float64 whatever the run's precision
+            with jax.enable_x64(True):
+                veh = Vehicle(*(np.asarray(v, np.float64) for v in design_vehicle(u_d, r_d, plant.params)))
+        else:
+            veh = design_vehicle(u_d, r_d, plant.params)
         cols.update({n: xp.asarray(getattr(veh, n)) for n in missing})
     return cols
 
