@@ -215,3 +215,17 @@ def test_plants_lists_remus_with_its_states_actuators_and_design_model(capsys):
     out = capsys.readouterr().out
     assert "remus100" in out and "fossen-3dof" in out and "delta_s [rad]" in out
     assert f"m22={float(A.design_vehicle(1.5, 0.05).m22):.4g}" in out
+
+
+def test_float32_then_float64_in_one_process():
+    """The plant's constants follow the run's precision: a float32 run, then a float64 one (the
+    accuracy guard's order) compile and agree to float32's resolution."""
+    cols = {"V_C": 0.2, "beta_C": 0.5}
+    runs = [
+        aj.simulate(
+            A.Actuated(ilos.CONTROLLER), cols, SimConfig(t_final=4.0, dt=0.02, dtype=d), save_every=50
+        )
+        for d in ("float32", "float64")
+    ]
+    assert runs[0].extras["n"].dtype == np.float32 and runs[1].extras["n"].dtype == np.float64
+    np.testing.assert_allclose(runs[0].y.vehicle.x, runs[1].y.vehicle.x, rtol=1e-4, atol=1e-4)

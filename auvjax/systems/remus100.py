@@ -397,7 +397,7 @@ def vector_field(
 
     X_prop, K_prop = propeller(n, U, p)
 
-    C = coriolis(dv.MRB, nu_r) + coriolis(dv.MA, nu_r) * _CA_MASK
+    C = coriolis(dv.MRB, nu_r) + jnp.where(_CA_MASK != 0, coriolis(dv.MA, nu_r), 0.0)
     fade = jnp.exp(-p.fade * U_r)
     D_diag = dv.D_lin * jnp.stack([fade, fade, 1.0, 1.0, 1.0, 1.0])
 
