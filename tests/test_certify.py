@@ -55,7 +55,7 @@ def test_without_heading_uncertainty_the_bound_is_the_exact_worst_case(beta):
     (its circle or arc) to within the direction grid's factor, with no remainder."""
     cfg = ct.CertifyConfig(**SHORT, vc_max=0.3, psi_box=0.0, vel_box=0.0, beta_min=beta[0], beta_max=beta[1])
     tb = ct.tube(cfg, ode=False)  # (RK4's steps: the ODE's tube adds its truncation error)
-    assert np.all(tb.deviation == 0)
+    assert np.all(tb.deviation <= 1e-10 * tb.at_steps)  # no remainder but the rounding's
     m = 720
     if cfg.full_circle:
         betas = np.linspace(0, 2 * math.pi, m, endpoint=False)

@@ -56,10 +56,49 @@ makes most of the problem exact:
    ``Tube.bound[n]`` is for the interval ``[t_{n-1}, t_n]``, ``Tube.at_steps[n]`` for ``t_n``.
    :func:`forever` shows the invariant set after ``t_final`` for the exact flow too (``ode=True``).
 
+7. **Rounding.** The model certified is the exact one: the float parameters, the step ``h`` and
+   the box as exact reals, RK4 (and the ODE) in exact arithmetic. What the tube computes in
+   float64 (IEEE binary64, round to nearest, ``u = 2^-53``; XLA on the CPU: correctly rounded
+   ``+ - * / sqrt``, fused multiply-adds or not) is enclosed by a-priori bounds (Higham, Accuracy
+   and Stability of Numerical Algorithms, 2nd ed., Lemmas 3.1 and 3.3 and eq. (3.13):
+   ``gamma_k |A| |B|`` for a product of inner dimension ``k`` in any order; ``gamma_d`` times the
+   program on absolute values for a straight-line program of depth ``d``; :func:`gamma`,
+   :func:`up`) and folded into the remainder, which may cover any computed centre and derivative:
+
+   - the inputs: the system matrices against the engine's right-hand side evaluated in exact
+     rationals (:func:`matrix_rounding`); the heading's and ``v_d``'s RK4 stage values against
+     their exact recursions (:func:`upstream_enclosure`: midpoint-radius, the heading's in a
+     basis where its step contracts); the basis' computed inverse (:func:`coordinates`: the
+     remainder is bounded in ``S X``, ``S`` the float inverse, and ``S^-1 = T (I + W)``); the
+     float cells' cover of the box (:func:`covering_half`); ``cos``/``sin`` of the cells' centres
+     and of the support directions by glibc on the host (within 1 ulp on x86_64 by the glibc
+     manual's "Known Maximum Errors in Math Functions"; 4 allowed), ``L`` and the initial
+     remainder (:func:`initial_remainder`);
+   - every step (:func:`propagate`): the products ``P Psi``, ``P J + P' Psi``; the float step
+     matrix and its derivatives against the exact model's at the exact stage values; the block
+     norms and the remainder's recursion (raised at every step, so the computed ``eps_n`` is at
+     least the exact recursion's);
+   - every emitted bound: the support function's arguments and evaluation, the direction grid
+     and its ``1 / cos(pi / D)``, a partial arc of currents decided without XLA's
+     ``arctan2``/``cos`` (:func:`arc_support_rigorous`), the remainder's weights
+     (:func:`position_blocks`).
+
+   Underflow adds at most :data:`TINY` (absolute) per majorant and step, for inputs below
+   :data:`MAX_ENTRY` (checked, :func:`rounding_inputs`). The rounding terms raise the tube by a
+   few 1e-9 relative (3.1e-9 on the paper's box, 0.60593633179 -> 0.60593633365 m; mostly the
+   products' rounding, ``gamma_10 |P|`` per step, on the carriers, which do not decay).
+   **Not yet enclosed**: the ODE's ``Delta_n`` (:func:`ode_defect`: majorant series, but
+   computed in float64 with NumPy's ``exp``/``cos`` and signed differences not bounded), the
+   bound between the steps (``emit_ode``'s ``|p'|``), and everything after ``t_final``
+   (:func:`limit`, :func:`forever`: a Sylvester solve, ``scipy.linalg.expm``, LAPACK's 2-norms,
+   the bounds :func:`forever` starts from): there :data:`MARGIN` is the only allowance.
+
 Soundness (:data:`SOUNDNESS`; ``covers`` in ``certify.json``: ``"rk4-steps"``, ``"ode"``,
-``"for-ever"``): for the RK4-discretised model at every step time and for the ODE at every time,
-computed in float64 without outward rounding (a relative margin of :data:`MARGIN` is added for
-rounding). Not covered: rounding rigorously (``tube(cfg, ode=False)``: RK4's steps alone).
+``"for-ever"``): for the RK4-discretised model at every step time and for the ODE at every time.
+Rounding (7) is enclosed for the RK4 steps' bound over ``[0, t_final]`` (``tube(cfg,
+ode=False)``: RK4's steps alone; ``rounding=False`` for the float model as if exact); the ODE's
+additions and the bound for ever are computed in float64 without outward rounding (a relative
+margin of :data:`MARGIN` added), so ``"rounding"`` is still in ``not_covered``.
 The ultimate bound is reported only when the loop is judged to converge and the tube contracts
 into the tail window (:func:`diagnose`). Saturation is not supported: it breaks the linearity of 2.
 """
@@ -69,6 +108,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from fractions import Fraction
 from functools import partial
 from typing import NamedTuple
 
@@ -86,7 +126,8 @@ from ..systems.schema import InvalidInput
 from . import horizon as horizon_mod
 from .search import Box, adam
 
-#: Relative margin added to every bound for floating-point rounding (not outward rounding).
+#: Relative margin added to every bound: the only allowance for rounding where it is not enclosed
+#: (the ODE's additions and after t_final; the module docstring's 7), an extra one elsewhere.
 MARGIN = 1e-9
 #: The modal basis is used only below this condition number (a nearly defective loop falls back).
 MAX_COND = 1e8
@@ -380,6 +421,250 @@ def upstream(cfg: CertifyConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return a, v_d, heading
 
 
+# -- floating-point rounding (IEEE binary64, round to nearest) ---------------------------------
+
+#: The unit roundoff of IEEE binary64 with rounding to nearest.
+U = 2.0**-53
+#: An absolute term added to every computed majorant and to every step of the remainder's
+#: recursion: it covers what gradual underflow can lose (``|eta| <= 2^-1075`` per product,
+#: amplified by the later factors of a majorant, at most ``(9 max(1, |entry|))^8 <= 2^300`` for
+#: the entries below :data:`MAX_ENTRY` that :func:`rounding_inputs` checks, over at most 2^40
+#: products: below 2^-700).
+TINY = 2.0**-700
+#: The same for the 2-norms computed as square roots of sums of squares (a square below
+#: 2^-1022 is lost: at most 2^-500 over the at most 81 entries of a norm).
+TINY_NORM = 2.0**-500
+#: The largest magnitude allowed in the inputs of the majorants (see :data:`TINY`).
+MAX_ENTRY = 2.0**30
+
+
+def gamma(k: int) -> float:
+    """An upper bound of Higham's ``gamma_k = k u / (1 - k u)`` (Accuracy and Stability of
+    Numerical Algorithms, 2nd ed., Lemma 3.1): ``(k + 1) u``, exact in floats, valid for
+    ``k (k + 1) u <= 1``. A product ``A B`` with inner dimension ``k`` computed in floats, in any
+    order of summation and with or without fused multiply-adds, is within ``gamma_k |A| |B|``
+    entrywise of the exact one (ibid., eq. (3.13)); a straight-line program of ``+, -, *`` (and
+    ``/``, ``sqrt``) of depth ``d`` is within ``gamma_d`` times the same program evaluated on
+    absolute values (subtractions as additions) of the exact value (ibid., Lemma 3.3)."""
+    return (k + 1) * U
+
+
+def up(x, d: int = 0):
+    """``x >= 0``, computed by a program of ``+, *, /, sqrt`` of depth at most ``d`` on
+    nonnegative numbers, raised to an upper bound of the exact value: every operation multiplies
+    by some ``1 + delta``, ``|delta| <= u``, so the exact value is at most ``x / (1 - u)^d <= x
+    (1 + 2 d u)``, and ``fl(x c) >= x c (1 - u) >= x (1 + 2 d u)`` for the constant ``c = 1 +
+    (d + 2) 2^-52`` (exact in floats)."""
+    return x * (1.0 + (d + 2) * 2.0**-52)
+
+
+def _up_float(q: Fraction) -> float:
+    """The smallest float ``>= q`` (``float()`` rounds to nearest; one step up where it rounded down)."""
+    f = float(q)
+    return f if Fraction(f) >= q else float(np.nextafter(f, math.inf))
+
+
+def _exact_coeffs(cfg: CertifyConfig):
+    """The engine's per-case constants (:func:`auvjax.systems.errorsystem.coeffs`) of ``cfg`` with
+    the float parameters taken as exact reals (``fractions.Fraction``): what the engine's
+    ``Coeffs`` would be in exact arithmetic. Checked against the engine's own floats."""
+    from ..systems.disturbance import Disturbance
+
+    F = lambda x: Fraction(float(x))  # noqa: E731
+    veh = {k: F(v) for k, v in cfg.vehicle._asdict().items()}
+    g = {k: F(v) for k, v in cfg.gains._asdict().items()}
+    m11, m22, m33, d11, d22, d33 = (veh[k] for k in ("m11", "m22", "m33", "d11", "d22", "d33"))
+    u_d, r_d = F(cfg.u_d), F(cfg.r_d)
+    _, k = registry.paper().prepare(engine_columns(cfg), cfg.dt, np)
+    exact = dict(
+        u_d=u_d, r_d=r_d, inv_r_d=1 / r_d, vd_a=-(m11 / m22) * u_d * r_d, vd_b=d22 / m22,
+        k1=g["k1"], k2=g["k2"], k3=g["k3"], k4=g["k4"],
+        ctrl_m11=m11, ctrl_m22=m22, ctrl_m33=m33, ctrl_d11=d11, ctrl_d33=d33, ctrl_m11_m22=m11 - m22,
+        pl_m22_m11=m22 / m11, pl_d11_m11=d11 / m11, pl_inv_m11=1 / m11, pl_m11_m22=m11 / m22,
+        pl_d22_m22=d22 / m22, pl_dm_m33=(m11 - m22) / m33, pl_d33_m33=d33 / m33, pl_inv_m33=1 / m33,
+    )  # fmt: skip
+    for name, q in exact.items():  # the engine's constants are these, rounded (a changed formula fails)
+        f = float(np.asarray(getattr(k, name)))
+        if not abs(f - float(q)) <= 8 * U * abs(float(q)):
+            raise RuntimeError(f"the engine's coefficient {name} = {f!r} is not {float(q)!r}: cannot certify")
+    dist = Disturbance(*([Fraction(1)] + [Fraction(0)] * (len(Disturbance._fields) - 1)))
+    return k._replace(**exact, est_a=Fraction(0), est_b=Fraction(0), dist=dist)
+
+
+def exact_system_matrices(cfg: CertifyConfig) -> np.ndarray:
+    """``(A00, Ar, Av, Arv)`` of :func:`system_matrices` in exact rational arithmetic: the engine's
+    right-hand side (:func:`auvjax.systems.errorsystem.rhs`, the same code) evaluated on
+    ``fractions.Fraction`` values at ``X = e_8`` and ``e_j + e_8`` (it is affine in X for fixed
+    ``(r_e, v_d)``: its Jacobian's columns are differences, the last column its value at
+    ``e_8``, as :func:`system_matrices` reads them) and the four corners of ``(r_e, v_d)`` in
+    ``{0, 1}^2``. An object array
+    ``(4, 9, 9)`` of Fractions."""
+    k = _exact_coeffs(cfg)
+    k1, k2 = k.k1, k.k2
+    u_d, r_d = k.u_d, k.r_d
+
+    def value(j, r_e, v_d):  # X' at X = e_j + e_8 (X = e_8 for j = 8)
+        y_e, z, v_e, z_u, ch, s_e, u_c, v_c, one = (Fraction(int(i in (j, 8))) for i in range(9))
+        x = ErrorState(
+            x_e=z + k1 * y_e + v_c / r_d,
+            y_e=y_e,
+            c_e=ch + one,
+            s_e=s_e,
+            psi_e=Fraction(0),
+            u=z_u - k2 * z + u_d * one,
+            v=v_e + v_d * one,
+            r=r_d + r_e,
+            v_d=v_d,
+            p_c=u_c,
+            q_c=v_c,
+        )  # fmt: skip  (to_engine's, exactly)
+        dx, _ = rhs(x, k)
+        dz = dx.x_e - k1 * dx.y_e - dx.q_c / r_d
+        return [dx.y_e, dz, dx.v - dx.v_d, dx.u + k2 * dz, dx.c_e, dx.s_e, dx.p_c, dx.q_c, Fraction(0)]
+
+    def A(r_e, v_d):  # the right-hand side is affine in X: its Jacobian's columns, and X' at e_8
+        at = [value(j, Fraction(r_e), Fraction(v_d)) for j in range(9)]
+        cols = [[p - q for p, q in zip(at[j], at[8], strict=True)] for j in range(8)] + [at[8]]
+        return np.array([[cols[j][i] for j in range(9)] for i in range(9)], dtype=object)
+
+    a00, a10, a01, a11 = A(0, 0), A(1, 0), A(0, 1), A(1, 1)
+    return np.stack([a00, a10 - a00, a01 - a00, a11 - a10 - a01 + a00])
+
+
+def matrix_rounding(cfg: CertifyConfig, mats: np.ndarray | None = None) -> np.ndarray:
+    """An entrywise upper bound ``(4, 9, 9)`` of ``|mats - exact|``: the float system matrices
+    (:func:`system_matrices`, read off the engine's float right-hand side) against the exact ones
+    of the model with the float parameters as exact reals (:func:`exact_system_matrices`)."""
+    mats = system_matrices(cfg) if mats is None else np.asarray(mats)
+    exact = exact_system_matrices(cfg)
+    return np.array(
+        [_up_float(abs(Fraction(float(f)) - q)) for f, q in zip(mats.ravel(), exact.ravel(), strict=True)]
+    ).reshape(mats.shape)
+
+
+def _exact_rk4_maps(H, h: Fraction):
+    """:func:`_rk4_stage_maps` in exact arithmetic (``H`` a 2 x 2 list of Fractions): ``(S, P)``."""
+
+    def mul(A, B):
+        return [[A[i][0] * B[0][j] + A[i][1] * B[1][j] for j in range(2)] for i in range(2)]
+
+    def add(A, B, c=Fraction(1)):
+        return [[A[i][j] + c * B[i][j] for j in range(2)] for i in range(2)]
+
+    eye = [[Fraction(1), Fraction(0)], [Fraction(0), Fraction(1)]]
+    S1 = eye
+    S2 = add(eye, mul(H, S1), h / 2)
+    S3 = add(eye, mul(H, S2), h / 2)
+    S4 = add(eye, mul(H, S3), h)
+    tot = add(add(add(S1, S2, Fraction(2)), S3, Fraction(2)), S4)
+    P = add(eye, mul(H, tot), h / 6)
+    return [S1, S2, S3, S4], P
+
+
+def _radius_of(approx: np.ndarray, exact) -> np.ndarray:
+    """``|approx - exact|`` rounded up, entrywise (exact: nested lists of Fractions)."""
+    ex = np.array(exact, dtype=object)
+    return np.array(
+        [_up_float(abs(Fraction(float(f)) - q)) for f, q in zip(approx.ravel(), ex.ravel(), strict=True)]
+    ).reshape(approx.shape)
+
+
+def _enclose_linear_recursion(S: np.ndarray, P: np.ndarray, dS: np.ndarray, dP: np.ndarray, x0, n: int):
+    """Midpoint-radius enclosure of ``x_{i+1} = P x_i`` (``x0`` exact, ``(2, c)``) and of the stage
+    values ``S_k x_i``, where the exact maps are within ``dP``, ``dS`` of the float ``P``, ``S``.
+    Returns ``(x, rad_x, s, rad_s)``: ``x`` as float RK4 computes it (``x_{i+1} = fl(P x_i)``),
+    ``|exact - x| <= rad_x``; ``s[i, k] = fl(S_k x_i)``, ``|exact - s| <= rad_s``.
+
+    ``|P_ex x_ex - fl(P x)| <= (|P| + dP) |x_ex - x| + dP |x| + gamma_2 |P| |x|`` (the float
+    product's error, inner dimension 2), all nonnegative and raised by :func:`up`."""
+    x = np.empty((n + 1, *np.shape(x0)))
+    r = np.zeros_like(x)
+    x[0] = x0
+    aP, eP = np.abs(P) + dP, dP + gamma(2) * np.abs(P)
+    for i in range(n):
+        x[i + 1] = P @ x[i]
+        r[i + 1] = up(aP @ r[i] + eP @ np.abs(x[i]), 8) + TINY
+    s = np.einsum("kij,njl->nkil", S, x[:-1])
+    rs = np.einsum("kij,njl->nkil", np.abs(S) + dS, r[:-1]) + np.einsum(
+        "kij,njl->nkil", dS + gamma(2) * np.abs(S), np.abs(x[:-1])
+    )
+    return x, r, s, up(rs, 8) + TINY
+
+
+def _contracting_radius(P: np.ndarray, Px, dP: np.ndarray, x: np.ndarray) -> np.ndarray | None:
+    """The enclosure of :func:`_enclose_linear_recursion`'s ``x`` (its floats ``x_{i+1} = fl(P
+    x_i)``, ``x_0`` exact) in a basis ``V`` where the exact step contracts: ``e_i = x_exact - x_i``
+    has ``e_{i+1} = P_ex e_i + delta_i``, ``|delta_i| <= dP |x_i| + gamma_2 |P| |x_i|``; with ``f =
+    V^-1 e`` (``V^-1`` exact, Fractions), ``||f_{i+1}|| <= q ||f_i|| + || |V^-1| |delta_i| ||``, ``q
+    >= ||V^-1 P_ex V||_2`` (exact matrix, its float's closed-form norm raised), and ``|e_i| <= |V|
+    ||f_i||`` row by row. Entrywise recursions grow as ``|P|``'s powers do (a rotation's do); this
+    one decays as ``P`` does. ``None`` where no contracting ``V`` is found (``q >= 1``)."""
+    try:
+        V, _ = _modal(P)
+    except StopIteration:  # (no conjugate pair found: no basis)
+        return None
+    Vx = [[Fraction(float(V[i, j])) for j in range(2)] for i in range(2)]
+    det = Vx[0][0] * Vx[1][1] - Vx[0][1] * Vx[1][0]
+    if det == 0:
+        return None
+    Vi = [[Vx[1][1] / det, -Vx[0][1] / det], [-Vx[1][0] / det, Vx[0][0] / det]]
+    mul = lambda A, B: [[A[i][0] * B[0][j] + A[i][1] * B[1][j] for j in range(2)] for i in range(2)]  # noqa: E731
+    M = mul(mul(Vi, Px), Vx)
+    Mf = np.array([[float(m) for m in row] for row in M])
+    q = up(up(float(_norm2x2_np(Mf)), 16) + up(float(_radius_of(Mf, M).sum()), 4), 1)
+    if not q < 1:
+        return None
+    absVi = np.array([[_up_float(abs(v)) for v in row] for row in Vi])
+    rowV = up(np.sqrt(np.sum(V**2, axis=1)), 4)  # (2,) ||V[k, :]||_2
+    delta = up(np.einsum("ij,njl->nil", dP + gamma(2) * np.abs(P), np.abs(x)), 4)  # (n+1, 2, c)
+    src = up(np.sqrt(np.sum(up(np.einsum("ij,njl->nil", absVi, delta), 2) ** 2, axis=1)), 4) + TINY_NORM
+    f = np.zeros((len(x), x.shape[-1]))
+    for i in range(len(x) - 1):
+        f[i + 1] = up(q * f[i] + src[i], 2) + TINY
+    return up(rowV[None, :, None] * f[:, None, :], 1)
+
+
+def upstream_enclosure(cfg: CertifyConfig) -> dict:
+    """Rigorous enclosures of :func:`upstream`'s values: the exact RK4 recursion of the heading
+    (``H = [[0, 1], [-1, -k4]]``) and of ``v_d`` (``[[-d22/m22, -(m11/m22) u_d r_d], [0, 0]]`` on
+    ``(v_d, 1)``) with the float parameters and the step ``h`` as exact reals, against the float
+    values ``upstream`` returns: ``a_rad`` ``(n, 4, 2)`` with ``|a_exact - a| <= a_rad`` and
+    ``v_rad`` ``(n, 4)`` likewise for ``v_d``, ``heading_rad`` ``(n + 1, 2, 2)``. The exact
+    stage maps ``S_k``, ``P`` are computed with Fractions, their floats' distance bounded; the
+    recursions are enclosed by :func:`_enclose_linear_recursion` (midpoint-radius, raised)."""
+    n, h = cfg.steps
+    hf = Fraction(h)
+    veh = cfg.vehicle
+    F = lambda x: Fraction(float(x))  # noqa: E731
+    a, v_d, heading = upstream(cfg)
+    k4 = float(cfg.gains.k4)
+    # the heading: the same floats as upstream's
+    S, P = _rk4_stage_maps(np.array([[0.0, 1.0], [-1.0, -k4]]), h)
+    Sx, Px = _exact_rk4_maps([[Fraction(0), Fraction(1)], [Fraction(-1), -F(k4)]], hf)
+    x, rx, _, _ = _enclose_linear_recursion(S, P, _radius_of(S, Sx), _radius_of(P, Px), np.eye(2), n)
+    contracting = _contracting_radius(P, Px, _radius_of(P, Px), x)
+    if contracting is not None:  # the smaller of two enclosures of the same exact values
+        rx = np.minimum(rx, contracting)
+    rad_heading = rx + np.abs(x - heading)  # (the same floats; any difference is carried)
+    Sr, dSr = S[:, 1, :], _radius_of(S, Sx)[:, 1, :]
+    a_mid = np.einsum("kj,njl->nkl", Sr, heading[:-1])
+    a_rad = np.einsum("kj,njl->nkl", np.abs(Sr) + dSr, rad_heading[:-1]) + np.einsum(
+        "kj,njl->nkl", dSr + gamma(2) * np.abs(Sr), np.abs(heading[:-1])
+    )
+    a_rad = up(a_rad, 8) + TINY + np.abs(a_mid - a)
+    # v_d: the state (v_d, 1), v_d(0) = 0
+    m11, m22, d22 = F(veh.m11), F(veh.m22), F(veh.d22)
+    vd_a = -float(veh.m11) / float(veh.m22) * cfg.u_d * cfg.r_d
+    Sv, Pv = _rk4_stage_maps(np.array([[-float(veh.d22) / float(veh.m22), vd_a], [0.0, 0.0]]), h)
+    Hv = [[-d22 / m22, -(m11 / m22) * F(cfg.u_d) * F(cfg.r_d)], [Fraction(0), Fraction(0)]]
+    Svx, Pvx = _exact_rk4_maps(Hv, hf)
+    _, _, s, rs = _enclose_linear_recursion(
+        Sv, Pv, _radius_of(Sv, Svx), _radius_of(Pv, Pvx), np.array([[0.0], [1.0]]), n
+    )
+    v_rad = rs[:, :, 0, 0] + np.abs(s[:, :, 0, 0] - v_d)
+    return {"a_rad": a_rad, "v_rad": v_rad, "heading_rad": rad_heading}
+
+
 # -- the deviation bound's basis and blocks ---------------------------------------------------
 
 
@@ -455,6 +740,13 @@ def _norm2x2(M):
     return 0.5 * (jnp.hypot(a + d, c - b) + jnp.hypot(a - d, b + c))
 
 
+def _norm2x2_np(M: np.ndarray) -> np.ndarray:
+    """:func:`_norm2x2` in NumPy float64 on the host (``np.hypot``: glibc's, within 1 ulp)."""
+    M = np.asarray(M, float)
+    a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
+    return 0.5 * (np.hypot(a + d, c - b) + np.hypot(a - d, b + c))
+
+
 def _blocks_of(M, idx):
     """Block matrix ``(nb, nb, 2, 2)`` of a 9 x 9 matrix (zero-padded)."""
     Mp = jnp.pad(M, ((0, 1), (0, 1)))
@@ -482,11 +774,33 @@ def arc_support(gx, gy, lo, hi):
     return jnp.hypot(gx, gy) * jnp.cos(_arc_gap(jnp.arctan2(gy, gx), lo, hi))
 
 
-def support(g, cfg: CertifyConfig, speeds=None):
+def arc_support_rigorous(gx, gy, lo: float, hi: float):
+    """An upper bound of :func:`arc_support` without XLA's ``arctan2``/``cos`` (whose accuracy is
+    not documented): ``phi -> g . e(phi)`` is ``|g| cos(phi - theta)``, unimodal on the circle, so
+    over an arc (shorter than the circle) its maximum is ``|g|`` where ``theta`` is in the arc and
+    the larger endpoint value where it is not. ``e`` at the middle and the ends are computed on
+    the host by glibc (within 4 ulp: ``|e~ - e| <= 2^-48``); "outside" is decided only with a
+    margin of ``1e-12 |g|`` beyond what the rounding can move ``g . e_mid`` and ``|g| cos(half)``
+    (and ``|g|`` is taken otherwise), and the endpoint values get ``2^-46 (|gx| + |gy|)``."""
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    if half >= math.pi:
+        return up(jnp.hypot(gx, gy), 8)
+    em, el, eh = ((math.cos(t), math.sin(t)) for t in (mid, lo, hi))
+    norm = jnp.hypot(gx, gy)
+    outside = gx * em[0] + gy * em[1] < norm * (math.cos(half) - 1e-12 - 8 * U * (abs(lo) + abs(hi)))
+    ends = jnp.maximum(gx * el[0] + gy * el[1], gx * eh[0] + gy * eh[1]) + 2.0**-46 * (
+        jnp.abs(gx) + jnp.abs(gy)
+    )
+    return jnp.where(outside, ends, up(norm, 8))
+
+
+def support(g, cfg: CertifyConfig, speeds=None, rigorous: bool = False):
     """Support function of the set of ``w``: ``max g . w`` (last axis of g: 7), over the box
     ``|x_e|, |y_e| <= A``, ``|u_e|, |v_e| <= W``, the currents ``V (cos phi, sin phi)`` with ``V``
     in ``[0, vc_max]`` and ``phi = beta - psi_d0``, ``beta`` in ``[beta_min, beta_max]``, and 1.
-    ``speeds`` (k,): the same for each of these largest speeds instead (a last axis of k)."""
+    ``speeds`` (k,): the same for each of these largest speeds instead (a last axis of k).
+    ``rigorous``: a partial arc by :func:`arc_support_rigorous` (the rest is exact arithmetic on
+    ``g``: its rounding is the caller's to bound, :func:`_tube_in`)."""
     A, W = cfg.pos_box, cfg.vel_box
     h = (
         g[..., 6]
@@ -497,7 +811,11 @@ def support(g, cfg: CertifyConfig, speeds=None):
         cur = jnp.hypot(g[..., 4], g[..., 5])
     else:
         lo, hi = cfg.beta_min - cfg.psi_d0, cfg.beta_max - cfg.psi_d0
-        cur = jnp.maximum(arc_support(g[..., 4], g[..., 5], lo, hi), 0.0)
+        if rigorous:  # the float lo, hi widened to contain the exact arc (a larger arc: a larger support)
+            wide = 4 * U * (abs(cfg.beta_min) + abs(cfg.beta_max) + 2 * abs(cfg.psi_d0))
+            cur = jnp.maximum(arc_support_rigorous(g[..., 4], g[..., 5], lo - wide, hi + wide), 0.0)
+        else:
+            cur = jnp.maximum(arc_support(g[..., 4], g[..., 5], lo, hi), 0.0)
     if speeds is None:
         return h + cfg.vc_max * cur
     return h[..., None] + speeds * cur[..., None]
@@ -586,13 +904,16 @@ def tail_start(t_final: float, tail: float, h: float) -> int:
     return max(0, math.ceil((t_final - tail) / h - 1e-9))
 
 
-def tube(cfg: CertifyConfig, ode: bool = True) -> Tube:
+def tube(cfg: CertifyConfig, ode: bool = True, rounding: bool = True) -> Tube:
     """The certified tube of ``cfg`` (see the module's docstring); ``ode=False``: of the RK4
-    steps only (no truncation error, no times between steps)."""
-    return tubes(cfg, (cfg.vc_max,), ode=ode)[0]
+    steps only (no truncation error, no times between steps); ``rounding=False``: the float
+    model's tube as if computed exactly (no rounding enclosed, for comparison)."""
+    return tubes(cfg, (cfg.vc_max,), ode=ode, rounding=rounding)[0]
 
 
-def tubes(cfg: CertifyConfig, speeds, progress: bool = False, ode: bool = True) -> list[Tube]:
+def tubes(
+    cfg: CertifyConfig, speeds, progress: bool = False, ode: bool = True, rounding: bool = True
+) -> list[Tube]:
     """The tubes of ``cfg`` with each of ``speeds`` as the largest current, in one pass: only the
     support function and the remainder's weights depend on the speed (the loop is linear in the
     current), so the propagation is shared. ``seconds`` is the whole pass's; ``progress``: a bar
@@ -602,7 +923,9 @@ def tubes(cfg: CertifyConfig, speeds, progress: bool = False, ode: bool = True) 
         _replace(cfg, vc_max=float(V)).validate()
     t0 = time.perf_counter()
     with jax.enable_x64(True):
-        t, interval, total, cen, dev, n_cells, after = _tube(cfg, np.asarray(speeds, float), progress, ode)
+        t, interval, total, cen, dev, n_cells, after = _tube(
+            cfg, np.asarray(speeds, float), progress, ode, rounding
+        )
     seconds = time.perf_counter() - t0
     return [
         Tube(t, interval[i], cen[i], dev[i], n_cells, seconds, float(after[i]), total[i], ode)
@@ -610,17 +933,123 @@ def tubes(cfg: CertifyConfig, speeds, progress: bool = False, ode: bool = True) 
     ]
 
 
+class Rounding(NamedTuple):
+    """What rounding outside :func:`propagate` leaves for the remainder to absorb: the distance of
+    the float inputs from the exact model's (:func:`upstream_enclosure`, :func:`matrix_rounding`)."""
+
+    a_rad: jnp.ndarray  # (n, 4, 2): |a_exact - a|, the heading's RK4 stage coefficients
+    v_rad: jnp.ndarray  # (n, 4): |v_exact - v|, v_d's RK4 stage values
+    dmats: jnp.ndarray  # (4, m, m): |mats_exact - mats|
+
+
 class Linear(NamedTuple):
     """A linear system with one uncertain scalar coefficient, ``X' = A(r, v) X``,
     ``A(r, v) = mats[0] + r mats[1] + v mats[2] + r v mats[3]``, in RK4's discretisation: ``r``
     at stage ``k`` of step ``n`` is ``a[n, k] . y`` for the cell's parameter ``y`` (2,), ``v``
-    known (``v[n, k]``)."""
+    known (``v[n, k]``). ``rounding``: the model is the exact one these floats approximate
+    (:class:`Rounding`), and :func:`propagate` encloses its own rounding too."""
 
     mats: jnp.ndarray  # (4, m, m)
     a: jnp.ndarray  # (n, 4, 2)
     v: jnp.ndarray  # (n, 4)
     h: float
     defect: jnp.ndarray | None = None  # (n, m, m): added to the second-order bound (the ODE's Delta_n)
+    rounding: Rounding | None = None
+
+
+def _flush(M: np.ndarray) -> np.ndarray:
+    """``M`` with entries below ``2^-200 max |M|`` set to zero (a basis is any matrix: what matters
+    is that its computed inverse's defect is bounded, :func:`coordinates`)."""
+    M = np.array(M, float)
+    M[np.abs(M) < 2.0**-200 * np.abs(M).max()] = 0.0
+    return M
+
+
+def coordinates(T: np.ndarray, rounding: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(T, S, w)``: the coordinates the remainder is bounded in are ``S X``, ``S`` the computed
+    inverse of the basis ``T`` taken as an exact matrix, and ``T`` only approximates ``S^-1``:
+    ``S^-1 = T (I - R)^-1``, ``R = I - S T``, so ``S^-1 = T + T W`` with ``||W||_2 <= w = r / (1 -
+    r)``, ``r >= ||R||_F`` bounded rigorously (the float ``I - S T`` plus ``gamma_10 (I + |S| |T|)``).
+    A block norm of ``S M S^-1`` is then at most that of ``S M T`` plus ``||S M T||_2 w``. Without
+    ``rounding``: ``S = T^-1`` as computed, ``w = 0`` (the float model as if exact)."""
+    S = np.linalg.inv(T)
+    if not rounding:
+        return T, S, 0.0
+    T, S = _flush(T), _flush(S)
+    if not max(np.abs(T).max(), np.abs(S).max()) <= MAX_ENTRY:
+        raise RuntimeError("the basis or its inverse has entries above MAX_ENTRY: cannot certify")
+    eye = np.eye(len(T))
+    R = eye - S @ T
+    Rb = np.abs(R) + gamma(10) * (eye + up(np.abs(S) @ np.abs(T), 9))
+    r = up(float(np.sqrt(np.sum(up(Rb, 2) ** 2))), 90) + TINY_NORM
+    if not r < 0.5:
+        raise RuntimeError(f"the basis' computed inverse is off by {r:.3g} (||I - S T||_F): cannot certify")
+    return T, S, up(r * (1 + 2 * r), 3)
+
+
+def position_blocks(
+    C: np.ndarray, T: np.ndarray, blocks, w: float = 0.0, rigorous: bool = True
+) -> np.ndarray:
+    """Per block ``b``: an upper bound of ``||C S^-1[:, b]||_2`` (:func:`coordinates`), so that
+    ``|C E| <= sum_b c_b ||(S E)_b||``. ``C S^-1 = C T + C T W``: the float ``C T``'s block norm
+    (:func:`_norm2x2`, raised), ``gamma_12`` times its block of ``|C| |T|`` (the product's error and
+    ``C``'s own: its ``1 / r_d`` is rounded) and ``|| |C| |T| ||_F w``.
+
+    (The directions ``d_i`` of the support function are ``(cos, sin)`` of the float angles
+    ``fl(2 pi i / D)`` by glibc, within 4 ulp of unit vectors at those angles, so ``|d_i - e_i| <=
+    2^-48``; the float angles are within ``1e-14`` of ``2 pi i / D``, so every unit vector is within
+    ``pi / D + 1e-14`` of some ``e_i``, and ``|p| <= max_i d_i . p / (cos(pi / D) - 1e-13 -
+    2^-48)``: the ``inflate`` of :func:`_tube_in`.)"""
+    if not rigorous:
+        return np.array([np.linalg.norm(C @ T[:, b], 2) for b in blocks])
+    CT = C @ T
+    absCT = up(np.abs(C) @ np.abs(T), 9)
+    fro = up(float(np.sqrt(np.sum(absCT**2))), 40) + TINY_NORM
+    out = []
+    for b in blocks:
+        M = np.zeros((2, 2))
+        M[:, : len(b)] = CT[:, b]
+        nb = up(float(_norm2x2_np(M)), 16)
+        out.append(up(nb + gamma(12) * up(float(absCT[:, b].sum()), 4) + fro * w * (1 + 1e-3), 4) + TINY)
+    return np.array(out)
+
+
+def covering_half(cfg: CertifyConfig, half: np.ndarray) -> np.ndarray:
+    """Half-widths with which the float cells of :func:`cells` cover the box exactly: each float
+    centre ``fl(-P + fl(fl((2i + 1) P) / n))`` is within ``gamma_3 2 P <= 8 u P`` of the exact
+    one, and the float ``P / n`` within ``u`` of its value."""
+    return up(half, 2) + 10 * U * np.array([cfg.psi_box, cfg.vel_box])
+
+
+def initial_remainder(Lp: np.ndarray, half: np.ndarray, rigorous: bool = True) -> np.ndarray:
+    """An entrywise bound ``(9, 7)`` of ``X_0(y) - (Psi_0 + J_0 dy)`` over the cell:
+    ``|cos(p0 + d) - cos p0 + sin(p0) d| <= d^2 / 2``, and likewise for sin; with ``rigorous``
+    also the computed ``cos p0``, ``sin p0`` (Python's ``math``, glibc's: within 1 ulp on x86_64
+    by the glibc manual's "Known Maximum Errors in Math Functions"; 4 ulp, ``2^-50``, allowed),
+    ``L``'s entries (within ``gamma_2``: ``k2 k1``, ``k2 / r_d``) and the sums forming ``Psi_0``,
+    ``J_0`` (``gamma_3``): ``gamma_32 (1 + half_psi) (|L0| + |Lc| + |Ls|)`` covers them all."""
+    E0 = 0.5 * half[0] ** 2 * (np.abs(Lp[1]) + np.abs(Lp[2]))
+    if rigorous:
+        E0 = up(up(E0, 4) + gamma(32) * (1 + half[0]) * np.abs(Lp).sum(axis=0), 4)
+    return E0
+
+
+def initial_model(Lp, E0, absS, idx, cs, rigorous: bool = True):
+    """``(Psi_0, J_0, eps_0)`` of the cell with ``(cos, sin)`` of its centre's ``psi_e`` ``cs``:
+    ``X_0 = L(psi_e) w`` (:func:`initial_parts`) and its derivative in ``psi_e``; ``eps_0`` the
+    block norms of ``|S| E0``'s columns (raised, with ``rigorous``)."""
+    Psi0 = jnp.asarray(Lp[0]) + cs[0] * Lp[1] + cs[1] * Lp[2]
+    J0 = jnp.stack([-cs[1] * Lp[1] + cs[0] * Lp[2], jnp.zeros(Lp.shape[1:])])
+    eps0 = _col_norms(absS @ E0, idx)
+    if rigorous:
+        eps0 = up(eps0, 16) + TINY_NORM
+    return Psi0, J0, eps0
+
+
+def _second_order_at(Ac, B, h):
+    """``F''(1) / 2`` for ``F(s) = step_matrix(Ac + s B)`` (see :func:`second_order`)."""
+    F = lambda s: step_matrix(Ac + s * B, h)  # noqa: E731
+    return 0.5 * jax.jacfwd(jax.jacfwd(F))(1.0)
 
 
 def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final: bool = False, emit_xs=None):
@@ -637,38 +1066,122 @@ def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final:
     another map the model must enclose, :func:`ode_defect`) ``Q_n + Delta_n`` stands for ``Q_n``:
     the model then encloses both ``P_n``'s and ``Phi_n``'s products. ``emit_xs``: per-step inputs of
     ``emit`` (leading axis ``n_steps + 1``), passed as its fourth argument.
+
+    **Rounding** (``sys.rounding``; ``T`` then as :func:`coordinates` returns it, ``eps`` in its
+    ``S`` coordinates). The centre ``Psi_n`` and derivative ``J_n`` need not be the exact values:
+    any computed matrices are fine as long as ``eps`` covers the difference, and ``Q_n`` is
+    multiplied by ``psi_n + psi^J_n + eps_n >=`` the block norms of every ``X_n`` of the cell. So
+    ``Q_n`` also takes, entrywise (each a majorant evaluated in floats and raised by :func:`up`):
+
+    - the products' rounding: ``|fl(P Psi) - P Psi| <= gamma_9 |P| |Psi|`` and ``|fl(P J_i + P'_i
+      Psi) - (P J_i + P'_i Psi)| <= gamma_10 (|P| |J_i| + |P'_i| |Psi|)``, i.e. ``gamma_10 (|P| +
+      sum_i half_i |P'_i|)`` on ``|Psi| + sum_i half_i |J_i|``;
+    - the step matrix's: with ``A~`` the computed stage matrices, the exact model's are ``A~ +
+      D1 + D0``, ``D1 = (a dy) (Ar + v Arv)`` (linear in ``dy``), ``|D0| <= Dd``: the exact matrices'
+      distance (``dmats`` at the largest ``|r|, |v|``), the stage values' (``|a_exact y - (r_c +
+      a dy)| <= a_rad |y| + gamma_2 |a| |centre|``, ``v_rad``) and ``A~``'s own rounding
+      (``gamma_6 (|A00| + |r| |Ar| + |v| |Av| + |r v| |Arv|)``). The step matrix is multilinear in
+      the stage matrices with nonnegative coefficients, so ``|step(A~ + D1 + D0) - step(A~ +
+      D1)| <= step'(X)[Dd]`` with ``X = |A~| + |D1| + Dd`` (convexity of the majorant), the
+      second-order part in ``D1`` about ``A~`` is the existing bound at ``|A~|``, ``|fl(step(A~))
+      - step(A~)| <= gamma_64 step(|A~|)`` (a program of depth 40: Higham's Lemma 3.3), and the
+      computed tangents ``P'_i`` are within ``gamma_132 step'(|A~|)[rho (|Ar| + |v| |Arv|)]`` (their
+      program, depth at most 80, and the tangent stage matrices' ``gamma_3``) of the exact
+      derivatives, once summed with ``half_i``;
+    - the block norms ``N``, ``N1`` of the float ``S M T`` get ``gamma_18`` times the block sums of
+      ``|S| |M| |T|`` (the products' error), :func:`_norm2x2`'s own rounding (depth 8, raised) and
+      ``||S M T|| w`` (:func:`coordinates`); ``N2`` is monotone in ``|S| Q |T|``; ``psi``, ``psi^J``
+      get ``gamma_9`` times the block sums of ``|S| |Psi|``; the recursion for ``eps`` is a sum of
+      products of nonnegative numbers, raised at every step, so the computed ``eps_n`` is at least
+      the exact recursion's value (induction). :data:`TINY` per step covers underflow.
     """
-    Tinv = np.linalg.inv(T)
+    rnd = sys.rounding
+    T, Tinv, w_T = coordinates(T, rnd is not None)
     idx = jnp.asarray(_padded_index(blocks))
     Tj, Tinvj, absT, absTinv = (jnp.asarray(m) for m in (T, Tinv, np.abs(T), np.abs(Tinv)))
     halfj = jnp.asarray(half)
     rho = jnp.abs(sys.a) @ halfj  # (n, 4)
+    if rnd is not None:
+        rho = up(rho, 4) + TINY
+        aM, dM = jnp.abs(sys.mats), jnp.asarray(rnd.dmats)
+
+    def corrected(B, absP, k: int):
+        """Block norms ``B`` of the float ``S M T`` (or of a nonnegative ``|S| Q |T|``) raised to
+        bounds of those of the exact ``S M S^-1``; ``absP >= |S| |M| |T|``, ``k`` its products' gamma."""
+        blocksum = jnp.sum(_blocks_of(absP, idx), axis=(-2, -1))
+        fro = up(jnp.sqrt(jnp.sum(absP**2)), 90) + TINY_NORM
+        return up(up(B, 16) + gamma(k) * up(blocksum, 24) + fro * w_T, 4) + TINY
 
     def blocknorm(M):  # block 2-norms of T^-1 M T
-        return _norm2x2(_blocks_of(Tinvj @ M @ Tj, idx))
+        B = _norm2x2(_blocks_of(Tinvj @ M @ Tj, idx))
+        if rnd is None:
+            return B
+        return corrected(B, up(absTinv @ jnp.abs(M) @ absT, 18), 18)
 
     def colnorm(M):  # block 2-norms of the columns of T^-1 M
-        return _col_norms(Tinvj @ M, idx)
+        c = _col_norms(Tinvj @ M, idx)
+        if rnd is None:
+            return c
+        err = jnp.sum(jnp.pad(up(absTinv @ jnp.abs(M), 9), ((0, 1), (0, 0)))[idx], axis=1)  # (nb, k)
+        return up(up(c, 4) + gamma(9) * up(err, 2), 2) + TINY_NORM
 
     def step(carry, xs):
         Psi, J, eps = carry
-        a_n, rho_n, v_n, defect_n, ex = xs
+        a_n, rho_n, v_n, defect_n, ex, ra_n, rv_n = xs
         r_c = a_n @ centre  # (4,) the centre's stage values
+        A_st = stage_matrices(r_c, v_n, sys.mats)  # the computed stage matrices A~
+        MV = sys.mats[1] + v_n[:, None, None] * sys.mats[3]  # dA / dr at each stage
+        tang = a_n.T[:, :, None, None] * MV[None]  # (2, 4, m, m): the stage matrices' derivatives in y
 
-        def P_of(r):
-            return step_matrix(stage_matrices(r, v_n, sys.mats), sys.h)
+        def step_of(A):
+            return step_matrix(A, sys.h)
 
-        P = P_of(r_c)
-        dP = jnp.stack([jax.jvp(P_of, (r_c,), (a_n[:, i],))[1] for i in range(2)])
-        Q = second_order(r_c, rho_n, v_n, sys.mats, sys.h)
+        P, dP0 = jax.jvp(step_of, (A_st,), (tang[0],))
+        dP = jnp.stack([dP0, jax.jvp(step_of, (A_st,), (tang[1],))[1]])
+        Ac = jnp.abs(A_st)
+        if rnd is None:
+            Q = _second_order_at(Ac, jnp.abs(MV) * rho_n[:, None, None], sys.h)
+        else:
+            absv, absr = jnp.abs(v_n), jnp.abs(r_c)
+            MVabs = aM[1] + absv[:, None, None] * aM[3]
+            B = up(up(jnp.abs(MV) + gamma(2) * MVabs, 3) * rho_n[:, None, None], 1) + TINY
+            rr = up(ra_n @ (jnp.abs(centre) + halfj) + gamma(2) * (jnp.abs(a_n) @ jnp.abs(centre)), 8) + TINY
+            R_ = up(absr + rho_n + rr, 3)[:, None, None]
+            V_ = up(absv + rv_n, 2)[:, None, None]
+            stage_err = gamma(6) * up(
+                aM[0] + absr[:, None, None] * aM[1] + absv[:, None, None] * aM[2]
+                + (absr * absv)[:, None, None] * aM[3], 8
+            )  # fmt: skip
+            Dd = (
+                dM[0] + R_ * dM[1] + V_ * dM[2] + R_ * V_ * dM[3]
+                + rr[:, None, None] * (aM[1] + V_ * aM[3]) + rv_n[:, None, None] * (aM[2] + R_ * aM[3])
+            )  # fmt: skip
+            Dd = up(up(Dd, 12) + stage_err, 2) + TINY
+            X = up(Ac + B + Dd, 3)
+            prim, tan = jax.jvp(
+                step_of, (X,), (up(Dd + gamma(132) * up(rho_n[:, None, None] * MVabs, 2), 2),)
+            )
+            products = up(jnp.abs(P) + halfj[0] * jnp.abs(dP[0]) + halfj[1] * jnp.abs(dP[1]), 4)
+            Q = (
+                up(_second_order_at(Ac, B, sys.h), 256) + up(tan, 160) + gamma(64) * up(prim, 64)
+                + gamma(10) * products
+            )  # fmt: skip
+            Q = up(Q, 4) + TINY
         if defect_n is not None:
             Q = Q + defect_n
         N = blocknorm(P)
         N1 = halfj[0] * blocknorm(dP[0]) + halfj[1] * blocknorm(dP[1])
-        N2 = _norm2x2(_blocks_of(absTinv @ Q @ absT, idx))
+        if rnd is None:
+            N2 = _norm2x2(_blocks_of(absTinv @ Q @ absT, idx))
+        else:
+            N1 = up(N1, 3)
+            SQT = up(absTinv @ Q @ absT, 20)
+            N2 = corrected(_norm2x2(_blocks_of(SQT, idx)), SQT, 0)
         psi_hat = colnorm(Psi)
         psi_J = halfj[0] * colnorm(J[0]) + halfj[1] * colnorm(J[1])
         eps = (N + N1 + N2) @ eps + N1 @ psi_J + N2 @ (psi_hat + psi_J)
+        if rnd is not None:
+            eps = up(eps, 32) + TINY
         J = jnp.einsum("ab,ibk->iak", P, J) + jnp.einsum("iab,bk->iak", dP, Psi)
         Psi = P @ Psi
         return (Psi, J, eps), (emit(Psi, J, eps) if ex is None else emit(Psi, J, eps, ex))
@@ -678,7 +1191,9 @@ def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final:
     else:
         first = emit(Psi0, J0, eps0, jax.tree.map(lambda x: x[0], emit_xs))
         rest_xs = jax.tree.map(lambda x: x[1:], emit_xs)
-    last, rest = jax.lax.scan(step, (Psi0, J0, eps0), (sys.a, rho, sys.v, sys.defect, rest_xs))
+    ra, rv = (None, None) if rnd is None else (jnp.asarray(rnd.a_rad), jnp.asarray(rnd.v_rad))
+    xs = (sys.a, rho, sys.v, sys.defect, rest_xs, ra, rv)
+    last, rest = jax.lax.scan(step, (Psi0, J0, eps0), xs)
     stacked = jax.tree.map(lambda f, r: jnp.concatenate([f[None], r]), first, rest)
     return (stacked, last) if final else stacked
 
@@ -1046,14 +1561,30 @@ CELL_CHUNK = 16
 MAX_CELL_STEPS = 20_000_000
 
 
-def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False, ode: bool = True):
+def rounding_inputs(cfg: CertifyConfig, mats: np.ndarray) -> Rounding:
+    """The :class:`Rounding` of ``cfg``: the exact model's distance from the float inputs, after
+    checking the ranges the underflow argument needs (:data:`TINY`, :data:`MAX_ENTRY`)."""
+    enc = upstream_enclosure(cfg)
+    a, v_d, _ = upstream(cfg)
+    big = max(np.abs(mats).max(), np.abs(a).max(), np.abs(v_d).max(), cfg.steps[1], cfg.pos_box, cfg.vel_box)
+    big = max(big, cfg.psi_box, cfg.vc_max, float(np.abs(np.asarray(cfg.gains)).max()), 1 / cfg.r_d)
+    if not big <= MAX_ENTRY:
+        raise RuntimeError(
+            f"an input of the tube is {big:.3g} in magnitude, above the {MAX_ENTRY:.3g} its rounding "
+            "bound is proven for: cannot certify"
+        )
+    return Rounding(enc["a_rad"], enc["v_rad"], matrix_rounding(cfg, mats))
+
+
+def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False, ode: bool = True, rounding=True):
     n, h = cfg.steps
     mats = jnp.asarray(system_matrices(cfg))
     lim = limit(cfg, np.asarray(mats))
     defect = ode_defect(cfg, np.asarray(mats)) if ode else None
+    rnd = rounding_inputs(cfg, np.asarray(mats)) if rounding else None
     variants = (False, True) if cfg.basis == "modal" else (False,)
     runs = [
-        _tube_in(cfg, speeds, mats, lim, basis(cfg, np.asarray(mats[0]), steady), progress, defect)
+        _tube_in(cfg, speeds, mats, lim, basis(cfg, np.asarray(mats[0]), steady), progress, defect, rnd)
         for steady in variants
     ]
     totals = np.stack([r[0] for r in runs])  # (bases, cells, n + 1, k): each a sound bound
@@ -1071,28 +1602,37 @@ def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False, ode: b
     return t, interval, pick(total), pick(cen), pick(dev), totals.shape[1], after
 
 
-def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, progress: bool, ode=None):
+def _tube_in(
+    cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, progress: bool, ode=None, rnd=None
+):
     """One basis's tube: per cell, step and speed the bound, its parts, and at t_final the bounds
     :func:`forever` starts from; with ``ode`` (:func:`ode_defect`) the model encloses the ODE at
     the steps too, and per cell, step and speed a bound on ``|p'|`` over the step after it."""
     T, blocks = T_blocks
+    rigorous = rnd is not None
+    T, S, w_T = coordinates(T, rigorous)  # (the same as propagate's)
     n_steps, h = cfg.steps
     C, Lp = position_map(cfg), initial_parts(cfg)
-    c_blocks = jnp.asarray([np.linalg.norm(C @ T[:, b], 2) for b in blocks])
+    c_blocks = jnp.asarray(position_blocks(C, T, blocks, w_T, rigorous))
     a, v_d, _ = upstream(cfg)
     defect = None if ode is None else jnp.asarray(ode["delta"])
-    sys = Linear(mats, jnp.asarray(a), jnp.asarray(v_d), h, defect)
+    sys = Linear(mats, jnp.asarray(a), jnp.asarray(v_d), h, defect, rnd)
     centres, half = cells(cfg)
+    if rigorous:
+        half = covering_half(cfg, half)
+    cs = np.array([[math.cos(p), math.sin(p)] for p in centres[:, 0]])  # glibc's, on the host
     D = cfg.directions
     ang = 2 * np.pi * np.arange(D) / D
-    dirs = jnp.asarray(np.stack([np.cos(ang), np.sin(ang)], axis=1))
+    dirs = jnp.asarray([[math.cos(t), math.sin(t)] for t in ang])
     corners = jnp.asarray(np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * half)
     inflate = 1.0 / math.cos(math.pi / D)
+    if rigorous:  # see position_blocks: the computed directions and the gap between them
+        inflate = up(1.0 / (math.cos(math.pi / D) - 1e-13 - 2.0**-48), 2)
     w = jnp.asarray(weights(cfg, speeds))  # (k, 7)
     speeds_j = jnp.asarray(speeds)
     Cj = jnp.asarray(C)
     idx = jnp.asarray(_padded_index(blocks))
-    absTinv = jnp.asarray(np.abs(np.linalg.inv(T)))
+    absTinv = jnp.asarray(np.abs(S))
     # rows of X at t_final: the transient [I, -Z] X and the neutral part [0, I] X (4 + 5 rows)
     rows = np.concatenate([np.hstack([np.eye(4), -lim["Z"]]), np.eye(9)[4:]])
     # |R E w| <= sum_b ||R T[:, b]||_2 sum_j eps[b, j] |w_j| for the remainder E's columns
@@ -1111,15 +1651,22 @@ def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, 
 
         return part(rows[:4], block_T[0]), part(rows[4:], block_T[1])
 
+    absC = jnp.asarray(np.abs(C))
+
     def emit(Psi, J, eps):
         # exact over w for each corner of the cell's dy (the first-order model is bilinear)
         M = Psi[None] + jnp.einsum("ci,ijk->cjk", corners, J)  # (4, 9, 7)
         g = jnp.einsum("dp,pj,cjk->cdk", dirs, Cj, M)
-        h = support(g, cfg, speeds_j)  # (4, D, k)
-        return jnp.max(h, axis=(0, 1)) * inflate, w @ (c_blocks @ eps)
+        h = support(g, cfg, speeds_j, rigorous)  # (4, D, k)
+        if not rigorous:
+            return jnp.max(h, axis=(0, 1)) * inflate, w @ (c_blocks @ eps)
+        # g's rounding (gamma_16 |d| |C| (|Psi| + sum_i half_i |J_i|)), C's (1/r_d rounded) and
+        # the support function's own (gamma_16; it is 1-Lipschitz in each g_j times w_j): gamma_56
+        G1 = jnp.sum(absC @ up(jnp.abs(Psi) + half[0] * jnp.abs(J[0]) + half[1] * jnp.abs(J[1]), 3), axis=0)
+        err = gamma(56) * up(w @ G1, 16)
+        return up((jnp.max(h, axis=(0, 1)) + err) * inflate, 3), up(w @ (c_blocks @ eps), 16) + TINY
 
     Tj, absT = jnp.asarray(T), jnp.asarray(np.abs(T))
-    absC = jnp.asarray(np.abs(C))
     member = np.zeros((9, len(blocks)))  # coordinate i of T^-1 X lies in block b
     for b, blk in enumerate(blocks):
         member[blk, b] = 1.0
@@ -1154,13 +1701,10 @@ def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, 
         vary = jnp.linalg.norm(absC @ rate @ absX, axis=0)  # (k,)
         return centre_part, dev_part, lead + spread + vary
 
-    def run_cell(centre):
-        p0 = centre[0]
-        Psi0 = jnp.asarray(Lp[0]) + jnp.cos(p0) * Lp[1] + jnp.sin(p0) * Lp[2]
-        J0 = jnp.stack([-jnp.sin(p0) * Lp[1] + jnp.cos(p0) * Lp[2], jnp.zeros((9, 7))])
-        # |cos(p0 + d) - cos p0 + sin(p0) d| <= d^2 / 2, and likewise for sin
-        E0 = 0.5 * half[0] ** 2 * (np.abs(Lp[1]) + np.abs(Lp[2]))
-        eps0 = _col_norms(absTinv @ E0, idx)
+    E0 = initial_remainder(Lp, half, rigorous)
+
+    def run_cell(centre, cs):
+        Psi0, J0, eps0 = initial_model(Lp, E0, absTinv, idx, cs, rigorous)
         if ode is None:
             stacked, last = propagate(sys, centre, half, Psi0, J0, eps0, T, blocks, emit, final=True)
             return stacked, at_end(*last)
@@ -1183,7 +1727,8 @@ def _tube_in(cfg: CertifyConfig, speeds: np.ndarray, mats, lim: dict, T_blocks, 
     with bar:
         for s in range(0, len(centres), chunk):
             part = centres[s : s + chunk]
-            out, end = kernel(jnp.asarray(pad_rows(part, chunk)))
+            cs_part = cs[s : s + chunk]
+            out, end = kernel(jnp.asarray(pad_rows(part, chunk)), jnp.asarray(pad_rows(cs_part, chunk)))
             parts.append([np.asarray(o)[: len(part)] for o in out])
             ends.append([np.asarray(e)[: len(part)] for e in end])
             bar.update(len(part))
@@ -1409,8 +1954,9 @@ SOUNDNESS = (
     "as the engine integrates it (classical RK4 at the step dt, at every step time) and as the ODE "
     "evolves (at every time, RK4's truncation error and the times between steps enclosed), is at "
     "most pos_err_bound over each stretch of time from 0 to t_final and at most ultimate_bound from "
-    "t_final - tail on, for ever; not covered: rounding (float64 without outward rounding, a "
-    "relative margin of {margin:g} added)."
+    "t_final - tail on, for ever; floating-point rounding is enclosed (a-priori bounds) for the RK4 "
+    "steps' bound up to t_final, and not covered for the ODE's additions and after t_final (float64 "
+    "without outward rounding there, a relative margin of {margin:g} added)."
 )
 #: What a tube's guarantee covers, by name (``covers``), of everything a proof could cover.
 COVERS = ("rk4-steps", "ode", "for-ever")
