@@ -229,3 +229,28 @@ def test_float32_then_float64_in_one_process():
     ]
     assert runs[0].extras["n"].dtype == np.float32 and runs[1].extras["n"].dtype == np.float64
     np.testing.assert_allclose(runs[0].y.vehicle.x, runs[1].y.vehicle.x, rtol=1e-4, atol=1e-4)
+
+
+def test_a_remus_case_draws_depth_attitude_and_actuators_and_a_plot_can_pick_the_plant(tmp_path):
+    """`auvjax trajectory` of a REMUS case writes the 6-DOF channels and their figure; a plot's
+    ``where = { plant = ... }`` keeps that plant's rows only (one panel or line per controller)."""
+    from auvjax.cli import main
+
+    plot = '[[plot]]\nkind = "line"\nx = "V_C"\nmetric = "tail_pos_err"\nreduce = "max"\nwhere = { plant = "remus100" }\n'
+    (tmp_path / "p.toml").write_text(SPEC.format(extra=plot))
+    assert main(["sweep", str(tmp_path / "p.toml"), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
+    csv = pd.read_csv(tmp_path / "o" / "line_tail_pos_err_max_V_C_plant_remus100.csv")
+    t = pd.read_parquet(tmp_path / "o" / "results.parquet")
+    expect = t[t["plant"] == "remus100"].groupby("V_C")["tail_pos_err"].max()
+    np.testing.assert_allclose(csv["tail_pos_err_max"], expect.to_numpy(), rtol=1e-5)  # (%.6g)
+    case = int(t.loc[t["plant"] == "remus100", "case"].iloc[0])
+    from auvjax.studies import spec as spec_mod
+    from auvjax.studies import trajectory
+
+    trajectory.write(spec_mod.load(str(tmp_path / "p.toml")), case, tmp_path / "c")  # (what the command does)
+    df = pd.read_csv(tmp_path / "c" / "timeseries.csv")
+    assert {"z", "phi", "theta", "delta_r", "delta_s", "n"} <= set(df.columns)
+    assert (
+        df["z"].iloc[0] == pytest.approx(10.0)
+        and (tmp_path / "c" / "fig7_depth_attitude_actuators.png").exists()
+    )

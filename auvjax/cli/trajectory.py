@@ -41,5 +41,6 @@ def run(args: argparse.Namespace) -> int:
         f"case {args.case} of {spec.name} ({rec['controller']}): status {m['status']}, tail_pos_err "
         f"{m['tail_pos_err']:.4g} m, final_pos_err {m['final_pos_err']:.4g} m, peak_F_u {m['peak_F_u']:.4g} N"
     )
-    print(f"wrote {out}/timeseries.csv, case.json and 4 figures")
+    figures = len(list(out.glob("fig*.png")))
+    print(f"wrote {out}/timeseries.csv, case.json and {figures} figures")
     return 0

@@ -41,9 +41,13 @@ def plotted_rows(spec: Spec, plot: Plot, cases_df: pd.DataFrame) -> np.ndarray:
     keep = np.ones(len(cases_df), bool)
     where = dict(plot.where)
     for axis in spec.grid:
-        if axis.choice or axis.name in (plot.x, plot.y):
+        if axis.name in (plot.x, plot.y):
             continue
         grid_value = cases_df[axis.name].to_numpy()
+        if axis.choice:  # a controller or plant: only the chosen one, when where names it
+            if axis.name in where:
+                keep &= grid_value == where[axis.name]
+            continue
         if axis.name in where:
             keep &= grid_value == where[axis.name]
         elif spec.compared:
@@ -178,7 +182,7 @@ def write_plots(spec: Spec, results: Results, out: Path, rows: int = 1 << 18) ->
     written = []
     for plot in spec.plots:
         by = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
-        facets = [c for c in spec.choices if c not in by]  # a panel or line per value (pair)
+        facets = [c for c in spec.choices if c not in by and c not in dict(plot.where)]  # a panel or line
         keys = [*by, *facets]
         values, n, contour, stats = plot_values(spec, plot, results, source, keys, rows, with_stats=True)
         facet = facets[0] if facets else None

@@ -81,9 +81,13 @@ def scenario(
 
 
 def timeseries(traj: Trajectory) -> pd.DataFrame:
-    """One row per saved sample with the columns :data:`COLUMNS`."""
+    """One row per saved sample with the columns :data:`COLUMNS`, then the System's extras (a
+    6-DOF plant's depth, roll, pitch, fin angles, rpm: :meth:`System.extras`)."""
     cols = (traj.t, *traj.y.vehicle, *traj.y.ref, *errors(traj.y, np), *traj.controls)
-    return pd.DataFrame({name: np.asarray(c) for name, c in zip(COLUMNS, cols, strict=True)})
+    df = pd.DataFrame({name: np.asarray(c) for name, c in zip(COLUMNS, cols, strict=True)})
+    for name, c in (getattr(traj, "extras", None) or {}).items():
+        df[name] = np.asarray(c)
+    return df
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:

@@ -128,4 +128,8 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     for fname, plot in plots.PAPER_FIGURES.items():
         fig, _ = plot(df, title=f"{name}: {plots.FIGURE_TITLES[fname]}")
         plots.save(fig, out / fname)
+    fname, plot, needs = plots.SIX_DOF_FIGURE
+    if set(needs) <= set(df.columns):
+        fig, _ = plot(df, title=f"{name}: depth, attitude and actuators")
+        plots.save(fig, out / fname)
     return record

@@ -104,6 +104,38 @@ def controls(df: pd.DataFrame, title: str = "Fig. 6: control inputs"):
     return _time_axes(df, cols, "control inputs", title)
 
 
+def vehicle_6dof(df: pd.DataFrame, title: str = "depth, attitude and actuators"):
+    """A 6-DOF plant's other channels against time: depth ``z`` [m], roll and pitch [deg], rudder
+    and stern-plane angles [deg] and propeller speed [rpm] (the columns a 6-DOF System adds)."""
+    fig = Figure(figsize=(7.2, 8.0), layout="constrained")
+    axes = fig.subplots(4, 1, sharex=True)
+    panels = [
+        ({"z": "depth z"}, "z [m]", 1.0),
+        ({"phi": "roll phi", "theta": "pitch theta"}, "angle [deg]", 180 / np.pi),
+        ({"delta_r": "rudder delta_r", "delta_s": "stern planes delta_s"}, "fin [deg]", 180 / np.pi),
+        ({"n": "propeller n"}, "n [rpm]", 1.0),
+    ]
+    for ax, (cols, label, scale) in zip(axes, panels, strict=True):
+        for col, name in cols.items():
+            ax.plot(df["t"], df[col] * scale, label=name, lw=1.4)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    axes[0].invert_yaxis()  # (z is down)
+    axes[-1].set_xlabel("t [s]")
+    axes[-1].set_xlim(df["t"].iloc[0], df["t"].iloc[-1])
+    _set_title(axes[0], title, 12)
+    return fig, axes
+
+
+#: Drawn beside the paper's figures when the time series has a 6-DOF plant's channels.
+SIX_DOF_FIGURE = (
+    "fig7_depth_attitude_actuators.png",
+    vehicle_6dof,
+    ("z", "phi", "theta", "delta_r", "delta_s", "n"),
+)
+
+
 #: The paper's figures: file name -> plot function of the time series.
 PAPER_FIGURES = {
     "fig3_trajectory.png": trajectory,
