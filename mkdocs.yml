@@ -78,8 +78,10 @@ nav:
       - Certified error tubes: certify.md
       - Designing gains: tune.md
       - Robustness: robustness.md
+      - The design model against REMUS 100: remus.md
   - The model: model.md
   - REMUS 100: remus100.md
+  - REMUS 100 speed: remus_speed.md
   - Your own controller: controller.md
   - The library: library.md
   - Performance: performance.md

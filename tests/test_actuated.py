@@ -4,6 +4,8 @@ cases on the vehicle and on its design model, and a law may command the actuator
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -236,7 +238,10 @@ def test_a_remus_case_draws_depth_attitude_and_actuators_and_a_plot_can_pick_the
     ``where = { plant = ... }`` keeps that plant's rows only (one panel or line per controller)."""
     from auvjax.cli import main
 
-    plot = '[[plot]]\nkind = "line"\nx = "V_C"\nmetric = "tail_pos_err"\nreduce = "max"\nwhere = { plant = "remus100" }\n'
+    plot = (
+        '[[plot]]\nkind = "line"\nx = "V_C"\nmetric = "tail_pos_err"\nreduce = "max"\n'
+        'where = { plant = "remus100" }\n'
+    )
     (tmp_path / "p.toml").write_text(SPEC.format(extra=plot))
     assert main(["sweep", str(tmp_path / "p.toml"), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
     csv = pd.read_csv(tmp_path / "o" / "line_tail_pos_err_max_V_C_plant_remus100.csv")
@@ -254,3 +259,39 @@ def test_a_remus_case_draws_depth_attitude_and_actuators_and_a_plot_can_pick_the
         df["z"].iloc[0] == pytest.approx(10.0)
         and (tmp_path / "c" / "fig7_depth_attitude_actuators.png").exists()
     )
+
+
+def test_the_readmes_remus_autopilot_runs_as_written(tmp_path):
+    """The README's actuator-level law, saved as written, sweeps on REMUS and holds the heading."""
+    import re
+
+    from auvjax.cli import main
+
+    text = (Path(__file__).parents[1] / "README.md").read_text()
+    section = text[text.index("## A real vehicle") :]
+    section = section[: section.index("\n## ", 1)]
+    (code,) = re.findall(r"```python\n(.*?)```", section, re.S)
+    (tmp_path / "my_autopilot.py").write_text(code)
+    spec = (
+        '[system]\nplant = "remus100"\ncontroller = "my_autopilot:autopilot"\n'
+        '[sim]\nt_final = 60.0\ndt = 0.02\ntail = 10.0\ndtype = "float64"\n'
+        "[grid]\npsi0 = { values = [-0.5, 0.5] }\n"
+    )
+    (tmp_path / "a.toml").write_text(spec)
+    assert main(["sweep", str(tmp_path / "a.toml"), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
+    t = pd.read_parquet(tmp_path / "o" / "results.parquet")
+    assert (t["status"] == "ok").all() and len(t) == 2
+
+
+def test_a_law_that_commands_actuators_is_refused_on_a_3dof_plant(tmp_path, capsys):
+    from auvjax.cli import main
+
+    (tmp_path / "act_law.py").write_text(
+        "from auvjax.systems.actuated import Actuators\n\n\n"
+        "def law(y, model, *, rpm=900.0):\n"
+        "    return Actuators(delta_r=0 * y.vehicle.psi, n=rpm + 0 * y.vehicle.psi)\n"
+    )
+    (tmp_path / "a.toml").write_text('[system]\ncontroller = "act_law:law"\n')
+    code = main(["sweep", str(tmp_path / "a.toml"), "--out", str(tmp_path / "o"), "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "commands actuators" in err and "remus100" in err, err

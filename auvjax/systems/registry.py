@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from . import ilos, yang_li
-from .actuated import REMUS100, Actuated, ActuatedPlant
+from .actuated import REMUS100, Actuated, ActuatedPlant, Actuators
 from .base import Controller, Model, Plant, System, stateless
 from .errorsystem import ErrorKernel
 from .generic import FOSSEN, TwelveState
@@ -172,8 +172,13 @@ def _dry_run(system: System, name: str) -> None:
 
             out = jax.eval_shape(first, x0, k)
             F = out[0] if isinstance(out, tuple) and len(out) == 2 else out
+            if isinstance(F, Actuators):  # (for a plant with actuators: checked by system())
+                return
             if not (hasattr(F, "F_u") and hasattr(F, "F_r")):
-                raise InvalidInput(f"{name!r} must return Inputs(F_u, F_r), got {type(F).__name__}")
+                raise InvalidInput(
+                    f"{name!r} must return Inputs(F_u, F_r) (or, on a plant with actuators, "
+                    f"Actuators), got {type(F).__name__}"
+                )
         jax.eval_shape(lambda x, k_: system.rhs(x, k_), x0, k)
         jax.eval_shape(lambda x, k_: system.observe(x, k_), x0, k)
     except InvalidInput:
@@ -193,7 +198,25 @@ def system(c: Controller, plant_: Plant | ActuatedPlant = FOSSEN, kernel: str = 
         return Actuated(c, plant_)
     if kernel == "auto" and c is yang_li.CONTROLLER and plant_ is FOSSEN:
         return ErrorKernel()
+    if c not in CONTROLLERS.values() and commands_actuators(c):
+        six = ", ".join(n for n, p in PLANTS.items() if isinstance(p, ActuatedPlant))
+        raise InvalidInput(
+            f"controller {c.name!r} commands actuators (it returns Actuators): it needs a plant that "
+            f"has them ({six}), not {plant_.name}"
+        )
     return TwelveState(c, plant_)
+
+
+def commands_actuators(c: Controller) -> bool:
+    """Does ``c``'s law return :class:`~auvjax.systems.actuated.Actuators` (traced once on the
+    paper's case, no compute)?"""
+    import jax
+    import numpy as np
+
+    system = TwelveState(c)
+    x0, k = system.prepare({}, 0.01, np)
+    out = jax.eval_shape(lambda x, k_: c.law(x[0], Model(k_.vehicle, k_.estimate), k_.gains, x[1]), x0, k)
+    return isinstance(out[0] if isinstance(out, tuple) and len(out) == 2 else out, Actuators)
 
 
 def paper() -> System:
