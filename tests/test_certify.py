@@ -408,8 +408,8 @@ def test_without_the_truncation_error_or_the_times_between_steps_the_ode_leaves_
     assert np.all(p <= tb.bound[n][:, None]) and np.all(p[::20] <= tb.at_steps[:, None])
     real = ct.ode_defect
 
-    def no_delta(cfg_, mats=None):
-        d = real(cfg_, mats)
+    def no_delta(cfg_, mats=None, **kw):
+        d = real(cfg_, mats, **kw)
         return {**d, "delta": np.zeros_like(d["delta"])}
 
     monkeypatch.setattr(ct, "ode_defect", no_delta)

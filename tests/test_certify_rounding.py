@@ -252,3 +252,17 @@ def test_the_goal_tube_moves_by_rounding_only():
     rigorous = ct.tube(cfg, ode=False)
     change = rigorous.at_steps / plain.at_steps - 1
     assert np.all(change >= 0) and change.max() < 1e-7
+
+
+def test_the_odes_rigorous_delta_is_the_float_one_raised_by_rounding_only():
+    """``ode_defect(rigorous=True)`` (exact flows in 40 digits with radii, exact ``H^j``, every
+    input's radius) is at least the float ``Delta_n`` everywhere and above it by rounding only."""
+    mats = _mats(CFG)
+    plain = ct.ode_defect(CFG, mats)["delta"]
+    rigorous = ct.ode_defect(CFG, mats, rigorous=True)["delta"]
+    assert np.all(rigorous >= plain)
+    assert np.all(rigorous - plain <= 1e-12 + 1e-9 * plain)
+    flows = ct._exact_flows(CFG)
+    t = np.arange(CFG.steps[0] + 1) * CFG.steps[1]
+    E = ct.heading_flow(ct._heading_matrix(CFG), t)
+    assert np.all(np.abs(E - flows["E"]) <= 1e-13) and 0 < flows["E_rad"].max() < 1e-15

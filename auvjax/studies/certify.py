@@ -81,24 +81,29 @@ makes most of the problem exact:
    - every emitted bound: the support function's arguments and evaluation, the direction grid
      and its ``1 / cos(pi / D)``, a partial arc of currents decided without XLA's
      ``arctan2``/``cos`` (:func:`arc_support_rigorous`), the remainder's weights
-     (:func:`position_blocks`).
+     (:func:`position_blocks`);
+   - the ODE's ``Delta_n`` and the variation within a step (:func:`ode_defect` with
+     ``rigorous``): the exact heading flow and ``v_d(t)`` in 40-digit mpmath with radii, ``H^j``
+     in exact rationals, every input's radius in its absolute values, glibc's ``exp``/``expm1``,
+     and its majorants raised for their depth; the bound on ``|p'|`` between the steps
+     (``emit_ode``): the inputs' radii times an entrywise bound of ``|X|`` and the products'
+     own rounding.
 
    Underflow adds at most :data:`TINY` (absolute) per majorant and step, for inputs below
    :data:`MAX_ENTRY` (checked, :func:`rounding_inputs`). The rounding terms raise the tube by a
-   few 1e-9 relative (3.1e-9 on the paper's box, 0.60593633179 -> 0.60593633365 m; mostly the
+   few 1e-9 relative (3.2e-9 on the paper's box, 0.60593633179 -> 0.60593633376 m; mostly the
    products' rounding, ``gamma_10 |P|`` per step, on the carriers, which do not decay).
-   **Not yet enclosed**: the ODE's ``Delta_n`` (:func:`ode_defect`: majorant series, but
-   computed in float64 with NumPy's ``exp``/``cos`` and signed differences not bounded), the
-   bound between the steps (``emit_ode``'s ``|p'|``), and everything after ``t_final``
-   (:func:`limit`, :func:`forever`: a Sylvester solve, ``scipy.linalg.expm``, LAPACK's 2-norms,
-   the bounds :func:`forever` starts from): there :data:`MARGIN` is the only allowance.
+   **Not yet enclosed**: everything after ``t_final`` (:func:`limit`, :func:`forever`: a
+   Sylvester solve, ``scipy.linalg.expm``, LAPACK's 2-norms, ``_power_sup``'s powers, and the
+   bounds at ``t_final`` it starts from, ``at_end``): there :data:`MARGIN` is the only allowance.
 
 Soundness (:data:`SOUNDNESS`; ``covers`` in ``certify.json``: ``"rk4-steps"``, ``"ode"``,
 ``"for-ever"``): for the RK4-discretised model at every step time and for the ODE at every time.
-Rounding (7) is enclosed for the RK4 steps' bound over ``[0, t_final]`` (``tube(cfg,
-ode=False)``: RK4's steps alone; ``rounding=False`` for the float model as if exact); the ODE's
-additions and the bound for ever are computed in float64 without outward rounding (a relative
-margin of :data:`MARGIN` added), so ``"rounding"`` is still in ``not_covered``.
+Rounding (7) is enclosed for the whole tube over ``[0, t_final]`` (``Tube.bound`` and
+``at_steps``: RK4's steps and the ODE, at and between the steps; ``tube(cfg, ode=False)``: RK4's
+steps alone; ``rounding=False`` for the float model as if exact); the bound for ever after
+``t_final`` is computed in float64 without outward rounding (a relative margin of
+:data:`MARGIN` added), so ``"rounding"`` is still in ``not_covered``.
 The ultimate bound is reported only when the loop is judged to converge and the tube contracts
 into the tail window (:func:`diagnose`). Saturation is not supported: it breaks the linearity of 2.
 """
@@ -127,7 +132,7 @@ from . import horizon as horizon_mod
 from .search import Box, adam
 
 #: Relative margin added to every bound: the only allowance for rounding where it is not enclosed
-#: (the ODE's additions and after t_final; the module docstring's 7), an extra one elsewhere.
+#: (after t_final: the module docstring's 7), an extra one elsewhere.
 MARGIN = 1e-9
 #: The modal basis is used only below this condition number (a nearly defective loop falls back).
 MAX_COND = 1e8
@@ -1409,7 +1414,62 @@ def _poly_mul(a, b):
     return out
 
 
-def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
+def _exact_flows(cfg: CertifyConfig) -> dict:
+    """``expm(H t_n)`` and ``c(t_n) = v* e^(-lam t_n)`` at ``t_n = n h`` (exact reals) in 40-digit
+    mpmath (the closed form of :func:`heading_flow`), as floats with radii that contain the
+    exact values: the float's distance from the 40-digit value, raised, plus ``1e-30`` relative
+    for mpmath's own error. Also ``v_d(t_n) = v* - c(t_n)`` likewise."""
+    import mpmath
+
+    n, h = cfg.steps
+    veh = cfg.vehicle
+    mp = mpmath.mp
+    with mp.workdps(40):
+        k4, hh = mp.mpf(float(cfg.gains.k4)), mp.mpf(h)
+        m11, m22, d22 = (mp.mpf(float(x)) for x in (veh.m11, veh.m22, veh.d22))
+        v_star = -m11 * mp.mpf(cfg.u_d) * mp.mpf(cfg.r_d) / d22
+        lam = d22 / m22
+        mu = -k4 / 2
+        d2 = mu * mu - 1  # det(H) = 1
+        E, Er, cv, cr, vv, vr = [], [], [], [], [], []
+
+        def fr(x):  # (float, a radius containing x)
+            f = float(x)
+            return f, float(abs(x - f)) * (1 + 2.0**-50) + float(abs(x)) * 1e-30 + 1e-300
+
+        for i in range(n + 1):
+            t = i * hh
+            if d2 > 0:
+                d = mp.sqrt(d2)
+                cc, ss = mp.cosh(d * t), mp.sinh(d * t) / d
+            elif d2 < 0:
+                w = mp.sqrt(-d2)
+                cc, ss = mp.cos(w * t), mp.sin(w * t) / w
+            else:
+                cc, ss = mp.mpf(1), t
+            e = mp.exp(mu * t)
+            ent = [e * (cc - ss * mu), e * ss, -e * ss, e * (cc + ss * (-k4 - mu))]
+            pairs = [fr(x) for x in ent]
+            E.append([p[0] for p in pairs])
+            Er.append([p[1] for p in pairs])
+            ci = v_star * mp.exp(-lam * t)
+            (cf, cfr), (vf, vfr) = fr(ci), fr(v_star - ci)
+            cv.append(cf)
+            cr.append(cfr)
+            vv.append(vf)
+            vr.append(vfr)
+    shape = (n + 1, 2, 2)
+    return {
+        "E": np.array(E).reshape(shape),
+        "E_rad": np.array(Er).reshape(shape),
+        "c": np.array(cv),
+        "c_rad": np.array(cr),
+        "v_d": np.array(vv),
+        "v_d_rad": np.array(vr),
+    }
+
+
+def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None, rigorous: bool = False) -> dict:
     """Entrywise bounds, uniform over the heading box, of what separates the ODE from the engine's
     RK4 steps, per step ``n`` (arrays ``(n, 9, 9)``).
 
@@ -1427,7 +1487,15 @@ def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
 
     ``flow``: ``|Phi(tau) - I|`` for ``tau`` in ``[0, h]``; ``rate``: ``|A(t_n + tau) Phi(tau) -
     A(t_n)|`` there (the variation of ``p'`` within the step). ``r_row`` (``(n + 1, 2)``):
-    ``r_e(t_n) = r_row[n] . y`` exactly; ``v_d`` (``(n + 1,)``) exactly."""
+    ``r_e(t_n) = r_row[n] . y`` exactly; ``v_d`` (``(n + 1,)``) exactly.
+
+    ``rigorous``: ``delta``, ``flow`` and ``rate`` are upper bounds in exact arithmetic despite
+    rounding: the exact flows from 40-digit mpmath with radii (:func:`_exact_flows`), ``H^j`` in
+    exact rationals, the exact system matrices' distance (:func:`matrix_rounding`) and RK4's
+    heading and ``v_d`` enclosures (:func:`upstream_enclosure`) in every absolute value, glibc's
+    ``exp``/``expm1`` (``math``) in the Cauchy estimate; every majorant, a program of ``+ * /``
+    on nonnegative numbers, raised by :func:`up` for its depth; ``r_row`` and ``v_d`` are then the
+    40-digit values' floats, with their radii ``r_row_rad`` and ``v_d_rad``."""
     mats = system_matrices(cfg) if mats is None else np.asarray(mats)
     n, h = cfg.steps
     K = ODE_ORDER
@@ -1443,13 +1511,35 @@ def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
     E, c = E[:-1], c_all[:-1]
     v0 = v_star - c
     Hn = np.abs(H).sum(axis=1).max()  # ||H||_inf
-    m_n = (np.abs(E) @ ymax).max(axis=1)  # >= |h(t_n)|_inf over the box
+    aA = np.abs(mats)
+    absE, absc, absv0 = np.abs(E), np.abs(c), np.abs(v0)
+    if rigorous:
+        ex = _exact_flows(cfg)
+        E, c = ex["E"][:-1], ex["c"][:-1]
+        absE, absc = np.abs(E) + ex["E_rad"][:-1], np.abs(c) + ex["c_rad"][:-1]
+        absv0 = np.abs(ex["v_d"][:-1]) + ex["v_d_rad"][:-1]
+        dM = matrix_rounding(cfg, mats)
+        aA = aA + dM
+        lam = _up_float(Fraction(float(veh.d22)) / Fraction(float(veh.m22)))
+        Hn = up(Hn, 1)
+    m_n = (absE @ ymax).max(axis=1)  # >= |h(t_n)|_inf over the box
     # Taylor coefficients of r_e(t_n + tau) (rho_j) and v_d(t_n + tau) (nu_j), bounded over the box
     Hp = [np.linalg.matrix_power(H, j) for j in range(K + 1)]
-    rho = np.stack([np.abs((Hp[j] @ E)[:, 1, :]) @ ymax / math.factorial(j) for j in range(K + 1)], 1)
-    nu = np.stack([np.abs(v0)] + [np.abs(c) * lam**j / math.factorial(j) for j in range(1, K + 1)], 1)
+    if not rigorous:
+        rho = np.stack([np.abs((Hp[j] @ E)[:, 1, :]) @ ymax / math.factorial(j) for j in range(K + 1)], 1)
+    else:  # H^j exactly, |H^j E_exact| <= |fl(H^j E)| + gamma_2 |H^j| |E| + |H^j| E_rad + dH^j |E_exact|
+        Hx = [[Fraction(0), Fraction(1)], [Fraction(-1), -Fraction(float(cfg.gains.k4))]]
+        P_ = [[Fraction(1), Fraction(0)], [Fraction(0), Fraction(1)]]
+        rho = []
+        for j in range(K + 1):
+            Hj = np.array([[float(q) for q in row] for row in P_])
+            dHj = _radius_of(Hj, P_)
+            bound = np.abs(Hj @ E) + (gamma(2) * np.abs(Hj) + dHj) @ absE + np.abs(Hj) @ ex["E_rad"][:-1]
+            rho.append(up(up(bound, 4)[:, 1, :] @ ymax / math.factorial(j), 6))
+            P_ = [[Hx[i][0] * P_[0][k] + Hx[i][1] * P_[1][k] for k in range(2)] for i in range(2)]
+        rho = np.stack(rho, 1)
+    nu = np.stack([absv0] + [absc * lam**j / math.factorial(j) for j in range(1, K + 1)], 1)
     rn = np.stack([sum(rho[:, i] * nu[:, j - i] for i in range(j + 1)) for j in range(K + 1)], 1)
-    aA = np.abs(mats)
     Ahat = (
         rho[:, :, None, None] * aA[1] + nu[:, :, None, None] * aA[2] + rn[:, :, None, None] * aA[3]
     )  # (n, K + 1, 9, 9)
@@ -1461,13 +1551,22 @@ def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
         F.append(h / (k + 1) * sum(Ah[:, j] @ F[k - j] for j in range(k + 1)))
     F = np.stack(F, 1)  # (n, K + 1, 9, 9)
     # the rest, k > K: the scalar majorant exp(g(tau)), g' >= sum_j ||A_j||_inf tau^j, by Cauchy at R
-    nA = [np.abs(m).sum(axis=1).max() for m in mats]
+    nA = [m.sum(axis=1).max() for m in aA]
     lam_ = max(lam, 1e-300)
+    expm1 = np.vectorize(math.expm1) if rigorous else np.expm1  # (glibc's where rigorous)
+    exp = np.vectorize(lambda x: math.exp(x) if x < 709 else math.inf, otypes=[float]) if rigorous else np.exp
 
     def g(R):
-        eH = (np.expm1(Hn * R) / Hn) if Hn > 0 else R
-        ev = np.expm1(lam_ * R) / lam_
-        eHv = np.expm1((Hn + lam_) * R) / (Hn + lam_)
+        if rigorous:  # expm1(a R) / a grows with a (raised) and with its argument (raised); eHv >= eHv - eH
+            e_of = lambda a: up(up(float(expm1(up(a * R, 1))), 4) / a, 2)  # noqa: E731
+            eH, ev, eHv = e_of(Hn), e_of(lam_), e_of(up(Hn + lam_, 1))
+            return up(
+                nA[0] * R + nA[1] * m_n * eH + nA[2] * (absv0 * R + absc * ev)
+                + nA[3] * m_n * (absv0 * eH + absc * eHv), 16
+            )  # fmt: skip
+        eH = (expm1(Hn * R) / Hn) if Hn > 0 else R
+        ev = expm1(lam_ * R) / lam_
+        eHv = expm1((Hn + lam_) * R) / (Hn + lam_)
         return (
             nA[0] * R
             + nA[1] * m_n * eH
@@ -1478,14 +1577,16 @@ def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
     tail = np.full(n, np.inf)
     for f in (2.0, 3.0, 5.0, 10.0, 20.0, 50.0):
         with np.errstate(over="ignore"):
-            tail = np.minimum(tail, np.exp(g(f * h)) * (1 / f) ** (K + 1) / (1 - 1 / f))
+            g_f = g(f * h)
+            bound = (up(exp(g_f), 4) if rigorous else exp(g_f)) * (1 / f) ** (K + 1) / (1 - 1 / f)
+            tail = np.minimum(tail, up(bound, 64) if rigorous else bound)
     tail = tail[:, None, None]
     # RK4's step as a polynomial in s from the exact state: stage values' coefficients (scaled by h^i)
     cs = [[1.0], [1.0, 0.5], [1.0, 0.5, 0.25], [1.0, 1.0, 0.5, 0.25]]
     stages = []
     for ck in cs:
         rs = np.stack([ck[i] * math.factorial(i) * rho[:, i] * h**i for i in range(len(ck))], 1)
-        vs = np.stack([np.abs(v0)] + [np.abs(c) * ck[i] * (lam * h) ** i for i in range(1, len(ck))], 1)
+        vs = np.stack([absv0] + [absc * ck[i] * (lam * h) ** i for i in range(1, len(ck))], 1)
         rv = np.stack([sum(rs[:, i] * vs[:, j - i] for i in range(j + 1) if i < len(ck) and j - i < len(ck))
                        for j in range(2 * len(ck) - 1)], 1)  # fmt: skip
         St = np.zeros((n, 2 * len(ck) - 1, 9, 9))
@@ -1512,10 +1613,18 @@ def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
     K4 = _poly_mul(stages[3], plus(one, shift(K3, 1.0)))
     Phat = shift(plus(plus(K1, 2 * K2), plus(2 * K3, K4)), 1 / 6)  # (P~ - I)'s majorant
     local = F[:, 5:].sum(1) + tail + Phat[:, 5:].sum(1)
+    if rigorous:  # (F's recursion: depth below 24 (9 + 24 + 2) + 24; Phat's below 200; both nonnegative)
+        local = up(up(F[:, 5:], 1000).sum(1) + tail + up(Phat[:, 5:], 400).sum(1), 24) + TINY
     # the stage values at the exact state against RK4's: their deviation, and F'(1) >= F(1) - F(0)
     S, _ = _rk4_stage_maps(H, h)
     a, v_rk, heading = upstream(cfg)
     dr = np.abs(np.einsum("kj,njl->nkl", S[:, 1, :], E - heading[:-1])) @ ymax  # (n, 4)
+    if rigorous:  # |S_ex (E_ex - heading_ex)| with S's, E's and RK4's heading's radii
+        enc = upstream_enclosure(cfg)
+        Sx, _ = _exact_rk4_maps(Hx, Fraction(h))
+        dS = _radius_of(S, Sx)[:, 1, :]
+        gap = up(np.abs(E - heading[:-1]), 1) + ex["E_rad"][:-1] + enc["heading_rad"][:-1]
+        dr = up(np.einsum("kj,njl->nkl", np.abs(S[:, 1, :]) + dS, up(gap, 2)) @ ymax, 8)
     vd_a = -float(veh.m11) / float(veh.m22) * cfg.u_d * cfg.r_d
     Sv, Pv = _rk4_stage_maps(np.array([[-lam, vd_a], [0.0, 0.0]]), h)
     v_rk_n = np.empty(n + 1)
@@ -1529,12 +1638,32 @@ def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
     v4 = v_rk[:, :, None, None]
     Br = np.abs(mats[1] + v4 * mats[3])
     Ac = np.abs(mats[0] + v4 * mats[2]) + rmax[:, :, None, None] * Br
+    if rigorous:  # the same with every input's radius: v_d's exact flow and RK4's, S_v's, a's, mats'
+        Pvx = _exact_rk4_maps(
+            [[-Fraction(float(veh.d22)) / Fraction(float(veh.m22)), -(Fraction(float(veh.m11)) / Fraction(
+                float(veh.m22))) * Fraction(cfg.u_d) * Fraction(cfg.r_d)], [Fraction(0), Fraction(0)]],
+            Fraction(h),
+        )  # fmt: skip
+        dSv, dPv = _radius_of(Sv, Pvx[0]), _radius_of(Pv, Pvx[1])
+        _, w_rad, _, _ = _enclose_linear_recursion(Sv, Pv, dSv, dPv, np.array([[0.0], [1.0]]), n)
+        gap_v = up(np.abs(ex["v_d"][:-1] - v_rk_n[:-1]), 1) + ex["v_d_rad"][:-1] + w_rad[:-1, 0, 0]
+        dv = up((np.abs(Sv[:, 0, 0]) + dSv[:, 0, 0])[None] * up(gap_v, 2)[:, None], 4)
+        rmax = up((np.abs(a) + enc["a_rad"]) @ ymax, 4)
+        vr = enc["v_rad"][:, :, None, None]
+        av, am = np.abs(v4), np.abs(mats)
+        Br = up(Br + gamma(2) * (am[1] + av * am[3]) + dM[1] + av * dM[3] + vr * aA[3], 4)
+        Ac = (
+            np.abs(mats[0] + v4 * mats[2]) + gamma(2) * (am[0] + av * am[2]) + dM[0] + av * dM[2] + vr * aA[2]
+        )
+        Ac = up(up(Ac, 4) + rmax[:, :, None, None] * Br, 2)
     Bm = (
         dr[:, :, None, None] * Br
         + dv[:, :, None, None] * (aA[2] + rmax[:, :, None, None] * aA[3])
         + (dr * dv)[:, :, None, None] * aA[3]
     )
     _, discrete = _np_step_and_tangent(Ac + Bm, Bm, h)
+    if rigorous:  # (the tangent of RK4's step on nonnegative matrices: depth below 100)
+        discrete = up(discrete, 128) + TINY
     # the flow and the rate within the step
     flow = F[:, 1:].sum(1) + tail
     dA = Ahat[:, 1:] * (h ** np.arange(1, K + 1))[None, :, None, None]
@@ -1544,8 +1673,22 @@ def ode_defect(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
     rfull, vfull = m_n * np.exp(Hn * h), np.abs(v0) + np.abs(c) * np.exp(lam * h)
     dA = dA.sum(1) + (tr * nA[1] + tv * nA[2] + (rfull * tv + tr * vfull) * nA[3])[:, None, None]
     rate = (Ahat[:, 0] + dA) @ flow + dA
+    extra = {}
+    if rigorous:  # the same majorants, raised, with glibc's exp and every input's radius
+        flow = up(up(F[:, 1:], 1000).sum(1) + tail, 24) + TINY
+        dA = up(Ahat[:, 1:] * (h ** np.arange(1, K + 1))[None, :, None, None], 2 * K + 8).sum(1)
+        fact = float(math.factorial(half + 1))
+        tr = up(m_n * (Hn * h) ** (half + 1) / fact * math.exp(up(Hn * h, 1)), 2 * half + 12)
+        tv = up(absc * (lam * h) ** (half + 1) / fact * math.exp(up(lam * h, 1)), 2 * half + 12)
+        rfull = up(m_n * math.exp(up(Hn * h, 1)), 6)
+        vfull = up(absv0 + absc * math.exp(up(lam * h, 1)), 6)
+        dA = up(dA + (tr * nA[1] + tv * nA[2] + (rfull * tv + tr * vfull) * nA[3])[:, None, None], 16) + TINY
+        rate = up((Ahat[:, 0] + dA) @ flow + dA, 16) + TINY
+        r_row, v_ex = ex["E"][:, 1, :], ex["v_d"]
+        extra = {"r_row_rad": ex["E_rad"][:, 1, :], "v_d_rad": ex["v_d_rad"]}
     return {
-        "delta": local + discrete,
+        **extra,
+        "delta": up(local + discrete, 1) + TINY if rigorous else local + discrete,
         "local": local,
         "discrete": discrete,
         "flow": flow,
@@ -1580,7 +1723,7 @@ def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False, ode: b
     n, h = cfg.steps
     mats = jnp.asarray(system_matrices(cfg))
     lim = limit(cfg, np.asarray(mats))
-    defect = ode_defect(cfg, np.asarray(mats)) if ode else None
+    defect = ode_defect(cfg, np.asarray(mats), rigorous=rounding) if ode else None
     rnd = rounding_inputs(cfg, np.asarray(mats)) if rounding else None
     variants = (False, True) if cfg.basis == "modal" else (False,)
     runs = [
@@ -1672,6 +1815,7 @@ def _tube_in(
         member[blk, b] = 1.0
     member = jnp.asarray(member)
     matsj = jnp.asarray(mats)
+    dMj = jnp.asarray(rnd.dmats) if rigorous else None
 
     def block_norms_2(R):  # per block b: the spectral norm of R T[:, b] (R: 2 x 9)
         RT = jnp.pad(R @ Tj, ((0, 0), (0, 1)))[:, idx]  # (2, nb, 2)
@@ -1683,14 +1827,15 @@ def _tube_in(
         centre), the remainder's blocks, ``r_e(t_n) - r_c`` times ``|C B X_n|`` by the triangle
         inequality, and the variation within the step ``|C| rate |X_n|`` entrywise."""
         centre_part, dev_part = emit(Psi, J, eps)
-        row, v_n, rate, centre = ex
+        row, v_n, rate, centre = ex[:4]
         r_c = row @ centre
         A_c = matsj[0] + r_c * matsj[1] + v_n * matsj[2] + r_c * v_n * matsj[3]
         B = matsj[1] + v_n * matsj[3]
         CA, CB = Cj @ A_c, Cj @ B
         M = Psi[None] + jnp.einsum("ci,ijk->cjk", corners, J)
         g = jnp.einsum("dp,pj,cjk->cdk", dirs, CA, M)
-        lead = jnp.max(support(g, cfg, speeds_j), axis=(0, 1)) * inflate + w @ (block_norms_2(CA) @ eps)
+        lead = jnp.max(support(g, cfg, speeds_j, rigorous), axis=(0, 1)) * inflate
+        lead = lead + w @ (block_norms_2(CA) @ eps)
         dr = jnp.abs(row) @ jnp.asarray(half)  # |r_e(t_n) - r_c| over the cell
         cols = jnp.linalg.norm(CB @ Psi, axis=0) + sum(
             half[i] * jnp.linalg.norm(CB @ J[i], axis=0) for i in range(2)
@@ -1699,7 +1844,33 @@ def _tube_in(
         absX = (jnp.abs(Psi) + sum(half[i] * jnp.abs(J[i]) for i in range(2))) @ w.T  # (9, k)
         absX = absX + absT @ (member @ (eps @ w.T))
         vary = jnp.linalg.norm(absC @ rate @ absX, axis=0)  # (k,)
-        return centre_part, dev_part, lead + spread + vary
+        if not rigorous:
+            return centre_part, dev_part, lead + spread + vary
+        # rounding: the inputs' radii times |X|, and the products' own
+        row_rad, v_rad = ex[4], ex[5]
+        absM = up(jnp.abs(Psi) + half[0] * jnp.abs(J[0]) + half[1] * jnp.abs(J[1]), 3)
+        absX = up(
+            absX + w_T * jnp.sum(absT, axis=1)[:, None] * jnp.sum(member @ (eps @ w.T), axis=0)[None], 4
+        )
+        aM, ar, av = jnp.abs(matsj), jnp.abs(r_c), jnp.abs(v_n)
+        rr = up(row_rad @ (jnp.abs(centre) + half) + gamma(2) * (jnp.abs(row) @ jnp.abs(centre)), 4)
+        R_, V_ = up(ar + dr + rr, 2), up(av + v_rad, 1)
+        A_abs = up(aM[0] + R_ * aM[1] + V_ * aM[2] + R_ * V_ * aM[3] + dMj[0] + R_ * dMj[1], 6)
+        A_abs = A_abs + up(V_ * dMj[2] + R_ * V_ * dMj[3], 3)
+        rest = dMj[0] + R_ * dMj[1] + V_ * dMj[2] + R_ * V_ * dMj[3]
+        rest = rest + rr * (aM[1] + V_ * aM[3]) + v_rad * (aM[2] + R_ * aM[3]) + gamma(4) * A_abs
+        inputs = jnp.sum(absC @ up(rest, 12) @ absX, axis=0)  # (k,) >= the 2-norm of their product
+        Bab = aM[1] + V_ * aM[3]
+        own = gamma(64) * (w @ jnp.sum(absC @ A_abs @ absM, axis=0)) * inflate
+        own = own + gamma(24) * dr * (w @ jnp.sum(absC @ Bab @ absM, axis=0))
+        for K_, scale in ((A_abs, 1.0), (Bab, dr)):  # block norms of C K S^-1: rounding and W
+            absK = up(absC @ K_ @ absT, 20)
+            fro = up(jnp.sqrt(jnp.sum(absK**2)), 40) + TINY_NORM
+            blocksum = jnp.sum(jnp.pad(absK, ((0, 0), (0, 1)))[:, idx], axis=(0, 2))  # (nb,)
+            own = own + scale * (w @ ((gamma(24) * blocksum + fro * w_T) @ eps))
+        vary = up(jnp.linalg.norm(absC @ rate @ absX, axis=0), 24) + TINY_NORM
+        total = up(lead, 4) + up(spread, 24) + vary + up(inputs + own, 8)
+        return centre_part, dev_part, up(total, 3) + TINY
 
     E0 = initial_remainder(Lp, half, rigorous)
 
@@ -1708,7 +1879,7 @@ def _tube_in(
         if ode is None:
             stacked, last = propagate(sys, centre, half, Psi0, J0, eps0, T, blocks, emit, final=True)
             return stacked, at_end(*last)
-        xs = (ode_xs[0], ode_xs[1], ode_xs[2], jnp.broadcast_to(centre, (n_steps + 1, 2)))
+        xs = (*ode_xs[:3], jnp.broadcast_to(centre, (n_steps + 1, 2)), *ode_xs[3:])
         stacked, last = propagate(
             sys, centre, half, Psi0, J0, eps0, T, blocks, emit_ode, final=True, emit_xs=xs
         )
@@ -1717,6 +1888,8 @@ def _tube_in(
     if ode is not None:
         rate = np.concatenate([ode["rate"], np.zeros((1, 9, 9))])  # (no step after t_final)
         ode_xs = (jnp.asarray(ode["r_row"]), jnp.asarray(ode["v_d"]), jnp.asarray(rate))
+        if rigorous:
+            ode_xs = (*ode_xs, jnp.asarray(ode["r_row_rad"]), jnp.asarray(ode["v_d_rad"]))
 
     from tqdm import tqdm
 
@@ -1954,9 +2127,9 @@ SOUNDNESS = (
     "as the engine integrates it (classical RK4 at the step dt, at every step time) and as the ODE "
     "evolves (at every time, RK4's truncation error and the times between steps enclosed), is at "
     "most pos_err_bound over each stretch of time from 0 to t_final and at most ultimate_bound from "
-    "t_final - tail on, for ever; floating-point rounding is enclosed (a-priori bounds) for the RK4 "
-    "steps' bound up to t_final, and not covered for the ODE's additions and after t_final (float64 "
-    "without outward rounding there, a relative margin of {margin:g} added)."
+    "t_final - tail on, for ever; floating-point rounding is enclosed (a-priori bounds) for the bound "
+    "from 0 to t_final, and not covered after t_final (float64 without outward rounding there, a "
+    "relative margin of {margin:g} added)."
 )
 #: What a tube's guarantee covers, by name (``covers``), of everything a proof could cover.
 COVERS = ("rk4-steps", "ode", "for-ever")
