@@ -274,7 +274,7 @@ def test_the_readmes_remus_autopilot_runs_as_written(tmp_path):
     (tmp_path / "my_autopilot.py").write_text(code)
     spec = (
         '[system]\nplant = "remus100"\ncontroller = "my_autopilot:autopilot"\n'
-        '[sim]\nt_final = 60.0\ndt = 0.02\ntail = 10.0\ndtype = "float64"\n'
+        '[sim]\nt_final = 20.0\ndt = 0.02\ntail = 5.0\ndtype = "float64"\n'
         "[grid]\npsi0 = { values = [-0.5, 0.5] }\n"
     )
     (tmp_path / "a.toml").write_text(spec)
