@@ -38,9 +38,11 @@ def run(args: argparse.Namespace) -> int:
     cfg.validate(spec)
     out = args.session.out(args.out or f"results/{spec.name}-estimate")  # (before the compute)
     result = estimate.estimate(spec, cfg)
+    names = [s.name for s in spec.systems.values()]  # what it speaks for: the law and the plant
+    result["systems"] = [s.describe() for s in spec.systems.values()]
     estimate.write(result, spec, out)
     p = result["p"]
-    what = f"P({args.metric} > {args.threshold:g}) under {spec.name}'s [random] inputs"
+    what = f"P({args.metric} > {args.threshold:g}) of {', '.join(names)} under {spec.name}'s [random] inputs"
     if result["degenerate"]:
         print(f"{what}: degenerate: {result['degenerate']}")
     else:
