@@ -140,6 +140,7 @@ def test_many_cases_read_converges_only_when_every_judged_case_does():
         mixed.verdict == "converges"
         and mixed.counts["undecided"] == 1
         and "1 of 2 cases are undecided" in mixed.reason
+        and mixed.reason.startswith("every judged case (1 of 2) converges")
     )
     assert stability.Stability.from_dict(mixed.to_dict()).to_dict() == mixed.to_dict()
 

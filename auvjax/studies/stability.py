@@ -322,6 +322,10 @@ def of_cases(
         verdict = "undecided"
     else:  # (every judged case converges; the undecided ones are counted, not judged)
         verdict = "converges"
+        if by_verdict["undecided"]:
+            words = (
+                f"every judged case ({by_verdict['converges']} of {n}) converges, the rest undecided: {words}"
+            )
     if "horizon-short" not in by_reason and "not-settled" not in by_reason:
         helps = ()  # (a longer horizon would not help)
     elif "horizon-short" in by_reason and not helps:
