@@ -295,3 +295,17 @@ def test_a_law_that_commands_actuators_is_refused_on_a_3dof_plant(tmp_path, caps
     code = main(["sweep", str(tmp_path / "a.toml"), "--out", str(tmp_path / "o"), "--no-progress"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "commands actuators" in err and "remus100" in err, err
+
+
+def test_a_reference_speed_remus_cannot_hold_is_refused_before_any_compute(tmp_path, capsys):
+    """u_d beyond the top speed (2.554 m/s: the rpm limit against the surge resistance) is refused
+    in one line naming it, before any case runs; just below it runs."""
+    from auvjax.cli import main
+
+    assert A.top_speed() == pytest.approx(2.5536, abs=1e-3)
+    spec = '[system]\nplant = "remus100"\n[sim]\nt_final = 2.0\ndt = 0.02\ntail = 1.0\n[base]\nu_d = {}\n'
+    (tmp_path / "a.toml").write_text(spec.format(3.0))
+    code = main(["sweep", str(tmp_path / "a.toml"), "--out", str(tmp_path / "o"), "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "u_d = 3 m/s" in err and "2.55 m/s" in err, err
+    assert not (tmp_path / "o" / "results.parquet").exists()

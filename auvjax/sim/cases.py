@@ -156,6 +156,7 @@ def groups(cases, base: Mapping[str, Any], system: System | Mapping[Any, System]
         summary = cases.summary(label)
         mine = {n: summary.get(n, base.get(n)) for n in names if n in s.schema}
         s.schema.validate(mine)
+        s.validate(mine)
         out.append(Group(s.specialise(mine), label, n, tuple(mine)))
     return out
 

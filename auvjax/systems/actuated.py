@@ -49,7 +49,7 @@ from .base import Controller, Model, Observation, System
 from .disturbance import Features, disturbance, drive, features, stress
 from .generic import measured
 from .params import Array, Current, Inputs, Joint, Params, State, Vehicle
-from .schema import InputSpec, Schema
+from .schema import InputSpec, InvalidInput, Schema
 from .tracking import errors
 
 #: Floor of the relative horizontal speed in the rudder's inversion [m/s].
@@ -164,6 +164,17 @@ def sway_amplitude(u_d: Array, r_d: Array, params: remus100.Remus100Params) -> A
     return (-d_lin + jnp.sqrt(d_lin**2 + 4 * c * rhs)) / (2 * c)
 
 
+def top_speed(params: remus100.Remus100Params = remus100.Remus100Params()) -> float:
+    """The largest speed [m/s] the plant holds in still water at its rpm limit (bisection on
+    :func:`remus100.can_hold`, to 1e-6 m/s)."""
+    lo, hi = 0.0, 20.0
+    with jax.enable_x64(True):
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if bool(remus100.can_hold(jnp.asarray(mid), params)) else (lo, mid)
+    return lo
+
+
 def design_vehicle(
     u_d: Array, r_d: Array, params: remus100.Remus100Params = remus100.Remus100Params()
 ) -> Vehicle:
@@ -247,6 +258,21 @@ class Actuated(System):
         cols = self._columns(columns)
         out = {n: np.asarray(cols[n], float) for n in Vehicle._fields if columns.get(n) is None}
         return {**out, **self.controller.derived(cols, inputs.vehicle(cols))}
+
+    def validate(self, columns: Mapping[str, Any]) -> None:
+        """Refuse a reference speed ``u_d`` the plant cannot hold in still water (the rpm it needs
+        beyond the limit), in one line."""
+        u_d = np.unique(np.asarray(columns.get("u_d", self.schema.default("u_d")), float))
+        with jax.enable_x64(True):
+            held = np.asarray(remus100.can_hold(jnp.asarray(np.maximum(u_d, 1e-6)), self.plant.params))
+        if not held.all():
+            bad = float(u_d[~held].min())
+            raise InvalidInput(
+                f"u_d = {bad:g} m/s is beyond what {self.plant.name} can hold (its propeller's "
+                f"{float(self.plant.params.n_max):g} rpm hold about {top_speed(self.plant.params):.3g} m/s "
+                "in still water); choose a smaller u_d",
+                "u_d",
+            )
 
     def specialise(self, columns: Mapping[str, Any]) -> Actuated:
         return Actuated(self.controller, self.plant, features(columns))
@@ -413,6 +439,9 @@ class OnDesignModel(System):
 
     def extras(self, x, k) -> dict:
         return self.inner.extras(x, k)
+
+    def validate(self, columns: Mapping[str, Any]) -> None:
+        self.inner.validate(columns)
 
     def describe(self) -> dict:
         return {**self.inner.describe(), "design_model": self.plant.name}

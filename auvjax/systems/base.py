@@ -211,6 +211,11 @@ class System(ABC):
         the reference; its trajectories of the shared states equal this one's. Default: itself."""
         return self
 
+    def validate(self, columns: Mapping[str, Any]) -> None:
+        """Refuse inputs this System cannot run, beyond their ranges in :attr:`schema` (a speed a
+        plant cannot hold), with one line; called before any compute. Default: nothing more."""
+        return None
+
     def extras(self, x: Any, k: Any) -> dict:
         """Channels a saved trajectory carries beside the 12-state loop (a 6-DOF plant's depth,
         pitch, fin angles, rpm), name -> batch-shaped array; default: none."""
