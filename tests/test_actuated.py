@@ -180,6 +180,9 @@ def test_a_plant_axis_runs_identical_cases_on_both_plants(tmp_path):
     meta = pd.read_json(tmp_path / "o" / "metadata.json", typ="series")
     assert meta["plants"] == ["fossen-3dof", "remus100"]
     assert meta["vehicle"]["m11"] == pytest.approx(float(A.design_vehicle(1.5, 0.05).m11))
+    assert main(["report", str(tmp_path / "o")]) == 0  # a REMUS worst case shows its 6-DOF channels
+    html = (tmp_path / "o" / "report.html").read_text()
+    assert "depth, attitude and actuators" in html and "fossen-3dof, remus100" in html
 
 
 def test_a_model_error_factor_is_refused_for_remus_in_one_line(tmp_path, capsys):

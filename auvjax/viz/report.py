@@ -41,12 +41,19 @@ def _trajectory_figure(out: Path, worst: dict) -> str:
     csv = out / worst["csv"]
     if not csv.exists():
         return ""
-    fig, _ = plots.case_figure(pd.read_csv(csv), worst["title"], worst.get("lyapunov_bound"))
+    df = pd.read_csv(csv)
+    fig, _ = plots.case_figure(df, worst["title"], worst.get("lyapunov_bound"))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
-    return _img(
-        buf.getvalue(), worst["csv"], f"worst case #{worst['rank']}: case {worst['case']} ({worst['csv']})"
-    )
+    caption = f"worst case #{worst['rank']}: case {worst['case']} ({worst['csv']})"
+    html = _img(buf.getvalue(), worst["csv"], caption)
+    _, six_dof, needs = plots.SIX_DOF_FIGURE
+    if set(needs) <= set(df.columns):  # a 6-DOF plant's case: its depth, attitude and actuators too
+        fig, _ = six_dof(df, title=f"{worst['title']}: depth, attitude and actuators")
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100)
+        html += _img(buf.getvalue(), worst["csv"], f"{caption}: depth, attitude and actuators")
+    return html
 
 
 def _throughput(meta: dict) -> str:
@@ -122,6 +129,7 @@ def _page(out: Path, meta: dict, results: pd.DataFrame) -> str:
     vehicle = meta.get("vehicle", {})
     facts = {
         "controllers": ", ".join(meta.get("controllers", [])),
+        "plants": ", ".join(meta.get("plants", [])) or "fossen-3dof",
         "vehicle": ", ".join(
             f"{k}={v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in vehicle.items()
         ),
