@@ -171,3 +171,24 @@ def test_steady_rpm_balances_thrust_and_drag():
     u_dot = R.vector_field(state, jnp.array([0.0, 0.0, n]), jnp.zeros(2))[6]
     assert abs(float(u_dot)) < 1e-12
     assert bool(R.can_hold(2.4)) and not bool(R.can_hold(2.6))
+
+
+def test_the_written_out_forms_equal_the_matrices():
+    """``coriolis_force`` (cross products, zeroed entries subtracted) equals ``coriolis`` masked
+    times ``nu``, and ``kinematics`` equals ``R`` and ``T`` times the velocities, at random states."""
+    rng = np.random.default_rng(5)
+    dv = R.derived(P)
+    for _ in range(20):
+        nu = jnp.asarray(rng.normal(size=6))
+        eta = jnp.asarray([*rng.normal(size=3), *rng.uniform(-1.2, 1.2, size=3)])
+        full = np.asarray(R.coriolis(dv.MRB, nu)) @ np.asarray(nu)
+        masked = (np.asarray(R.coriolis(dv.MA, nu)) * R._CA_MASK) @ np.asarray(nu)
+        np.testing.assert_allclose(R.coriolis_force(dv.MRB, nu), full, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(R.coriolis_force(dv.MA, nu, R.CA_ZEROED), masked, rtol=1e-12, atol=1e-12)
+        mats = np.concatenate(
+            [
+                np.asarray(R.rotation(*eta[3:])) @ np.asarray(nu[:3]),
+                np.asarray(R.attitude_transform(*eta[3:5])) @ np.asarray(nu[3:]),
+            ]
+        )
+        np.testing.assert_allclose(R.kinematics(eta, nu), mats, rtol=1e-12, atol=1e-12)

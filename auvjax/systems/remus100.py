@@ -220,6 +220,39 @@ def coriolis(M: Array, nu: Array) -> Array:
     return jnp.block([[Z, S1], [S1, S2]])
 
 
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def coriolis_force(M: Array, nu: Array, zeroed: tuple = ()) -> Array:
+    """``C(nu) nu`` for :func:`coriolis`'s ``C``, as cross products (no 6x6 matrix per case):
+    ``(-h1 x nu2, -h1 x nu1 - h2 x nu2)`` with ``h = sym(M) nu``, less ``C[i, j] nu_j`` for the
+    entries ``(i, j)`` of ``zeroed`` (the model's zeroed ``C_A`` entries, :data:`CA_ZEROED`).
+
+    Args:
+        M: mass matrix, shape (6, 6). nu: velocity, shape (6,). zeroed: ``(row, column)`` pairs.
+
+    Returns:
+        ``C nu``, shape (6,).
+    """
+    M = 0.5 * (M + M.T)
+    h = M @ nu
+    h1, h2, v1, v2 = h[0:3], h[3:6], nu[0:3], nu[3:6]
+    top = [-c for c in _cross(h1, v2)]
+    bottom = [-a - b for a, b in zip(_cross(h1, v1), _cross(h2, v2), strict=True)]
+    out = top + bottom
+    # C's off-diagonal blocks are -S(h1): entry (i, j) of -S(a) is a[k] with sign by (i, j)
+    neg_skew = {(0, 1): (2, 1.0), (0, 2): (1, -1.0), (1, 0): (2, -1.0), (1, 2): (0, 1.0), (2, 0): (1, 1.0),
+                (2, 1): (0, -1.0)}  # fmt: skip
+    for i, j in zeroed:
+        bi, bj = i % 3, j % 3
+        if (i < 3) == (j < 3) or (bi, bj) not in neg_skew:  # (only the h1 blocks are zeroed here)
+            raise ValueError(f"cannot zero C[{i}, {j}]")
+        k, sign = neg_skew[(bi, bj)]
+        out[i] = out[i] - sign * h1[k] * nu[j]
+    return jnp.stack(out)
+
+
 #: Entries of ``C_A`` that his model sets to zero (pitch quadratic terms, Munk moment in yaw).
 CA_ZEROED = ((4, 0), (0, 4), (4, 2), (2, 4), (5, 0), (0, 5), (5, 1), (1, 5))
 _CA_MASK = np.ones((6, 6))
@@ -266,7 +299,24 @@ def kinematics(eta: Array, nu: Array) -> Array:
         ``eta'`` [m/s, rad/s], shape (6,).
     """
     phi, theta, psi = eta[3], eta[4], eta[5]
-    return jnp.concatenate([rotation(phi, theta, psi) @ nu[0:3], attitude_transform(phi, theta) @ nu[3:6]])
+    cf, sf, ct, st, cp, sp = (
+        jnp.cos(phi),
+        jnp.sin(phi),
+        jnp.cos(theta),
+        jnp.sin(theta),
+        jnp.cos(psi),
+        jnp.sin(psi),
+    )
+    u, v, w, p, q, r = (nu[i] for i in range(6))
+    # R(phi, theta, psi) (u, v, w) and T(phi, theta) (p, q, r), written out (no 3x3 matrices per case)
+    return jnp.stack([
+        cp * ct * u + (-sp * cf + cp * st * sf) * v + (sp * sf + cp * cf * st) * w,
+        sp * ct * u + (cp * cf + sf * st * sp) * v + (-cp * sf + st * sp * cf) * w,
+        -st * u + ct * sf * v + ct * cf * w,
+        p + (sf * q + cf * r) * st / ct,
+        cf * q - sf * r,
+        (sf * q + cf * r) / ct,
+    ])  # fmt: skip
 
 
 def propeller(n_rpm: Array, U: Array, params: Remus100Params) -> tuple[Array, Array]:
@@ -397,7 +447,7 @@ def vector_field(
 
     X_prop, K_prop = propeller(n, U, p)
 
-    C = coriolis(dv.MRB, nu_r) + jnp.where(_CA_MASK != 0, coriolis(dv.MA, nu_r), 0.0)
+    C_nu = coriolis_force(dv.MRB, nu_r) + coriolis_force(dv.MA, nu_r, CA_ZEROED)
     fade = jnp.exp(-p.fade * U_r)
     D_diag = dv.D_lin * jnp.stack([fade, fade, 1.0, 1.0, 1.0, 1.0])
 
@@ -423,7 +473,7 @@ def vector_field(
             x_fin * Y_r + N_cf,
         ]
     )
-    tau_sum = tau - C @ nu_r - D_diag * nu_r - g
+    tau_sum = tau - C_nu - D_diag * nu_r - g
     nu_dot = dnu_c + jnp.linalg.solve(dv.M, tau_sum)
 
     act_dot = jnp.stack(
