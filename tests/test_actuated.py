@@ -257,6 +257,8 @@ def test_a_remus_case_draws_depth_attitude_and_actuators_and_a_plot_can_pick_the
 
     trajectory.write(spec_mod.load(str(tmp_path / "p.toml")), case, tmp_path / "c")  # (what the command does)
     df = pd.read_csv(tmp_path / "c" / "timeseries.csv")
+    record = pd.read_json(tmp_path / "c" / "case.json", typ="series")
+    assert record["plant"] == "remus100" and record["system"] == "yang-li-2016 on remus100"
     assert {"z", "phi", "theta", "delta_r", "delta_s", "n"} <= set(df.columns)
     assert (
         df["z"].iloc[0] == pytest.approx(10.0)
@@ -312,3 +314,27 @@ def test_a_reference_speed_remus_cannot_hold_is_refused_before_any_compute(tmp_p
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "u_d = 3 m/s" in err and "2.55 m/s" in err, err
     assert not (tmp_path / "o" / "results.parquet").exists()
+
+
+def test_the_depth_is_a_grid_axis_and_bad_remus_inputs_are_refused(tmp_path, capsys):
+    """A new user's trial: z_d as a grid axis runs (each case at its own depth); u_d <= 0, a
+    negative depth, a model-error factor as a grid axis and a misspelt plant are refused in one line."""
+    from auvjax.cli import main
+
+    head = '[system]\nplant = "remus100"\ncontroller = "ilos"\n[sim]\nt_final = 4.0\ndt = 0.02\ntail = 1.0\n'
+    (tmp_path / "z.toml").write_text(head + "[grid]\nz_d = { values = [5.0, 50.0] }\n")
+    assert main(["sweep", str(tmp_path / "z.toml"), "--out", str(tmp_path / "z"), "--no-progress"]) == 0
+    assert sorted(pd.read_parquet(tmp_path / "z" / "results.parquet")["z_d"]) == [5.0, 50.0]
+    capsys.readouterr()
+    for extra, says in [
+        ("[base]\nu_d = 0.0\n", "u_d = 0 m/s"),
+        ("[base]\nz_d = -5.0\n", "z_d"),
+        ("[grid]\nm11_factor = { values = [1.0, 1.2] }\n", "model-error factors"),
+    ]:
+        (tmp_path / "b.toml").write_text(head + extra)
+        code = main(["sweep", str(tmp_path / "b.toml"), "--out", str(tmp_path / "b"), "--no-progress"])
+        err = capsys.readouterr().err.strip()
+        assert code == 2 and len(err.splitlines()) == 1 and says in err, (extra, err)
+    (tmp_path / "c.toml").write_text('[system]\nplant = "REMUS100"\n')
+    code = main(["sweep", str(tmp_path / "c.toml"), "--out", str(tmp_path / "c"), "--no-progress"])
+    assert code == 2 and "did you mean remus100" in capsys.readouterr().err

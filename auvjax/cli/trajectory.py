@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     rec = trajectory.write(spec, args.case, out, args.every)
     m = rec["metrics"]
     print(
-        f"case {args.case} of {spec.name} ({rec['controller']}): status {m['status']}, tail_pos_err "
+        f"case {args.case} of {spec.name} ({rec['system']}): status {m['status']}, tail_pos_err "
         f"{m['tail_pos_err']:.4g} m, final_pos_err {m['final_pos_err']:.4g} m, peak_F_u {m['peak_F_u']:.4g} N"
     )
     figures = len(list(out.glob("fig*.png")))

@@ -491,16 +491,20 @@ def _system(data: Any, grid_d: dict, base_dir: str | None) -> SystemChoice:
     return choice
 
 
-def _validate(where: str, name: str, values: Any, systems: dict[str, System]) -> None:
-    """Check an input against the schema of every System that takes it; refuse it if none does."""
-    six = next(
-        (s.plant.name for s in systems.values() if isinstance(getattr(s, "plant", None), ActuatedPlant)), None
-    )
+def _refused_factor(where: str, name: str, systems: dict[str, System]) -> None:
+    """Refuse a model-error factor in a sweep with a 6-DOF plant (REMUS), in one line."""
+    plants = (getattr(s, "plant", None) for s in systems.values())
+    six = next((p.name for p in plants if isinstance(p, ActuatedPlant)), None)
     if six is not None and name in REFUSED_ON_ACTUATED:
         raise InvalidInput(
             f"{where}.{name}: model-error factors scale a 3-DOF plant's m11 ... d33; {six} has its own "
             "parameters, so they are refused for a sweep with it (set the design model m11 ... d33 instead)"
         )
+
+
+def _validate(where: str, name: str, values: Any, systems: dict[str, System]) -> None:
+    """Check an input against the schema of every System that takes it; refuse it if none does."""
+    _refused_factor(where, name, systems)
     takers = {c: s for c, s in systems.items() if name in s.schema}
     if not takers:
         raise _unknown_input(where, name, systems)
@@ -602,6 +606,7 @@ def _random_section(data: Any, systems: dict[str, System]) -> tuple[int, int, tu
     """``[random]``: ``(samples per grid point, seed, the drawn axes)``."""
     rnd_d = dict(table("[random]", data))
     for k, v in rnd_d.items():  # a misspelt setting is not an input either: refused by name first
+        _refused_factor("[random]", k, systems)
         if k not in RANDOM_KEYS and k not in CHOICES and not any(k in s.schema for s in systems.values()):
             if isinstance(v, dict):
                 raise _unknown_input("[random]", k, systems, RANDOM_KEYS)
@@ -660,6 +665,7 @@ def parse(
     systems = system.systems()
     base = _base_section(data.get("base", {}), systems)
     for k in grid_d:  # an unknown name is refused by name before its values are read
+        _refused_factor("[grid]", k, systems)
         if k not in CHOICES and not any(k in s.schema for s in systems.values()):
             raise _unknown_input("[grid]", k, systems, CHOICES)
     grid = tuple(

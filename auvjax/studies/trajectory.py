@@ -103,6 +103,7 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     given = {**base, **row.drop(columns=list(spec.choices)).iloc[0]}
     inputs = {k: float(v) for k, v in given.items() if k in spec.systems[label].schema}
     controller = str(row[CONTROLLER].iloc[0]) if CONTROLLER in row else spec.system.controllers[0]
+    plant = str(row["plant"].iloc[0]) if "plant" in row else spec.system.plants[0]
     metrics = {
         k: (v.item() if hasattr(v, "item") else v) for k, v in table.drop(columns="case").iloc[0].items()
     }
@@ -110,6 +111,8 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
         "spec": spec.name,
         "case": case,
         "controller": controller,
+        "plant": plant,
+        "system": spec.systems[label].name,
         "inputs": inputs,
         "sim": {
             "t_final": spec.sim.t_final,
@@ -124,7 +127,7 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     (out / "case.json").write_text(json.dumps(record, indent=2, default=float) + "\n")
     from ..viz import plots  # matplotlib: imported where figures are drawn
 
-    name = f"{spec.name} case {case} ({controller})"
+    name = f"{spec.name} case {case} ({spec.systems[label].name})"
     for fname, plot in plots.PAPER_FIGURES.items():
         fig, _ = plot(df, title=f"{name}: {plots.FIGURE_TITLES[fname]}")
         plots.save(fig, out / fname)

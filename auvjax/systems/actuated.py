@@ -138,11 +138,18 @@ class Depth(NamedTuple):
 
 #: Its inputs: sweepable like any other.
 DEPTH_INPUTS = (
-    InputSpec("z_d", 10.0, "real", "m", "depth held by the autopilot (the initial depth too)"),
+    InputSpec(
+        "z_d",
+        10.0,
+        "nonnegative",
+        "m",
+        "depth held by the autopilot (the initial depth too)",
+        "a depth below the surface",
+    ),
     InputSpec("k_z", 0.1, "positive", "rad/m", "depth autopilot: depth gain"),
     InputSpec("k_theta", 2.0, "positive", "-", "depth autopilot: pitch gain"),
     InputSpec("k_q", 1.5, "positive", "s", "depth autopilot: pitch-rate gain"),
-    InputSpec("theta_max", math.radians(20), "positive", "rad", "depth autopilot: largest pitch"),
+    InputSpec("theta_max", math.radians(20), "positive", "rad", "depth autopilot: largest pitch (20 deg)"),
 )
 
 
@@ -263,6 +270,12 @@ class Actuated(System):
         """Refuse a reference speed ``u_d`` the plant cannot hold in still water (the rpm it needs
         beyond the limit), in one line."""
         u_d = np.unique(np.asarray(columns.get("u_d", self.schema.default("u_d")), float))
+        if np.any(u_d <= 0):
+            raise InvalidInput(
+                f"u_d = {float(u_d.min()):g} m/s on {self.plant.name}: its design model linearises the "
+                "surge resistance at u_d (d11 = X_res(u_d) / u_d), so u_d must be > 0",
+                "u_d",
+            )
         with jax.enable_x64(True):
             held = np.asarray(remus100.can_hold(jnp.asarray(np.maximum(u_d, 1e-6)), self.plant.params))
         if not held.all():
@@ -294,7 +307,7 @@ class Actuated(System):
         rpm0 = xp.where(s0.u > 0, xp.minimum(rpm0, self.plant.params.n_max), 0.0)
         x15 = Vehicle15(
             s0.x + zero, s0.y + zero, depth.z_d + zero, zero, zero, s0.psi + zero,
-            s0.u + u_c, s0.v + v_c, zero, zero, zero, s0.r + zero,
+            s0.u + u_c + zero, s0.v + v_c + zero, zero, zero, zero, s0.r + zero,
             zero, zero, xp.asarray(rpm0) + zero,
         )  # fmt: skip
         dist = disturbance(cur.V_C, st, dt, xp)
@@ -322,14 +335,11 @@ class Actuated(System):
                 F = Inputs(jnp.clip(F.F_u, -k.F_u_max, k.F_u_max), jnp.clip(F.F_r, -k.F_r_max, k.F_r_max))
             d_r, n_c = allocate(F, s, cur, p)
             d_s = depth_autopilot(s, k.depth, p)
-        state = jnp.stack(s, axis=-1)
-        command = jnp.stack(jnp.broadcast_arrays(d_r, d_s, n_c), axis=-1)
-        current = jnp.stack(jnp.broadcast_arrays(cur.V_C + 0 * s.x, cur.beta_C + 0 * s.x), axis=-1)
-        field = jnp.vectorize(
-            lambda a, b, c: remus100.vector_field(a, b, c, p), signature="(15),(3),(2)->(15)"
-        )
-        dt = state.dtype  # (the plant's constants are float64 arrays: keep a float32 run float32)
-        ds = Vehicle15(*jnp.moveaxis(field(state, command.astype(dt), current.astype(dt)).astype(dt), -1, 0))
+        dt = s.x.dtype  # (the plant's constants are float64 arrays: keep a float32 run float32)
+        state = jnp.stack(jnp.broadcast_arrays(*s)).astype(dt)  # (15, N): state-major, one call
+        command = jnp.stack(jnp.broadcast_arrays(d_r, d_s, n_c, s.x)[:3]).astype(dt)
+        current = jnp.stack(jnp.broadcast_arrays(cur.V_C, cur.beta_C, s.x)[:2]).astype(dt)
+        ds = Vehicle15(*remus100.vector_field(state, command, current, p).astype(dt))
         dref = model.reference(ref, model.reference_inputs(ref, k.vehicle), Params(vehicle=k.vehicle))
         return (ds, dref, dxc), F
 

@@ -89,7 +89,8 @@ def _resolve(kind: str, name: str, base_dir: Folders, shipped: dict, cls: type, 
     if ":" not in name:
         import difflib
 
-        close = difflib.get_close_matches(name, list(shipped), n=1)
+        lower = {k.lower(): k for k in shipped}  # (REMUS100 and remus100 alike)
+        close = [lower[c] for c in difflib.get_close_matches(name.lower(), list(lower), n=1)]
         known = f"shipped: {', '.join(shipped)}, or an import path 'module:function' to your own"
         if close:
             raise InvalidInput(f"unknown {kind} {name!r}; did you mean {close[0]}? ({known})")

@@ -376,10 +376,11 @@ def cross_flow(v_r: Array, r: Array, params: Remus100Params) -> tuple[Array, Arr
     """
     dx = params.L / N_STRIPS
     x = -params.L / 2 + dx * jnp.arange(N_STRIPS + 1)
+    x = jnp.reshape(x, x.shape + (1,) * jnp.ndim(v_r + r))  # (the strips first: batches trail)
     s = v_r + x * r
     ucf = jnp.abs(s) * s
     k = -0.5 * params.rho * params.diam * params.cd_2d * dx
-    return k * jnp.sum(ucf), k * jnp.sum(x * ucf)
+    return k * jnp.sum(ucf, axis=0), k * jnp.sum(x * ucf, axis=0)
 
 
 def restoring(phi: Array, theta: Array, params: Remus100Params, dv: Derived) -> Array:
@@ -416,13 +417,15 @@ def vector_field(
     beyond them his step also snaps the state back to the limit, which a vector field cannot.
 
     Args:
-        state: ``(x, y, z, phi, theta, psi, u, v, w, p, q, r, delta_r, delta_s, n)``, shape (15,).
-        command: ``(delta_r_c, delta_s_c, n_c)`` [rad, rad, rpm], shape (3,), not saturated.
-        current: ``(V_c, beta_c)`` [m/s, rad], shape (2,).
+        state: ``(x, y, z, phi, theta, psi, u, v, w, p, q, r, delta_r, delta_s, n)``, shape (15,)
+            (or ``(15, *batch)``: a batch on the trailing axes, state-major).
+        command: ``(delta_r_c, delta_s_c, n_c)`` [rad, rad, rpm], shape (3,) (or ``(3, *batch)``),
+            not saturated.
+        current: ``(V_c, beta_c)`` [m/s, rad], shape (2,) (or ``(2, *batch)``).
         params: :class:`Remus100Params` (pytree leaves).
 
     Returns:
-        ``d state / dt``, shape (15,).
+        ``d state / dt``, shape (15,) (or ``(15, *batch)``).
     """
     p = params
     dv = derived(p)
@@ -449,7 +452,8 @@ def vector_field(
 
     C_nu = coriolis_force(dv.MRB, nu_r) + coriolis_force(dv.MA, nu_r, CA_ZEROED)
     fade = jnp.exp(-p.fade * U_r)
-    D_diag = dv.D_lin * jnp.stack([fade, fade, 1.0, 1.0, 1.0, 1.0])
+    one = jnp.ones_like(fade)
+    D_diag = jnp.reshape(dv.D_lin, (6,) + (1,) * fade.ndim) * jnp.stack([fade, fade, one, one, one, one])
 
     X_ld, Z_ld = lift_drag(alpha, U_r_sq, p, dv)
     Y_cf, N_cf = cross_flow(v_r, nu_r[5], p)
