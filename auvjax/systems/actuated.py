@@ -47,10 +47,9 @@ import numpy as np
 from . import inputs, model, remus100
 from .base import Controller, Model, Observation, System
 from .disturbance import Features, disturbance, drive, features, stress
-from .generic import measured
+from .generic import measured, observation
 from .params import Array, Current, Inputs, Joint, Params, State, Vehicle
 from .schema import InputSpec, InvalidInput, Schema
-from .tracking import errors
 
 #: Floor of the relative horizontal speed in the rudder's inversion [m/s].
 U_FLOOR = 0.05
@@ -344,15 +343,7 @@ class Actuated(System):
         return (ds, dref, dxc), F
 
     def observe(self, x, k: Coeffs) -> Observation:
-        y = self.joint(x, k)
-        e = errors(y)
-        pos2 = e.x_e**2 + e.y_e**2
-        err2 = pos2 + e.psi_e**2 + e.u_e**2 + e.v_e**2 + e.r_e**2
-        if self.controller.lyapunov is None:
-            lyap = jnp.full_like(pos2, jnp.nan)
-        else:
-            lyap = self.controller.lyapunov(y, Model(k.vehicle, k.estimate), k.gains) + 0 * pos2
-        return Observation(pos2, err2, lyap)
+        return observation(self.joint(x, k), self.controller, Model(k.vehicle, k.estimate), k.gains)
 
     def drive(self, k, keys):
         return drive(k, keys, self.features)

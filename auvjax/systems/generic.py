@@ -49,6 +49,17 @@ def measured(s: State, d) -> State:
     )
 
 
+def observation(y: Joint, controller: Controller, known: Model, gains: dict) -> Observation:
+    """What the metrics see of the loop ``y``: the squared position error, the squared norm of all
+    six errors, and the controller's Lyapunov value (NaN when it has none)."""
+    e = errors(y)
+    pos2 = e.x_e**2 + e.y_e**2
+    err2 = pos2 + e.psi_e**2 + e.u_e**2 + e.v_e**2 + e.r_e**2
+    if controller.lyapunov is None:
+        return Observation(pos2, err2, jnp.full_like(pos2, jnp.nan))
+    return Observation(pos2, err2, controller.lyapunov(y, known, gains) + 0 * pos2)
+
+
 #: The paper's plant, eq. (1).
 FOSSEN = Plant("fossen-3dof", fossen_3dof, doc="eq. (1): diagonal inertia, linear damping, constant current")
 
@@ -135,15 +146,7 @@ class TwelveState(System):
         return (Joint(ds, dref), dxc), F
 
     def observe(self, x, k: Coeffs) -> Observation:
-        y = x[0]
-        e = errors(y)
-        pos2 = e.x_e**2 + e.y_e**2
-        err2 = pos2 + e.psi_e**2 + e.u_e**2 + e.v_e**2 + e.r_e**2
-        if self.controller.lyapunov is None:
-            lyap = jnp.full_like(pos2, jnp.nan)
-        else:
-            lyap = self.controller.lyapunov(y, Model(k.vehicle, k.estimate), k.gains) + 0 * pos2
-        return Observation(pos2, err2, lyap)
+        return observation(x[0], self.controller, Model(k.vehicle, k.estimate), k.gains)
 
     def drive(self, k, keys):
         return drive(k, keys, self.features)

@@ -259,23 +259,20 @@ _CA_MASK = np.ones((6, 6))
 _CA_MASK[tuple(zip(*CA_ZEROED, strict=True))] = 0.0
 
 
+def _rotation_rows(phi: Array, theta: Array, psi: Array) -> tuple:
+    """The rows of :func:`rotation`'s ``R``, entry by entry (what :func:`kinematics` multiplies out)."""
+    cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
+    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    return (
+        (cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st),
+        (sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf),
+        (-st, ct * sf, ct * cf),
+    )
+
+
 def rotation(phi: Array, theta: Array, psi: Array) -> Array:
     """Rotation {b} -> {n}, zyx Euler angles (Fossen 2021, Ch. 2): ``R = Rz(psi) Ry(theta) Rx(phi)``."""
-    cf, sf, ct, st, cp, sp = (
-        jnp.cos(phi),
-        jnp.sin(phi),
-        jnp.cos(theta),
-        jnp.sin(theta),
-        jnp.cos(psi),
-        jnp.sin(psi),
-    )
-    return jnp.array(
-        [
-            [cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st],
-            [sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf],
-            [-st, ct * sf, ct * cf],
-        ]
-    )
+    return jnp.array(_rotation_rows(phi, theta, psi))
 
 
 def attitude_transform(phi: Array, theta: Array) -> Array:
@@ -299,24 +296,11 @@ def kinematics(eta: Array, nu: Array) -> Array:
         ``eta'`` [m/s, rad/s], shape (6,).
     """
     phi, theta, psi = eta[3], eta[4], eta[5]
-    cf, sf, ct, st, cp, sp = (
-        jnp.cos(phi),
-        jnp.sin(phi),
-        jnp.cos(theta),
-        jnp.sin(theta),
-        jnp.cos(psi),
-        jnp.sin(psi),
-    )
+    cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
     u, v, w, p, q, r = (nu[i] for i in range(6))
-    # R(phi, theta, psi) (u, v, w) and T(phi, theta) (p, q, r), written out (no 3x3 matrices per case)
-    return jnp.stack([
-        cp * ct * u + (-sp * cf + cp * st * sf) * v + (sp * sf + cp * cf * st) * w,
-        sp * ct * u + (cp * cf + sf * st * sp) * v + (-cp * sf + st * sp * cf) * w,
-        -st * u + ct * sf * v + ct * cf * w,
-        p + (sf * q + cf * r) * st / ct,
-        cf * q - sf * r,
-        (sf * q + cf * r) / ct,
-    ])  # fmt: skip
+    # R (u, v, w) and T(phi, theta) (p, q, r), written out (no 3x3 matrices per case)
+    lin = [a * u + b * v + c * w for a, b, c in _rotation_rows(phi, theta, psi)]
+    return jnp.stack([*lin, p + (sf * q + cf * r) * st / ct, cf * q - sf * r, (sf * q + cf * r) / ct])
 
 
 def propeller(n_rpm: Array, U: Array, params: Remus100Params) -> tuple[Array, Array]:
