@@ -213,7 +213,7 @@ def test_cli_writes_the_tube_and_the_sandwich(tmp_path, capsys):
     for key in ("t", "pos_err_bound", "ultimate_bound", "soundness", "settings", "partitions", "wall_time_s"):
         assert key in rec
     assert rec["stability"]["verdict"] == "converges"
-    assert rec["covers"] == ["rk4-steps", "ode", "for-ever"] and rec["not_covered"] == ["rounding"]
+    assert rec["covers"] == ["rk4-steps", "ode", "rounding", "for-ever"] and rec["not_covered"] == []
     assert len(rec["t"]) == len(rec["pos_err_bound"]) and rec["t"][-1] == pytest.approx(80.0)
     assert rec["samples_inside"] and rec["found"]["worst"] <= rec["ultimate_bound"]
     assert [r["V_C"] for r in rec["sandwich"]] == [0.3]

@@ -266,3 +266,75 @@ def test_the_odes_rigorous_delta_is_the_float_one_raised_by_rounding_only():
     t = np.arange(CFG.steps[0] + 1) * CFG.steps[1]
     E = ct.heading_flow(ct._heading_matrix(CFG), t)
     assert np.all(np.abs(E - flows["E"]) <= 1e-13) and 0 < flows["E_rad"].max() < 1e-15
+
+
+def _mp_matrix(M):
+    return mp.matrix([[_mpf(x) for x in row] for row in np.asarray(M, dtype=object)])
+
+
+def _mp_norm(M):
+    return max(mp.svd_r(M, compute_uv=False))
+
+
+def test_the_bound_for_ever_rests_on_inputs_above_their_50_digit_values():
+    """Every input of the bound after ``t_final`` (:func:`certify.after_inputs`) against the exact
+    model in 50 digits: RK4's limit step from the exact rational system matrices, the ODE's by
+    mpmath's ``expm``; the steady state's residual for the computed ``Z``; ``sup`` and ``sum`` of
+    the position loop's powers; the heading's powers and its size at ``t_final``; the norms. Each
+    is at or above the 50-digit value and within 1e-8 of it (so a bound that drops a term, or
+    one computed by LAPACK alone, below the exact value, fails here)."""
+    cfg = ct.CertifyConfig(horizon=Horizon(20.0, 0.05, 10.0), partitions=(1, 1))
+    with jax.enable_x64(True):
+        lim = ct.limit(cfg)
+    pre = ct.after_inputs(cfg, lim)
+    n, h = cfg.steps
+    ex = ct.exact_system_matrices(cfg)
+    veh = cfg.vehicle
+    v_star = -Fraction(veh.m11) * Fraction(cfg.u_d) * Fraction(cfg.r_d) / Fraction(veh.d22)
+    assert pre["v_star"] == v_star
+    close = lambda bound, exact: exact <= bound <= exact * (1 + 1e-8) + 1e-140  # noqa: E731
+    with mp.workdps(50):
+        A = _mp_matrix(ex[0] + v_star * ex[2])
+        hh = _mpf(h)
+        B = A * hh
+        steps = {"rk4": mp.eye(9) + B + B**2 / 2 + B**3 / 6 + B**4 / 24, "ode": mp.expm(B)}
+        C = _mp_matrix(ct.position_map_exact(cfg))
+        for name, P in steps.items():
+            part = pre[name]
+            pp, pn, nn = P[0:4, 0:4], P[0:4, 4:9], P[4:9, 4:9]
+            Z = _mp_matrix(part["Z"])
+            assert _mp_norm(pp * Z + pn - Z * nn) <= part["rho"]
+            norms, Pk = [], mp.eye(4)
+            for _ in range(300):  # (the sum's rest is below 1e-3 of it: a lower bound either way)
+                norms.append(_mp_norm(Pk))
+                Pk = pp * Pk
+            assert close(part["kappa"], max(norms)) and sum(norms) <= part["sigma"] <= 3 * sum(norms)
+            G = C[0:2, 0:4] * Z + C[0:2, 4:9]
+            assert close(part["nG"], _mp_norm(G)) and close(part["nZ"], _mp_norm(Z))
+            assert close(part["nCA"], _mp_norm(C[0:2, 0:4] * A[0:4, 0:4]))
+            assert close(part["nGA_cur"], _mp_norm((G * A[4:9, 4:9])[0:2, 2:4]))
+            assert _mp_norm(nn) <= 1 + mp.mpf(10) ** -40  # (shown exactly: non-expansive)
+        k4 = _mpf(float(cfg.gains.k4))
+        H = mp.matrix([[0, 1], [-1, -k4]])
+        Hb = H * hh
+        heading = {"rk4": mp.eye(2) + Hb + Hb**2 / 2 + Hb**3 / 6 + Hb**4 / 24, "ode": mp.expm(Hb)}
+        for name, Ph in heading.items():
+            hd = pre["heading"][name]
+            assert close(hd["at_end"], _mp_norm(Ph**n))
+            norms, Pk = [], mp.eye(2)
+            for _ in range(400):
+                norms.append(_mp_norm(Pk))
+                Pk = Ph * Pk
+            assert close(hd["power"][0], max(norms)) and sum(norms) <= hd["power"][1] <= 3 * sum(norms)
+        lam = _mpf(Fraction(veh.d22) / Fraction(veh.m22))
+        assert _mpf(pre["heading"]["ode"]["q_v"]) >= mp.exp(-lam * hh)
+        for key, M in (("nA", A), ("nAr", _mp_matrix(ex[1])), ("nArv", _mp_matrix(ex[3]))):
+            assert close(pre[key], _mp_norm(M)), key
+
+
+def test_a_tube_lists_only_what_it_covers():
+    t = np.arange(3.0)
+    make = lambda **kw: ct.Tube(t, t, t, t, 1, 0.0, **kw)  # noqa: E731
+    assert make(after=1.0, ode=True).covers == ["rk4-steps", "ode", "rounding", "for-ever"]
+    assert make(after=math.inf, ode=False, rounding=False).covers == ["rk4-steps"]
+    assert make(after=1.0, rounding=False).covers == ["rk4-steps", "for-ever"]

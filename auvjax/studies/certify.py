@@ -93,17 +93,24 @@ makes most of the problem exact:
    :data:`MAX_ENTRY` (checked, :func:`rounding_inputs`). The rounding terms raise the tube by a
    few 1e-9 relative (3.2e-9 on the paper's box, 0.60593633179 -> 0.60593633376 m; mostly the
    products' rounding, ``gamma_10 |P|`` per step, on the carriers, which do not decay).
-   **Not yet enclosed**: everything after ``t_final`` (:func:`limit`, :func:`forever`: a
-   Sylvester solve, ``scipy.linalg.expm``, LAPACK's 2-norms, ``_power_sup``'s powers, and the
-   bounds at ``t_final`` it starts from, ``at_end``): there :data:`MARGIN` is the only allowance.
+   - after ``t_final`` (:func:`after_inputs`, :func:`forever`): the limit step of the exact
+     model, RK4's in exact rationals and the ODE's ``expm(h A_inf)`` by an enclosed Taylor series
+     (:mod:`auvjax.studies.verified`); any computed steady state ``Z`` with its residual ``P_xx Z
+     + P_xn - Z P_nn`` carried as a source (exact arithmetic on the floats); the powers' ``sup``
+     and ``sum`` by midpoint-radius recursions; every 2-norm verified by an exact ``LDL^T``;
+     the neutral part's non-expansion shown exactly (RK4's ``I - P_nn^T P_nn`` positive
+     semidefinite by its principal minors; the ODE's ``A_nn`` skew); the heading at ``t_final``
+     (RK4's ``P_h^n`` in exact rationals, the flow by 40-digit mpmath with radii);
+     exponentials, roots and powers by mpmath's interval arithmetic; the combination in exact
+     rationals, rounded up once; the bounds at ``t_final`` it starts from (``at_end``) raised
+     for their products and norms.
 
 Soundness (:data:`SOUNDNESS`; ``covers`` in ``certify.json``: ``"rk4-steps"``, ``"ode"``,
-``"for-ever"``): for the RK4-discretised model at every step time and for the ODE at every time.
-Rounding (7) is enclosed for the whole tube over ``[0, t_final]`` (``Tube.bound`` and
-``at_steps``: RK4's steps and the ODE, at and between the steps; ``tube(cfg, ode=False)``: RK4's
-steps alone; ``rounding=False`` for the float model as if exact); the bound for ever after
-``t_final`` is computed in float64 without outward rounding (a relative margin of
-:data:`MARGIN` added), so ``"rounding"`` is still in ``not_covered``.
+``"rounding"``, ``"for-ever"``): for the RK4-discretised model at every step time and for the ODE
+at every time, over ``[0, t_final]`` and for ever after, with rounding (7) enclosed throughout
+(``Tube.bound`` and ``at_steps``: RK4's steps and the ODE, at and between the steps;
+``tube(cfg, ode=False)``: RK4's steps alone; ``rounding=False`` for the tube up to ``t_final`` of
+the float model as if exact, a relative :data:`MARGIN` added).
 The ultimate bound is reported only when the loop is judged to converge and the tube contracts
 into the tail window (:func:`diagnose`). Saturation is not supported: it breaks the linearity of 2.
 """
@@ -129,10 +136,14 @@ from ..systems.errorsystem import ErrorState, rhs
 from ..systems.params import Gains, Vehicle
 from ..systems.schema import InvalidInput
 from . import horizon as horizon_mod
+from . import verified
 from .search import Box, adam
+from .verified import TINY, TINY_NORM, U, gamma, up
+from .verified import radius_of as _radius_of
+from .verified import up_float as _up_float
 
-#: Relative margin added to every bound: the only allowance for rounding where it is not enclosed
-#: (after t_final: the module docstring's 7), an extra one elsewhere.
+#: Relative margin added to the tube's bounds up to t_final: an allowance beyond the enclosed rounding
+#: (the module docstring's 7), and the only one of the float model's tube with ``rounding=False``.
 MARGIN = 1e-9
 #: The modal basis is used only below this condition number (a nearly defective loop falls back).
 MAX_COND = 1e8
@@ -428,45 +439,8 @@ def upstream(cfg: CertifyConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 # -- floating-point rounding (IEEE binary64, round to nearest) ---------------------------------
 
-#: The unit roundoff of IEEE binary64 with rounding to nearest.
-U = 2.0**-53
-#: An absolute term added to every computed majorant and to every step of the remainder's
-#: recursion: it covers what gradual underflow can lose (``|eta| <= 2^-1075`` per product,
-#: amplified by the later factors of a majorant, at most ``(9 max(1, |entry|))^8 <= 2^300`` for
-#: the entries below :data:`MAX_ENTRY` that :func:`rounding_inputs` checks, over at most 2^40
-#: products: below 2^-700).
-TINY = 2.0**-700
-#: The same for the 2-norms computed as square roots of sums of squares (a square below
-#: 2^-1022 is lost: at most 2^-500 over the at most 81 entries of a norm).
-TINY_NORM = 2.0**-500
 #: The largest magnitude allowed in the inputs of the majorants (see :data:`TINY`).
 MAX_ENTRY = 2.0**30
-
-
-def gamma(k: int) -> float:
-    """An upper bound of Higham's ``gamma_k = k u / (1 - k u)`` (Accuracy and Stability of
-    Numerical Algorithms, 2nd ed., Lemma 3.1): ``(k + 1) u``, exact in floats, valid for
-    ``k (k + 1) u <= 1``. A product ``A B`` with inner dimension ``k`` computed in floats, in any
-    order of summation and with or without fused multiply-adds, is within ``gamma_k |A| |B|``
-    entrywise of the exact one (ibid., eq. (3.13)); a straight-line program of ``+, -, *`` (and
-    ``/``, ``sqrt``) of depth ``d`` is within ``gamma_d`` times the same program evaluated on
-    absolute values (subtractions as additions) of the exact value (ibid., Lemma 3.3)."""
-    return (k + 1) * U
-
-
-def up(x, d: int = 0):
-    """``x >= 0``, computed by a program of ``+, *, /, sqrt`` of depth at most ``d`` on
-    nonnegative numbers, raised to an upper bound of the exact value: every operation multiplies
-    by some ``1 + delta``, ``|delta| <= u``, so the exact value is at most ``x / (1 - u)^d <= x
-    (1 + 2 d u)``, and ``fl(x c) >= x c (1 - u) >= x (1 + 2 d u)`` for the constant ``c = 1 +
-    (d + 2) 2^-52`` (exact in floats)."""
-    return x * (1.0 + (d + 2) * 2.0**-52)
-
-
-def _up_float(q: Fraction) -> float:
-    """The smallest float ``>= q`` (``float()`` rounds to nearest; one step up where it rounded down)."""
-    f = float(q)
-    return f if Fraction(f) >= q else float(np.nextafter(f, math.inf))
 
 
 def _exact_coeffs(cfg: CertifyConfig):
@@ -564,14 +538,6 @@ def _exact_rk4_maps(H, h: Fraction):
     tot = add(add(add(S1, S2, Fraction(2)), S3, Fraction(2)), S4)
     P = add(eye, mul(H, tot), h / 6)
     return [S1, S2, S3, S4], P
-
-
-def _radius_of(approx: np.ndarray, exact) -> np.ndarray:
-    """``|approx - exact|`` rounded up, entrywise (exact: nested lists of Fractions)."""
-    ex = np.array(exact, dtype=object)
-    return np.array(
-        [_up_float(abs(Fraction(float(f)) - q)) for f, q in zip(approx.ravel(), ex.ravel(), strict=True)]
-    ).reshape(approx.shape)
 
 
 def _enclose_linear_recursion(S: np.ndarray, P: np.ndarray, dS: np.ndarray, dP: np.ndarray, x0, n: int):
@@ -893,6 +859,14 @@ class Tube:
     after: float = math.inf  # a bound at every step from t_final on, for ever (:func:`forever`)
     at_steps: np.ndarray | None = None  # the bound at the step times t[n] (bound: on [t[n-1], t[n]])
     ode: bool = False  # whether it encloses the ODE (at and between the steps) as well as RK4's steps
+    rounding: bool = True  # whether floating-point rounding is enclosed (tube(..., rounding=False): not)
+
+    @property
+    def covers(self) -> list[str]:
+        """What this tube's guarantee covers, by name, of :data:`GUARANTEES`."""
+        held = {"rk4-steps": True, "ode": self.ode, "rounding": self.rounding}
+        held["for-ever"] = math.isfinite(self.after)
+        return [g for g in GUARANTEES if held[g]]
 
     def window(self, tail: float) -> float:
         """The bound's maximum over the last ``tail`` seconds (the steps from :func:`tail_start`)."""
@@ -933,7 +907,7 @@ def tubes(
         )
     seconds = time.perf_counter() - t0
     return [
-        Tube(t, interval[i], cen[i], dev[i], n_cells, seconds, float(after[i]), total[i], ode)
+        Tube(t, interval[i], cen[i], dev[i], n_cells, seconds, float(after[i]), total[i], ode, rounding)
         for i in range(len(speeds))
     ]
 
@@ -1012,9 +986,9 @@ def position_blocks(
     fro = up(float(np.sqrt(np.sum(absCT**2))), 40) + TINY_NORM
     out = []
     for b in blocks:
-        M = np.zeros((2, 2))
+        M = np.zeros((len(C), 2))
         M[:, : len(b)] = CT[:, b]
-        nb = up(float(_norm2x2_np(M)), 16)
+        nb = up(float(_norm2x2_np(M)), 16) if len(C) == 2 else verified.norm2_up(M)
         out.append(up(nb + gamma(12) * up(float(absCT[:, b].sum()), 4) + fro * w * (1 + 1e-3), 4) + TINY)
     return np.array(out)
 
@@ -1203,25 +1177,6 @@ def propagate(sys: Linear, centre, half, Psi0, J0, eps0, T, blocks, emit, final:
     return (stacked, last) if final else stacked
 
 
-def _power_sup(M: np.ndarray, limit: int = 1_000_000) -> tuple[float, float]:
-    """``(sup_k ||M^k||_2, sum_k ||M^k||_2)`` over ``k >= 0``: from the powers up to the first
-    ``K`` with ``||M^K|| <= 1/2`` (submultiplicativity: ``||M^(qK + r)|| <= 2^-q ||M^r||``);
-    ``(inf, inf)`` if none is found within ``limit`` steps."""
-    if not np.abs(np.linalg.eigvals(M)).max() < 1:  # (its powers do not decay)
-        return math.inf, math.inf
-    P = np.eye(len(M))
-    norms = []
-    for _ in range(limit):
-        norms.append(np.linalg.norm(P, 2))
-        if not norms[-1] < 1e100:
-            break
-        if norms[-1] <= 0.5 and len(norms) > 1:
-            head = norms[:-1]
-            return max(head), sum(head) / (1 - norms[-1])
-        P = M @ P
-    return math.inf, math.inf
-
-
 def limit(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
     """The loop's RK4 step once the heading has converged (``r_e = 0``) and ``v_d`` has reached
     ``v* = -m11 u_d r_d / d22``: ``P_inf``, split into the position loop ``x`` (X's first four
@@ -1244,118 +1199,269 @@ def limit(cfg: CertifyConfig, mats: np.ndarray | None = None) -> dict:
     return {"A": A, "P": P, "Z": Z, "G": C[:, :4] @ Z + C[:, 4:], "v_star": v_star}
 
 
-def forever(cfg: CertifyConfig, lim: dict, speeds, transient, neutral, ode: bool = False) -> np.ndarray:
+def position_map_exact(cfg: CertifyConfig) -> np.ndarray:
+    """:func:`position_map` in exact rationals (its ``1 / r_d`` exact)."""
+    C = np.full((2, 9), Fraction(0), dtype=object)
+    C[0, 0], C[0, 1], C[0, 7] = Fraction(float(cfg.gains.k1)), Fraction(1), 1 / Fraction(cfg.r_d)
+    C[1, 0] = Fraction(1)
+    return C
+
+
+def _exact_rk4_step(A, h: Fraction) -> np.ndarray:
+    """RK4's step of ``y' = A y`` in exact arithmetic (``A`` Fractions): on a linear system it is
+    the Taylor polynomial ``I + hA + (hA)^2/2 + (hA)^3/6 + (hA)^4/24``."""
+    B = A * h
+    P = np.array([[Fraction(int(i == j)) for j in range(len(A))] for i in range(len(A))], dtype=object)
+    term = P
+    for k in range(1, 5):
+        term = term @ B / k
+        P = P + term
+    return P
+
+
+def _step_after(P, dP, Z_rows, Z, C, A):
+    """What :func:`forever` needs of one step after ``t_final`` (``P``, enclosed within ``dP``;
+    ``Z`` any approximate steady state, ``Z_rows`` the one :func:`_tube_in` measured with):
+    ``kappa, sigma`` bound ``sup_k, sum_k ||P_xx^k||``; ``rho >= ||P_xx Z + P_xn - Z P_nn||`` (the
+    steady state's residual, in exact arithmetic on the floats plus the radii); ``dZ >= ||Z -
+    Z_rows||_F``; ``G = C_x Z + C_n`` exact, rounded, with its radius; the norms."""
+    pp, pn, nn = P[:4, :4], P[:4, 4:], P[4:, 4:]
+    dpp, dpn, dnn = dP[:4, :4], dP[:4, 4:], dP[4:, 4:]
+    X, Zx = verified.exact, verified.exact(Z)
+    res = np.abs(X(pp) @ Zx + X(pn) - Zx @ X(nn))
+    res = np.array([_up_float(q) for q in res.ravel()]).reshape(res.shape)
+    res = up(res + dpp @ np.abs(Z) + dpn + np.abs(Z) @ dnn, 12)
+    kappa, sigma = verified.power_bounds(pp, dpp)
+    G, dG = verified.rounded(C[:, :4] @ Zx + C[:, 4:])
+    Cf, dC = verified.rounded(C)
+    return {
+        "kappa": kappa,
+        "sigma": sigma,
+        "rho": verified.frob_up(res),
+        "dZ": verified.frob_up(_radius_of(Z, verified.exact(Z_rows))),
+        "Z": Z,
+        "G": G,
+        "dG": dG,
+        "nZ": verified.norm2_up(Z),
+        "nIZ": verified.norm2_up(np.hstack([np.eye(4), -Z])),
+        "nG": verified.norm2_up(G, dG),
+        "nCx": verified.norm2_up(Cf[:, :4], dC[:, :4]),
+        "nC": verified.norm2_up(Cf, dC),
+    }
+
+
+def after_inputs(cfg: CertifyConfig, lim: dict) -> dict:
+    """The parts of :func:`forever` that depend on ``cfg`` alone, rigorously: the exact model's
+    limit ``A_inf = A00 + v* Av`` (Fractions, :func:`exact_system_matrices`); its RK4 step exactly
+    and the ODE's ``expm(h A_inf)`` enclosed (:func:`auvjax.studies.verified.expm_enclosure`); for
+    each, :func:`_step_after`; the heading's and ``v_d``'s decay (RK4's maps exactly, the exact
+    flows enclosed) and their values at ``t_final`` (:func:`upstream_enclosure`,
+    :func:`_exact_flows`); the norms, all by :func:`auvjax.studies.verified.norm2_up`. A step
+    whose neutral part is not shown non-expansive (RK4's: ``I - P_nn^T P_nn`` positive
+    semidefinite, exactly; the ODE's: ``A_nn`` exactly skew, so ``expm(h A_nn)`` is orthogonal)
+    is marked ``None`` (no bound for ever)."""
+    n, h = cfg.steps
+    hx = Fraction(h)
+    veh = cfg.vehicle
+    F = lambda x: Fraction(float(x))  # noqa: E731
+    ex = exact_system_matrices(cfg)
+    v_star = -F(veh.m11) * F(cfg.u_d) * F(cfg.r_d) / F(veh.d22)
+    A = ex[0] + v_star * ex[2]
+    if any(q != 0 for q in A[4:, :4].ravel()):
+        raise RuntimeError("the loop's neutral part is driven by the position loop: cannot certify for ever")
+    C = position_map_exact(cfg)
+    Af, dA = verified.rounded(A)
+    P_rk4 = _exact_rk4_step(A, hx)
+    steps = {"rk4": verified.rounded(P_rk4), "ode": verified.expm_enclosure(*verified.rounded(A * hx))}
+    eye5 = np.array([[Fraction(int(i == j)) for j in range(5)] for i in range(5)], dtype=object)
+    neutral_ok = {
+        "rk4": verified.psd_exact(eye5 - P_rk4[4:, 4:].T @ P_rk4[4:, 4:]),
+        "ode": all(q == 0 for q in (A[4:, 4:] + A[4:, 4:].T).ravel()),
+    }
+    out = {}
+    for name, (P, dP) in steps.items():
+        pp, pn, nn = P[:4, :4], P[:4, 4:], P[4:, 4:]
+        if name == "rk4":
+            Z = lim["Z"]
+        else:  # the ODE's own steady state (any Z is sound: its residual is carried)
+            K = np.kron(np.eye(5), pp) - np.kron(nn.T, np.eye(4))
+            Z = np.linalg.solve(K, -pn.reshape(-1, order="F")).reshape(4, 5, order="F")
+        part = _step_after(P, dP, lim["Z"], Z, C, A) if neutral_ok[name] else None
+        if part is not None:
+            GA = (C[:, :4] @ verified.exact(Z) + C[:, 4:]) @ A[4:, 4:]
+            GAf, dGA = verified.rounded(GA)
+            CA, dCA = verified.rounded(C[:, :4] @ A[:4, :4])
+            part.update(
+                nGA_c=verified.norm2_up(GAf[:, 0:2], dGA[:, 0:2]),
+                nGA_cur=verified.norm2_up(GAf[:, 2:4], dGA[:, 2:4]),
+                nGA_one=verified.norm2_up(GAf[:, 4:5], dGA[:, 4:5]),
+                nCA=verified.norm2_up(CA, dCA),
+            )
+        out[name] = part
+    # the heading (psi_e, r_e) and v_d - v*
+    k4 = F(cfg.gains.k4)
+    Hx = [[Fraction(0), Fraction(1)], [Fraction(-1), -k4]]
+    Hf, dH = verified.rounded(np.array(Hx, dtype=object))
+    nH = verified.norm2_up(Hf, dH)
+    Sx, Px = _exact_rk4_maps(Hx, hx)
+    P_n = np.linalg.matrix_power(np.array(Px, dtype=object), n)  # exact (dyadic: h, k4 are floats)
+    lam = F(veh.d22) / F(veh.m22)
+    Sv, Pv = _exact_rk4_maps([[-lam, Fraction(0)], [Fraction(0), Fraction(0)]], hx)
+    flows = _exact_flows(cfg, steps=[n])
+    E_ode = verified.expm_enclosure(*verified.rounded(np.array(Hx, dtype=object) * hx))
+    out["heading"] = {
+        "rk4": {
+            "power": verified.power_bounds(*verified.rounded(np.array(Px, dtype=object))),
+            "stage_r": max(verified.norm2_up(*verified.rounded(np.array(S[1], dtype=object))) for S in Sx),
+            "at_end": verified.norm2_up(*verified.rounded(P_n)),
+            "q_v": abs(Pv[0][0]),
+            "stage_v": max(abs(S[0][0]) for S in Sv),
+        },
+        "ode": {
+            "power": verified.power_bounds(*E_ode),
+            "stage_r": Fraction(verified.exp_up(Fraction(nH) * hx)),
+            "at_end": verified.norm2_up(flows["E"][0], flows["E_rad"][0]),
+            "q_v": Fraction(verified.exp_up(-lam * hx)),
+            "stage_v": Fraction(1),
+        },
+    }
+    mats = [verified.rounded(ex[i]) for i in range(4)]
+    out.update(
+        v_star=v_star,
+        nA=verified.norm2_up(Af, dA),
+        nAxx=verified.norm2_up(Af[:4, :4], dA[:4, :4]),
+        nH=nH,
+        nAr=verified.norm2_up(*mats[1]),
+        nAv=verified.norm2_up(*mats[2]),
+        nArv=verified.norm2_up(*mats[3]),
+    )
+    return out
+
+
+def _inflate(D: int, rigorous: bool = True) -> float:
+    """``1 / cos(pi / D)``: ``|p| <= max_i d_i . p`` times it over ``D`` directions ``d_i``; with
+    ``rigorous`` for the computed directions and the gap between them (:func:`position_blocks`)."""
+    if rigorous:
+        return up(1.0 / (math.cos(math.pi / D) - 1e-13 - 2.0**-48), 2)
+    return 1.0 / math.cos(math.pi / D)
+
+
+def _directions(D: int) -> np.ndarray:
+    """The support function's ``D`` directions ``(cos, sin)`` of ``fl(2 pi i / D)``, by glibc."""
+    ang = 2 * np.pi * np.arange(D) / D
+    return np.array([[math.cos(t), math.sin(t)] for t in ang])
+
+
+def _steady_sup(G, dG, c1: Fraction, speeds, D: int) -> list[Fraction]:
+    """Per speed ``V``: an upper bound of ``sup |G n|`` over ``n = (c, current, 1)``, ``|c| <=
+    c1``, ``|current| <= V`` in any direction: ``max_i`` of the support ``d_i . G_one + c1 |d_i
+    G_c| + V |d_i G_cur|`` (the float products within ``gamma_2 |d| |G|`` plus ``|d| dG``, the
+    sums within ``gamma_3`` of their absolute values), times :func:`_inflate`."""
+    d = _directions(D)
+    g = d @ G  # (D, 5)
+    eg = up(np.abs(d) @ (gamma(2) * np.abs(G) + dG), 4)
+    one = g[:, 4]
+    cur_n = up(np.hypot(np.abs(g[:, 2]) + eg[:, 2], np.abs(g[:, 3]) + eg[:, 3]), 4)
+    c_n = up(np.hypot(np.abs(g[:, 0]) + eg[:, 0], np.abs(g[:, 1]) + eg[:, 1]), 4)
+    c1f = _up_float(c1)
+    out = []
+    for V in np.asarray(speeds, float):
+        t2, t3 = up(c1f * c_n, 1), up(V * cur_n, 1)
+        s = one + t2 + t3
+        s = s + up(eg[:, 4] + gamma(3) * (np.abs(one) + t2 + t3), 4)
+        out.append(Fraction(float(up(max(float(np.max(s)), 0.0) * _inflate(D), 1))))
+    return out
+
+
+def forever(cfg: CertifyConfig, pre: dict, speeds, transient, neutral, ode: bool = False) -> np.ndarray:
     """A bound on ``|(x_e, y_e)|`` at every step from ``t_final`` on, for ever, of the RK4 model,
-    per largest current speed (inf where it cannot be shown).
+    per largest current speed (inf where it cannot be shown); ``pre`` from :func:`after_inputs`.
+    Every quantity is an upper bound of the exact model's (rationals for the combination,
+    :mod:`auvjax.studies.verified` for the norms, powers and exponentials), so this holds with
+    rounding enclosed.
 
     After ``t_final`` the step is ``P_inf + dP_j``, ``dP_j`` from what is left of the heading error
     and of ``v_d - v*`` (both decay geometrically, exactly as RK4 computes them; ``||dP_j|| <=
     f(a + d_j) - f(a)``, ``f(x) = sum_{k=1..4} (h x)^k / k!``, ``a = ||A_inf||``, ``d_j`` the stage
-    matrices' largest deviation). Write ``x = Z n + delta``: ``delta_{j+1} = P_xx delta_j + [I, -Z]
-    dP_j X_j`` and ``n_{j+1} = P_nn n_j + [0, I] dP_j X_j`` with ``P_nn`` non-expansive. With
-    ``S = sum_j ||dP_j||``, ``kappa = sup_k ||P_xx^k||``, and ``delta_N``, ``n_N`` bounded over the
-    box at ``t_final`` (``transient``, ``neutral``: per speed, over the cells), ``sup_j |X_j| <=
-    Xbar = (kappa |delta_N| + (1 + ||Z||) |n_N|) / (1 - S (kappa ||[I, -Z]|| + 1 + ||Z||))`` and
+    matrices' largest deviation). Write ``x = Z n + delta`` for a computed ``Z`` (the Sylvester
+    equation ``P_xx Z + P_xn = Z P_nn``'s solution up to a residual ``R``, ``||R|| <= rho``):
+    ``delta_{j+1} = P_xx delta_j + R n_j + [I, -Z] dP_j X_j`` and ``n_{j+1} = P_nn n_j + [0, I]
+    dP_j X_j`` with ``P_nn`` non-expansive. With ``S = sum_j ||dP_j||``, ``kappa = sup_k
+    ||P_xx^k||``, ``sigma = sum_k ||P_xx^k||``, and ``delta_N``, ``n_N`` bounded over the box at
+    ``t_final`` (``transient``, ``neutral``: per speed, over the cells), ``sup_j |X_j| <= Xbar =
+    (kappa |delta_N| + (1 + ||Z|| + sigma rho) |n_N|) / (1 - S (kappa ||[I, -Z]|| + 1 + ||Z|| +
+    sigma rho))`` and
 
-        |p_j| <= sup |G n| + ||G|| Xbar S + ||C_x|| kappa (|delta_N| + ||[I, -Z]|| Xbar S),
+        |p_j| <= sup |G n| + ||G|| Xbar S + ||C_x|| delta_bar,
+        delta_bar = kappa (|delta_N| + ||[I, -Z]|| Xbar S) + sigma rho (|n_N| + S Xbar),
 
     the first term over every rotation of the current (``|current| <= V``), the carriers within
     what is left of the heading error, the constant: the exact steady state's largest error (the
     analytic bound of the RK4 model, whatever the current's direction).
 
     ``ode``: the same for the ODE at every time from ``t_final`` on: the exact flow's step
-    ``expm(h A_inf)`` for ``P_inf`` (its steady state ``Z``; ``transient`` measured from RK4's ``Z``
-    gains ``||Z_ode - Z|| neutral``), ``f(x) = exp(h x) - 1``, the heading's ``expm(H h)``, ``v_d``'s
-    ``exp(-lam h)``, the stage values replaced by the step's largest values; and between the
-    steps ``(h/2)`` times a bound on ``|p'| = |G A_nn n + C_x A_xx delta + C dA X|`` (the current's
-    ``|V|`` and the carriers' ``|psi_e|`` for ``n``; ``delta`` and ``X`` grown within the step by
-    ``exp(||A|| h)``).
+    ``expm(h A_inf)`` for ``P_inf`` (its steady state ``Z``; ``transient`` measured with RK4's
+    ``Z`` gains ``||Z_ode - Z|| neutral``), ``f(x) = exp(h x) - 1``, the heading's ``expm(H h)``,
+    ``v_d``'s ``exp(-lam h)``, the stage values replaced by the step's largest values; and between
+    the steps ``(h/2)`` times a bound on ``|p'| = |G A_nn n + C_x A_xx delta + C dA X|`` (the
+    current's ``|V|`` and the carriers' ``|psi_e|`` for ``n``; ``delta`` and ``X`` grown within
+    the step by ``exp(||A|| h)``).
     """
     n, h = cfg.steps
-    veh = cfg.vehicle
-    mats = system_matrices(cfg)
-    A, Z, G = lim["A"], lim["Z"], lim["G"]
-    pp, nn = lim["P"][:4, :4], lim["P"][4:, 4:]
-    if ode:
-        from scipy.linalg import expm
-
-        P_o = expm(h * A)
-        pp, pn, nn = P_o[:4, :4], P_o[:4, 4:], P_o[4:, 4:]
-        Kron = np.kron(np.eye(5), pp) - np.kron(nn.T, np.eye(4))
-        Z_o = np.linalg.solve(Kron, -pn.reshape(-1, order="F")).reshape(4, 5, order="F")
-        transient = np.asarray(transient, float) + np.linalg.norm(Z_o - Z, 2) * np.asarray(neutral, float)
-        Z = Z_o
-        G = position_map(cfg)[:, :4] @ Z + position_map(cfg)[:, 4:]
+    Q = lambda x: x if isinstance(x, Fraction) else Fraction(float(x))  # noqa: E731 (floats exactly)
     speeds = np.asarray(speeds, float)
-    if np.linalg.norm(nn, 2) > 1 + 1e-12:
+    part, hd = pre["ode" if ode else "rk4"], pre["heading"]["ode" if ode else "rk4"]
+    if part is None:
         return np.full(len(speeds), math.inf)
-    kappa, _ = _power_sup(pp)
-    # what is left of the heading at t_final, and how its RK4 steps decay
-    Hh = np.array([[0.0, 1.0], [-1.0, -float(cfg.gains.k4)]])
-    S_h, P_h = _rk4_stage_maps(Hh, h)
-    lam = float(veh.d22) / float(veh.m22)
-    S_v, P_v = _rk4_stage_maps(np.array([[-lam]]), h)  # v_d - v*: RK4 of e' = -lam e
-    stage_r = max(np.linalg.norm(S_h[k][1, :]) for k in range(4))
-    if ode:  # the exact flows; the largest value within a step for the stage values
-        from scipy.linalg import expm
-
-        P_h, P_v = expm(Hh * h), np.array([[math.exp(-lam * h)]])
-        stage_r = math.exp(np.linalg.norm(Hh, 2) * h)
-        S_v = np.ones((4, 1, 1))
-    heading_N = np.linalg.matrix_power(P_h, n)
-    z_N = np.linalg.norm(heading_N, 2) * math.hypot(cfg.psi_box, cfg.vel_box)  # |(psi_e, r_e)(t_final)|
-    kappa_h, sum_h = _power_sup(P_h)
-    v_star = lim["v_star"]
-    q_v = abs(P_v[0, 0])
+    kappa, sigma = part["kappa"], part["sigma"]
+    kappa_h, sum_h = hd["power"]
+    q_v = hd["q_v"]
     if not (kappa < math.inf and sum_h < math.inf and q_v < 1):
         return np.full(len(speeds), math.inf)
-    dev_v_N = abs(v_star) * q_v**n  # |v_d - v*| at t_final (v_d(0) = 0)
-    stage_v = max(abs(S_v[k][0, 0]) for k in range(4))
-    nAr, nAv, nArv = (np.linalg.norm(mats[i], 2) for i in (1, 2, 3))
-    v_big = abs(v_star) + stage_v * dev_v_N
+    kappa, sigma, kappa_h, sum_h = Q(kappa), Q(sigma), Q(kappa_h), Q(sum_h)
+    hx, rho, nZ, nIZ = Fraction(h), Q(part["rho"]), Q(part["nZ"]), Q(part["nIZ"])
+    z_N = Q(hd["at_end"]) * Fraction(verified.sqrt_up(Q(cfg.psi_box) ** 2 + Q(cfg.vel_box) ** 2))
+    v_abs = abs(pre["v_star"])
+    dev_v_N = v_abs * Fraction(verified.power_up(q_v, n))  # |v_d - v*| at t_final (v_d(0) = 0)
+    stage_r, stage_v = hd["stage_r"], hd["stage_v"]
+    stage_r = Q(stage_r)
+    nAr, nAv, nArv, a = (Q(pre[k]) for k in ("nAr", "nAv", "nArv", "nA"))
+    v_big = v_abs + stage_v * dev_v_N
     d_N = stage_r * z_N * (nAr + v_big * nArv) + stage_v * dev_v_N * nAv  # the largest deviation
     sum_d = stage_r * z_N * sum_h * (nAr + v_big * nArv) + stage_v * nAv * dev_v_N / (1 - q_v)
-    a = np.linalg.norm(A, 2)
-    f_prime = sum(h**k * (a + d_N) ** (k - 1) / math.factorial(k - 1) for k in range(1, 5))
     if ode:
-        f_prime = h * math.exp(h * (a + d_N))
+        f_prime = hx * Q(verified.exp_up(hx * (a + d_N)))
+    else:
+        f_prime = sum(hx**k * (a + d_N) ** (k - 1) / math.factorial(k - 1) for k in range(1, 5))
     S = f_prime * sum_d  # >= sum_j f(a + d_j) - f(a) (f convex, d_j <= d_N)
-    nZ = np.linalg.norm(Z, 2)
-    nIZ = np.linalg.norm(np.hstack([np.eye(4), -Z]), 2)
-    c = kappa * nIZ + 1 + nZ
+    c = kappa * nIZ + 1 + nZ + sigma * rho
     if not S * c < 1:
         return np.full(len(speeds), math.inf)
-    transient, neutral = np.asarray(transient, float), np.asarray(neutral, float)
-    Xbar = (kappa * transient + (1 + nZ) * neutral) / (1 - S * c)
     psi_N = z_N
-    c1 = math.hypot(psi_N**2 / 2, psi_N)  # |(cos psi_e - 1, sin psi_e)| at t_final
-    D = cfg.directions
-    ang = 2 * np.pi * np.arange(D) / D
-    dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    G_c1, G_cur, G_one = G[:, 0:2], G[:, 2:4], G[:, 4]
-    sup_d = (
-        dirs @ G_one
-        + c1 * np.linalg.norm(dirs @ G_c1, axis=1)
-        + speeds[:, None] * np.linalg.norm(dirs @ G_cur, axis=1)[None]
-    )
-    steady = np.max(sup_d, axis=1) / math.cos(math.pi / D)
-    C = position_map(cfg)
-    delta_bar = kappa * (transient + nIZ * Xbar * S)
-    bound = steady + np.linalg.norm(G, 2) * Xbar * S + np.linalg.norm(C[:, :4], 2) * delta_bar
-    if ode:  # between the steps: (h/2) |p'|
-        GA = G @ A[4:, 4:]
-        psi_sup = z_N * kappa_h * math.exp(np.linalg.norm(Hh, 2) * h)  # |psi_e(t)|, t >= t_final
-        X_cont = Xbar * math.exp((a + d_N) * h)
-        delta_cont = math.exp(np.linalg.norm(A[:4, :4], 2) * h) * (delta_bar + h * nIZ * d_N * X_cont)
-        rate = (
-            np.linalg.norm(GA[:, 0:2], 2) * psi_sup
-            + speeds * np.linalg.norm(GA[:, 2:4], 2)
-            + np.linalg.norm(GA[:, 4])
-            + np.linalg.norm(C[:, :4] @ A[:4, :4], 2) * delta_cont
-            + np.linalg.norm(C, 2) * d_N * X_cont
-        )
-        bound = bound + h / 2 * rate
-    return bound * (1 + MARGIN) + MARGIN
+    c1 = Fraction(verified.sqrt_up(psi_N**4 / 4 + psi_N**2))  # |(cos psi_e - 1, sin psi_e)| at t_final
+    steady = _steady_sup(part["G"], part["dG"], c1, speeds, cfg.directions)
+    nG, nCx = Q(part["nG"]), Q(part["nCx"])
+    out = []
+    for i, V in enumerate(speeds):
+        dN = Q(transient[i]) + Q(part["dZ"]) * Q(neutral[i])  # |[I, -Z] X| at t_final for this Z
+        nN = Q(neutral[i])
+        Xbar = (kappa * dN + (1 + nZ + sigma * rho) * nN) / (1 - S * c)
+        delta_bar = kappa * (dN + nIZ * Xbar * S) + sigma * rho * (nN + S * Xbar)
+        bound = steady[i] + nG * Xbar * S + nCx * delta_bar
+        if ode:  # between the steps: (h/2) |p'|
+            psi_sup = z_N * kappa_h * Q(verified.exp_up(Q(pre["nH"]) * hx))  # |psi_e(t)|, t >= t_final
+            X_cont = Xbar * Q(verified.exp_up((a + d_N) * hx))
+            delta_cont = Q(verified.exp_up(Q(pre["nAxx"]) * hx)) * (delta_bar + hx * nIZ * d_N * X_cont)
+            rate = (
+                Q(part["nGA_c"]) * psi_sup
+                + Q(V) * Q(part["nGA_cur"])
+                + Q(part["nGA_one"])
+                + Q(part["nCA"]) * delta_cont
+                + Q(part["nC"]) * d_N * X_cont
+            )
+            bound = bound + hx / 2 * rate
+        out.append(_up_float(bound))
+    return np.array(out)
 
 
 # -- the ODE: RK4's truncation error and the times between steps --------------------------------
@@ -1414,7 +1520,7 @@ def _poly_mul(a, b):
     return out
 
 
-def _exact_flows(cfg: CertifyConfig) -> dict:
+def _exact_flows(cfg: CertifyConfig, steps=None) -> dict:
     """``expm(H t_n)`` and ``c(t_n) = v* e^(-lam t_n)`` at ``t_n = n h`` (exact reals) in 40-digit
     mpmath (the closed form of :func:`heading_flow`), as floats with radii that contain the
     exact values: the float's distance from the 40-digit value, raised, plus ``1e-30`` relative
@@ -1437,7 +1543,8 @@ def _exact_flows(cfg: CertifyConfig) -> dict:
             f = float(x)
             return f, float(abs(x - f)) * (1 + 2.0**-50) + float(abs(x)) * 1e-30 + 1e-300
 
-        for i in range(n + 1):
+        at = range(n + 1) if steps is None else steps
+        for i in at:
             t = i * hh
             if d2 > 0:
                 d = mp.sqrt(d2)
@@ -1458,7 +1565,7 @@ def _exact_flows(cfg: CertifyConfig) -> dict:
             cr.append(cfr)
             vv.append(vf)
             vr.append(vfr)
-    shape = (n + 1, 2, 2)
+    shape = (len(at), 2, 2)
     return {
         "E": np.array(E).reshape(shape),
         "E_rad": np.array(Er).reshape(shape),
@@ -1737,9 +1844,10 @@ def _tube(cfg: CertifyConfig, speeds: np.ndarray, progress: bool = False, ode: b
     worst = np.argmax(total, axis=0)[None]
     pick = lambda a: np.take_along_axis(a, worst, axis=0)[0].T  # noqa: E731  (k, n + 1)
     t = np.arange(n + 1) * h
-    after = np.min(np.stack([forever(cfg, lim, speeds, r[3], r[4]) for r in runs]), axis=0)
+    pre = after_inputs(cfg, lim)
+    after = np.min(np.stack([forever(cfg, pre, speeds, r[3], r[4]) for r in runs]), axis=0)
     if ode:  # for ever for both: RK4's steps and the ODE at every time
-        after_ode = np.min(np.stack([forever(cfg, lim, speeds, r[3], r[4], ode=True) for r in runs]), axis=0)
+        after_ode = np.min(np.stack([forever(cfg, pre, speeds, r[3], r[4], ode=True) for r in runs]), axis=0)
         after = np.maximum(after, after_ode)
     interval = np.min(np.stack([r[5] for r in runs]), axis=0).max(axis=0).T  # (k, n + 1)
     return t, interval, pick(total), pick(cen), pick(dev), totals.shape[1], after
@@ -1764,13 +1872,9 @@ def _tube_in(
     if rigorous:
         half = covering_half(cfg, half)
     cs = np.array([[math.cos(p), math.sin(p)] for p in centres[:, 0]])  # glibc's, on the host
-    D = cfg.directions
-    ang = 2 * np.pi * np.arange(D) / D
-    dirs = jnp.asarray([[math.cos(t), math.sin(t)] for t in ang])
+    dirs = jnp.asarray(_directions(cfg.directions))
     corners = jnp.asarray(np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]]) * half)
-    inflate = 1.0 / math.cos(math.pi / D)
-    if rigorous:  # see position_blocks: the computed directions and the gap between them
-        inflate = up(1.0 / (math.cos(math.pi / D) - 1e-13 - 2.0**-48), 2)
+    inflate = _inflate(cfg.directions, rigorous)
     w = jnp.asarray(weights(cfg, speeds))  # (k, 7)
     speeds_j = jnp.asarray(speeds)
     Cj = jnp.asarray(C)
@@ -1779,18 +1883,24 @@ def _tube_in(
     # rows of X at t_final: the transient [I, -Z] X and the neutral part [0, I] X (4 + 5 rows)
     rows = np.concatenate([np.hstack([np.eye(4), -lim["Z"]]), np.eye(9)[4:]])
     # |R E w| <= sum_b ||R T[:, b]||_2 sum_j eps[b, j] |w_j| for the remainder E's columns
-    block_T = [jnp.asarray([np.linalg.norm(r @ T[:, b], 2) for b in blocks]) for r in (rows[:4], rows[4:])]
+    block_T = [jnp.asarray(position_blocks(r, T, blocks, w_T, rigorous)) for r in (rows[:4], rows[4:])]
     rows = jnp.asarray(rows)
 
     def at_end(Psi, J, eps):
         """Per speed: bounds on |[I, -Z] X| and |[0, I] X| over the cell and the box (triangle
-        inequality over w's coordinates; the first-order model's corners; the remainder's blocks)."""
+        inequality over w's coordinates; the first-order model's corners; the remainder's blocks).
+        With ``rounding``: each column's computed norm raised for its depth, plus the products'
+        ``gamma_9 |R| (|Psi| + sum_i half_i |J_i|)`` (a vector's 2-norm is at most its 1-norm)."""
         halfj = jnp.asarray(half)
 
         def part(R, c):
             cols = jnp.linalg.norm(R @ Psi, axis=0)  # (7,)
             cols = cols + sum(halfj[i] * jnp.linalg.norm(R @ J[i], axis=0) for i in range(2))
-            return w @ cols + w @ (c @ eps)  # (k,)
+            if not rigorous:
+                return w @ cols + w @ (c @ eps)  # (k,)
+            absM = up(jnp.abs(Psi) + halfj[0] * jnp.abs(J[0]) + halfj[1] * jnp.abs(J[1]), 3)
+            cols = up(cols, 16) + up(gamma(9) * jnp.sum(jnp.abs(R) @ absM, axis=0), 16)
+            return up(w @ cols, 9) + up(w @ (c @ eps), 16) + TINY
 
         return part(rows[:4], block_T[0]), part(rows[4:], block_T[1])
 
@@ -2127,12 +2237,11 @@ SOUNDNESS = (
     "as the engine integrates it (classical RK4 at the step dt, at every step time) and as the ODE "
     "evolves (at every time, RK4's truncation error and the times between steps enclosed), is at "
     "most pos_err_bound over each stretch of time from 0 to t_final and at most ultimate_bound from "
-    "t_final - tail on, for ever; floating-point rounding is enclosed (a-priori bounds) for the bound "
-    "from 0 to t_final, and not covered after t_final (float64 without outward rounding there, a "
-    "relative margin of {margin:g} added)."
+    "t_final - tail on, for ever; floating-point rounding is enclosed throughout (a-priori bounds, "
+    "exact rationals and interval arithmetic; a further relative margin of {margin:g} on the tube)."
 )
-#: What a tube's guarantee covers, by name (``covers``), of everything a proof could cover.
-COVERS = ("rk4-steps", "ode", "for-ever")
+#: Everything a tube's guarantee can cover, by name (``covers`` in ``certify.json``: what the
+#: default tube does, :attr:`Tube.covers`).
 GUARANTEES = ("rk4-steps", "ode", "rounding", "for-ever")
 
 
@@ -2155,8 +2264,8 @@ def tube_record(cfg: CertifyConfig, tb: Tube, save_points: int = 1000) -> dict:
         "bound_after_t_final": tb.after if math.isfinite(tb.after) else None,
         "tail": cfg.tail,
         "soundness": SOUNDNESS.format(margin=MARGIN),
-        "covers": list(COVERS),
-        "not_covered": [g for g in GUARANTEES if g not in COVERS],
+        "covers": tb.covers,
+        "not_covered": [g for g in GUARANTEES if g not in tb.covers],
         "lyapunov_bound": float(lyap),
         "analytic_bound": float(analytic),
         "tail_parts": {
