@@ -137,7 +137,7 @@ def test_a_threshold_every_case_exceeds_is_refused_before_any_simulation(d):
 
 
 #: The engine's metrics that are never negative: norms, peaks of |F|, a time, integrals of norms and
-#: squares (+inf for a case that is not ok).
+#: squares (+inf for a case that is not ok), a 6-DOF plant's excursions and times at a limit.
 NONNEGATIVE = (
     "final_pos_err",
     "tail_pos_err",
@@ -148,6 +148,11 @@ NONNEGATIVE = (
     "iae_pos",
     "energy",
     "peak_err",
+    "max_depth_err",
+    "max_pitch",
+    "max_roll",
+    "t_fin_limit",
+    "t_rpm_limit",
 )
 
 

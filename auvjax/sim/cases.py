@@ -176,10 +176,15 @@ def metrics_frame(m: Metrics, n: int) -> pd.DataFrame:
     """The first ``n`` rows of a chunk's metrics as a table with ``status`` strings and ``success``.
 
     ``success``: status ok and the position error below the tolerance over the whole tail window
-    (a finite ``settling_time``; equivalently ``tail_pos_err < settle_tol``).
+    (a finite ``settling_time``; equivalently ``tail_pos_err < settle_tol``). A metric the
+    System does not have (``None``: the gauges of a 3-DOF plant) is NaN.
     """
     host = jax.device_get(m)
-    out = {name: np.asarray(getattr(host, name))[:n].astype(np.float64) for name in METRIC_NAMES}
+    absent = np.full(n, np.nan)
+    out = {
+        name: absent.copy() if (a := getattr(host, name)) is None else np.asarray(a)[:n].astype(np.float64)
+        for name in METRIC_NAMES
+    }
     codes = np.asarray(host.status)[:n]
     out["status"] = np.asarray(STATUS, dtype=object)[codes]
     out["success"] = (codes == 0) & np.isfinite(out["settling_time"])

@@ -205,6 +205,15 @@ class Metrics(NamedTuple):
     the run), or it passed ``diverge`` before the state became non-finite. A transient above
     ``diverge`` that comes back is ok (its size is ``peak_err``). Error metrics of a case that is
     not ok are +inf.
+
+    Reduced from a System's :class:`~auvjax.systems.base.Gauges` (a 6-DOF plant's depth, attitude
+    and actuators; None, that is NaN in a table, for a System without them, and ``status`` does
+    not look at them): ``max_depth_err`` [m]: the largest ``|z - z_d|`` (an error metric: +inf
+    for a case not ok); ``max_pitch``, ``max_roll`` [rad]: the largest ``|theta|``, ``|phi|``;
+    ``t_fin_limit`` [s]: the time a fin's command (rudder or stern planes) is at its angle limit,
+    ``t_rpm_limit`` [s]: the time the propeller's command is at its rpm limit (the trapezoid
+    rule over the samples, as ``energy``: ``t_final`` when always there). Maxima are the largest
+    value before a NaN.
     """
 
     final_pos_err: Array
@@ -218,11 +227,18 @@ class Metrics(NamedTuple):
     peak_err: Array
     max_V3_rise: Array
     status: Array
+    max_depth_err: Array | None = None
+    max_pitch: Array | None = None
+    max_roll: Array | None = None
+    t_fin_limit: Array | None = None
+    t_rpm_limit: Array | None = None
 
 
 STATUS = ("ok", "nonfinite", "diverged")
 #: Columns of a results table besides the inputs: the metrics (``status`` and ``success`` follow).
 METRIC_NAMES = tuple(f for f in Metrics._fields if f != "status")
+#: The metrics reduced from :class:`~auvjax.systems.base.Gauges` (None without them).
+GAUGE_METRICS = ("max_depth_err", "max_pitch", "max_roll", "t_fin_limit", "t_rpm_limit")
 
 
 class _Acc(NamedTuple):
@@ -238,6 +254,15 @@ class _Acc(NamedTuple):
     peak_err2: Array
     pos2: Array  # the latest sample's: after the loop, the final state's
     err2: Array
+    gauges: Any = None  # _GaugeAcc, or None for a System without gauges
+
+
+class _GaugeAcc(NamedTuple):
+    depth_err: Array  # maxima
+    pitch: Array
+    roll: Array
+    fin_limit: Array  # trapezoid sums of the indicators
+    rpm_limit: Array
 
 
 def metrics_run(
@@ -253,6 +278,7 @@ def metrics_run(
     diverge: Array,
     unroll: int = 1,
     drive: tuple[Any, Callable] | None = None,
+    gauged: Callable | None = None,
 ) -> Metrics:
     """RK4 over ``n_steps`` with the metrics of :class:`Metrics` reduced on the fly.
 
@@ -271,21 +297,37 @@ def metrics_run(
         unroll: ``lax.scan`` unrolling of the time loop.
         drive: ``(state0, step)`` with ``step(state, i) -> (d, state')``: what is held over step
             ``i`` (a time-varying current, measurement noise), computed once per step.
+        gauged: ``gauged(x, k, d) -> (dx/dt, Inputs, Gauges | None)``, ``rhs`` and a System's
+            gauges at once (:meth:`~auvjax.systems.base.System.rhs_gauges`), called in ``rhs``'s
+            place at the first stage: the metrics of :data:`GAUGE_METRICS`. None, or gauges that
+            are None, trace nothing more: the time loop is the one without (those metrics None).
     """
-    x0 = settle_shapes(rhs, x0, k, drive[1](drive[0], jnp.int32(0))[0] if drive is not None else None)
+    d0 = drive[1](drive[0], jnp.int32(0))[0] if drive is not None else None
+    x0 = settle_shapes(rhs, x0, k, d0)
     dtype = jax.tree.leaves(x0)[0].dtype
     tol2, bound2 = settle_tol**2, diverge**2
+    if gauged is not None and jax.eval_shape(lambda x: gauged(x, k, d0), x0)[2] is None:
+        gauged = None  # (decided at trace time: the time loop of a System without them is as before)
 
     def stage1(x, d):
-        dx, F = rhs(x, k, d)
+        dx, F, g = gauged(x, k, d) if gauged is not None else (*rhs(x, k, d), None)
         pos2, err2, v3 = observe(x, k)
-        return dx, F, pos2, err2, v3
+        return dx, F, pos2, err2, v3, g
 
     def drive_at(ds, i):
         return drive[1](ds, i) if drive is not None else (None, ds)
 
-    def accumulate(acc, i, F, pos2, err2, v3, in_tail):
+    def accumulate(acc, i, F, pos2, err2, v3, in_tail, g):
         w = jnp.where((i == 0) | (i == n_steps), 0.5, 1.0).astype(dtype)  # the trapezoid rule's
+        ga = acc.gauges
+        if ga is not None:  # fmax: the largest value before a NaN
+            ga = _GaugeAcc(
+                depth_err=jnp.fmax(ga.depth_err, g.depth_err),
+                pitch=jnp.fmax(ga.pitch, g.pitch),
+                roll=jnp.fmax(ga.roll, g.roll),
+                fin_limit=ga.fin_limit + jnp.where(g.fin_limit, w, 0),
+                rpm_limit=ga.rpm_limit + jnp.where(g.rpm_limit, w, 0),
+            )
         return _Acc(
             tail_pos2=jnp.where(in_tail, jnp.maximum(acc.tail_pos2, pos2), acc.tail_pos2),
             tail_err2=jnp.where(in_tail, jnp.maximum(acc.tail_err2, err2), acc.tail_err2),
@@ -299,13 +341,14 @@ def metrics_run(
             peak_err2=jnp.fmax(acc.peak_err2, err2),  # fmax: the largest value before a NaN
             pos2=pos2,
             err2=err2,
+            gauges=ga,
         )
 
     def step(carry, _):
         x, acc, i, ds = carry
         d, ds_next = drive_at(ds, i)
-        dx, F, pos2, err2, v3 = stage1(x, d)
-        acc = accumulate(acc, i, F, pos2, err2, v3, i >= n_steps - n_tail)
+        dx, F, pos2, err2, v3, g = stage1(x, d)
+        acc = accumulate(acc, i, F, pos2, err2, v3, i >= n_steps - n_tail, g)
         x_next = rk4_step_staged(lambda y, k_: rhs(y, k_, d)[0], x, dt, k, dx)
         return (x_next, acc, i + 1, ds_next), None
 
@@ -323,6 +366,7 @@ def metrics_run(
         peak_err2=zeros,
         pos2=zeros,
         err2=zeros,
+        gauges=None if gauged is None else _GaugeAcc(zeros, zeros, zeros, zeros, zeros),
     )
     ds0 = drive[0] if drive is not None else None
     carry = (x0, acc0, jnp.int32(0), ds0)
@@ -350,6 +394,16 @@ def _metrics(acc: _Acc, dt, n_steps: int, n_tail: int, bound2, dtype) -> Metrics
     status = jnp.where(diverged, 2, jnp.where(finite, 0, 1)).astype(jnp.int8)
     bad = status != 0
     inf = jnp.asarray(jnp.inf, dtype)
+    ga = acc.gauges
+    gauged = {}
+    if ga is not None:
+        gauged = dict(
+            max_depth_err=jnp.where(bad, inf, ga.depth_err),
+            max_pitch=ga.pitch,
+            max_roll=ga.roll,
+            t_fin_limit=ga.fin_limit * dt,
+            t_rpm_limit=ga.rpm_limit * dt,
+        )
     return Metrics(
         final_pos_err=jnp.where(bad, inf, jnp.sqrt(pos2_n)),
         tail_pos_err=jnp.where(bad, inf, jnp.sqrt(acc.tail_pos2)),
@@ -362,6 +416,7 @@ def _metrics(acc: _Acc, dt, n_steps: int, n_tail: int, bound2, dtype) -> Metrics
         peak_err=jnp.where(bad, inf, jnp.sqrt(acc.peak_err2)),
         max_V3_rise=acc.v3_rise,
         status=status,
+        **gauged,
     )
 
 

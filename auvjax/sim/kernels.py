@@ -43,6 +43,7 @@ def _metrics_kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n
         settle_tol=settle_tol,
         diverge=diverge,
         drive=system.drive(k, case_keys(draw_ids, seed)),
+        gauged=system.rhs_gauges,
     )
     return jax.tree.map(lambda a: jnp.broadcast_to(a, draw_ids.shape), m)
 
@@ -94,6 +95,7 @@ def metrics_of(system: System, columns: Mapping[str, Any], sim: SimConfig, *, dr
         settle_tol=f64(sim.settle_tol),
         diverge=f64(sim.diverge),
         drive=drive,
+        gauged=system.rhs_gauges,
     )
 
 

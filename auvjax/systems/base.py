@@ -4,7 +4,8 @@ A :class:`System` is a frozen, hashable object (passed to ``jax.jit`` as a stati
 hj_reachability's ``Dynamics``). It says which inputs a case takes (:attr:`System.schema`), how a
 batch of cases becomes an initial state and per-case constants (:meth:`System.prepare`), its
 right-hand side returning ``(d state/dt, applied inputs)`` (:meth:`System.rhs`), and what it
-observes for the metrics (:meth:`System.observe`). The integrators and the engine in
+observes for the metrics (:meth:`System.observe`, and for a plant with depth, attitude and
+actuators, optionally :meth:`System.gauges`). The integrators and the engine in
 :mod:`auvjax.sim` know nothing else about any controller.
 
 Two kinds ship: the paper's loop in error coordinates (:mod:`auvjax.systems.errorsystem`, the
@@ -37,6 +38,23 @@ class Observation(NamedTuple):
     pos2: Array
     err2: Array
     lyap: Array
+
+
+class Gauges(NamedTuple):
+    """What the metrics see of a plant's depth, attitude and actuators at one state, beyond
+    :class:`Observation` (batch-shaped leaves): a 6-DOF plant's (:meth:`System.gauges`).
+
+    ``depth_err``: ``|z - z_d|`` [m]; ``pitch``, ``roll``: ``|theta|``, ``|phi|`` [rad];
+    ``fin_limit``: True where a fin's command (rudder or stern planes, after the clip at its angle
+    limit) is at that limit; ``rpm_limit``: True where the propeller's command is at its rpm limit
+    (either sign).
+    """
+
+    depth_err: Array
+    pitch: Array
+    roll: Array
+    fin_limit: Array
+    rpm_limit: Array
 
 
 class Model(NamedTuple):
@@ -215,6 +233,19 @@ class System(ABC):
         """Refuse inputs this System cannot run, beyond their ranges in :attr:`schema` (a speed a
         plant cannot hold), with one line; called before any compute. Default: nothing more."""
         return None
+
+    def gauges(self, x: Any, k: Any, d: Any = None) -> Gauges | None:
+        """What the metrics see of depth, attitude and actuators at ``x`` (``d``: this step's drive,
+        as in :meth:`rhs`), or None: a plant without them (a 3-DOF one). None costs the time loop
+        nothing (no operation is traced) and the metrics reduced from them are NaN. Default: None."""
+        return None
+
+    def rhs_gauges(self, x: Any, k: Any, d: Any = None) -> tuple[Any, Inputs, Gauges | None]:
+        """:meth:`rhs` and :meth:`gauges` at once, for the time loop's first RK4 stage: a System
+        whose gauges share its right-hand side's work (the actuator commands) computes it once
+        here. Default: both called."""
+        dx, F = self.rhs(x, k, d)
+        return dx, F, self.gauges(x, k, d)
 
     def extras(self, x: Any, k: Any) -> dict:
         """Channels a saved trajectory carries beside the 12-state loop (a 6-DOF plant's depth,
