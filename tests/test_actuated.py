@@ -169,14 +169,24 @@ x0 = {{ uniform = [-5.0, 5.0] }}
 
 
 def test_a_plant_axis_runs_identical_cases_on_both_plants(tmp_path):
+    """Identical cases on the vehicle and on its design model; REMUS's rows carry its depth,
+    attitude and actuator metrics, NaN on the 3-DOF plant's rows (whose status stays ok), and a
+    plot of one over both plants is drawn (the NaN lines said in words)."""
     from auvjax.cli import main
+    from auvjax.sim.integrate import GAUGE_METRICS
 
-    (tmp_path / "p.toml").write_text(SPEC.format(extra=""))
+    plot = '[[plot]]\nkind = "line"\nx = "V_C"\nmetric = "t_fin_limit"\nreduce = "median"\n'
+    (tmp_path / "p.toml").write_text(SPEC.format(extra=plot))
     assert main(["sweep", str(tmp_path / "p.toml"), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
     t = pd.read_parquet(tmp_path / "o" / "results.parquet")
     assert sorted(t["plant"].unique()) == ["fossen-3dof", "remus100"]
     a, b = (t[t["plant"] == p].reset_index(drop=True) for p in ("fossen-3dof", "remus100"))
     np.testing.assert_array_equal(a[["V_C", "x0", "sample"]], b[["V_C", "x0", "sample"]])
+    gauged = list(GAUGE_METRICS)
+    assert a[gauged].isna().all().all() and (a["status"] == "ok").all()
+    assert np.isfinite(b[gauged].to_numpy()).all() and (b[gauged].to_numpy() >= 0).all()
+    assert (b[["t_fin_limit", "t_rpm_limit"]].to_numpy() <= 20.0 + 1e-9).all()
+    assert (tmp_path / "o" / "line_t_fin_limit_median_V_C.png").exists()
     meta = pd.read_json(tmp_path / "o" / "metadata.json", typ="series")
     assert meta["plants"] == ["fossen-3dof", "remus100"]
     assert meta["vehicle"]["m11"] == pytest.approx(float(A.design_vehicle(1.5, 0.05).m11))

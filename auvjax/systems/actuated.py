@@ -27,6 +27,9 @@ it moves in six degrees of freedom. :class:`Actuated` closes the loop through an
   moment) and depth needs no faster loop than the horizontal tracking's; no integral action:
   REMUS is neutrally buoyant, so no constant force needs cancelling.
 - All three commands are clipped at their limits and pass through the plant's first-order lags.
+- **Metrics** (:meth:`Actuated.gauges`, reduced in the time loop): the largest depth error
+  ``|z - z_d|``, pitch and roll, and the time a fin's or the propeller's command sits at its
+  limit (``max_depth_err``, ``max_pitch``, ``max_roll``, ``t_fin_limit``, ``t_rpm_limit``).
 
 A controller may also command the actuators itself: a law that returns :class:`Actuators`
 ``(delta_r, n, delta_s=None)`` bypasses the allocation (``delta_s=None``: the depth autopilot
@@ -45,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import inputs, model, remus100
-from .base import Controller, Model, Observation, System
+from .base import Controller, Gauges, Model, Observation, System
 from .disturbance import Features, disturbance, drive, features, stress
 from .generic import measured, observation
 from .params import Array, Current, Inputs, Joint, Params, State, Vehicle
@@ -223,6 +226,20 @@ REMUS100 = ActuatedPlant(
 REFUSED = inputs.FACTORS
 
 
+class Command(NamedTuple):
+    """What :class:`Actuated`'s right-hand side sends the plant at a state: the 3-DOF inputs the
+    controller asked for (zeros for a law that commands the actuators itself), the rudder,
+    stern-plane [rad] and propeller [rpm] commands clipped at their limits, the true current and
+    the plant's parameters in the run's precision."""
+
+    F: Inputs
+    delta_r: Array
+    delta_s: Array
+    n: Array
+    current: Current
+    params: remus100.Remus100Params
+
+
 class Coeffs(NamedTuple):
     vehicle: Vehicle  # the design model: the controller's and the reference's
     current: Current
@@ -313,7 +330,8 @@ class Actuated(System):
         k = Coeffs(veh, cur, est, gains, st.F_u_max, st.F_r_max, dist, depth)
         return (x15, y0.ref, xc0), k
 
-    def rhs(self, x, k: Coeffs, d=None):
+    def commands(self, x, k: Coeffs, d=None) -> tuple[Command, Any]:
+        """``(Command, dxc/dt)`` at ``x``: what :meth:`rhs` sends the plant (``d``: this step's drive)."""
         s, ref, xc = x
         f = self.features
         cur = Current(d.V, k.current.beta_C + d.dbeta) if f.gauss_markov else k.current
@@ -334,16 +352,45 @@ class Actuated(System):
                 F = Inputs(jnp.clip(F.F_u, -k.F_u_max, k.F_u_max), jnp.clip(F.F_r, -k.F_r_max, k.F_r_max))
             d_r, n_c = allocate(F, s, cur, p)
             d_s = depth_autopilot(s, k.depth, p)
+        return Command(F, d_r, d_s, n_c, cur, p), dxc
+
+    def rhs(self, x, k: Coeffs, d=None):
+        dx, F, _ = self._rhs(x, k, d)
+        return dx, F
+
+    def rhs_gauges(self, x, k: Coeffs, d=None):
+        """:meth:`rhs` and :meth:`gauges` from one computation of the commands."""
+        dx, F, c = self._rhs(x, k, d)
+        return dx, F, self._gauges(x, k, c)
+
+    def _rhs(self, x, k: Coeffs, d):
+        s, ref, _ = x
+        c, dxc = self.commands(x, k, d)
+        F, d_r, d_s, n_c, cur, p = c
         dt = s.x.dtype  # (the plant's constants are float64 arrays: keep a float32 run float32)
         state = jnp.stack(jnp.broadcast_arrays(*s)).astype(dt)  # (15, N): state-major, one call
         command = jnp.stack(jnp.broadcast_arrays(d_r, d_s, n_c, s.x)[:3]).astype(dt)
         current = jnp.stack(jnp.broadcast_arrays(cur.V_C, cur.beta_C, s.x)[:2]).astype(dt)
         ds = Vehicle15(*remus100.vector_field(state, command, current, p).astype(dt))
         dref = model.reference(ref, model.reference_inputs(ref, k.vehicle), Params(vehicle=k.vehicle))
-        return (ds, dref, dxc), F
+        return (ds, dref, dxc), F, c
 
     def observe(self, x, k: Coeffs) -> Observation:
         return observation(self.joint(x, k), self.controller, Model(k.vehicle, k.estimate), k.gains)
+
+    def gauges(self, x, k: Coeffs, d=None) -> Gauges:
+        """Depth error ``|z - z_d|``, ``|theta|``, ``|phi|``, and whether a fin's or the propeller's
+        command is at its limit: the commands :meth:`rhs` sends the plant (clipped at the limits),
+        so a command at ``+-delta_max`` or ``+-n_max`` is one the controller, the allocation or the
+        depth autopilot asked at or beyond it (in the time loop, those of the step's first RK4
+        stage, :meth:`rhs_gauges`)."""
+        return self._gauges(x, k, self.commands(x, k, d)[0])
+
+    def _gauges(self, x, k: Coeffs, c: Command) -> Gauges:
+        s, p = x[0], c.params
+        fins = (jnp.abs(c.delta_r) >= p.delta_max_r) | (jnp.abs(c.delta_s) >= p.delta_max_s)
+        rpm = jnp.abs(c.n) >= p.n_max
+        return Gauges(jnp.abs(s.z - k.depth.z_d), jnp.abs(s.theta), jnp.abs(s.phi), fins, rpm)
 
     def drive(self, k, keys):
         return drive(k, keys, self.features)
@@ -440,6 +487,12 @@ class OnDesignModel(System):
 
     def extras(self, x, k) -> dict:
         return self.inner.extras(x, k)
+
+    def gauges(self, x, k, d=None):
+        return self.inner.gauges(x, k, d)
+
+    def rhs_gauges(self, x, k, d=None):
+        return self.inner.rhs_gauges(x, k, d)
 
     def validate(self, columns: Mapping[str, Any]) -> None:
         self.inner.validate(columns)

@@ -169,6 +169,9 @@ UNITS = {
     "iae_pos": "m s",
     "energy": "N^2 s",
     "max_V3_rise": "rad^2",
+    "max_depth_err": "m",
+    **dict.fromkeys(("max_pitch", "max_roll"), "rad"),
+    **dict.fromkeys(("t_fin_limit", "t_rpm_limit"), "s"),
     "success": "share of cases",
 }
 
