@@ -366,7 +366,7 @@ def test_cli_writes_a_design_and_refuses_in_one_line(tmp_path, monkeypatch, caps
     assert result["theorem1"]["tuned"]["holds"] and result["theorem"]
     ev = result["evaluation"]
     assert ev["n"] == 40 and set(ev["tuned beats"]) == {"default", "grid search"}
-    assert set(ev["tuned beats"]["default"]) == {"intervals apart", "paired"}
+    assert set(ev["tuned beats"]["default"]) == {"intervals apart", "paired", "worse"}
     assert "tuned gains: k1=" in r.stdout and "Theorem 1 holds" in r.stdout
     for bad, fragment in [
         (["--objective", "mean:nope"], "metric must be one of"),
@@ -481,6 +481,6 @@ def test_the_fresh_evaluation_is_the_designs_on_new_draws_and_the_tuned_one_beat
         assert got["n"] == n and got["difference"] == pytest.approx(d.mean(), rel=1e-3, abs=1e-5)
         assert (got["ci_low"], got["ci_high"]) == pytest.approx((want.low, want.high), rel=1e-3, abs=1e-5)
     assert ev["paired"]["default"]["ci_high"] < -1.0  # wholly below zero, by a margin
-    assert ev["tuned beats"]["default"] == {"intervals apart": True, "paired": True}
+    assert ev["tuned beats"]["default"] == {"intervals apart": True, "paired": True, "worse": False}
     assert ev["paired"]["grid search"]["ci_low"] > 0  # the grid's higher gains: less error
-    assert ev["tuned beats"]["grid search"] == {"intervals apart": False, "paired": False}
+    assert ev["tuned beats"]["grid search"] == {"intervals apart": False, "paired": False, "worse": True}

@@ -163,6 +163,8 @@ def summarise(result: dict, objective) -> None:
         what = (
             "yes" if verdict["intervals apart"] else ("yes on the same cases" if verdict["paired"] else "no")
         )
+        if verdict.get("worse"):
+            what = "no: the tuned design is worse, significantly (keep the other's gains)"
         apart = "intervals apart" if verdict["intervals apart"] else "intervals overlap"
         print(f"tuned beats {other}: {what} ({apart}{pair})")
     boxes = result["space"]["boxes"]

@@ -820,10 +820,15 @@ def evaluate(p: Problem, designs: dict[str, dict]) -> dict:
     out["paired"] = {o: paired(values["tuned"], values[o], cfg.objective.stat, seed=cfg.seed) for o in others}
     # beating by more than the intervals: the tuned design's whole interval below the other's, or
     # the paired difference's whole interval below zero (the same cases: a sharper comparison)
+    # and losing likewise ("worse": an optimiser that overfits its training sample can lose)
     out["tuned beats"] = {
         o: {
             "intervals apart": bool(tuned["ci_high"] < out[o]["objective"]["ci_low"]),
             "paired": bool(out["paired"][o] is not None and out["paired"][o]["ci_high"] < 0),
+            "worse": bool(
+                tuned["ci_low"] > out[o]["objective"]["ci_high"]
+                or (out["paired"][o] is not None and out["paired"][o]["ci_low"] > 0)
+            ),
         }
         for o in others
     }
