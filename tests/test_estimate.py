@@ -85,6 +85,23 @@ def test_bad_estimates_are_refused(spec):
         estimate.estimate(spec, estimate.EstimateConfig("tail_pos_err", 1.0, 500))
 
 
+def test_a_metric_that_is_nan_on_every_case_is_refused_not_estimated_as_zero(spec):
+    """A gauge of the 3-DOF plant and V3 of ILOS are NaN on every case, which never exceeds a
+    threshold: without the refusal the estimate reads P = 0 with an interval (tested: the metric
+    really is NaN there, so the refusal is not a guess)."""
+    for metric in ("max_depth_err", "t_fin_limit"):
+        with pytest.raises(InvalidInput, match=f"{metric} is NaN on every case of yang-li-2016"):
+            estimate.EstimateConfig(metric, 1.0, 2000).validate(spec)
+    ilos = spec_mod.parse(tomllib.loads(SPEC.replace("[sim]", '[system]\ncontroller = "ilos"\n[sim]')))
+    with pytest.raises(InvalidInput, match="max_V3_rise is NaN on every case of ilos: .* Lyapunov"):
+        estimate.EstimateConfig("max_V3_rise", 1e-3, 2000).validate(ilos)
+    estimate.EstimateConfig("max_V3_rise", 1e-3, 2000).validate(spec)  # the paper's law has V3
+    remus = spec_mod.parse(tomllib.loads(SPEC.replace("[sim]", '[system]\nplant = "remus100"\n[sim]')))
+    estimate.EstimateConfig("max_depth_err", 1.0, 2000).validate(remus)  # REMUS has the gauges
+    rows = estimate.monte_carlo(ilos, "max_V3_rise", 1e-3, 4)["samples"]
+    assert rows["max_V3_rise"].isna().all()
+
+
 def test_the_cli_writes_the_estimate_and_refuses_bad_flags(tmp_path):
     path = tmp_path / "rare.toml"
     path.write_text(SPEC)

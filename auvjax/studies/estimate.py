@@ -52,6 +52,27 @@ def check_spec(spec: Spec) -> None:
         raise InvalidInput("estimate needs [random] inputs to draw (uniform or normal); the spec has none")
 
 
+def undefined_for(system, metric: str) -> str | None:
+    """Why ``metric`` is NaN on every case of ``system`` (so no probability of exceeding a
+    threshold can be estimated), or None: a gauge (depth, attitude, actuator limits) of a System
+    without gauges, or ``max_V3_rise`` of a controller without a Lyapunov-like value. Decided on
+    the System's default inputs, one evaluation, before any simulation."""
+    import jax
+
+    from ..sim.integrate import GAUGE_METRICS
+
+    if metric not in GAUGE_METRICS and metric != "max_V3_rise":
+        return None
+    x0, k = system.prepare({}, 0.01, np)
+    if metric in GAUGE_METRICS:
+        if jax.eval_shape(lambda x: system.gauges(x, k), x0) is None:
+            return f"{metric} is measured only on a plant with depth and actuators (remus100)"
+        return None
+    if not np.all(np.isfinite(np.asarray(system.observe(x0, k).lyap))):
+        return "max_V3_rise needs a controller with a Lyapunov-like value (the paper's V3)"
+    return None
+
+
 class Proposal:
     """Per input, a normal (truncated to ``[low, high]`` for a uniform nominal) with its mean and
     spread; ``nominal`` densities for the likelihood ratio."""
@@ -215,6 +236,13 @@ class EstimateConfig:
             raise InvalidInput(
                 f"{{metric}} must be one of {', '.join(METRIC_NAMES)}, got {self.metric!r}", "metric"
             )
+        for name, system in spec.systems.items():
+            why = undefined_for(system, self.metric)
+            if why:
+                raise InvalidInput(
+                    f"{{metric}} {self.metric} is NaN on every case of {name}: {why}; choose another metric",
+                    "metric",
+                )
         if not math.isfinite(self.threshold):
             raise InvalidInput(f"{{threshold}} must be a finite number, got {self.threshold}", "threshold")
         if self.metric in NONNEGATIVE and self.threshold <= 0:
