@@ -32,7 +32,8 @@ P = R.Remus100Params()
 # terms up to ~1e3 N leaves ~1e-15 (case 176's yaw acceleration is 1.4e-15 here, 2.9e-15 in his).
 # Relative to max(|ref|, 1e-8), the 1e-6 tolerance allows 1e-14 absolute there, ten times that
 # noise (about 50 ulp of a unit-size derivative). Every other component is held to 1e-6 relative
-# but one (1.03e-9, held to 1e-5); the worst relative difference above 1e-12 is 3e-11.
+# but one (1.03e-9, held to 1e-5); the worst relative difference above 1e-12 is 4e-11 (2e-11
+# before the componentwise forms of issue 28: both rounding).
 FLOOR = 1e-8
 
 # compiled once for the file: eager JAX re-traces every op of the 6-DOF model on each call
@@ -60,6 +61,20 @@ def test_jit_and_vmap_equal_the_single_call():
     batch = np.asarray(jax.jit(jax.vmap(R.vector_field))(s, c, v))
     single = np.stack([np.asarray(FIELD(s[i], c[i], v[i])) for i in range(16)])
     np.testing.assert_allclose(batch, single, rtol=1e-13, atol=1e-13)
+
+
+def test_state_major_batches_equal_the_single_call():
+    """A batch on the trailing axes, ``(15, N)`` and ``(15, 2, 8)``, the command and current
+    broadcast from a single case, equals the case-by-case call (what the engine hands over)."""
+    s, c, v = DATA["state"][:16], DATA["command"][:16], DATA["current"][:16]
+    single = np.stack([np.asarray(FIELD(s[i], c[i], v[i])) for i in range(16)])
+    flat = np.asarray(FIELD(s.T, c.T, v.T)).T
+    np.testing.assert_allclose(flat, single, rtol=1e-13, atol=1e-13)
+    grid = np.asarray(FIELD(s.T.reshape(15, 2, 8), c.T.reshape(3, 2, 8), v.T.reshape(2, 2, 8)))
+    np.testing.assert_allclose(grid.reshape(15, 16).T, single, rtol=1e-13, atol=1e-13)
+    one = np.asarray(FIELD(s.T, c[0], v[0]))  # one command and current for all
+    ref = np.stack([np.asarray(FIELD(s[i], c[0], v[0])) for i in range(16)])
+    np.testing.assert_allclose(one.T, ref, rtol=1e-13, atol=1e-13)
 
 
 def test_vmap_over_parameters():

@@ -15,9 +15,11 @@ The dynamics are ``M nu_r' + C(nu_r) nu_r + D(U_r) nu_r + g(eta) = tau + tau_ld 
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -102,10 +104,10 @@ class Remus100Params(NamedTuple):
     K_prop_scale: Array = 0.1
 
 
-def _skew(a: Array) -> Array:
+def _skew(a: Array, xp=jnp) -> Array:
     """Skew-symmetric ``S(a)`` with ``S(a) b = a x b``; ``a`` of shape (3,), result (3, 3)."""
-    z = jnp.zeros_like(a[0])
-    return jnp.array([[z, -a[2], a[1]], [a[2], z, -a[0]], [-a[1], a[0], z]])
+    z = xp.zeros_like(a[0])
+    return xp.array([[z, -a[2], a[1]], [a[2], z, -a[0]], [-a[1], a[0], z]])
 
 
 def _safe_norm(sq: Array) -> Array:
@@ -118,6 +120,15 @@ def _safe_atan2(y: Array, x: Array) -> Array:
     """``atan2(y, x)``, 0 at the origin with a zero (not NaN) gradient there."""
     ok = (x * x + y * y) > 0.0
     return jnp.where(ok, jnp.arctan2(jnp.where(ok, y, 0.0), jnp.where(ok, x, 1.0)), 0.0)
+
+
+def _cos_sin_atan2(y: Array, x: Array) -> tuple[Array, Array]:
+    """``cos`` and ``sin`` of :func:`_safe_atan2`'s angle without trigonometry:
+    ``(x, y) / sqrt(x^2 + y^2)``, and ``(1, 0)`` at the origin (zero gradient there)."""
+    sq = x * x + y * y
+    ok = sq > 0.0
+    inv = jax.lax.rsqrt(jnp.where(ok, sq, 1.0))
+    return jnp.where(ok, x * inv, 1.0), jnp.where(ok, y * inv, 0.0)
 
 
 class Derived(NamedTuple):
@@ -134,7 +145,7 @@ class Derived(NamedTuple):
     D_lin: Array  # linear damping diagonal before the fade, (6,)
 
 
-def lamb_k_factors(params: Remus100Params) -> tuple[Array, Array, Array]:
+def lamb_k_factors(params: Remus100Params, xp=jnp) -> tuple[Array, Array, Array]:
     """Lamb's k-factors of a prolate spheroid with semi-axes ``a = L/2 > b = diam/2``.
 
     ``e = sqrt(1 - (b/a)^2)``, ``alpha_0 = 2 (1 - e^2)/e^3 (ln((1+e)/(1-e))/2 - e)``,
@@ -142,12 +153,16 @@ def lamb_k_factors(params: Remus100Params) -> tuple[Array, Array, Array]:
     ``k2 = beta_0/(2 - beta_0)``,
     ``k' = e^4 (beta_0 - alpha_0) / ((2 - e^2)(2 e^2 - (2 - e^2)(beta_0 - alpha_0)))``.
 
+    Args:
+        params: :class:`Remus100Params`. xp: the array namespace (``jax.numpy``, or NumPy for
+            concrete float64 constants).
+
     Returns:
         ``(k1, k2, k_prime)`` [-], scalars.
     """
     a, b = params.L / 2, params.diam / 2
-    e = jnp.sqrt(1 - (b / a) ** 2)
-    log = jnp.log((1 + e) / (1 - e))
+    e = xp.sqrt(1 - (b / a) ** 2)
+    log = xp.log((1 + e) / (1 - e))
     alpha_0 = (2 * (1 - e**2) / e**3) * (0.5 * log - e)
     beta_0 = 1 / e**2 - (1 - e**2) / (2 * e**3) * log
     k1 = alpha_0 / (2 - alpha_0)
@@ -156,7 +171,7 @@ def lamb_k_factors(params: Remus100Params) -> tuple[Array, Array, Array]:
     return k1, k2, k_prime
 
 
-def derived(params: Remus100Params) -> Derived:
+def derived(params: Remus100Params, xp=jnp) -> Derived:
     """Mass, inertia, areas and damping of the spheroid hull, Fossen 2021 Sec. 8.4.2.
 
     ``m = 4/3 pi rho a b^2`` [kg], ``I_x = 2/5 m b^2``, ``I_y = I_z = 1/5 m (a^2 + b^2)`` [kg m^2];
@@ -164,6 +179,9 @@ def derived(params: Remus100Params) -> Derived:
     ``M_A = diag(m k1, m k2, m k2, r44 I_x, k' I_y, k' I_y)``;
     ``D = diag(M11/T_surge, M22/T_sway, M33/T_heave, 2 zeta_roll w_roll M44, 2 zeta_pitch w_pitch M55,
     M66/T_yaw)`` with ``w_{roll,pitch} = sqrt(W (z_g - z_b) / M_{44,55})`` [rad/s].
+
+    Args:
+        params: :class:`Remus100Params`. xp: the array namespace (``jax.numpy``, or NumPy).
 
     Returns:
         :class:`Derived`, matrices of shape (6, 6), ``D_lin`` of shape (6,).
@@ -175,19 +193,20 @@ def derived(params: Remus100Params) -> Derived:
     m = 4 / 3 * math.pi * p.rho * a * b**2
     Ix = (2 / 5) * m * b**2
     Iy = (1 / 5) * m * (a**2 + b**2)
-    MRB_CG = jnp.diag(jnp.stack([m, m, m, Ix, Iy, Iy]))
-    r_bg = jnp.stack([jnp.asarray(p.x_g, float), jnp.asarray(p.y_g, float), jnp.asarray(p.z_g, float)])
-    H = jnp.eye(6).at[0:3, 3:6].set(_skew(r_bg).T)
+    MRB_CG = xp.diag(xp.stack([m, m, m, Ix, Iy, Iy]))
+    r_bg = xp.stack([xp.asarray(p.x_g, float), xp.asarray(p.y_g, float), xp.asarray(p.z_g, float)])
+    I3, Z3 = xp.eye(3), xp.zeros((3, 3))
+    H = xp.block([[I3, _skew(r_bg, xp).T], [Z3, I3]])
     MRB = H.T @ MRB_CG @ H
-    k1, k2, k_prime = lamb_k_factors(p)
-    MA = jnp.diag(jnp.stack([m * k1, m * k2, m * k2, p.r44 * Ix, k_prime * Iy, k_prime * Iy]))
+    k1, k2, k_prime = lamb_k_factors(p, xp)
+    MA = xp.diag(xp.stack([m * k1, m * k2, m * k2, p.r44 * Ix, k_prime * Iy, k_prime * Iy]))
     M = MRB + MA
     W = m * p.g
     B = p.B_over_W * W
     # his natural frequencies use W for both weight and buoyancy (W = B)
-    w_roll = jnp.sqrt(W * (p.z_g - p.z_b) / M[3, 3])
-    w_pitch = jnp.sqrt(W * (p.z_g - p.z_b) / M[4, 4])
-    D_lin = jnp.stack(
+    w_roll = xp.sqrt(W * (p.z_g - p.z_b) / M[3, 3])
+    w_pitch = xp.sqrt(W * (p.z_g - p.z_b) / M[4, 4])
+    D_lin = xp.stack(
         [
             M[0, 0] / p.T_surge,
             M[1, 1] / p.T_sway,
@@ -220,8 +239,64 @@ def coriolis(M: Array, nu: Array) -> Array:
     return jnp.block([[Z, S1], [S1, S2]])
 
 
-def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+def _is_zero(c) -> bool:
+    """Whether a coefficient is known to be 0 when the field is traced (a Python float 0)."""
+    return isinstance(c, float) and c == 0.0
+
+
+def _dot(coefficients, xs):
+    """``sum_j c_j x_j`` written out, the terms whose ``c_j`` is a known 0 left out (0.0 if all are)."""
+    out = 0.0
+    for c, x in zip(coefficients, xs, strict=True):
+        if _is_zero(c) or _is_zero(x):
+            continue
+        term = x if (isinstance(c, float) and c == 1.0) else c * x
+        out = term if _is_zero(out) else out + term
+    return out
+
+
+def _sum(*xs):
+    """``sum(xs)`` with known zeros (Python floats 0) left out."""
+    return _dot([1.0] * len(xs), xs)
+
+
+#: ``-S(a)`` entry by entry: ``(i, j) -> (k, sign)`` with ``-S(a)[i, j] = sign a[k]`` (zero diagonal).
+_NEG_SKEW = {(0, 1): (2, 1.0), (0, 2): (1, -1.0), (1, 0): (2, -1.0), (1, 2): (0, 1.0), (2, 0): (1, 1.0),
+             (2, 1): (0, -1.0)}  # fmt: skip
+
+
+def _coriolis_rows(h: tuple, nu: tuple, zeroed: tuple = (), h1_zeroed: tuple | None = None) -> list:
+    """``C nu`` for ``C = [[0, -S(h1)], [-S(h1), -S(h2)]]`` as sums of products of components
+    (``C nu = (-h1 x nu2, -h1 x nu1 - h2 x nu2)``), the entries ``(i, j)`` of ``zeroed`` (in the
+    ``-S(h1)`` blocks) taken with ``h1_zeroed`` instead of ``h1``, or left out if it is None.
+
+    Args:
+        h: ``sym(M) nu``, 6 components. nu: 6 components. zeroed: ``(row, column)`` pairs.
+        h1_zeroed: 3 components or None.
+
+    Returns:
+        6 components (arrays, or a Python 0.0 for a row with no terms).
+    """
+    for i, j in zeroed:
+        if (i < 3) == (j < 3) or (i % 3, j % 3) not in _NEG_SKEW:  # (only the h1 blocks are zeroed here)
+            raise ValueError(f"cannot zero C[{i}, {j}]")
+    out = []
+    for i in range(6):
+        terms = []
+        for j in range(6):
+            if i < 3 and j < 3:
+                continue  # the zero block
+            h_block = h[3:6] if (i >= 3 and j >= 3) else h[0:3]
+            if (i, j) in zeroed:
+                if h1_zeroed is None:
+                    continue
+                h_block = h1_zeroed
+            entry = _NEG_SKEW.get((i % 3, j % 3))
+            if entry is not None:
+                k, sign = entry
+                terms.append(h_block[k] * nu[j] if sign > 0 else -(h_block[k] * nu[j]))
+        out.append(_sum(*terms))
+    return out
 
 
 def coriolis_force(M: Array, nu: Array, zeroed: tuple = ()) -> Array:
@@ -230,27 +305,16 @@ def coriolis_force(M: Array, nu: Array, zeroed: tuple = ()) -> Array:
     entries ``(i, j)`` of ``zeroed`` (the model's zeroed ``C_A`` entries, :data:`CA_ZEROED`).
 
     Args:
-        M: mass matrix, shape (6, 6). nu: velocity, shape (6,). zeroed: ``(row, column)`` pairs.
+        M: mass matrix, shape (6, 6). nu: velocity, shape (6,) (or ``(6, *batch)``).
+        zeroed: ``(row, column)`` pairs.
 
     Returns:
-        ``C nu``, shape (6,).
+        ``C nu``, shaped like ``nu``.
     """
     M = 0.5 * (M + M.T)
-    h = M @ nu
-    h1, h2, v1, v2 = h[0:3], h[3:6], nu[0:3], nu[3:6]
-    top = [-c for c in _cross(h1, v2)]
-    bottom = [-a - b for a, b in zip(_cross(h1, v1), _cross(h2, v2), strict=True)]
-    out = top + bottom
-    # C's off-diagonal blocks are -S(h1): entry (i, j) of -S(a) is a[k] with sign by (i, j)
-    neg_skew = {(0, 1): (2, 1.0), (0, 2): (1, -1.0), (1, 0): (2, -1.0), (1, 2): (0, 1.0), (2, 0): (1, 1.0),
-                (2, 1): (0, -1.0)}  # fmt: skip
-    for i, j in zeroed:
-        bi, bj = i % 3, j % 3
-        if (i < 3) == (j < 3) or (bi, bj) not in neg_skew:  # (only the h1 blocks are zeroed here)
-            raise ValueError(f"cannot zero C[{i}, {j}]")
-        k, sign = neg_skew[(bi, bj)]
-        out[i] = out[i] - sign * h1[k] * nu[j]
-    return jnp.stack(out)
+    v = tuple(nu[j] for j in range(6))
+    h = [_dot([M[i, j] for j in range(6)], v) for i in range(6)]
+    return _stack(_coriolis_rows(h, v, tuple(zeroed)) + [jnp.zeros_like(v[0])])[:6]
 
 
 #: Entries of ``C_A`` that his model sets to zero (pitch quadratic terms, Munk moment in yaw).
@@ -260,7 +324,7 @@ _CA_MASK[tuple(zip(*CA_ZEROED, strict=True))] = 0.0
 
 
 def _rotation_rows(phi: Array, theta: Array, psi: Array) -> tuple:
-    """The rows of :func:`rotation`'s ``R``, entry by entry (what :func:`kinematics` multiplies out)."""
+    """The rows of :func:`rotation`'s ``R``, entry by entry."""
     cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
     cp, sp = jnp.cos(psi), jnp.sin(psi)
     return (
@@ -285,22 +349,47 @@ def attitude_transform(phi: Array, theta: Array) -> Array:
     return jnp.array([[o, sf * st / ct, cf * st / ct], [z, cf, -sf], [z, sf / ct, cf / ct]])
 
 
+def _kinematics(trig: tuple, nu: tuple) -> tuple:
+    """:func:`kinematics` from ``(cos phi, sin phi, cos theta, sin theta, cos psi, sin psi)``:
+    ``R (u, v, w)`` one elementary rotation at a time (``Rx``, then ``Ry``, then ``Rz``: 18 flops,
+    not the 15 of ``R`` times a vector plus the entries of ``R``), and ``T (p, q, r)``."""
+    cf, sf, ct, st, cp, sp = trig
+    u, v, w, p, q, r = nu
+    v1, w1 = cf * v - sf * w, sf * v + cf * w  # Rx(phi)
+    u2, w2 = ct * u + st * w1, ct * w1 - st * u  # Ry(theta)
+    psi_dot = (sf * q + cf * r) / ct
+    return (cp * u2 - sp * v1, sp * u2 + cp * v1, w2, p + st * psi_dot, cf * q - sf * r, psi_dot)
+
+
 def kinematics(eta: Array, nu: Array) -> Array:
     """``eta' = J(eta) nu``: ``p' = R(phi, theta, psi) (u, v, w)``, ``Theta' = T(phi, theta) (p, q, r)``.
 
     Args:
-        eta: ``(x, y, z, phi, theta, psi)`` [m, rad], shape (6,).
-        nu: ``(u, v, w, p, q, r)`` over ground [m/s, rad/s], shape (6,).
+        eta: ``(x, y, z, phi, theta, psi)`` [m, rad], shape (6,) (or ``(6, *batch)``).
+        nu: ``(u, v, w, p, q, r)`` over ground [m/s, rad/s], shaped like ``eta``.
 
     Returns:
-        ``eta'`` [m/s, rad/s], shape (6,).
+        ``eta'`` [m/s, rad/s], shaped like ``eta``.
     """
     phi, theta, psi = eta[3], eta[4], eta[5]
-    cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
-    u, v, w, p, q, r = (nu[i] for i in range(6))
-    # R (u, v, w) and T(phi, theta) (p, q, r), written out (no 3x3 matrices per case)
-    lin = [a * u + b * v + c * w for a, b, c in _rotation_rows(phi, theta, psi)]
-    return jnp.stack([*lin, p + (sf * q + cf * r) * st / ct, cf * q - sf * r, (sf * q + cf * r) / ct])
+    trig = (jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta), jnp.cos(psi), jnp.sin(psi))
+    return jnp.stack(_kinematics(trig, tuple(nu[i] for i in range(6))))
+
+
+def _propeller(n_rpm: Array, U: Array, kT2, kT1, kQ2, kQ1) -> tuple[Array, Array]:
+    """``X = |n| (kT2 n + [n > 0] kT1 U)``, ``K = |n| (kQ2 n + [n > 0] kQ1 U)``, ``n = n_rpm / 60``."""
+    n = n_rpm * (1 / 60)
+    an = jnp.abs(n)
+    fwd = n > 0
+    return an * (kT2 * n + jnp.where(fwd, kT1 * U, 0.0)), an * (kQ2 * n + jnp.where(fwd, kQ1 * U, 0.0))
+
+
+def _propeller_coefficients(p: Remus100Params) -> tuple:
+    """:func:`_propeller`'s ``(kT2, kT1, kQ2, kQ1)`` (before thrust deduction and torque scale)."""
+    slope_T = (p.KT_max - p.KT_0) / p.Ja_max
+    slope_Q = (p.KQ_max - p.KQ_0) / p.Ja_max
+    d4, d5 = p.rho * p.D_prop**4, p.rho * p.D_prop**5
+    return d4 * p.KT_0, d4 * slope_T * p.wake / p.D_prop, d5 * p.KQ_0, d5 * slope_Q * p.wake / p.D_prop
 
 
 def propeller(n_rpm: Array, U: Array, params: Remus100Params) -> tuple[Array, Array]:
@@ -318,16 +407,27 @@ def propeller(n_rpm: Array, U: Array, params: Remus100Params) -> tuple[Array, Ar
     Returns:
         ``(X_prop, K_prop)`` before thrust deduction and the torque scale, shaped like ``n_rpm``.
     """
-    p = params
-    n = n_rpm / 60
-    Va = p.wake * U
-    an = jnp.abs(n)
-    slope_T = (p.KT_max - p.KT_0) / p.Ja_max
-    slope_Q = (p.KQ_max - p.KQ_0) / p.Ja_max
-    fwd = n > 0
-    X = p.rho * p.D_prop**4 * (p.KT_0 * an * n + jnp.where(fwd, slope_T * (Va / p.D_prop) * an, 0.0))
-    K = p.rho * p.D_prop**5 * (p.KQ_0 * an * n + jnp.where(fwd, slope_Q * (Va / p.D_prop) * an, 0.0))
-    return X, K
+    return _propeller(n_rpm, U, *_propeller_coefficients(params))
+
+
+def _lift_drag_coefficients(p: Remus100Params, dv: Derived) -> tuple:
+    """:func:`_lift_drag`'s ``(C_L / alpha, C_D0, 1 / (pi e AR), rho S / 2)``."""
+    AR = p.diam**2 / dv.S
+    return (
+        math.pi * AR / (1 + (1 + (AR / 2) ** 2) ** 0.5),
+        dv.CD_0,
+        1 / (math.pi * p.oswald * AR),
+        0.5 * p.rho * dv.S,
+    )
+
+
+def _lift_drag(alpha, ca, sa, U_r_sq, cL, CD_0, kD, qS) -> tuple[Array, Array]:
+    """:func:`lift_drag` from ``alpha``, its cosine and sine, and :func:`_lift_drag_coefficients`."""
+    CL = cL * alpha
+    CD = CD_0 + kD * (CL * CL)
+    q = qS * U_r_sq
+    F_drag, F_lift = q * CD, q * CL
+    return sa * F_lift - ca * F_drag, -(sa * F_drag + ca * F_lift)
 
 
 def lift_drag(alpha: Array, U_r_sq: Array, params: Remus100Params, dv: Derived) -> tuple[Array, Array]:
@@ -340,24 +440,48 @@ def lift_drag(alpha: Array, U_r_sq: Array, params: Remus100Params, dv: Derived) 
     Returns:
         ``(X, Z)`` [N].
     """
-    AR = params.diam**2 / dv.S
-    CL = math.pi * AR / (1 + jnp.sqrt(1 + (AR / 2) ** 2)) * alpha
-    CD = dv.CD_0 + CL**2 / (math.pi * params.oswald * AR)
-    q = 0.5 * params.rho * U_r_sq * dv.S
-    F_drag, F_lift = q * CD, q * CL
-    ca, sa = jnp.cos(alpha), jnp.sin(alpha)
-    return -ca * F_drag + sa * F_lift, -sa * F_drag - ca * F_lift
+    coef = _lift_drag_coefficients(params, dv)
+    return _lift_drag(alpha, jnp.cos(alpha), jnp.sin(alpha), U_r_sq, *coef)
 
 
-def cross_flow(v_r: Array, r: Array, params: Remus100Params) -> tuple[Array, Array]:
-    """Cross-flow drag by strip theory (his ``crossFlowDrag`` with ``B = T = diam``), sway [N] and yaw [N m].
+def _strip_sums(v: Array, r: Array, h, k) -> tuple[Array, Array]:
+    """``k sum_i h |s_i| s_i`` and ``k sum_i h x_i |s_i| s_i``, ``s_i = v + x_i r``, over the
+    ``2c + 1`` points ``x_i = (i - c) h``, ``i = 0..2c``, ``c = N_STRIPS / 2``, without the sum.
 
-    ``Y = -rho/2 T C_D2D dx sum_i |v_r + x_i r| (v_r + x_i r)``, ``N = -rho/2 T C_D2D dx sum_i x_i |.|(.)``
-    over the 21 points ``x_i = -L/2 + i dx``, ``i = 0..20``, ``dx = L/20`` (every point weighs ``dx``).
+    ``s_i`` is monotone in ``i``, so its sign changes at most once along the strips: ``s_i < 0``
+    exactly for the ``x_i < t = -v/r`` when ``r > 0`` (``s_i > 0`` for those when ``r < 0``).
+    With ``|s| s = sign(s) (v^2 + 2 v r x + r^2 x^2)``, the sums are ``v^2 S_0 + 2 v r S_1 +
+    r^2 S_2`` and ``v^2 S_1 + 2 v r S_2 + r^2 S_3``, ``S_k = sum_i sign(s_i) h x_i^k``. With ``j``
+    the number of ``x_i < t`` and ``b = j - c - 1 = clip(ceil(t/h) - 1, -c - 1, c)``, Faulhaber's
+    sums give, ``sigma = sign(r)``, ``P = b (b + 1)``:
+    ``S_0 = -sigma h (2b + 1)``, ``S_1 = sigma h^2 (c(c + 1) - P)``, ``S_2 = -sigma h^3 P (2b + 1)/3``,
+    ``S_3 = sigma h^4 (c^2 (c + 1)^2 - P^2) / 2``: integers (exact in floating point) times
+    ``sigma h^(k+1)``. At ``r = 0`` every ``s_i = v``: ``sigma = sign(v)``, ``b = -c - 1``.
 
-    Returns:
-        ``(Y, N)``.
+    Exact to rounding: a point within rounding of ``t`` may take the wrong sign, and changes the
+    sums by ``2 h s_i^2`` with ``s_i`` itself at rounding level. ``b`` and ``sigma`` are
+    piecewise constant (zero gradient), so the gradient is that of the polynomial, finite
+    everywhere (at ``v = r = 0`` too) and equal to the strip sum's ``2 h |s_i|`` terms.
     """
+    c = N_STRIPS // 2
+    zero_r = r == 0
+    t = jax.lax.stop_gradient(-v / jnp.where(zero_r, 1.0, r))
+    b = jnp.where(zero_r, -c - 1.0, jnp.clip(jnp.ceil(t * (1 / h)) - 1.0, -c - 1.0, float(c)))
+    sigma = jnp.sign(jnp.where(zero_r, v, r))
+    P = b * (b + 1.0)
+    e = 2.0 * b + 1.0
+    Q = c * (c + 1.0) - P
+    Pe = P * e
+    R4 = (c * (c + 1.0)) ** 2 - P * P
+    vv, vr, rr = v * v, v * r, r * r
+    kh1, kh2, kh3, kh4 = k * h, k * h**2, k * h**3, k * h**4
+    Y = (-kh1) * (vv * e) + (2 * kh2) * (vr * Q) - (kh3 / 3) * (rr * Pe)
+    N = kh2 * (vv * Q) - (2 * kh3 / 3) * (vr * Pe) + (kh4 / 2) * (rr * R4)
+    return sigma * Y, sigma * N
+
+
+def _cross_flow_strips(v_r: Array, r: Array, params: Remus100Params) -> tuple[Array, Array]:
+    """:func:`cross_flow` as his loop has it, the sum over the 21 points (the reference of the tests)."""
     dx = params.L / N_STRIPS
     x = -params.L / 2 + dx * jnp.arange(N_STRIPS + 1)
     x = jnp.reshape(x, x.shape + (1,) * jnp.ndim(v_r + r))  # (the strips first: batches trail)
@@ -367,21 +491,149 @@ def cross_flow(v_r: Array, r: Array, params: Remus100Params) -> tuple[Array, Arr
     return k * jnp.sum(ucf, axis=0), k * jnp.sum(x * ucf, axis=0)
 
 
+def cross_flow(v_r: Array, r: Array, params: Remus100Params) -> tuple[Array, Array]:
+    """Cross-flow drag by strip theory (his ``crossFlowDrag`` with ``B = T = diam``), sway [N] and yaw [N m].
+
+    ``Y = -rho/2 T C_D2D dx sum_i |v_r + x_i r| (v_r + x_i r)``, ``N = -rho/2 T C_D2D dx sum_i x_i |.|(.)``
+    over the 21 points ``x_i = -L/2 + i dx``, ``i = 0..20``, ``dx = L/20`` (every point weighs ``dx``),
+    evaluated without the sum: ``v + x r`` changes sign at most once along the strips, and each
+    side's sum is a polynomial in ``v_r, r`` (:func:`_strip_sums`; exact to rounding).
+
+    Returns:
+        ``(Y, N)``.
+    """
+    v, r = jnp.asarray(v_r), jnp.asarray(r)
+    return _strip_sums(v, r, params.L / N_STRIPS, -0.5 * params.rho * params.diam * params.cd_2d)
+
+
+def _restoring(trig: tuple, W_B, xw, yw, zw) -> tuple:
+    """:func:`restoring` from ``(cos phi, sin phi, cos theta, sin theta)``, ``W - B`` and the
+    moments ``x_g W - x_b B`` etc.; the terms with a known zero coefficient left out."""
+    cf, sf, ct, st = trig[:4]
+    ctf, cts = ct * cf, ct * sf
+    return (
+        _dot([W_B], [st]),
+        _dot([-W_B], [cts]),
+        _dot([-W_B], [ctf]),
+        _dot([-yw, zw], [ctf, cts]),
+        _dot([zw, xw], [st, ctf]),
+        _dot([-xw, -yw], [cts, st]),
+    )
+
+
+def _moments(p: Remus100Params, dv: Derived) -> tuple:
+    W, B = dv.W, dv.B
+    return W - B, p.x_g * W - p.x_b * B, p.y_g * W - p.y_b * B, p.z_g * W - p.z_b * B
+
+
 def restoring(phi: Array, theta: Array, params: Remus100Params, dv: Derived) -> Array:
     """Restoring forces about the CO, Fossen 2021 Ch. 4 (his ``gvect``), shape (6,) [N, N m]."""
-    W, B, p = dv.W, dv.B, params
-    st, ct, sf, cf = jnp.sin(theta), jnp.cos(theta), jnp.sin(phi), jnp.cos(phi)
-    xw, yw, zw = p.x_g * W - p.x_b * B, p.y_g * W - p.y_b * B, p.z_g * W - p.z_b * B
-    return jnp.stack(
-        [
-            (W - B) * st,
-            -(W - B) * ct * sf,
-            -(W - B) * ct * cf,
-            -yw * ct * cf + zw * ct * sf,
-            zw * st + xw * ct * cf,
-            -xw * ct * sf - yw * st,
-        ]
+    trig = (jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta))
+    return _stack((*_restoring(trig, *_moments(params, dv)), jnp.zeros_like(trig[0])))[:6]
+
+
+class _Constants(NamedTuple):
+    """What :func:`vector_field` multiplies by: Python floats when the parameters are known at
+    trace time (the zeros of ``M``, ``M^-1`` and the moments then drop out of the sums), traced
+    scalars otherwise (a ``vmap`` over the parameters)."""
+
+    M: tuple  # sym(M), 6 rows of 6
+    M_RB1: tuple  # rows 0..2 of sym(M_RB): C's zeroed C_A entries keep their C_RB part
+    M_inv: tuple  # M^-1, 6 rows of 6
+    D_lin: tuple  # (6,)
+    fade: Array
+    prop: tuple  # _propeller's coefficients, (1 - t) on thrust and the torque scale included
+    lift: tuple  # _lift_drag's
+    strips: tuple  # (h, k) of _strip_sums
+    moments: tuple  # (W - B, x W - x B, y W - y B, z W - z B)
+    fins: tuple  # (-rho/2 A CL_r, -rho/2 A CL_s, x_fin)
+    limits: tuple  # (delta_max_r, delta_max_s, n_max)
+    lags: tuple  # (T_delta, T_n)
+
+
+def _block_inverse(M: np.ndarray) -> np.ndarray:
+    """``M^-1`` in float64, block by block over the connected components of ``M``'s nonzeros (the
+    structural zeros of ``M^-1`` stay exact zeros)."""
+    n = M.shape[0]
+    comp = list(range(n))
+
+    def root(i):
+        while comp[i] != i:
+            i = comp[i]
+        return i
+
+    for i in range(n):
+        for j in range(n):
+            if M[i, j] != 0.0 or M[j, i] != 0.0:
+                comp[root(i)] = root(j)
+    out = np.zeros_like(M)
+    for r in {root(i) for i in range(n)}:
+        idx = [i for i in range(n) if root(i) == r]
+        out[np.ix_(idx, idx)] = np.linalg.inv(M[np.ix_(idx, idx)])
+    return out
+
+
+def _inverse(M) -> tuple:
+    """``M^-1`` of a symmetric positive-definite 6x6 by Gauss-Jordan elimination written out on
+    its entries (no pivoting needed): scalar arithmetic, which XLA folds when the entries are
+    constants of the trace, and which a ``vmap`` over the parameters batches.
+
+    Returns:
+        6 rows of 6 entries.
+    """
+    n = len(M)
+    A = [[M[i, j] for j in range(n)] + [1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+    for col in range(n):
+        inv_p = 1.0 / A[col][col]
+        A[col] = [a * inv_p for a in A[col]]
+        for i in range(n):
+            if i != col:
+                f = A[i][col]
+                A[i] = [a - f * b for a, b in zip(A[i], A[col], strict=True)]
+    return tuple(tuple(row[n:]) for row in A)
+
+
+def _build_constants(p: Remus100Params, dv: Derived, inverse, entry) -> _Constants:
+    Ms, MRBs = 0.5 * (dv.M + dv.M.T), 0.5 * (dv.MRB + dv.MRB.T)
+    Minv = inverse(dv.M)
+
+    def rows(A, k=6):
+        return tuple(tuple(entry(A[i][j]) for j in range(6)) for i in range(k))
+
+    kT2, kT1, kQ2, kQ1 = _propeller_coefficients(p)
+    t, ks = 1 - p.t_prop, p.K_prop_scale
+    A_fin = 2 * p.S_fin
+    return _Constants(
+        M=rows(Ms),
+        M_RB1=rows(MRBs, 3),
+        M_inv=rows(Minv),
+        D_lin=tuple(entry(dv.D_lin[i]) for i in range(6)),
+        fade=entry(p.fade),
+        prop=tuple(entry(x) for x in (t * kT2, t * kT1, ks * kQ2, ks * kQ1)),
+        lift=tuple(entry(x) for x in _lift_drag_coefficients(p, dv)),
+        strips=(entry(p.L / N_STRIPS), entry(-0.5 * p.rho * p.diam * p.cd_2d)),
+        moments=tuple(entry(x) for x in _moments(p, dv)),
+        fins=tuple(
+            entry(x)
+            for x in (-0.5 * p.rho * A_fin * p.CL_delta_r, -0.5 * p.rho * A_fin * p.CL_delta_s, -p.L / 2)
+        ),
+        limits=tuple(entry(x) for x in (p.delta_max_r, p.delta_max_s, p.n_max)),
+        lags=(entry(p.T_delta), entry(p.T_n)),
     )
+
+
+@functools.lru_cache(maxsize=16)
+def _known_constants(values: tuple) -> _Constants:
+    """:class:`_Constants` as Python floats, from float64 NumPy (``M^-1`` formed once, blockwise)."""
+    p = Remus100Params(*values)
+    return _build_constants(p, derived(p, np), lambda M: _block_inverse(np.asarray(M, np.float64)), float)
+
+
+def _constants(params: Remus100Params) -> _Constants:
+    leaves = tuple(params)
+    if not any(isinstance(v, jax.core.Tracer) for v in leaves) and all(np.ndim(v) == 0 for v in leaves):
+        return _known_constants(tuple(float(v) for v in leaves))
+    return _build_constants(params, derived(params), _inverse, lambda x: x)
 
 
 def vector_field(
@@ -400,6 +652,15 @@ def vector_field(
     ``n' = (n_c - sat(n)) / T_n`` [rad/s, rpm/s]: within the limits his Euler lag update exactly;
     beyond them his step also snaps the state back to the limit, which a vector field cannot.
 
+    Written componentwise, every operation elementwise over the batch (no matrix per case):
+    ``C(nu_r) nu_r`` as cross products of ``h = sym(M) nu_r`` (:func:`_coriolis_rows`; since ``C``
+    is linear in ``M``, ``C_RB + C_A`` is ``C(M)`` with the zeroed entries taken from ``M_RB``),
+    ``M^-1`` applied as sums of its entries, ``R v`` one elementary rotation at a time, the
+    current by angle addition, ``cos``/``sin`` of the angle of attack as ``(u_r, w_r)/|(u_r, w_r)|``,
+    and the strip sum in closed form (:func:`cross_flow`). With parameters known at trace time,
+    ``M^-1`` is formed once in float64 and the products with zero entries are left out. Exact to
+    rounding against the matrix forms.
+
     Args:
         state: ``(x, y, z, phi, theta, psi, u, v, w, p, q, r, delta_r, delta_s, n)``, shape (15,)
             (or ``(15, *batch)``: a batch on the trailing axes, state-major).
@@ -411,63 +672,72 @@ def vector_field(
     Returns:
         ``d state / dt``, shape (15,) (or ``(15, *batch)``).
     """
-    p = params
-    dv = derived(p)
-    eta, nu = state[0:6], state[6:12]
+    k = _constants(params)
+    phi, theta, psi, u, v, w, p, q, r = (state[i] for i in range(3, 12))
     V_c, beta_c = current[0], current[1]
-    psi, r = eta[5], nu[5]
-    u_c = V_c * jnp.cos(beta_c - psi)
-    v_c = V_c * jnp.sin(beta_c - psi)
-    zero = jnp.zeros_like(u_c)
-    nu_c = jnp.stack([u_c, v_c, zero, zero, zero, zero])
-    dnu_c = jnp.stack([r * v_c, -r * u_c, zero, zero, zero, zero])
-    nu_r = nu - nu_c
-    u_r, v_r, w_r = nu_r[0], nu_r[1], nu_r[2]
+    trig = (jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta), jnp.cos(psi), jnp.sin(psi))
+    cp, sp = trig[4], trig[5]
+    cb, sb = jnp.cos(beta_c), jnp.sin(beta_c)
+    u_c = V_c * (cb * cp + sb * sp)  # V_c cos(beta_c - psi)
+    v_c = V_c * (sb * cp - cb * sp)  # V_c sin(beta_c - psi)
+    u_r, v_r, w_r = u - u_c, v - v_c, w
+    nu_r = (u_r, v_r, w_r, p, q, r)
+    U = _safe_norm(u * u + v * v + w * w)
+    U_rh_sq = u_r * u_r + v_r * v_r
+    U_rv_sq = u_r * u_r + w_r * w_r
+    U_r_sq = U_rh_sq + w_r * w_r
     alpha = _safe_atan2(w_r, u_r)
-    U = _safe_norm(nu[0] ** 2 + nu[1] ** 2 + nu[2] ** 2)
-    U_r_sq = u_r**2 + v_r**2 + w_r**2
-    U_r = _safe_norm(U_r_sq)
+    ca, sa = _cos_sin_atan2(w_r, u_r)
 
-    delta_r = jnp.clip(state[12], -p.delta_max_r, p.delta_max_r)
-    delta_s = jnp.clip(state[13], -p.delta_max_s, p.delta_max_s)
-    n = jnp.clip(state[14], -p.n_max, p.n_max)
+    lim_r, lim_s, n_max = k.limits
+    delta_r = jnp.clip(state[12], -lim_r, lim_r)
+    delta_s = jnp.clip(state[13], -lim_s, lim_s)
+    n = jnp.clip(state[14], -n_max, n_max)
 
-    X_prop, K_prop = propeller(n, U, p)
-
-    C_nu = coriolis_force(dv.MRB, nu_r) + coriolis_force(dv.MA, nu_r, CA_ZEROED)
-    fade = jnp.exp(-p.fade * U_r)
-    one = jnp.ones_like(fade)
-    D_diag = jnp.reshape(dv.D_lin, (6,) + (1,) * fade.ndim) * jnp.stack([fade, fade, one, one, one, one])
-
-    X_ld, Z_ld = lift_drag(alpha, U_r_sq, p, dv)
-    Y_cf, N_cf = cross_flow(v_r, nu_r[5], p)
-    g = restoring(eta[3], eta[4], p, dv)
-
-    U_rh_sq = u_r**2 + v_r**2
-    U_rv_sq = u_r**2 + w_r**2
-    A_fin = 2 * p.S_fin
-    Y_r = -0.5 * p.rho * U_rh_sq * A_fin * p.CL_delta_r * delta_r
-    Z_s = -0.5 * p.rho * U_rv_sq * A_fin * p.CL_delta_s * delta_s
-    X_r = Y_r * delta_r
-    X_s = Z_s * delta_s
-    x_fin = -p.L / 2
-    tau = jnp.stack(
-        [
-            (1 - p.t_prop) * X_prop + X_r + X_s + X_ld,
-            Y_r + Y_cf,
-            Z_s + Z_ld,
-            p.K_prop_scale * K_prop,
-            -x_fin * Z_s,
-            x_fin * Y_r + N_cf,
-        ]
+    X_prop, K_prop = _propeller(n, U, *k.prop)
+    X_ld, Z_ld = _lift_drag(alpha, ca, sa, U_r_sq, *k.lift)
+    Y_cf, N_cf = _strip_sums(v_r, r, *k.strips)
+    kr, ks, x_fin = k.fins
+    Y_r = kr * U_rh_sq * delta_r
+    Z_s = ks * U_rv_sq * delta_s
+    tau = (
+        X_prop + Y_r * delta_r + Z_s * delta_s + X_ld,
+        Y_r + Y_cf,
+        Z_s + Z_ld,
+        K_prop,
+        (-x_fin) * Z_s,
+        x_fin * Y_r + N_cf,
     )
-    tau_sum = tau - C_nu - D_diag * nu_r - g
-    nu_dot = dnu_c + jnp.linalg.solve(dv.M, tau_sum)
 
-    act_dot = jnp.stack(
-        [(command[0] - delta_r) / p.T_delta, (command[1] - delta_s) / p.T_delta, (command[2] - n) / p.T_n]
+    h = [_dot(k.M[i], nu_r) for i in range(6)]
+    h_rb1 = [_dot(k.M_RB1[i], nu_r) for i in range(3)]
+    C_nu = _coriolis_rows(h, nu_r, CA_ZEROED, h_rb1)
+    fade = jnp.exp(-k.fade * _safe_norm(U_r_sq))
+    d = k.D_lin
+    damp = (d[0] * fade * u_r, d[1] * fade * v_r, d[2] * w_r, d[3] * p, d[4] * q, d[5] * r)
+    g = _restoring(trig, *k.moments)
+    f = [_dot([1.0, -1.0, -1.0, -1.0], [tau[i], C_nu[i], damp[i], g[i]]) for i in range(6)]
+    acc = [_dot(k.M_inv[i], f) for i in range(6)]
+    acc[0] = _sum(acc[0], r * v_c)
+    acc[1] = _sum(acc[1], -(r * u_c))
+
+    T_delta, T_n = k.lags
+    act = (
+        (command[0] - delta_r) * (1 / T_delta),
+        (command[1] - delta_s) * (1 / T_delta),
+        (command[2] - n) * (1 / T_n),
     )
-    return jnp.concatenate([kinematics(eta, nu), nu_dot, act_dot])
+    return _stack((*_kinematics(trig, (u, v, w, p, q, r)), *acc, *act))
+
+
+def _stack(rows) -> Array:
+    """The components as one array, rows first; a row that is a known 0 (a Python float) as zeros."""
+    arrays = [o for o in rows if not isinstance(o, float)]
+    shape = jnp.broadcast_shapes(*(jnp.shape(o) for o in arrays))
+    dtype = jnp.result_type(*arrays)
+    return jnp.stack(
+        [jnp.full(shape, o, dtype) if isinstance(o, float) else jnp.broadcast_to(o, shape) for o in rows]
+    )
 
 
 def mass_matrix(params: Remus100Params = Remus100Params()) -> Array:
