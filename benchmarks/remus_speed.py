@@ -10,11 +10,14 @@ What is timed (each a trajectory-step: one case advanced by one step of its inte
   and the depth autopilot, REMUS 100 in 6-DOF, the reference and the metrics), RK4 at dt 0.02 s,
   float32 and float64, one chunk of all cases. Run twice; the second run is timed (its kernel is
   already compiled), the first run's extra time is reported as ``compile_s``.
-- ``jax-plant``: the plant alone, ``jit(vmap)`` of ``remus100.vector_field`` under an RK4
-  ``lax.scan`` at fixed commands: the like-for-like of the NumPy batch, and what the loop's
-  controller and metrics cost on top. With ``--experiments``, the same with the 6x6 mass matrix
-  inverted once (``M^-1 @`` instead of ``jnp.linalg.solve(M, .)`` per stage; M is constant), for
-  the plant and for the engine, by a substitution local to this process (auvjax is not edited).
+- ``jax-plant``: the plant alone, ``remus100.vector_field`` on the whole batch state-major
+  (``(15, N)``, as the engine hands it over) under an RK4 ``lax.scan`` at fixed commands, jitted:
+  the like-for-like of the NumPy batch, and what the loop's controller and metrics cost on top.
+  With ``--experiments`` (and ``--baseline REV``), the same for ``remus100.py`` as it was at git
+  revision ``REV`` and for the NumPy peer's forms traced by JAX (``fused``), by a substitution
+  local to this process; and the engine with the baseline plant, and with the plant's parameters
+  known at trace time (``known``: ``Actuated.rhs`` turns them into arrays of the run's dtype,
+  which makes them traced values; the substitution hands the plant its Python floats instead).
 - ``numpy-batch``: ``tests/numpy_remus.py``'s vectorised vector field under RK4, same dt, same
   number of cases, fixed commands, float64.
 - ``pvs``: PythonVehicleSimulator's ``remus100.dynamics`` and ``gnc.attitudeEuler`` in a Python
@@ -26,10 +29,12 @@ What is timed (each a trajectory-step: one case advanced by one step of its inte
 
 Per core: unless ``--all-cores``, the process pins itself to one CPU before JAX or NumPy start
 (``sched_setaffinity``) and JAX gets one host device (``--xla_force_host_platform_device_count=1``),
-so every figure is one core's. Ratios are against the faster of the PVS step-input loop's two
-timings in the same run (at its start and at its end). The engine's figures for each dtype run in a
-child process of their own (float32 then float64 through the engine in one process fails to lower;
-docs/remus_speed.md). Figures and their reading: docs/remus_speed.md.
+so every figure is one core's. Each figure is timed by the wall clock and by the process's CPU
+time (``time.process_time``): on a shared machine the second is the steadier. Ratios are against
+the faster of the PVS step-input loop's two timings in the same run (at its start and at its end),
+by each clock. The engine's figures for each dtype run in a child process of their own (float32
+then float64 through the engine in one process failed to lower once; docs/remus_speed.md).
+Figures and their reading: docs/remus_speed.md.
 """
 
 from __future__ import annotations
@@ -49,7 +54,8 @@ ap.add_argument("--numpy-steps", type=int, default=25, help="RK4 steps of the Nu
 ap.add_argument("--pvs-steps", type=int, default=20000, help="steps of PVS's loop")
 ap.add_argument("--pvs-simulate-steps", type=int, default=3000, help="steps of PVS's own simulate()")
 ap.add_argument("--repeats", type=int, default=2, help="timed repeats per engine/plant figure (best kept)")
-ap.add_argument("--experiments", action="store_true", help="also time the M^-1 and fused variants")
+ap.add_argument("--experiments", action="store_true", help="also time the baseline, fused and known variants")
+ap.add_argument("--baseline", default=None, help="git revision whose remus100.py is the baseline variant")
 ap.add_argument("--all-cores", action="store_true", help="do not pin to one core (figures then per process)")
 ap.add_argument("--engine-only", action="store_true", help=argparse.SUPPRESS)  # the per-dtype child
 args = ap.parse_args()
@@ -102,48 +108,47 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+def _git_state() -> dict:
+    """The commit timed and the files changed beside it (the working tree is what runs)."""
+
+    def git(*a):
+        return subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True, text=True).stdout.strip()
+
+    return {
+        "head": git("rev-parse", "--short", "HEAD"),
+        "changed": git("status", "--porcelain", "-uno").splitlines(),
+    }
+
+
 def best(f, repeats):
-    """The shortest of ``repeats`` wall times of ``f()`` [s]."""
-    out = math.inf
+    """The shortest of ``repeats`` wall times and of their CPU times (this process) of ``f()`` [s]."""
+    wall = cpu = math.inf
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         f()
-        out = min(out, time.perf_counter() - t)
-    return out
+        wall, cpu = min(wall, time.perf_counter() - t), min(cpu, time.process_time() - c)
+    return wall, cpu
 
 
 # ---------------------------------------------------------------------------------------------
-# the precomputed-inverse experiment: remus100's module sees a jnp whose linalg.solve(M, b) is
-# M^-1 b with M^-1 formed once, in float64, from the plant's constant parameters (inside a jit the
-# mass matrix is a traced value, so it cannot be inverted at trace time from the argument), written
-# as 36 scalar-times-vector terms that XLA fuses with the rest of the field (a dot would not fuse)
+# variants, substituted in this process only (auvjax is not edited)
 
 
-def _inverse_mass() -> np.ndarray:
-    with jax.enable_x64(True):
-        return np.linalg.inv(np.asarray(remus100.mass_matrix(actuated.REMUS100.params), np.float64))
+def _baseline_module():
+    """``auvjax/systems/remus100.py`` as it was at ``--baseline`` (git), loaded beside the current one."""
+    src = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{args.baseline}:auvjax/systems/remus100.py"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    mod = types.ModuleType("auvjax.systems._remus100_baseline")
+    mod.__package__ = "auvjax.systems"
+    exec(compile(src, f"remus100.py@{args.baseline}", "exec"), mod.__dict__)  # noqa: S102
+    return mod
 
 
-M_INV = _inverse_mass()
-
-
-class _Linalg:
-    def __getattr__(self, name):
-        return getattr(jnp.linalg, name)
-
-    @staticmethod
-    def solve(a, b):
-        assert a.shape == (6, 6) and b.shape == (6,), "only the 6-DOF mass matrix is substituted"
-        return jnp.stack(
-            [sum(M_INV[i, j].astype(b.dtype) * b[j] for j in range(6) if M_INV[i, j] != 0) for i in range(6)]
-        )
-
-
-class _Jnp:
-    linalg = _Linalg()
-
-    def __getattr__(self, name):
-        return getattr(jnp, name)
+BASELINE = _baseline_module() if args.baseline else None
 
 
 def fused_field(state, command, current, params=None):
@@ -153,22 +158,34 @@ def fused_field(state, command, current, params=None):
     return numpy_remus.vector_field(state, command, current, xp=jnp)
 
 
-#: The variants timed: auvjax's field as it is; with M^-1 precomputed; the fused peer's forms.
-VARIANTS = ("auvjax", "minv", "fused")
+_FIELD = remus100.vector_field
+
+
+def known_field(state, command, current, params=None):
+    """auvjax's field with the plant's parameters as Python floats (known at trace time)."""
+    return _FIELD(state, command, current, actuated.REMUS100.params)
+
+
+#: auvjax's field as it is; as at --baseline; the NumPy peer's forms; with the parameters known.
+VARIANTS = ("auvjax", "baseline", "fused", "known")
+PLANT_VARIANTS = ("auvjax", "baseline", "fused")
+ENGINE_VARIANTS = ("auvjax", "baseline", "known")
+
+
+def _field_of(variant: str):
+    if variant == "baseline":
+        return BASELINE.vector_field
+    return {"auvjax": _FIELD, "fused": fused_field, "known": known_field}[variant]
 
 
 @contextlib.contextmanager
 def variant_of_remus(variant: str):
-    """remus100's module as ``variant`` for the duration (this process only; auvjax is not edited)."""
-    saved_jnp, saved_field = remus100.jnp, remus100.vector_field
-    if variant == "minv":
-        remus100.jnp = _Jnp()
-    elif variant == "fused":
-        remus100.vector_field = fused_field
+    """remus100's field as ``variant`` for the duration (this process only; auvjax is not edited)."""
+    remus100.vector_field = _field_of(variant)
     try:
         yield
     finally:
-        remus100.jnp, remus100.vector_field = saved_jnp, saved_field
+        remus100.vector_field = _FIELD
 
 
 def _suffix(variant: str) -> str:
@@ -229,7 +246,7 @@ def time_engine(law: str, n: int, dtype: str, variant: str = "auvjax") -> dict:
         def again():
             holder["r"] = auvjax.run(cases, {}, sim, system, chunk=n)
 
-        wall = best(again, args.repeats)
+        wall, cpu = best(again, args.repeats)
     table, info = holder["r"]
     steps = n * info.n_steps
     return {
@@ -241,17 +258,19 @@ def time_engine(law: str, n: int, dtype: str, variant: str = "auvjax") -> dict:
         "n_steps": info.n_steps,
         "devices": info.devices,
         "wall_s": wall,
+        "cpu_s": cpu,
         "compile_s": max(first - wall, 0.0),
         "steps_per_s": steps / wall,
+        "steps_per_cpu_s": steps / cpu,
         "finite_share": float(np.isfinite(table["final_pos_err"]).mean()),
         "median_final_pos_err_m": float(np.nanmedian(table["final_pos_err"])),
     }
 
 
-def plant_kernel(n_steps: int, fused: bool = False):
-    """RK4 over ``n_steps`` at fixed commands: rows of cases ``(N, 15)`` through ``vmap`` of auvjax's
-    field, or, ``fused``, components first ``(15, N)`` through the fused field."""
-    f = jax.vmap(remus100.vector_field) if not fused else fused_field
+def plant_kernel(n_steps: int, variant: str):
+    """RK4 over ``n_steps`` at fixed commands, the whole batch components first ``(15, N)``
+    through ``variant``'s field in one call per stage (as the engine calls it)."""
+    f = _field_of(variant)
 
     def run(s, c, v, dt):
         def step(x, _):
@@ -268,13 +287,11 @@ def plant_kernel(n_steps: int, fused: bool = False):
 
 def time_plant(n: int, dtype: str, variant: str = "auvjax") -> dict:
     n_steps = int(round(args.t_final / DT))
-    fused = variant == "fused"
     ctx = jax.enable_x64(True) if dtype == "float64" else contextlib.nullcontext()
-    with ctx, variant_of_remus("minv" if variant == "minv" else "auvjax"):
-        rows = [jnp.asarray(a, dtype) for a in plant_cases(n)]
-        s, c, v = [a.T for a in rows] if fused else rows
+    with ctx:
+        s, c, v = [jnp.asarray(a.T, dtype) for a in plant_cases(n)]
         dt = jnp.asarray(DT, dtype)
-        run = plant_kernel(n_steps, fused)
+        run = plant_kernel(n_steps, variant)
         t = time.perf_counter()
         compiled = run.lower(s, c, v, dt).compile()
         compile_s = time.perf_counter() - t
@@ -288,20 +305,25 @@ def time_plant(n: int, dtype: str, variant: str = "auvjax") -> dict:
         out = compiled(s, c, v, dt)
         out.block_until_ready()
         assert bool(jnp.isfinite(out).all()), "the plant went non-finite"
-        wall = best(lambda: compiled(s, c, v, dt).block_until_ready(), args.repeats)
-        final = np.asarray(out.T if fused else out, np.float64)
+        wall, cpu = best(lambda: compiled(s, c, v, dt).block_until_ready(), args.repeats)
+        final = np.asarray(out.T, np.float64)
     per = n * n_steps
+    what = {
+        "auvjax": "remus100.vector_field",
+        "baseline": f"remus100.vector_field at {args.baseline}",
+        "fused": "tests/numpy_remus.py's forms under jax.jit",
+    }[variant]
     row = {
         "kind": "jax-plant" + _suffix(variant),
-        "system": "remus100.vector_field, vmapped, fixed commands"
-        if not fused
-        else "tests/numpy_remus.py's forms under jax.jit, components first, fixed commands",
+        "system": what + ", the batch components first, fixed commands",
         "dtype": dtype,
         "cases": n,
         "n_steps": n_steps,
         "wall_s": wall,
+        "cpu_s": cpu,
         "compile_s": compile_s,
         "steps_per_s": per / wall,
+        "steps_per_cpu_s": per / cpu,
         # XLA's cost model counts the scan's body once: per case, that is one RK4 step's count
         "xla_flops_per_step": flops / n if math.isfinite(flops) else None,
         "xla_transcendentals_per_step": transcendentals / n if math.isfinite(transcendentals) else None,
@@ -312,6 +334,7 @@ def time_plant(n: int, dtype: str, variant: str = "auvjax") -> dict:
         scale = np.abs(ref).max(axis=0, keepdims=True)
         floor = np.maximum(1e-6 * scale, 1e-12)  # components that stay zero: absolute
         row["max_rel_diff_vs_auvjax"] = float((np.abs(final - ref) / np.maximum(np.abs(ref), floor)).max())
+        row["max_diff_over_scale_vs_auvjax"] = float((np.abs(final - ref) / np.maximum(scale, 1e-300)).max())
     return row
 
 
@@ -327,7 +350,7 @@ def time_numpy(n: int) -> dict:
     def go():
         out["s"] = numpy_remus.rk4(s, c, v, DT, args.numpy_steps)
 
-    wall = best(go, args.repeats)
+    wall, cpu = best(go, args.repeats)
     assert np.isfinite(out["s"]).all()
     return {
         "kind": "numpy-batch",
@@ -336,7 +359,9 @@ def time_numpy(n: int) -> dict:
         "cases": n,
         "n_steps": args.numpy_steps,
         "wall_s": wall,
+        "cpu_s": cpu,
         "steps_per_s": n * args.numpy_steps / wall,
+        "steps_per_cpu_s": n * args.numpy_steps / cpu,
     }
 
 
@@ -382,7 +407,7 @@ def time_pvs(path: str, end: bool = False) -> list[dict]:
         nu = veh.nu.copy()
         u_actual = veh.u_actual.copy()
         n_steps = args.pvs_steps
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for i in range(n_steps):
             t = i * DT
             if mode == "stepInput":
@@ -391,7 +416,7 @@ def time_pvs(path: str, end: bool = False) -> list[dict]:
                 u_control = veh.depthHeadingAutopilot(eta, nu, DT)
             nu, u_actual = veh.dynamics(eta, nu, u_actual, u_control, DT)
             eta = gnc.attitudeEuler(eta, nu, DT)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         assert np.isfinite(eta).all() and np.isfinite(nu).all()
         rows.append(
             {
@@ -402,7 +427,9 @@ def time_pvs(path: str, end: bool = False) -> list[dict]:
                 "cases": 1,
                 "n_steps": n_steps,
                 "wall_s": wall,
+                "cpu_s": cpu,
                 "steps_per_s": n_steps / wall,
+                "steps_per_cpu_s": n_steps / cpu,
                 "pvs_commit": commit,
             }
         )
@@ -410,9 +437,9 @@ def time_pvs(path: str, end: bool = False) -> list[dict]:
         return rows
     veh = setups["stepInput"]()
     n_steps = args.pvs_simulate_steps
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     main_loop.simulate(n_steps, DT, veh)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     rows.append(
         {
             "kind": "pvs-simulate",
@@ -421,7 +448,9 @@ def time_pvs(path: str, end: bool = False) -> list[dict]:
             "cases": 1,
             "n_steps": n_steps + 1,
             "wall_s": wall,
+            "cpu_s": cpu,
             "steps_per_s": (n_steps + 1) / wall,
+            "steps_per_cpu_s": (n_steps + 1) / cpu,
             "pvs_commit": commit,
         }
     )
@@ -442,6 +471,9 @@ def main() -> None:
         "dt": DT,
         "t_final": args.t_final,
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "load_average_start": os.getloadavg(),
+        "git": _git_state(),
+        "baseline": args.baseline,
     }
     if not args.engine_only:
         print(json.dumps(meta, indent=1), flush=True)
@@ -452,15 +484,22 @@ def main() -> None:
         extra = f", compile {r['compile_s']:.1f} s" if "compile_s" in r else ""
         print(
             f"{r['kind']:<14} {r.get('law', ''):<6} {r['dtype']:<8} {r['cases']:>6} cases"
-            f" x {r['n_steps']:>5} steps: {r['steps_per_s']:>12,.0f} steps/s ({r['wall_s']:.2f} s{extra})",
+            f" x {r['n_steps']:>5} steps: {r['steps_per_s']:>12,.0f} steps/s ({r['wall_s']:.2f} s{extra}),"
+            f" {r['steps_per_cpu_s']:>12,.0f} per CPU-s",
             flush=True,
         )
 
-    variants = VARIANTS if args.experiments else VARIANTS[:1]
+    experiments = args.experiments
+    plant_variants = [v for v in PLANT_VARIANTS if experiments and (v != "baseline" or BASELINE)] or [
+        "auvjax"
+    ]
+    engine_variants = [v for v in ENGINE_VARIANTS if experiments and (v != "baseline" or BASELINE)] or [
+        "auvjax"
+    ]
     if args.engine_only:
         for k, law in enumerate(args.laws):  # the variants under the first law only
             for n in args.cases:
-                for variant in variants if k == 0 else VARIANTS[:1]:
+                for variant in engine_variants if k == 0 else ["auvjax"]:
                     note(time_engine(law, n, args.dtypes[0], variant))
         Path(args.out).write_text(json.dumps(rows) + "\n")
         return
@@ -473,7 +512,7 @@ def main() -> None:
         note(time_numpy(n))
     for dtype in args.dtypes:
         for n in args.cases:
-            for variant in variants:
+            for variant in plant_variants:
                 note(time_plant(n, dtype, variant))
     for dtype in args.dtypes:
         # one process per dtype: running Actuated through the engine in float32 and then in float64
@@ -483,6 +522,7 @@ def main() -> None:
             cmd = [sys.executable, __file__, "--engine-only", "--dtypes", dtype, "--out", str(out)]
             cmd += ["--cases", *map(str, args.cases), "--laws", *args.laws, "--t-final", str(args.t_final)]
             cmd += ["--repeats", str(args.repeats)] + (["--experiments"] if args.experiments else [])
+            cmd += ["--baseline", args.baseline] if args.baseline else []
             cmd += ["--all-cores"] if args.all_cores else []
             subprocess.run(cmd, check=True)
             rows.extend(json.loads(out.read_text()))
@@ -490,18 +530,24 @@ def main() -> None:
         for r in time_pvs(args.pvs, end=True):
             note(r)
 
-    pvs = [r["steps_per_s"] for r in rows if r["kind"] == "pvs-loop" and "stepInput" in r["system"]]
-    ref = max(pvs) if pvs else None  # the faster of the two step-input loops: the harder baseline
+    meta["load_average_end"] = os.getloadavg()
+    loops = [r for r in rows if r["kind"] == "pvs-loop" and "stepInput" in r["system"]]
+    # the faster of the two step-input loops: the harder baseline (by wall clock and by CPU time)
+    ref = max(r["steps_per_s"] for r in loops) if loops else None
+    ref_cpu = max(r["steps_per_cpu_s"] for r in loops) if loops else None
     meta["pvs_reference_steps_per_s"] = ref
+    meta["pvs_reference_steps_per_cpu_s"] = ref_cpu
     per_core = meta["cores_used"]
     for r in rows:
         r["steps_per_s_per_core"] = r["steps_per_s"] / (1 if r["cases"] == 1 else per_core)
         r["ratio_to_pvs"] = r["steps_per_s_per_core"] / ref if ref else None
+        r["ratio_to_pvs_cpu"] = r["steps_per_cpu_s"] / ref_cpu if ref_cpu and per_core == 1 else None
     if ref:
-        print("\nratio to PVS's step-input loop (per core):")
+        print("\nratio to PVS's step-input loop (per core; wall clock, CPU time):")
         for r in rows:
-            what = f"{r['kind']:<14} {r.get('law', ''):<6} {r['dtype']:<8} {r['cases']:>6}"
-            print(f"  {what}: {r['ratio_to_pvs']:8.1f}x")
+            what = f"{r['kind']:<16} {r.get('law', ''):<6} {r['dtype']:<8} {r['cases']:>6}"
+            cpu = f"{r['ratio_to_pvs_cpu']:8.1f}x" if r["ratio_to_pvs_cpu"] else ""
+            print(f"  {what}: {r['ratio_to_pvs']:8.1f}x {cpu}")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
