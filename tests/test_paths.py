@@ -84,12 +84,12 @@ def test_waypoint_corners_are_rounded_by_tangent_arcs():
 def test_cross_track_is_the_signed_offset_and_the_arc_length():
     path = paths.lawnmower(0.0, 0.0, 0.3, legs=3, leg_length=100.0, leg_spacing=30.0, turn_radius=10.0)
     p, s, (x, y, psi, _) = _dense(path, 4001)
-    e, s_near = paths.cross_track(p, x, y)
+    e, s_near, _ = paths.cross_track(p, x, y)
     assert float(jnp.abs(e).max()) < 1e-12 and float(jnp.abs(s_near - s).max()) < 1e-9
     for d in (2.0, -3.0):  # within the turns' radius of the path: the same point is the nearest
-        e, s_near = paths.cross_track(p, x - d * jnp.sin(psi), y + d * jnp.cos(psi))
+        e, s_near, _ = paths.cross_track(p, x - d * jnp.sin(psi), y + d * jnp.cos(psi))
         assert float(jnp.abs(e - d).max()) < 1e-11 and float(jnp.abs(s_near - s).max()) < 1e-9
-    e, _ = paths.cross_track(jnp.asarray(paths.line(0, 0, 0, 100)), jnp.array([-3.0]), jnp.array([4.0]))
+    e, _, _ = paths.cross_track(jnp.asarray(paths.line(0, 0, 0, 100)), jnp.array([-3.0]), jnp.array([4.0]))
     assert float(e[0]) == pytest.approx(5.0)  # before the start: the distance to it
 
 

@@ -25,6 +25,7 @@ from . import (
     falsify,
     iss,
     plants,
+    references,
     regions,
     report,
     reproduce,
@@ -51,6 +52,7 @@ COMMANDS = (
     tune,
     controllers,
     plants,
+    references,
 )
 
 

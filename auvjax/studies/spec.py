@@ -30,7 +30,7 @@ import pandas as pd
 from ..sim.cases import row_labels
 from ..sim.config import SimConfig
 from ..sim.integrate import METRIC_NAMES
-from ..systems import registry
+from ..systems import references, registry
 from ..systems.actuated import REFUSED as REFUSED_ON_ACTUATED
 from ..systems.actuated import ActuatedPlant, OnDesignModel
 from ..systems.base import System
@@ -48,8 +48,8 @@ PLANT = "plant"
 #: The grid axes whose values are names, not numbers: each chooses part of a case's System (the
 #: engine's text-valued columns, :mod:`auvjax.sim.cases`). ``plant`` and ``reference`` are next.
 CHOICES = (CONTROLLER, PLANT)
-TOP_KEYS = ("name", "description", "system", "sim", "base", "grid", "random", "plot")
-SYSTEM_KEYS = ("controller", "plant", "kernel")
+TOP_KEYS = ("name", "description", "system", "sim", "base", "grid", "random", "plot", "path")
+SYSTEM_KEYS = ("controller", "plant", "kernel", "reference")
 SIM_KEYS = (
     "t_final",
     "dt",
@@ -151,6 +151,8 @@ class SystemChoice:
     kernel: str = "auto"
     base_dir: str | tuple[str, ...] | None = None
     axes: tuple[str, ...] = ()
+    reference: str = "circle"  # the paper's, or a path (auvjax.systems.references)
+    points: tuple | None = None  # the [path] table's waypoints, for reference = "waypoints"
 
     @property
     def plant(self) -> str:
@@ -164,10 +166,11 @@ class SystemChoice:
         plants = {p: registry.resolve_plant(p, base) for p in self.plants}
         actuated = next((p for p in plants.values() if isinstance(p, ActuatedPlant)), None)
         out = {}
+        ref = references.resolve(self.reference, self.points)
         for c in self.controllers:
             ctrl = registry.resolve_controller(c, base)
             for pn, p in plants.items():
-                system = registry.system(ctrl, p, self.kernel)
+                system = registry.system(ctrl, p, self.kernel, ref)
                 if actuated is not None and not isinstance(p, ActuatedPlant):
                     system = OnDesignModel(system, actuated)
                 names = {CONTROLLER: c, PLANT: pn}
@@ -184,6 +187,9 @@ class SystemChoice:
         """What identifies the simulated code: names, and the source of the user's own modules."""
         base = registry.folders(self.base_dir)
         out = {"controllers": list(self.controllers), "plant": self.plant, "kernel": self.kernel}
+        if self.reference != "circle":
+            out["reference"] = self.reference
+            out["points"] = None if self.points is None else [list(p) for p in self.points]
         if len(self.plants) > 1:
             out["plants"] = list(self.plants)
         sources = {}
@@ -452,7 +458,7 @@ def _plot(i: int, value: Any, grid: tuple[GridAxis, ...]) -> Plot:
     )
 
 
-def _system(data: Any, grid_d: dict, base_dir: str | None) -> SystemChoice:
+def _system(data: Any, grid_d: dict, base_dir: str | None, path: Any = None) -> SystemChoice:
     d = table("[system]", data)
     unknown_keys("[system].", d, SYSTEM_KEYS)
     ctrl = d.get("controller", registry.yang_li.NAME)
@@ -485,8 +491,32 @@ def _system(data: Any, grid_d: dict, base_dir: str | None) -> SystemChoice:
             f"[system].kernel must be one of {', '.join(registry.KERNELS)}, got {kernel!r}"
             f"{did_you_mean(kernel, registry.KERNELS)}"
         )
+    reference = d.get("reference", "circle")
+    if reference not in references.REFERENCES:
+        raise InvalidInput(
+            f"[system].reference must be one of {', '.join(references.REFERENCES)}, got {reference!r}"
+            f"{did_you_mean(str(reference), tuple(references.REFERENCES))}"
+        )
+    points = None
+    if path is not None:
+        p = table("[path]", path)
+        unknown_keys("[path].", p, ("points",))
+        if "points" not in p:
+            raise InvalidInput("[path] needs points = [[x, y], ...] (the waypoints, relative to x_d0, y_d0)")
+        pts = p["points"]
+        ok = isinstance(pts, list) and all(
+            isinstance(q, list)
+            and len(q) == 2
+            and all(isinstance(c, int | float) and not isinstance(c, bool) for c in q)
+            for q in pts
+        )
+        if not ok or len(pts) < 2:
+            raise InvalidInput(
+                f"[path].points must be at least two [x, y] pairs of numbers, got {pts!r}"[:160]
+            )
+        points = tuple(tuple(float(c) for c in q) for q in pts)
     axes = tuple(k for k in grid_d if k in CHOICES)
-    choice = SystemChoice(tuple(controllers), tuple(plants), kernel, base_dir, axes)
+    choice = SystemChoice(tuple(controllers), tuple(plants), kernel, base_dir, axes, reference, points)
     choice.systems()  # resolve now: an unknown name or a path that does not import is refused here
     return choice
 
@@ -661,7 +691,9 @@ def parse(
         raise InvalidInput(f"description must be a string, got {description!r}")
     settings = _sim_section(data.get("sim", {}))
     grid_d = table("[grid]", data.get("grid", {}))
-    system = _system(data.get("system", {}), grid_d, None if base_dir is None else str(base_dir))
+    system = _system(
+        data.get("system", {}), grid_d, None if base_dir is None else str(base_dir), data.get("path")
+    )
     systems = system.systems()
     base = _base_section(data.get("base", {}), systems)
     for k in grid_d:  # an unknown name is refused by name before its values are read

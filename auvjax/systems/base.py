@@ -57,6 +57,28 @@ class Gauges(NamedTuple):
     rpm_limit: Array
 
 
+class Course(NamedTuple):
+    """What the metrics see of how a path is followed at one state (batch-shaped leaves; a
+    System whose reference is a path, :meth:`System.course`).
+
+    ``cross``: the signed cross-track error [m], the distance to the nearest point of the path
+    (positive to port of its direction); ``along``: the along-track error [m], the path's arc
+    length at that nearest point minus the reference's own (negative: behind it); ``on_leg``:
+    True where that nearest point is on a straight leg; ``after_turn``: True where it is on a
+    leg within ``turn_window`` metres of the turn before it (not on the first leg);
+    ``target_dist`` ``(..., n_targets)``: the distance [m] to each of the mission's targets in
+    order (the end of every leg, or every waypoint after the first); ``arrive``: the radius [m]
+    within which a target counts as reached.
+    """
+
+    cross: Array
+    along: Array
+    on_leg: Array
+    after_turn: Array
+    target_dist: Array
+    arrive: Array
+
+
 class Model(NamedTuple):
     """What a controller knows: the nominal vehicle and its estimate of the current."""
 
@@ -85,6 +107,8 @@ class Controller:
         restrict: ``(input, kind, why)``: inputs whose range this controller narrows.
         units: ``(gain, unit)`` pairs, for labels.
         doc: one line for listings.
+        follows: the references it can follow (``"circle"``: the paper's; ``"path"``: a line, a
+            lawnmower, waypoints; :mod:`auvjax.systems.references`). Default: both.
     """
 
     name: str
@@ -96,6 +120,7 @@ class Controller:
     restrict: tuple[tuple[str, str, str], ...] = ()
     units: tuple[tuple[str, str], ...] = ()
     doc: str = ""
+    follows: tuple[str, ...] = ("circle", "path")
 
     @property
     def gain_names(self) -> tuple[str, ...]:
@@ -246,6 +271,12 @@ class System(ABC):
         here. Default: both called."""
         dx, F = self.rhs(x, k, d)
         return dx, F, self.gauges(x, k, d)
+
+    def course(self, x: Any, k: Any) -> Course | None:
+        """What the metrics see of how a path is followed at ``x`` (:class:`Course`), or None: a
+        reference that is not a path (the paper's circle). None costs the time loop nothing and
+        the path metrics are NaN. Default: None."""
+        return None
 
     def extras(self, x: Any, k: Any) -> dict:
         """Channels a saved trajectory carries beside the 12-state loop (a 6-DOF plant's depth,

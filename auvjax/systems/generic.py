@@ -21,11 +21,11 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from . import inputs, model
-from .base import Controller, Model, Observation, Plant, System
+from . import inputs, model, paths, references
+from .base import Controller, Course, Model, Observation, Plant, System
 from .disturbance import Disturbance, Features, disturbance, drive, features, stress
 from .params import Array, Current, Inputs, Joint, Params, State, Vehicle
-from .schema import Schema
+from .schema import InvalidInput, Schema
 from .tracking import errors
 
 
@@ -85,6 +85,57 @@ class Coeffs(NamedTuple):
     F_r_max: Array
     dist: Disturbance
     drift: tuple  # the true mean current in {I}: V_C (cos beta_C, sin beta_C) [m/s]
+    route: Route | None = None  # a path reference's (None: the paper's circle)
+
+
+class Route(NamedTuple):
+    """A path reference's per-case constants: the path ``(..., n_seg, 5)``, the mission's targets
+    ``(..., n_targets, 2)``, the speed along it, the arrival radius and the turn window [m]."""
+
+    path: Array
+    goals: Array
+    u_d: Array
+    arrive: Array
+    window: Array
+
+
+def route_of(reference: references.Reference, columns: Mapping[str, Any], xp=np) -> Route:
+    """The :class:`Route` of a batch of cases (paths built on the host, :func:`references.build`)."""
+    path, goals, _ = references.build(reference, columns)
+    return Route(
+        xp.asarray(path),
+        xp.asarray(goals),
+        inputs.value(columns, "u_d", xp),
+        xp.asarray(columns.get("arrive_radius", references.ARRIVE.default), dtype=xp.float64),
+        xp.asarray(references.turn_window(reference, columns), dtype=xp.float64),
+    )
+
+
+def on_route(s, route: Route) -> State:
+    """The reference the controller sees at arc length ``s`` of a path: its point and tangent,
+    ``u_d``, ``v_d = 0`` and ``r_d = u_d kappa(s)``."""
+    x, y, psi, kappa = paths.pose(route.path, s)
+    return State(x, y, psi, route.u_d + 0 * s, 0 * s, route.u_d * kappa)
+
+
+def course(vehicle: State, s, route: Route) -> Course:
+    """How the path is followed (:class:`~auvjax.systems.base.Course`) by ``vehicle`` while the
+    reference is at arc length ``s``."""
+    cross, s_near, i = paths.cross_track(route.path, vehicle.x, vehicle.y)
+    path = jnp.broadcast_to(route.path, jnp.shape(cross) + route.path.shape[-2:])
+    kappa = jnp.take_along_axis(path[..., 3], i[..., None], axis=-1)[..., 0]
+    start = jnp.take_along_axis(paths.starts(path)[..., :-1], i[..., None], axis=-1)[..., 0]
+    on_leg = jnp.abs(kappa) < 1e-12
+    goals = route.goals
+    dist = jnp.hypot(goals[..., 0] - vehicle.x[..., None], goals[..., 1] - vehicle.y[..., None])
+    return Course(
+        cross=cross,
+        along=s_near - s,
+        on_leg=on_leg,
+        after_turn=on_leg & (i > 0) & (s_near - start < route.window),
+        target_dist=dist,
+        arrive=route.arrive + 0 * cross,
+    )
 
 
 @dataclass(frozen=True)
@@ -96,28 +147,51 @@ class TwelveState(System):
     controller: Controller
     plant: Plant = FOSSEN
     features: Features = Features()
+    reference: references.Reference | None = None  # a path (None: the paper's circle)
 
     @property
     def name(self) -> str:
         c = self.controller.name
-        return c if self.plant is FOSSEN else f"{c} on {self.plant.name}"
+        c = c if self.plant is FOSSEN else f"{c} on {self.plant.name}"
+        return c if self.reference is None else f"{c} along a {self.reference.name}"
 
     @property
     def schema(self) -> Schema:
-        base = inputs.common_schema((*self.controller.gain_specs(), *self.plant.param_specs()))
+        path = () if self.reference is None else self.reference.all_inputs
+        base = inputs.common_schema((*self.controller.gain_specs(), *self.plant.param_specs(), *path))
         for name, kind, why in self.controller.restrict:
-            base = base.restrict(name, kind, why)
+            if self.reference is None or name not in ("r_d",):
+                base = base.restrict(name, kind, why)
         return base
+
+    def validate(self, columns: Mapping[str, Any]) -> None:
+        """On a path: refuse the circle's ``r_d`` and ``v_d0`` (a path sets the reference's yaw
+        rate and sway), and build the paths, so a nonsense one is refused before any compute."""
+        if self.reference is None:
+            return
+        given = [n for n in ("r_d", "v_d0") if columns.get(n) is not None]
+        if given:
+            raise InvalidInput(
+                f"{given[0]} is the paper's circle's; along a {self.reference.name} the reference's yaw "
+                "rate is u_d / turn_radius in the turns and 0 on the legs (leave it out)",
+                given[0],
+            )
+        references.build(self.reference, columns)
 
     def derived(self, columns: Mapping[str, Any]) -> dict:
         return self.controller.derived(columns, inputs.vehicle(columns))
 
     def specialise(self, columns: Mapping[str, Any]) -> TwelveState:
-        return TwelveState(self.controller, self.plant, features(columns))
+        return TwelveState(self.controller, self.plant, features(columns), self.reference)
 
     def prepare(self, columns: Mapping[str, Any], dt: float, xp=np):
         vehicle = inputs.vehicle(columns, xp)
         y0 = inputs.initial_joint(columns, xp)
+        route = None
+        if self.reference is not None:
+            route = route_of(self.reference, columns, xp)
+            s0 = 0 * route.u_d  # the reference starts at the path's start
+            y0 = Joint(y0.vehicle, on_route(s0, route))
         cur = inputs.current(columns, xp)
         st = stress(columns, xp)
         gains = self.controller.gain_values(columns, vehicle, xp)
@@ -126,14 +200,24 @@ class TwelveState(System):
         xc0 = self.controller.init(y0, Model(vehicle, est), gains) if self.controller.init else ()
         drift = (cur.V_C * xp.cos(cur.beta_C), cur.V_C * xp.sin(cur.beta_C))
         dist = disturbance(cur.V_C, st, dt, xp)
-        k = Coeffs(vehicle, st.plant, pp, cur, est, gains, st.F_u_max, st.F_r_max, dist, drift)
+        k = Coeffs(vehicle, st.plant, pp, cur, est, gains, st.F_u_max, st.F_r_max, dist, drift, route)
+        if route is not None:
+            y0 = Joint(y0.vehicle, s0)  # (its state: the arc length)
         return (y0, xc0), k
+
+    def joint(self, x, k) -> Joint:
+        y = x[0]
+        return y if k.route is None else Joint(y.vehicle, on_route(y.ref, k.route))
+
+    def course(self, x, k) -> Course | None:
+        return None if k.route is None else course(x[0].vehicle, x[0].ref, k.route)
 
     def rhs(self, x, k: Coeffs, d=None):
         y, xc = x
         f = self.features
+        ref = y.ref if k.route is None else on_route(y.ref, k.route)
         cur = Current(d.V, k.current.beta_C + d.dbeta) if f.gauss_markov else k.current
-        meas = Joint(measured(y.vehicle, d), y.ref) if f.noise else y
+        meas = Joint(measured(y.vehicle, d), ref) if f.noise else Joint(y.vehicle, ref)
         known = k.estimate if f.estimate else cur
         F, dxc = self.controller.law(meas, Model(k.vehicle, known), k.gains, xc)
         if f.saturation:
@@ -142,22 +226,23 @@ class TwelveState(System):
             ds = _fossen_drift(y.vehicle, F, k.plant, k.drift)
         else:
             ds = self.plant.f(y.vehicle, F, k.plant, cur, **k.plant_params)
-        dref = model.reference(y.ref, model.reference_inputs(y.ref, k.vehicle), Params(vehicle=k.vehicle))
+        if k.route is None:
+            dref = model.reference(y.ref, model.reference_inputs(y.ref, k.vehicle), Params(vehicle=k.vehicle))
+        else:
+            dref = k.route.u_d + 0 * y.ref  # s' = u_d
         return (Joint(ds, dref), dxc), F
 
     def observe(self, x, k: Coeffs) -> Observation:
-        return observation(x[0], self.controller, Model(k.vehicle, k.estimate), k.gains)
+        return observation(self.joint(x, k), self.controller, Model(k.vehicle, k.estimate), k.gains)
 
     def drive(self, k, keys):
         return drive(k, keys, self.features)
-
-    def joint(self, x, k) -> Joint:
-        return x[0]
 
     def describe(self) -> dict:
         return {
             **super().describe(),
             "controller": self.controller.name,
             "plant": self.plant.name,
+            "reference": "circle" if self.reference is None else self.reference.name,
             "gains": list(self.controller.gain_names),
         }

@@ -46,8 +46,9 @@ def along(seg, sigma):
 
 
 def starts(path) -> jnp.ndarray:
-    """The arc length at which each segment starts, ``(n,)``, and the total as the last of ``(n + 1,)``."""
-    return jnp.concatenate([jnp.zeros(1, path.dtype), jnp.cumsum(path[:, 4])])
+    """The arc length at which each segment starts and, last, the total: ``(..., n + 1)``."""
+    lengths = path[..., 4]
+    return jnp.concatenate([jnp.zeros_like(lengths[..., :1]), jnp.cumsum(lengths, axis=-1)], axis=-1)
 
 
 def pose(path, s):
@@ -55,17 +56,22 @@ def pose(path, s):
     segment's line backwards, past the end the last tangent continued (curvature 0 there).
 
     Args:
-        path: ``(n, 5)`` segments (:data:`SEGMENT`).
-        s: arc length [m], any shape.
+        path: ``(..., n, 5)`` segments (:data:`SEGMENT`); leading axes broadcast with ``s``'s.
+        s: arc length [m].
     Returns:
-        ``(x, y, psi, kappa)``, each of ``s``'s shape.
+        ``(x, y, psi, kappa)``, each of the broadcast shape.
     """
+    path = jnp.asarray(path)
     s = jnp.asarray(s, path.dtype)
+    shape = jnp.broadcast_shapes(jnp.shape(s), path.shape[:-2])
+    path = jnp.broadcast_to(path, shape + path.shape[-2:])
+    s = jnp.broadcast_to(s, shape)
     edge = starts(path)
-    total = edge[-1]
-    i = jnp.clip(jnp.searchsorted(edge, s, side="right") - 1, 0, len(path) - 1)
-    seg = path[i]
-    sigma = jnp.minimum(s, total) - edge[i]
+    total = edge[..., -1]
+    i = jnp.sum(s[..., None] >= edge[..., 1:-1], axis=-1)  # the segment s is on (0 .. n - 1)
+    seg = jnp.take_along_axis(path, i[..., None, None], axis=-2)[..., 0, :]
+    start = jnp.take_along_axis(edge, i[..., None], axis=-1)[..., 0]
+    sigma = jnp.minimum(s, total) - start
     x, y, psi = along(seg, sigma)
     past = jnp.maximum(s - total, 0.0)  # beyond the end: straight on along the last tangent
     x, y = x + past * jnp.cos(psi), y + past * jnp.sin(psi)
@@ -195,36 +201,35 @@ def waypoints(points, turn_radius: float = 10.0) -> np.ndarray:
 
 def cross_track(path, x, y):
     """Signed distance [m] from ``(x, y)`` to the nearest point of ``path`` (positive to port of
-    the path's direction) and the arc length there: the nearest point over every segment (a
-    line's projection clipped to it, an arc's angular projection clipped to it), the smallest.
+    the path's direction), the arc length there and the index of its segment: the nearest point
+    over every segment (a line's projection clipped to it, an arc's angular projection clipped to
+    it), the smallest.
 
+    Args:
+        path: ``(..., n, 5)``; leading axes broadcast with ``x``'s and ``y``'s.
     Returns:
-        ``(e, s)`` of ``x``'s shape.
+        ``(e, s, i)`` of the broadcast shape.
     """
-    x, y = jnp.asarray(x), jnp.asarray(y)
-    edge = starts(path)[:-1]
-    x0, y0, psi0, kappa, length = (path[:, i] for i in range(5))
-    shape = (len(path),) + (1,) * x.ndim
-    x0, y0, psi0, kappa, length, edge = (a.reshape(shape) for a in (x0, y0, psi0, kappa, length, edge))
+    path = jnp.asarray(path)
+    x, y = jnp.asarray(x, path.dtype)[..., None], jnp.asarray(y, path.dtype)[..., None]
+    edge = starts(path)[..., :-1]
+    x0, y0, psi0, kappa, length = (path[..., i] for i in range(5))
     c, s = jnp.cos(psi0), jnp.sin(psi0)
     dx, dy = x - x0, y - y0
     straight = jnp.abs(kappa) < 1e-12
-    # a line: the projection on it
-    t_line = dx * c + dy * s
+    t_line = dx * c + dy * s  # a line: the projection on it
     # an arc: its centre is 1/kappa to port of the start; the point's angle around it
     k_safe = jnp.where(straight, 1.0, kappa)
     cx, cy = x0 - s / k_safe, y0 + c / k_safe
-    start_angle = jnp.arctan2(y0 - cy, x0 - cx)
-    ang = jnp.arctan2(y - cy, x - cx) - start_angle
-    sweep = kappa * length  # signed
+    ang = jnp.arctan2(y - cy, x - cx) - jnp.arctan2(y0 - cy, x0 - cx)
+    sweep = jnp.abs(kappa) * length
     rel = jnp.mod(jnp.sign(k_safe) * ang + jnp.pi, 2 * jnp.pi) - jnp.pi  # in the arc's direction
-    rel = jnp.where(rel < -0.5 * (2 * jnp.pi - jnp.abs(sweep)), rel + 2 * jnp.pi, rel)
-    t_arc = rel / jnp.abs(k_safe)
-    t = jnp.clip(jnp.where(straight, t_line, t_arc), 0.0, length)
+    rel = jnp.where(rel < -0.5 * (2 * jnp.pi - sweep), rel + 2 * jnp.pi, rel)  # the gap split midway
+    t = jnp.clip(jnp.where(straight, t_line, rel / jnp.abs(k_safe)), 0.0, length)
     px, py, ppsi = along(jnp.stack(jnp.broadcast_arrays(x0, y0, psi0, kappa, length), axis=-1), t)
     ex, ey = x - px, y - py
     dist = jnp.hypot(ex, ey)
     signed = jnp.where(-jnp.sin(ppsi) * ex + jnp.cos(ppsi) * ey >= 0, dist, -dist)
-    best = jnp.argmin(dist, axis=0)
-    take = lambda a: jnp.take_along_axis(a, best[None], axis=0)[0]  # noqa: E731
-    return take(signed), take(edge + t)
+    best = jnp.argmin(dist, axis=-1)
+    take = lambda a: jnp.take_along_axis(jnp.broadcast_to(a, dist.shape), best[..., None], axis=-1)[..., 0]  # noqa: E731
+    return take(signed), take(edge + t), best

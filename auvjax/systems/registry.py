@@ -25,6 +25,7 @@ from .actuated import REMUS100, Actuated, ActuatedPlant, Actuators
 from .base import Controller, Model, Plant, System, stateless
 from .errorsystem import ErrorKernel
 from .generic import FOSSEN, TwelveState
+from .references import Reference
 from .schema import InvalidInput
 
 #: Controllers that ship with auvjax, by the name specs use.
@@ -189,14 +190,33 @@ def _dry_run(system: System, name: str) -> None:
         raise InvalidInput(f"{name!r} fails on the paper's case: {type(exc).__name__}: {msg}") from None
 
 
-def system(c: Controller, plant_: Plant | ActuatedPlant = FOSSEN, kernel: str = "auto") -> System:
+def system(
+    c: Controller,
+    plant_: Plant | ActuatedPlant = FOSSEN,
+    kernel: str = "auto",
+    reference: Reference | None = None,
+) -> System:
     """The System that simulates ``c`` on ``plant_``: the fast kernel for the paper's law on the
     paper's plant (unless ``kernel = "generic"``), :class:`Actuated` for a plant with its own
-    state and actuators, else :class:`TwelveState`."""
+    state and actuators, else :class:`TwelveState`; along ``reference`` (a path; None: the
+    paper's circle), refused for a controller that cannot follow one."""
     if kernel not in KERNELS:
         raise InvalidInput(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
+    if reference is not None and "path" not in c.follows:
+        why = " (it divides by r_d, which is 0 on a straight leg)" if c is yang_li.CONTROLLER else ""
+        raise InvalidInput(
+            f"controller {c.name!r} cannot follow a {reference.name}{why}: it follows "
+            f"{', '.join(c.follows)} only; use ilos, or a controller that declares follows = ('path',)",
+            "reference",
+        )
     if isinstance(plant_, ActuatedPlant):
+        if reference is not None:
+            raise InvalidInput(
+                f"a {reference.name} reference on {plant_.name} is not supported yet", "reference"
+            )
         return Actuated(c, plant_)
+    if reference is not None:
+        return TwelveState(c, plant_, reference=reference)
     if kernel == "auto" and c is yang_li.CONTROLLER and plant_ is FOSSEN:
         return ErrorKernel()
     if c not in CONTROLLERS.values() and commands_actuators(c):

@@ -137,6 +137,7 @@ CONTROLLER = Controller(
     law=_law,
     gains=(("k1", 1.0), ("k2", None), ("k3", 3.0), ("k4", 2.0)),
     lyapunov=_v3,
+    follows=("circle",),  # (it divides by r_d: no straight legs)
     resolve=_resolve,
     restrict=(
         (

@@ -1,0 +1,217 @@
+"""References as plug-ins: the paper's circle (a reference vehicle turning at ``u_d, r_d``, the
+default) or a path flown at ``u_d`` (:mod:`auvjax.systems.paths`): ``"line"``, ``"lawnmower"``,
+``"waypoints"``.
+
+On a path the reference is a point moving along it at ``u_d``: its state is the arc length ``s``
+(``s' = u_d``, ``s(0) = 0``), and what a controller sees is the 12-state form's reference
+``(x_d, y_d, psi_d, u_d, v_d, r_d)`` at ``s``: the path's point and tangent, ``v_d = 0`` and
+``r_d = u_d kappa(s)`` (0 on a leg, ``u_d / R`` in a turn). It starts at ``(x_d0, y_d0)`` with
+heading ``psi_d0`` (a line runs along it). The paper's law divides by ``r_d``: a path with
+straight legs is refused for it. ILOS was made for paths.
+
+Mission targets (:func:`targets`): the end of every leg (a line's end; a lawnmower's legs), or
+every waypoint after the first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import paths
+from .schema import InputSpec, InvalidInput
+
+ARRIVE = InputSpec(
+    "arrive_radius", 5.0, "positive", "m", "a mission target counts as reached within this", "a distance"
+)
+TURN_WINDOW = InputSpec(
+    "turn_window", None, "positive", "m",
+    "path metrics: how far along a leg after a turn counts as 'after the turn' "
+    "(default: the leg spacing, or 2 turn radii)", "a distance",
+)  # fmt: skip
+LEG_LENGTH = InputSpec(
+    "leg_length", 200.0, "positive", "m", "length of a straight leg (a line's length)", "a length"
+)
+LEGS = InputSpec("legs", 4.0, "positive", "", "lawnmower: number of legs (an integer)", "a count")
+SPACING = InputSpec("leg_spacing", 40.0, "positive", "m", "lawnmower: distance between legs", "a length")
+TURN = InputSpec(
+    "turn_radius", None, "positive", "m", "radius of the turns (lawnmower default: leg_spacing / 2; "
+    "waypoints default: 10 m)", "a radius",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A path reference: its name, its inputs (beyond ``x_d0, y_d0, psi_d0, u_d``), the builder of
+    its segments from one case's inputs, and whether it has straight legs (the paper's law
+    cannot fly those: it divides by ``r_d``)."""
+
+    name: str
+    inputs: tuple[InputSpec, ...]
+    build: Callable[[Mapping[str, float]], np.ndarray] = field(compare=False)
+    mission: Callable[[Mapping[str, float], np.ndarray], np.ndarray] = field(compare=False)
+    straight: bool = True
+    doc: str = ""
+    points: tuple = ()  # the waypoints, for "waypoints"
+
+    @property
+    def all_inputs(self) -> tuple[InputSpec, ...]:
+        return (*self.inputs, ARRIVE, TURN_WINDOW)
+
+
+def _get(row: Mapping[str, float], spec: InputSpec, default: float | None = None) -> float | None:
+    v = row.get(spec.name)
+    return (spec.default if default is None else default) if v is None else float(v)
+
+
+def _pose0(row):
+    return (float(row.get("x_d0", 3.0)), float(row.get("y_d0", 5.0)), float(row.get("psi_d0", np.pi / 6)))
+
+
+def _leg_ends(path: np.ndarray) -> np.ndarray:
+    """The end of every straight leg of a path (its mission targets)."""
+    ends = paths.end_points(path)
+    return ends[path[:, 3] == 0, :2]
+
+
+def _line(row):
+    return paths.line(*_pose0(row), _get(row, LEG_LENGTH))
+
+
+def _lawnmower(row):
+    legs = _get(row, LEGS)
+    return paths.lawnmower(
+        *_pose0(row), legs=int(legs) if float(legs).is_integer() else legs, leg_length=_get(row, LEG_LENGTH),
+        leg_spacing=_get(row, SPACING), turn_radius=row.get("turn_radius"),
+    )  # fmt: skip
+
+
+def _lawnmower_targets(row, path):
+    """The end of every leg: leg ``k`` starts ``k`` spacings to port and runs ``leg_length``."""
+    x0, y0, psi0 = _pose0(row)
+    L, w = _get(row, LEG_LENGTH), _get(row, SPACING)
+    out = []
+    for k in range(int(_get(row, LEGS))):
+        sx, sy = paths._leg_start(x0, y0, psi0, L, w, k)
+        heading = psi0 + np.pi * (k % 2)
+        out.append((sx + L * np.cos(heading), sy + L * np.sin(heading)))
+    return np.array(out)
+
+
+def waypoints(points) -> Reference:
+    """The ``"waypoints"`` reference through ``points`` ``[(x, y), ...]`` (relative to ``(x_d0,
+    y_d0)``, rotated by ``psi_d0``: the first leg's direction is the points' own)."""
+    pts = tuple(tuple(float(c) for c in p) for p in np.asarray(points, float).reshape(-1, 2))
+
+    def build(row):
+        x0, y0, psi0 = _pose0(row)
+        P = np.asarray(pts, float)
+        c, s = np.cos(psi0), np.sin(psi0)
+        P = np.stack([x0 + c * P[:, 0] - s * P[:, 1], y0 + s * P[:, 0] + c * P[:, 1]], axis=1)
+        return paths.waypoints(P, _get(row, TURN, 10.0))
+
+    def mission(row, path):
+        x0, y0, psi0 = _pose0(row)
+        P = np.asarray(pts, float)[1:]
+        c, s = np.cos(psi0), np.sin(psi0)
+        return np.stack([x0 + c * P[:, 0] - s * P[:, 1], y0 + s * P[:, 0] + c * P[:, 1]], axis=1)
+
+    return Reference(
+        "waypoints",
+        (TURN,),
+        build,
+        mission,
+        True,
+        "straight legs through [path] points, corners rounded",
+        pts,
+    )
+
+
+LINE = Reference(
+    "line", (LEG_LENGTH,), _line, lambda row, path: _leg_ends(path), True, "a straight line along psi_d0"
+)
+LAWNMOWER = Reference(
+    "lawnmower", (LEGS, LEG_LENGTH, SPACING, TURN), _lawnmower, _lawnmower_targets, True,
+    "straight legs (legs of leg_length, leg_spacing apart to port) joined by turns of turn_radius",
+)  # fmt: skip
+#: The references that ship (``"circle"``: the paper's, no path).
+REFERENCES = {"circle": None, "line": LINE, "lawnmower": LAWNMOWER, "waypoints": None}
+DOCS = {
+    "circle": "the paper's reference vehicle on a circle at u_d, r_d (default)",
+    "line": LINE.doc,
+    "lawnmower": LAWNMOWER.doc,
+    "waypoints": "straight legs through the [path] table's points, corners rounded by turn_radius",
+}
+
+
+def resolve(name: str, points=None) -> Reference | None:
+    """The reference called ``name`` (None: the paper's circle); ``points`` for ``"waypoints"``."""
+    if name not in REFERENCES:
+        raise InvalidInput(f"reference must be one of {', '.join(REFERENCES)}, got {name!r}", "reference")
+    if name == "waypoints":
+        if points is None:
+            raise InvalidInput(
+                "reference 'waypoints' needs a [path] table with points = [[x, y], ...]", "reference"
+            )
+        return waypoints(points)
+    if points is not None:
+        raise InvalidInput(
+            f"a [path] table's points are for reference 'waypoints', not {name!r}", "reference"
+        )
+    return REFERENCES[name]
+
+
+def _rows(columns: Mapping[str, Any], names) -> tuple[list[dict], np.ndarray, int]:
+    """The distinct combinations of ``names`` over the batch, and each case's index into them."""
+    arrays = {n: np.atleast_1d(np.asarray(columns[n], float)) for n in names if columns.get(n) is not None}
+    n = max([1, *(a.size for a in arrays.values())])
+    if not arrays:
+        return [{}], np.zeros(1, int), n
+    stacked = np.stack([np.broadcast_to(a, (n,)) for a in arrays.values()], axis=1)
+    uniq, index = np.unique(stacked, axis=0, return_inverse=True)
+    return [dict(zip(arrays, row, strict=True)) for row in uniq], index.reshape(-1), n
+
+
+def build(ref: Reference, columns: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Every case's path ``(N, n_seg, 5)`` and mission targets ``(N, n_targets, 2)`` (and whether
+    all cases share one), padded to the batch's largest: segments of length 0
+    at the end (their pose is the path's end), targets repeated (reached together with the last).
+    Each distinct combination of the path's inputs is built once, on the host, and refused in one
+    line if it is nonsense (:mod:`auvjax.systems.paths`)."""
+    names = ("x_d0", "y_d0", "psi_d0", *(s.name for s in ref.inputs))
+    rows, index, n = _rows(columns, names)
+    built = [ref.build(r) for r in rows]
+    goals = [np.asarray(ref.mission(r, p), float).reshape(-1, 2) for r, p in zip(rows, built, strict=True)]
+    n_seg = max(len(p) for p in built)
+    n_t = max(1, max(len(g) for g in goals))
+    padded = []
+    for p in built:
+        end = paths.end_points(p)[-1]
+        pad = np.tile([end[0], end[1], end[2], 0.0, 0.0], (n_seg - len(p), 1))
+        padded.append(np.concatenate([p, pad]) if len(pad) else p)
+    goals = [
+        np.concatenate([g, np.tile(g[-1:], (n_t - len(g), 1))]) if len(g) else np.zeros((n_t, 2))
+        for g in goals
+    ]
+    # per case, the batch first (a run shards every per-case constant along its first axis)
+    N = max([1, *(np.size(v) for v in columns.values() if v is not None and np.ndim(v))])
+    if len(rows) == 1:
+        return (
+            np.broadcast_to(padded[0], (N, *padded[0].shape)),
+            np.broadcast_to(goals[0], (N, *goals[0].shape)),
+            True,
+        )
+    return np.stack(padded)[index], np.stack(goals)[index], False
+
+
+def turn_window(ref: Reference, columns: Mapping[str, Any]) -> Any:
+    """``turn_window`` per case: as given, else the leg spacing (a lawnmower) or two turn radii."""
+    given = columns.get("turn_window")
+    if given is not None:
+        return np.asarray(given, float)
+    if ref.name == "lawnmower":
+        return np.asarray(columns.get("leg_spacing", SPACING.default), float)
+    return 2.0 * np.asarray(columns.get("turn_radius", 10.0), float)

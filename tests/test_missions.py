@@ -1,0 +1,120 @@
+"""Path references (issue 29): ILOS and plain LOS on a straight line under a constant current
+against their closed forms, the reference on a path, and the refusals (the paper's law on a path,
+the circle's inputs on a path, a malformed [path] table)."""
+
+import math
+import tomllib
+
+import jax
+import numpy as np
+import pytest
+
+from auvjax.sim import integrate
+from auvjax.studies import spec as spec_mod
+from auvjax.systems import ilos, paths, references, registry, yang_li
+from auvjax.systems.schema import InvalidInput
+
+LINE_CASE = dict(x0=0.0, y0=-5.0, psi0=0.0, u0=2.0, v0=0.0, r0=0.0, x_d0=0.0, y_d0=0.0, psi_d0=0.3)
+LINE_CASE.update(u_d=2.0, leg_length=5000.0)
+
+
+def f(a) -> float:
+    """A one-case value as a float (the path's per-case constants give the case an axis of 1)."""
+    return float(np.asarray(a).reshape(-1)[0])
+
+
+def _final_course(system, columns, t_final=300.0, dt=0.05):
+    with jax.enable_x64(True):
+        x0, k = system.prepare(columns, dt, np)
+        n = round(t_final / dt)
+        tr = integrate.solve(system.rhs, x0, k, dt=dt, n_steps=n, save_every=n)
+        last = jax.tree.map(lambda a: a[-1], tr.y)
+        return system.course(last, k), system.joint(last, k)
+
+
+def test_ilos_removes_the_cross_track_error_and_plain_los_keeps_its_closed_form_offset():
+    """On a straight line (heading 0.3 rad) under a constant current with components across
+    (V_perp, to port) and along (V_par) the line, ILOS's integral action takes the cross-track
+    error to zero; plain LOS (sigma = 0) settles where the line-of-sight heading's crab angle
+    cancels the current: e = Delta V_perp / (u_d - V_par), the sign of V_perp."""
+    system = registry.system(ilos.CONTROLLER, reference=references.LINE)
+    Delta, u_d, psi = 4.0, 2.0, 0.3
+    for V, rel in ((0.3, math.pi / 2), (0.3, -math.pi / 2), (0.25, math.pi / 2 + 0.6)):
+        beta = psi + rel
+        V_perp, V_par = V * math.sin(rel), V * math.cos(rel)
+        cols = dict(LINE_CASE, V_C=V, beta_C=beta, Delta=Delta)
+        integral, _ = _final_course(system, dict(cols, sigma=0.5))
+        plain, joint = _final_course(system, dict(cols, sigma=0.0, sigma_s=0.0))
+        assert abs(f(integral.cross)) < 1e-6
+        want = Delta * V_perp / (u_d - V_par)
+        assert f(plain.cross) == pytest.approx(want, abs=1e-6)
+        assert math.copysign(1.0, f(plain.cross)) == math.copysign(1.0, V_perp)
+        assert f(joint.ref.r) == 0.0 and f(joint.ref.v) == 0.0  # a line: no turn, no sway
+
+
+def test_the_reference_moves_along_the_path_at_u_d():
+    system = registry.system(ilos.CONTROLLER, reference=references.LAWNMOWER)
+    cols = dict(LINE_CASE, legs=3.0, leg_length=100.0, leg_spacing=30.0, psi_d0=0.0)
+    _, joint = _final_course(system, cols, t_final=40.0)
+    path = references.LAWNMOWER.build(cols)
+    x, y, psi, kappa = paths.pose(path, 2.0 * 40.0)
+    assert f(joint.ref.x) == pytest.approx(float(x), abs=1e-9)
+    assert f(joint.ref.y) == pytest.approx(float(y), abs=1e-9)
+    assert f(joint.ref.psi) == pytest.approx(float(psi), abs=1e-12)
+    assert f(joint.ref.r) == pytest.approx(2.0 * float(kappa))
+
+
+SURVEY = """
+name = "survey"
+[system]
+controller = "ilos"
+reference = "lawnmower"
+[sim]
+t_final = 20.0
+dt = 0.05
+tail = 5.0
+[base]
+legs = 3
+"""
+
+
+@pytest.mark.parametrize(
+    "change, says",
+    [
+        (('controller = "ilos"', 'controller = "yang-li-2016"'), "cannot follow a lawnmower (it divides"),
+        (("legs = 3", "legs = 3\nr_d = 0.2"), "r_d is the paper's circle's"),
+        (("legs = 3", "legs = 2.5"), "legs must be an integer"),
+        (('reference = "lawnmower"', 'reference = "lawnmowr"'), "did you mean"),
+        (('reference = "lawnmower"', 'reference = "waypoints"'), "needs a [path] table"),
+        (("legs = 3", "legs = 3\n[path]\npoints = [[0, 0], [9, 0]]"), "points are for reference 'waypoints'"),
+        (("legs = 3", "legs = 3\n[path]\npoints = [[0, 0]]"), "[path].points must be at least two"),
+        (("legs = 3", "legs = 3\n[path]\npoint = [[0, 0]]"), "[path].point"),
+    ],
+)
+def test_a_spec_with_a_path_is_refused_in_one_line_where_it_is_wrong(change, says):
+    text = SURVEY.replace(*change)
+    with pytest.raises(InvalidInput) as info:
+        spec = spec_mod.parse(tomllib.loads(text))
+        for s in spec.systems.values():  # (validate: what a run checks before any compute)
+            s.validate(dict(spec.base))
+    assert says in str(info.value) and "\n" not in str(info.value)
+
+
+def test_waypoints_from_a_path_table_are_flown():
+    text = SURVEY.replace('reference = "lawnmower"', 'reference = "waypoints"')
+    text = text.replace("legs = 3", "u_d = 2.0")
+    text += "[path]\npoints = [[0, 0], [60, 0], [60, 40]]\n"
+    spec = spec_mod.parse(tomllib.loads(text))
+    (system,) = spec.systems.values()
+    assert system.reference.points == ((0.0, 0.0), (60.0, 0.0), (60.0, 40.0))
+    cols = dict(LINE_CASE, psi_d0=0.0, x_d0=0.0, y_d0=0.0)
+    del cols["leg_length"]
+    course, joint = _final_course(system, cols, t_final=10.0)
+    assert f(joint.ref.x) == pytest.approx(20.0, abs=1e-9)  # 2 m/s for 10 s along the first leg
+    assert course.target_dist.shape[-1] == 2  # the second and third waypoints
+
+
+def test_a_controller_declares_what_it_follows():
+    assert yang_li.CONTROLLER.follows == ("circle",) and "path" in ilos.CONTROLLER.follows
+    with pytest.raises(InvalidInput, match="cannot follow a line"):
+        registry.system(yang_li.CONTROLLER, reference=references.LINE)
