@@ -47,10 +47,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import inputs, model, remus100
-from .base import Controller, Gauges, Model, Observation, System
+from . import inputs, model, references, remus100
+from .base import Controller, Course, Gauges, Model, Observation, System
 from .disturbance import Features, disturbance, drive, features, stress
-from .generic import measured, observation
+from .generic import Route, course, measured, observation, on_route, route_of
 from .params import Array, Current, Inputs, Joint, Params, State, Vehicle
 from .schema import InputSpec, InvalidInput, Schema
 
@@ -249,6 +249,7 @@ class Coeffs(NamedTuple):
     F_r_max: Array
     dist: Any
     depth: Depth
+    route: Route | None = None  # a path reference's (None: the paper's circle)
 
 
 @dataclass(frozen=True)
@@ -261,14 +262,17 @@ class Actuated(System):
     controller: Controller
     plant: ActuatedPlant = REMUS100
     features: Features = Features()
+    reference: references.Reference | None = None  # a path (None: the paper's circle)
 
     @property
     def name(self) -> str:
-        return f"{self.controller.name} on {self.plant.name}"
+        along = "" if self.reference is None else f" along a {self.reference.name}"
+        return f"{self.controller.name} on {self.plant.name}{along}"
 
     @property
     def schema(self) -> Schema:
-        base = inputs.common_schema(self.controller.gain_specs())
+        path = () if self.reference is None else self.reference.all_inputs
+        base = inputs.common_schema((*self.controller.gain_specs(), *path))
         for n, kind, why in self.controller.restrict:
             base = base.restrict(n, kind, why)
         specs = [s for s in base.specs if s.name not in REFUSED]
@@ -284,7 +288,11 @@ class Actuated(System):
 
     def validate(self, columns: Mapping[str, Any]) -> None:
         """Refuse a reference speed ``u_d`` the plant cannot hold in still water (the rpm it needs
-        beyond the limit), in one line."""
+        beyond the limit), in one line; on a path, what :meth:`TwelveState.validate` refuses."""
+        if self.reference is not None:
+            from .generic import TwelveState
+
+            TwelveState(self.controller, reference=self.reference).validate(columns)
         u_d = np.unique(np.asarray(columns.get("u_d", self.schema.default("u_d")), float))
         if np.any(u_d <= 0):
             raise InvalidInput(
@@ -304,12 +312,16 @@ class Actuated(System):
             )
 
     def specialise(self, columns: Mapping[str, Any]) -> Actuated:
-        return Actuated(self.controller, self.plant, features(columns))
+        return Actuated(self.controller, self.plant, features(columns), self.reference)
 
     def prepare(self, columns: Mapping[str, Any], dt: float, xp=np):
         cols = self._columns(columns, xp)
         veh = inputs.vehicle(cols, xp)
         y0 = inputs.initial_joint(cols, xp)
+        route = None
+        if self.reference is not None:  # (the reference at the path's start; its state: s = 0)
+            route = route_of(self.reference, cols, xp)
+            y0 = Joint(y0.vehicle, on_route(0 * route.u_d, route))
         cur = inputs.current(cols, xp)
         st = stress(cols, xp)
         gains = self.controller.gain_values(cols, veh, xp)
@@ -327,19 +339,20 @@ class Actuated(System):
             zero, zero, xp.asarray(rpm0) + zero,
         )  # fmt: skip
         dist = disturbance(cur.V_C, st, dt, xp)
-        k = Coeffs(veh, cur, est, gains, st.F_u_max, st.F_r_max, dist, depth)
-        return (x15, y0.ref, xc0), k
+        k = Coeffs(veh, cur, est, gains, st.F_u_max, st.F_r_max, dist, depth, route)
+        return (x15, y0.ref if route is None else 0 * route.u_d, xc0), k
 
     def commands(self, x, k: Coeffs, d=None) -> tuple[Command, Any]:
         """``(Command, dxc/dt)`` at ``x``: what :meth:`rhs` sends the plant (``d``: this step's drive)."""
         s, ref, xc = x
+        ref = ref if k.route is None else on_route(ref, k.route)
         f = self.features
         cur = Current(d.V, k.current.beta_C + d.dbeta) if f.gauss_markov else k.current
         seen = horizontal(s, cur)
         meas = Joint(measured(seen, d) if f.noise else seen, ref)
         known = k.estimate if f.estimate else cur
         out, dxc = self.controller.law(meas, Model(k.vehicle, known), k.gains, xc)
-        p = jax.tree.map(lambda v: jnp.asarray(v, s.x.dtype), self.plant.params)
+        p = self.plant.params  # (as Python floats: known at trace time, and weak-typed in a float32 run)
         if isinstance(out, Actuators):
             d_r = jnp.clip(out.delta_r, -p.delta_max_r, p.delta_max_r)
             n_c = jnp.clip(out.n, -p.n_max, p.n_max)
@@ -372,7 +385,10 @@ class Actuated(System):
         command = jnp.stack(jnp.broadcast_arrays(d_r, d_s, n_c, s.x)[:3]).astype(dt)
         current = jnp.stack(jnp.broadcast_arrays(cur.V_C, cur.beta_C, s.x)[:2]).astype(dt)
         ds = Vehicle15(*remus100.vector_field(state, command, current, p).astype(dt))
-        dref = model.reference(ref, model.reference_inputs(ref, k.vehicle), Params(vehicle=k.vehicle))
+        if k.route is None:
+            dref = model.reference(ref, model.reference_inputs(ref, k.vehicle), Params(vehicle=k.vehicle))
+        else:
+            dref = k.route.u_d + 0 * ref  # s' = u_d
         return (ds, dref, dxc), F, c
 
     def observe(self, x, k: Coeffs) -> Observation:
@@ -396,7 +412,11 @@ class Actuated(System):
         return drive(k, keys, self.features)
 
     def joint(self, x, k) -> Joint:
-        return Joint(horizontal(x[0], k.current), x[1])
+        ref = x[1] if k.route is None else on_route(x[1], k.route)
+        return Joint(horizontal(x[0], k.current), ref)
+
+    def course(self, x, k) -> Course | None:
+        return None if k.route is None else course(horizontal(x[0], k.current), x[1], k.route)
 
     def extras(self, x, k) -> dict:
         s = x[0]
@@ -409,6 +429,7 @@ class Actuated(System):
             **super().describe(),
             "controller": self.controller.name,
             "plant": self.plant.name,
+            "reference": "circle" if self.reference is None else self.reference.name,
             "gains": list(self.controller.gain_names),
         }
 
@@ -493,6 +514,9 @@ class OnDesignModel(System):
 
     def rhs_gauges(self, x, k, d=None):
         return self.inner.rhs_gauges(x, k, d)
+
+    def course(self, x, k):
+        return self.inner.course(x, k)
 
     def validate(self, columns: Mapping[str, Any]) -> None:
         self.inner.validate(columns)
