@@ -177,7 +177,8 @@ def metrics_frame(m: Metrics, n: int) -> pd.DataFrame:
 
     ``success``: status ok and the position error below the tolerance over the whole tail window
     (a finite ``settling_time``; equivalently ``tail_pos_err < settle_tol``). A metric the
-    System does not have (``None``: the gauges of a 3-DOF plant) is NaN.
+    System does not have (``None``: the gauges of a 3-DOF plant, the path metrics of a reference
+    that is not a path) is NaN.
     """
     host = jax.device_get(m)
     absent = np.full(n, np.nan)

@@ -214,6 +214,18 @@ class Metrics(NamedTuple):
     ``t_rpm_limit`` [s]: the time the propeller's command is at its rpm limit (the trapezoid
     rule over the samples, as ``energy``: ``t_final`` when always there). Maxima are the largest
     value before a NaN.
+
+    Reduced from a System's :class:`~auvjax.systems.base.Course` (a path reference's: lines,
+    lawnmower surveys, waypoints; None, NaN in a table, for a System without one, and ``status``
+    does not look at them), of the signed cross-track error ``c`` and the along-track error ``a``
+    at each sample: ``cross_track_err`` [m]: ``max |c|`` over the tail window;
+    ``along_track_err`` [m]: ``max |a|`` over it; ``cross_track_rms`` [m]: ``sqrt(sum w c^2 /
+    sum w)`` over the samples on a straight leg (``w`` the trapezoid rule's weights; NaN when no
+    sample is on one); ``turn_overshoot`` [m]: ``max |c|`` over the samples just after a turn (0
+    when none is): these four are error metrics (+inf for a case not ok). ``mission_complete``:
+    1.0 when the targets (the end of every leg, or every waypoint) were reached in order, each
+    within its ``arrive`` radius (one per sample at most), else 0.0; ``mission_time`` [s]: the
+    sample time the last one was reached (+inf when it never was).
     """
 
     final_pos_err: Array
@@ -232,6 +244,12 @@ class Metrics(NamedTuple):
     max_roll: Array | None = None
     t_fin_limit: Array | None = None
     t_rpm_limit: Array | None = None
+    cross_track_err: Array | None = None
+    cross_track_rms: Array | None = None
+    turn_overshoot: Array | None = None
+    along_track_err: Array | None = None
+    mission_complete: Array | None = None
+    mission_time: Array | None = None
 
 
 STATUS = ("ok", "nonfinite", "diverged")
@@ -239,6 +257,15 @@ STATUS = ("ok", "nonfinite", "diverged")
 METRIC_NAMES = tuple(f for f in Metrics._fields if f != "status")
 #: The metrics reduced from :class:`~auvjax.systems.base.Gauges` (None without them).
 GAUGE_METRICS = ("max_depth_err", "max_pitch", "max_roll", "t_fin_limit", "t_rpm_limit")
+#: The metrics reduced from a path reference's :class:`~auvjax.systems.base.Course` (None without one).
+PATH_METRICS = (
+    "cross_track_err",
+    "cross_track_rms",
+    "turn_overshoot",
+    "along_track_err",
+    "mission_complete",
+    "mission_time",
+)
 
 
 class _Acc(NamedTuple):
@@ -255,6 +282,7 @@ class _Acc(NamedTuple):
     pos2: Array  # the latest sample's: after the loop, the final state's
     err2: Array
     gauges: Any = None  # _GaugeAcc, or None for a System without gauges
+    course: Any = None  # _CourseAcc, or None for a System without a path
 
 
 class _GaugeAcc(NamedTuple):
@@ -263,6 +291,37 @@ class _GaugeAcc(NamedTuple):
     roll: Array
     fin_limit: Array  # trapezoid sums of the indicators
     rpm_limit: Array
+
+
+class _CourseAcc(NamedTuple):
+    tail_cross: Array  # maxima of |cross| and |along| over the tail window
+    tail_along: Array
+    leg_cross2: Array  # trapezoid sums of cross^2 and of the weight over the samples on a leg
+    leg_w: Array
+    overshoot: Array  # max |cross| after a turn
+    next: Array  # the index of the next target (int32; n_targets when all are reached)
+    done_at: Array  # the sample at which the last target was reached (int32; -1: not yet)
+
+
+def _course_step(ca: _CourseAcc, c, i, w, in_tail) -> _CourseAcc:
+    """:class:`_CourseAcc` with sample ``i`` (trapezoid weight ``w``) of the Course ``c``."""
+    cross, along = (jnp.abs(a).astype(ca.leg_w.dtype) for a in (c.cross, c.along))  # (the carry's)
+    dist = jnp.broadcast_to(c.target_dist, ca.next.shape + c.target_dist.shape[-1:])
+    n_targets = dist.shape[-1]
+    nxt = ca.next
+    if n_targets:  # (at most one target per sample: the next one, in order)
+        here = jnp.take_along_axis(dist, jnp.minimum(nxt, n_targets - 1)[..., None], axis=-1)[..., 0]
+        nxt = jnp.where((nxt < n_targets) & (here < c.arrive), nxt + 1, nxt)
+    on_leg = jnp.broadcast_to(c.on_leg, ca.leg_w.shape)
+    return _CourseAcc(
+        tail_cross=jnp.where(in_tail, jnp.maximum(ca.tail_cross, cross), ca.tail_cross),
+        tail_along=jnp.where(in_tail, jnp.maximum(ca.tail_along, along), ca.tail_along),
+        leg_cross2=ca.leg_cross2 + jnp.where(on_leg, w * cross**2, 0),
+        leg_w=ca.leg_w + jnp.where(on_leg, w, 0),
+        overshoot=jnp.where(c.after_turn, jnp.fmax(ca.overshoot, cross), ca.overshoot),
+        next=nxt,
+        done_at=jnp.where((ca.done_at < 0) & (nxt == n_targets), i, ca.done_at),
+    )
 
 
 def metrics_run(
@@ -279,6 +338,7 @@ def metrics_run(
     unroll: int = 1,
     drive: tuple[Any, Callable] | None = None,
     gauged: Callable | None = None,
+    course: Callable | None = None,
 ) -> Metrics:
     """RK4 over ``n_steps`` with the metrics of :class:`Metrics` reduced on the fly.
 
@@ -301,6 +361,9 @@ def metrics_run(
             gauges at once (:meth:`~auvjax.systems.base.System.rhs_gauges`), called in ``rhs``'s
             place at the first stage: the metrics of :data:`GAUGE_METRICS`. None, or gauges that
             are None, trace nothing more: the time loop is the one without (those metrics None).
+        course: ``course(x, k) -> Course | None``, how a path is followed at each sample's state
+            (:meth:`~auvjax.systems.base.System.course`): the metrics of :data:`PATH_METRICS`.
+            None, or a Course that is None, traces nothing more, as for ``gauged``.
     """
     d0 = drive[1](drive[0], jnp.int32(0))[0] if drive is not None else None
     x0 = settle_shapes(rhs, x0, k, d0)
@@ -308,16 +371,18 @@ def metrics_run(
     tol2, bound2 = settle_tol**2, diverge**2
     if gauged is not None and jax.eval_shape(lambda x: gauged(x, k, d0), x0)[2] is None:
         gauged = None  # (decided at trace time: the time loop of a System without them is as before)
+    if course is not None and jax.eval_shape(lambda x: course(x, k), x0) is None:
+        course = None
 
     def stage1(x, d):
         dx, F, g = gauged(x, k, d) if gauged is not None else (*rhs(x, k, d), None)
         pos2, err2, v3 = observe(x, k)
-        return dx, F, pos2, err2, v3, g
+        return dx, F, pos2, err2, v3, g, course(x, k) if course is not None else None
 
     def drive_at(ds, i):
         return drive[1](ds, i) if drive is not None else (None, ds)
 
-    def accumulate(acc, i, F, pos2, err2, v3, in_tail, g):
+    def accumulate(acc, i, F, pos2, err2, v3, in_tail, g, c):
         w = jnp.where((i == 0) | (i == n_steps), 0.5, 1.0).astype(dtype)  # the trapezoid rule's
         ga = acc.gauges
         if ga is not None:  # fmax: the largest value before a NaN
@@ -342,13 +407,14 @@ def metrics_run(
             pos2=pos2,
             err2=err2,
             gauges=ga,
+            course=None if c is None else _course_step(acc.course, c, i, w, in_tail),
         )
 
     def step(carry, _):
         x, acc, i, ds = carry
         d, ds_next = drive_at(ds, i)
-        dx, F, pos2, err2, v3, g = stage1(x, d)
-        acc = accumulate(acc, i, F, pos2, err2, v3, i >= n_steps - n_tail, g)
+        dx, F, pos2, err2, v3, g, c = stage1(x, d)
+        acc = accumulate(acc, i, F, pos2, err2, v3, i >= n_steps - n_tail, g, c)
         x_next = rk4_step_staged(lambda y, k_: rhs(y, k_, d)[0], x, dt, k, dx)
         return (x_next, acc, i + 1, ds_next), None
 
@@ -367,6 +433,9 @@ def metrics_run(
         pos2=zeros,
         err2=zeros,
         gauges=None if gauged is None else _GaugeAcc(zeros, zeros, zeros, zeros, zeros),
+        course=None
+        if course is None
+        else _CourseAcc(*(zeros,) * 5, *(jnp.full(zeros.shape, v, jnp.int32) for v in (0, -1))),
     )
     ds0 = drive[0] if drive is not None else None
     carry = (x0, acc0, jnp.int32(0), ds0)
@@ -404,6 +473,18 @@ def _metrics(acc: _Acc, dt, n_steps: int, n_tail: int, bound2, dtype) -> Metrics
             t_fin_limit=ga.fin_limit * dt,
             t_rpm_limit=ga.rpm_limit * dt,
         )
+    ca, path = acc.course, {}
+    if ca is not None:
+        rms = jnp.sqrt(ca.leg_cross2 / ca.leg_w)  # (0/0: NaN without a sample on a leg)
+        done = ca.done_at >= 0
+        path = dict(
+            cross_track_err=jnp.where(bad, inf, ca.tail_cross),
+            cross_track_rms=jnp.where(bad, inf, rms),
+            turn_overshoot=jnp.where(bad, inf, ca.overshoot),
+            along_track_err=jnp.where(bad, inf, ca.tail_along),
+            mission_complete=done.astype(dtype),
+            mission_time=jnp.where(done, ca.done_at.astype(dtype) * dt, inf),
+        )
     return Metrics(
         final_pos_err=jnp.where(bad, inf, jnp.sqrt(pos2_n)),
         tail_pos_err=jnp.where(bad, inf, jnp.sqrt(acc.tail_pos2)),
@@ -417,6 +498,7 @@ def _metrics(acc: _Acc, dt, n_steps: int, n_tail: int, bound2, dtype) -> Metrics
         max_V3_rise=acc.v3_rise,
         status=status,
         **gauged,
+        **path,
     )
 
 

@@ -3,9 +3,10 @@
 few cases (:func:`simulate`).
 
 Every kernel takes a :class:`~auvjax.systems.base.System` as a static argument and calls only its
-``prepare``, ``rhs``, ``observe``, ``drive`` and ``joint``: it knows no controller. A chunk's
-arrays are sharded by case over a one-axis mesh of the devices given; inputs that are the same for
-every case stay scalars (replicated), so they cost no memory traffic in the time loop.
+``prepare``, ``rhs``, ``observe``, ``drive`` and ``joint`` (and, for the optional metrics,
+``rhs_gauges`` and ``course``): it knows no controller. A chunk's arrays are sharded by case over
+a one-axis mesh of the devices given; inputs that are the same for every case stay scalars
+(replicated), so they cost no memory traffic in the time loop.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ def _metrics_kernel(system, x0, k, draw_ids, seed, dt, settle_tol, diverge, *, n
         diverge=diverge,
         drive=system.drive(k, case_keys(draw_ids, seed)),
         gauged=system.rhs_gauges,
+        course=system.course,
     )
     return jax.tree.map(lambda a: jnp.broadcast_to(a, draw_ids.shape), m)
 
@@ -96,6 +98,7 @@ def metrics_of(system: System, columns: Mapping[str, Any], sim: SimConfig, *, dr
         diverge=f64(sim.diverge),
         drive=drive,
         gauged=system.rhs_gauges,
+        course=system.course,
     )
 
 

@@ -55,18 +55,24 @@ def check_spec(spec: Spec) -> None:
 def undefined_for(system, metric: str) -> str | None:
     """Why ``metric`` is NaN on every case of ``system`` (so no probability of exceeding a
     threshold can be estimated), or None: a gauge (depth, attitude, actuator limits) of a System
-    without gauges, or ``max_V3_rise`` of a controller without a Lyapunov-like value. Decided on
-    the System's default inputs, one evaluation, before any simulation."""
+    without gauges, a path metric (cross-track, mission) of a System whose reference is not a
+    path, or ``max_V3_rise`` of a controller without a Lyapunov-like value. Decided on the
+    System's default inputs, one evaluation (shapes only for the gauges and the path), before any
+    simulation."""
     import jax
 
-    from ..sim.integrate import GAUGE_METRICS
+    from ..sim.integrate import GAUGE_METRICS, PATH_METRICS
 
-    if metric not in GAUGE_METRICS and metric != "max_V3_rise":
+    if metric not in GAUGE_METRICS and metric not in PATH_METRICS and metric != "max_V3_rise":
         return None
     x0, k = system.prepare({}, 0.01, np)
     if metric in GAUGE_METRICS:
         if jax.eval_shape(lambda x: system.gauges(x, k), x0) is None:
             return f"{metric} is measured only on a plant with depth and actuators (remus100)"
+        return None
+    if metric in PATH_METRICS:
+        if jax.eval_shape(lambda x: system.course(x, k), x0) is None:
+            return f"{metric} is measured only on a path reference (line, lawnmower, waypoints)"
         return None
     if not np.all(np.isfinite(np.asarray(system.observe(x0, k).lyap))):
         return "max_V3_rise needs a controller with a Lyapunov-like value (the paper's V3)"

@@ -172,6 +172,9 @@ UNITS = {
     "max_depth_err": "m",
     **dict.fromkeys(("max_pitch", "max_roll"), "rad"),
     **dict.fromkeys(("t_fin_limit", "t_rpm_limit"), "s"),
+    **dict.fromkeys(("cross_track_err", "cross_track_rms", "turn_overshoot", "along_track_err"), "m"),
+    "mission_complete": "share of cases",
+    "mission_time": "s",
     "success": "share of cases",
 }
 
