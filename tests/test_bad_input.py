@@ -54,6 +54,8 @@ def d(tmp_path_factory):
     files = {
         "tiny.toml": TINY,
         "rare.toml": RARE,
+        "rare_remus.toml": RARE.replace("[sim]", '[system]\nplant = "remus100"\n[sim]'),
+        "rare_line.toml": RARE.replace("[sim]", '[system]\ncontroller = "ilos"\nreference = "line"\n[sim]'),
         "rtol_neg.toml": TINY.replace("guard_samples = 0", "guard_rtol = -0.01"),
         "atol_neg.toml": TINY.replace("guard_samples = 0", "guard_atol = -1.0"),
         "atol_zero.toml": TINY.replace("guard_samples = 0", "guard_atol = 0.0"),
@@ -137,7 +139,8 @@ def test_a_threshold_every_case_exceeds_is_refused_before_any_simulation(d):
 
 
 #: The engine's metrics that are never negative: norms, peaks of |F|, a time, integrals of norms and
-#: squares (+inf for a case that is not ok), a 6-DOF plant's excursions and times at a limit.
+#: squares (+inf for a case that is not ok), a 6-DOF plant's excursions and times at a limit, a
+#: path's cross- and along-track errors, mission completion (0 or 1) and time.
 NONNEGATIVE = (
     "final_pos_err",
     "tail_pos_err",
@@ -153,12 +156,27 @@ NONNEGATIVE = (
     "max_roll",
     "t_fin_limit",
     "t_rpm_limit",
+    "cross_track_err",
+    "cross_track_rms",
+    "turn_overshoot",
+    "along_track_err",
+    "mission_complete",
+    "mission_time",
 )
 
 
 @pytest.mark.parametrize("metric", NONNEGATIVE)
 def test_a_threshold_of_zero_is_refused_for_every_nonnegative_metric(metric, d):
-    err = refused(["estimate", "rare.toml", "--metric", metric, "--threshold", "0", "--out", "o"], d)
+    """On a spec whose System has the metric (REMUS 100 for the gauges, ILOS along a line for the
+    path metrics): elsewhere it is NaN on every case, and refused for that first."""
+    from auvjax.sim.integrate import GAUGE_METRICS, PATH_METRICS
+
+    where = {
+        **dict.fromkeys(GAUGE_METRICS, "rare_remus.toml"),
+        **dict.fromkeys(PATH_METRICS, "rare_line.toml"),
+    }
+    spec = where.get(metric, "rare.toml")
+    err = refused(["estimate", spec, "--metric", metric, "--threshold", "0", "--out", "o"], d)
     assert f"--threshold must be > 0 for {metric}" in err
 
 
