@@ -118,3 +118,48 @@ def test_a_controller_declares_what_it_follows():
     assert yang_li.CONTROLLER.follows == ("circle",) and "path" in ilos.CONTROLLER.follows
     with pytest.raises(InvalidInput, match="cannot follow a line"):
         registry.system(yang_li.CONTROLLER, reference=references.LINE)
+
+
+def test_a_turn_remus_cannot_fly_is_a_warning_and_one_it_can_is_silent():
+    """REMUS 100's full-rudder turn at 1.5 m/s (0.070 rad/s in docs/remus.md, measured with the
+    vector field) rises with speed; a lawnmower whose turns need more warns, naming both rates."""
+    from auvjax.systems import actuated
+
+    rates = actuated.max_turn_rate([1.0, 1.5, 2.0])
+    assert rates[1] == pytest.approx(0.070, abs=0.002) and rates[0] < rates[1] < rates[2]
+    remus = registry.system(ilos.CONTROLLER, registry.PLANTS["remus100"], reference=references.LAWNMOWER)
+    tight = dict(u_d=1.5, legs=3.0, leg_length=100.0, leg_spacing=30.0)  # R = 15 m: 0.1 rad/s
+    holds = r"0\.1 rad/s at u_d = 1\.5 m/s; remus100's rudder holds about 0\.07"
+    with pytest.warns(RuntimeWarning, match=holds):
+        remus.validate(tight)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        remus.validate(dict(tight, leg_spacing=60.0))  # R = 30 m: 0.05 rad/s, within the rudder's
+        registry.system(ilos.CONTROLLER, registry.PLANTS["remus100"]).validate({})  # its circle
+
+
+def test_the_mission_completes_when_every_waypoint_is_reached_and_not_when_the_current_wins():
+    """Through the engine, waypoints at 2 m/s: without a current every waypoint is passed within
+    arrive_radius, in order, about when the reference gets there; under a 2.5 m/s current against
+    the first leg the vehicle (surge commands within U_d +- U_a) falls behind and never completes."""
+    import pandas as pd
+
+    import auvjax as aj
+
+    text = SURVEY.replace('reference = "lawnmower"', 'reference = "waypoints"')
+    text = text.replace("legs = 3", "u_d = 2.0\nx0 = 0.0\ny0 = -3.0\npsi0 = 0.0\nu0 = 2.0\nr0 = 0.0")
+    text = text.replace("x0 = 0.0", "x0 = 0.0\nx_d0 = 0.0\ny_d0 = 0.0\npsi_d0 = 0.0")
+    text = text.replace("t_final = 20.0", "t_final = 120.0")
+    text += "[path]\npoints = [[0, 0], [60, 0], [60, 60], [120, 60]]\n"
+    spec = spec_mod.parse(tomllib.loads(text))
+    (system,) = spec.systems.values()
+    cases = pd.DataFrame({"V_C": [0.0, 2.5], "beta_C": [0.0, math.pi]})
+    with jax.enable_x64(True):
+        rows, _ = aj.run(cases, spec.base, spec.sim, system)
+    length = float(paths.starts(np.asarray(system.reference.build(dict(spec.base))))[-1])
+    assert list(rows["mission_complete"]) == [1.0, 0.0]
+    assert rows["mission_time"][0] == pytest.approx(length / 2.0, abs=6.0)
+    assert rows["mission_time"][1] == np.inf
+    assert (rows["status"] == "ok").all()

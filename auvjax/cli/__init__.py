@@ -106,6 +106,7 @@ def main(argv: list[str] | None = None, *, one_shot: bool = False) -> int:
     ``one_shot``: this process runs it, then exits (:func:`entry`)."""
     session = Session(one_shot=one_shot)
     spell = None
+    _plain_warnings()
     try:
         args = build_parser().parse_args(argv)
         spell = args.spell
@@ -127,6 +128,29 @@ def main(argv: list[str] | None = None, *, one_shot: bool = False) -> int:
     except KeyboardInterrupt:
         print("auvjax: interrupted", file=sys.stderr)
         return 130
+
+
+def _plain_warnings() -> None:
+    """auvjax's own warnings (a turn the vehicle cannot fly, a step the guard doubts) as one line,
+    ``auvjax: warning: ...``, not Python's ``file:line: RuntimeWarning: ...``."""
+    import warnings
+
+    default = warnings.showwarning
+    if getattr(default, "auvjax", False):
+        return
+
+    shown = set()
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, RuntimeWarning) and f"{Path(__file__).parents[1]}" in str(filename):
+            if str(message) not in shown:  # (once per process, whichever call site warns)
+                shown.add(str(message))
+                print(f"auvjax: warning: {message}", file=sys.stderr)
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    show.auvjax = True
+    warnings.showwarning = show
 
 
 def entry() -> None:

@@ -38,7 +38,9 @@ keeps the stern planes).
 
 from __future__ import annotations
 
+import functools
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
@@ -184,6 +186,62 @@ def top_speed(params: remus100.Remus100Params = remus100.Remus100Params()) -> fl
     return lo
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _turn_rates(u_d: Array, params: remus100.Remus100Params) -> Array:
+    rpm = jnp.minimum(remus100.steady_rpm(u_d, params), params.n_max)
+    command = jnp.stack([jnp.full_like(u_d, params.delta_max_r), jnp.zeros_like(u_d), rpm])
+    x0 = jnp.zeros((15, *u_d.shape), u_d.dtype).at[6].set(u_d).at[14].set(rpm)
+
+    def f(x):
+        return remus100.vector_field(x, command, jnp.zeros((2, *u_d.shape), u_d.dtype), params)
+
+    def step(x, _):
+        h = 0.05
+        k1 = f(x)
+        k2 = f(x + h / 2 * k1)
+        k3 = f(x + h / 2 * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x, x[11]
+
+    _, r = jax.lax.scan(step, x0, None, length=4000)
+    return jnp.mean(jnp.abs(r[-400:]), axis=0)
+
+
+def max_turn_rate(u_d, params: remus100.Remus100Params = remus100.Remus100Params()) -> np.ndarray:
+    """The plant's steady yaw rate [rad/s] with the rudder at its limit and the propeller at the
+    rpm that holds ``u_d`` in still water (stern planes level, no current): 200 s of RK4 at 0.05 s
+    from ``u = u_d`` on a straight course, the mean of ``|r|`` over the last 20 s (on REMUS 100 at
+    1.5 m/s: about 0.07 rad/s); ``u_d`` any shape, all at once. A turn of radius ``R`` at ``u_d``
+    needs ``u_d / R``."""
+    u = np.asarray(u_d, float)
+    out = np.array([_turn_rate(float(v), params) for v in u.ravel()])
+    return out.reshape(u.shape)
+
+
+@functools.lru_cache(maxsize=256)
+def _turn_rate(u_d: float, params: remus100.Remus100Params) -> float:
+    with jax.enable_x64(True):  # (one shape, so one compilation per process)
+        return float(_turn_rates(jnp.full(8, u_d, jnp.float64), params)[0])
+
+
+def turn_warning(plant: ActuatedPlant, u_d, rate, what: str) -> str | None:
+    """A warning when a reference asks a yaw rate ``rate`` [rad/s] beyond ``plant``'s full-rudder
+    turn at ``u_d`` (:func:`max_turn_rate`), else None."""
+    pairs = np.unique(np.stack([np.ravel(u_d), np.abs(np.ravel(rate))], axis=1), axis=0)
+    limits = max_turn_rate(pairs[:, 0], plant.params)
+    over = pairs[:, 1] / limits
+    if not np.any(over > 1):
+        return None
+    i = int(np.argmax(over))
+    u, r, limit = float(pairs[i, 0]), float(pairs[i, 1]), float(limits[i])
+    return (
+        f"{what} asks a yaw rate of {abs(r):.3g} rad/s at u_d = {u:g} m/s; {plant.name}'s rudder holds "
+        f"about {limit:.3g} rad/s at its limit there (a turn of radius {u / limit:.3g} m or more): the "
+        "rudder will saturate and the vehicle fall outside the turn"
+    )
+
+
 def design_vehicle(
     u_d: Array, r_d: Array, params: remus100.Remus100Params = remus100.Remus100Params()
 ) -> Vehicle:
@@ -310,6 +368,17 @@ class Actuated(System):
                 "in still water); choose a smaller u_d",
                 "u_d",
             )
+        cols = self._columns(columns)
+        u = np.asarray(cols["u_d"], float)
+        if self.reference is None:
+            rate, what = np.asarray(cols["r_d"], float), "the reference's circle"
+        else:
+            path, _, _ = references.build(self.reference, cols)
+            rate = np.broadcast_to(u, path.shape[:-2]) * np.abs(path[..., 3]).max(axis=-1)
+            what = f"the {self.reference.name}'s tightest turn"
+        message = turn_warning(self.plant, np.broadcast_to(u, np.shape(rate)), rate, what)
+        if message:
+            warnings.warn(message, RuntimeWarning, stacklevel=2)
 
     def specialise(self, columns: Mapping[str, Any]) -> Actuated:
         return Actuated(self.controller, self.plant, features(columns), self.reference)

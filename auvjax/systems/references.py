@@ -185,6 +185,7 @@ def build(ref: Reference, columns: Mapping[str, Any]) -> tuple[np.ndarray, np.nd
     rows, index, n = _rows(columns, names)
     built = [ref.build(r) for r in rows]
     goals = [np.asarray(ref.mission(r, p), float).reshape(-1, 2) for r, p in zip(rows, built, strict=True)]
+    built = [np.concatenate([p, _run_out(p)]) for p in built]
     n_seg = max(len(p) for p in built)
     n_t = max(1, max(len(g) for g in goals))
     padded = []
@@ -205,6 +206,17 @@ def build(ref: Reference, columns: Mapping[str, Any]) -> tuple[np.ndarray, np.nd
             True,
         )
     return np.stack(padded)[index], np.stack(goals)[index], False
+
+
+#: After the mission the reference runs on along the last tangent: a straight segment of at least
+#: this length [m] (or the path's own length) ends every path, so the path metrics measure the
+#: vehicle against where the reference goes, not against the path's end point.
+RUN_OUT = 1000.0
+
+
+def _run_out(path: np.ndarray) -> np.ndarray:
+    end = paths.end_points(path)[-1]
+    return np.array([[end[0], end[1], end[2], 0.0, max(RUN_OUT, float(path[:, 4].sum()))]])
 
 
 def turn_window(ref: Reference, columns: Mapping[str, Any]) -> Any:

@@ -210,11 +210,7 @@ def system(
             "reference",
         )
     if isinstance(plant_, ActuatedPlant):
-        if reference is not None:
-            raise InvalidInput(
-                f"a {reference.name} reference on {plant_.name} is not supported yet", "reference"
-            )
-        return Actuated(c, plant_)
+        return Actuated(c, plant_, reference=reference)
     if reference is not None:
         return TwelveState(c, plant_, reference=reference)
     if kernel == "auto" and c is yang_li.CONTROLLER and plant_ is FOSSEN:
