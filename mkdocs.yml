@@ -79,6 +79,7 @@ nav:
       - Designing gains: tune.md
       - Robustness: robustness.md
       - The design model against REMUS 100: remus.md
+      - "Missions: lines, lawnmowers, waypoints": missions.md
   - The model: model.md
   - REMUS 100: remus100.md
   - REMUS 100 speed: remus_speed.md

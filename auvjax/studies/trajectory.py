@@ -128,8 +128,10 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     from ..viz import plots  # matplotlib: imported where figures are drawn
 
     name = f"{spec.name} case {case} ({spec.systems[label].name})"
+    current = (float(given.get("V_C", 0.0)), float(given.get("beta_C", 0.0)))
     for fname, plot in plots.PAPER_FIGURES.items():
-        fig, _ = plot(df, title=f"{name}: {plots.FIGURE_TITLES[fname]}")
+        extra = {"current": current} if plot is plots.trajectory else {}
+        fig, _ = plot(df, title=f"{name}: {plots.FIGURE_TITLES[fname]}", **extra)
         plots.save(fig, out / fname)
     fname, plot, needs = plots.SIX_DOF_FIGURE
     if set(needs) <= set(df.columns):

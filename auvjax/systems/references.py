@@ -9,7 +9,7 @@ On a path the reference is a point moving along it at ``u_d``: its state is the 
 heading ``psi_d0`` (a line runs along it). The paper's law divides by ``r_d``: a path with
 straight legs is refused for it. ILOS was made for paths.
 
-Mission targets (:func:`targets`): the end of every leg (a line's end; a lawnmower's legs), or
+Mission targets (``Reference.mission``): the end of every leg (a line's end; a lawnmower's legs), or
 every waypoint after the first.
 """
 

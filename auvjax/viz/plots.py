@@ -70,9 +70,18 @@ def _time_axes(df: pd.DataFrame, columns: dict[str, str], ylabel: str, title: st
     return fig, ax
 
 
-def trajectory(df: pd.DataFrame, title: str = "Fig. 3: reference and actual path"):
-    """Paths of the reference and the vehicle in the x-y plane (the paper's Figure 3)."""
+def trajectory(df: pd.DataFrame, title: str = "Fig. 3: reference and actual path", current=None):
+    """Paths of the reference and the vehicle in the x-y plane (the paper's Figure 3); with
+    ``current`` ``(V_C, beta_C)`` [m/s, rad] an arrow in the corner shows it (its direction in
+    {I}; a path reference's line is the path itself, then its run-out along the last tangent)."""
     fig, ax = _figure((5.6, 5.6))
+    if current is not None and current[0] > 0:
+        V, beta = current
+        ax.annotate(
+            "", xy=(0.12 + 0.08 * np.cos(beta), 0.9 + 0.08 * np.sin(beta)), xytext=(0.12, 0.9),
+            xycoords="axes fraction", arrowprops={"arrowstyle": "-|>", "color": "tab:green", "lw": 2},
+        )  # fmt: skip
+        ax.text(0.12, 0.78, f"current {V:g} m/s", transform=ax.transAxes, ha="center", color="tab:green")
     ax.plot(df["x"], df["y"], color="tab:blue", lw=2.4, label="AUV (x, y)")
     ax.plot(df["x_d"], df["y_d"], "--", color="tab:red", lw=1.4, label="reference (x_d, y_d)")
     ax.plot(df["x"].iloc[0], df["y"].iloc[0], "o", color="tab:blue", ms=6, label="start")
