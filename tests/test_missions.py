@@ -163,3 +163,40 @@ def test_the_mission_completes_when_every_waypoint_is_reached_and_not_when_the_c
     assert rows["mission_time"][0] == pytest.approx(length / 2.0, abs=6.0)
     assert rows["mission_time"][1] == np.inf
     assert (rows["status"] == "ok").all()
+
+
+USER_REFERENCE = '''
+import jax.numpy as jnp
+
+
+def glide(t, *, speed=2.0, heading=0.3):
+    """A straight line at constant speed, as a function of time."""
+    c, s = jnp.cos(heading), jnp.sin(heading)
+    return speed * t * c, speed * t * s, heading + 0 * t, speed + 0 * t, 0 * t, 0 * t
+
+
+def broken(t, *, speed=2.0):
+    return speed * t, speed * t
+'''
+
+
+def test_a_users_reference_as_a_function_of_time_is_flown_like_the_same_path(tmp_path):
+    """reference = "module:function" next to the spec: a line written as a function of time gives
+    ILOS the same reference as the shipped line, so the same final cross-track error; its own
+    parameters are inputs; it has no mission (NaN); a function that returns the wrong number of
+    values is refused in one line before any compute."""
+    (tmp_path / "my_refs.py").write_text(USER_REFERENCE)
+    text = SURVEY.replace('reference = "lawnmower"', 'reference = "my_refs:glide"').replace(
+        "legs = 3", "speed = 2.0"
+    )
+    spec = spec_mod.parse(tomllib.loads(text), base_dir=tmp_path)
+    (system,) = spec.systems.values()
+    assert "speed" in system.schema and "heading" in system.schema
+    cols = dict(LINE_CASE, V_C=0.3, beta_C=0.3 + math.pi / 2, sigma=0.0, sigma_s=0.0)
+    mine, _ = _final_course(system, {**cols, "speed": 2.0, "heading": 0.3}, t_final=60.0)
+    line, _ = _final_course(registry.system(ilos.CONTROLLER, reference=references.LINE), cols, t_final=60.0)
+    assert f(mine.cross) == pytest.approx(f(line.cross), abs=1e-6) and abs(f(mine.cross)) > 0.1
+    assert mine.target_dist.shape[-1] == 0
+    bad = text.replace("my_refs:glide", "my_refs:broken")
+    with pytest.raises(InvalidInput, match="must return .x_d, y_d, psi_d, u_d, v_d, r_d., got 2 values"):
+        spec_mod.parse(tomllib.loads(bad), base_dir=tmp_path)

@@ -38,6 +38,8 @@ def run(args: argparse.Namespace) -> int:
         kind = "circle" if ref is None else "path"
         who = [c.name for c in registry.CONTROLLERS.values() if kind in c.follows]
         print(f"    followed by: {', '.join(who)}")
+    print('your own: reference = "module:function", a function (t, *, param=default, ...) returning')
+    print("    (x_d, y_d, psi_d, u_d, v_d, r_d) (its parameters are inputs; no mission targets)")
     print(
         'choose one with [system] reference = "..." in a spec; '
         'a controller declares follows = ("circle", "path")'

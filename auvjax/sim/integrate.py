@@ -300,7 +300,7 @@ class _CourseAcc(NamedTuple):
     leg_w: Array
     overshoot: Array  # max |cross| after a turn
     next: Array  # the index of the next target (int32; n_targets when all are reached)
-    done_at: Array  # the sample at which the last target was reached (int32; -1: not yet)
+    done_at: Array  # the sample at which the last target was reached (int32; -1: not yet; -2: none)
 
 
 def _course_step(ca: _CourseAcc, c, i, w, in_tail) -> _CourseAcc:
@@ -320,7 +320,10 @@ def _course_step(ca: _CourseAcc, c, i, w, in_tail) -> _CourseAcc:
         leg_w=ca.leg_w + jnp.where(on_leg, w, 0),
         overshoot=jnp.where(c.after_turn, jnp.fmax(ca.overshoot, cross), ca.overshoot),
         next=nxt,
-        done_at=jnp.where((ca.done_at < 0) & (nxt == n_targets), i, ca.done_at),
+        # -2: no mission (a reference without targets: a user's function of time), so NaN
+        done_at=jnp.full_like(ca.done_at, -2)
+        if not n_targets
+        else jnp.where((ca.done_at < 0) & (nxt == n_targets), i, ca.done_at),
     )
 
 
@@ -482,8 +485,10 @@ def _metrics(acc: _Acc, dt, n_steps: int, n_tail: int, bound2, dtype) -> Metrics
             cross_track_rms=jnp.where(bad, inf, rms),
             turn_overshoot=jnp.where(bad, inf, ca.overshoot),
             along_track_err=jnp.where(bad, inf, ca.tail_along),
-            mission_complete=done.astype(dtype),
-            mission_time=jnp.where(done, ca.done_at.astype(dtype) * dt, inf),
+            mission_complete=jnp.where(ca.done_at == -2, jnp.nan, done.astype(dtype)),
+            mission_time=jnp.where(
+                ca.done_at == -2, jnp.nan, jnp.where(done, ca.done_at.astype(dtype) * dt, inf)
+            ),
         )
     return Metrics(
         final_pos_err=jnp.where(bad, inf, jnp.sqrt(pos2_n)),

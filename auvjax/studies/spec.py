@@ -166,7 +166,7 @@ class SystemChoice:
         plants = {p: registry.resolve_plant(p, base) for p in self.plants}
         actuated = next((p for p in plants.values() if isinstance(p, ActuatedPlant)), None)
         out = {}
-        ref = references.resolve(self.reference, self.points)
+        ref = registry.resolve_reference(self.reference, self.points, base)
         for c in self.controllers:
             ctrl = registry.resolve_controller(c, base)
             for pn, p in plants.items():
@@ -492,7 +492,7 @@ def _system(data: Any, grid_d: dict, base_dir: str | None, path: Any = None) -> 
             f"{did_you_mean(kernel, registry.KERNELS)}"
         )
     reference = d.get("reference", "circle")
-    if reference not in references.REFERENCES:
+    if not isinstance(reference, str) or (":" not in reference and reference not in references.REFERENCES):
         raise InvalidInput(
             f"[system].reference must be one of {', '.join(references.REFERENCES)}, got {reference!r}"
             f"{did_you_mean(str(reference), tuple(references.REFERENCES))}"

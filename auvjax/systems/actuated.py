@@ -52,7 +52,7 @@ import numpy as np
 from . import inputs, model, references, remus100
 from .base import Controller, Course, Gauges, Model, Observation, System
 from .disturbance import Features, disturbance, drive, features, stress
-from .generic import Route, course, measured, observation, on_route, route_of
+from .generic import measured, observation
 from .params import Array, Current, Inputs, Joint, Params, State, Vehicle
 from .schema import InputSpec, InvalidInput, Schema
 
@@ -307,7 +307,7 @@ class Coeffs(NamedTuple):
     F_r_max: Array
     dist: Any
     depth: Depth
-    route: Route | None = None  # a path reference's (None: the paper's circle)
+    route: references.Route | None = None  # a path reference's (None: the paper's circle)
 
 
 @dataclass(frozen=True)
@@ -320,7 +320,7 @@ class Actuated(System):
     controller: Controller
     plant: ActuatedPlant = REMUS100
     features: Features = Features()
-    reference: references.Reference | None = None  # a path (None: the paper's circle)
+    reference: references.Reference | references.TimeReference | None = None  # (None: the circle)
 
     @property
     def name(self) -> str:
@@ -370,6 +370,8 @@ class Actuated(System):
             )
         cols = self._columns(columns)
         u = np.asarray(cols["u_d"], float)
+        if isinstance(self.reference, references.TimeReference):
+            return  # (a user's function of time: its turns are not known before it runs)
         if self.reference is None:
             rate, what = np.asarray(cols["r_d"], float), "the reference's circle"
         else:
@@ -389,8 +391,8 @@ class Actuated(System):
         y0 = inputs.initial_joint(cols, xp)
         route = None
         if self.reference is not None:  # (the reference at the path's start; its state: s = 0)
-            route = route_of(self.reference, cols, xp)
-            y0 = Joint(y0.vehicle, on_route(0 * route.u_d, route))
+            route = self.reference.route(cols, xp)
+            y0 = Joint(y0.vehicle, self.reference.state_at(0 * route.u_d, route))
         cur = inputs.current(cols, xp)
         st = stress(cols, xp)
         gains = self.controller.gain_values(cols, veh, xp)
@@ -414,7 +416,7 @@ class Actuated(System):
     def commands(self, x, k: Coeffs, d=None) -> tuple[Command, Any]:
         """``(Command, dxc/dt)`` at ``x``: what :meth:`rhs` sends the plant (``d``: this step's drive)."""
         s, ref, xc = x
-        ref = ref if k.route is None else on_route(ref, k.route)
+        ref = ref if k.route is None else self.reference.state_at(ref, k.route)
         f = self.features
         cur = Current(d.V, k.current.beta_C + d.dbeta) if f.gauss_markov else k.current
         seen = horizontal(s, cur)
@@ -457,7 +459,7 @@ class Actuated(System):
         if k.route is None:
             dref = model.reference(ref, model.reference_inputs(ref, k.vehicle), Params(vehicle=k.vehicle))
         else:
-            dref = k.route.u_d + 0 * ref  # s' = u_d
+            dref = k.route.rate + 0 * ref  # s' = u_d (a path), t' = 1 (a function of time)
         return (ds, dref, dxc), F, c
 
     def observe(self, x, k: Coeffs) -> Observation:
@@ -481,11 +483,11 @@ class Actuated(System):
         return drive(k, keys, self.features)
 
     def joint(self, x, k) -> Joint:
-        ref = x[1] if k.route is None else on_route(x[1], k.route)
+        ref = x[1] if k.route is None else self.reference.state_at(x[1], k.route)
         return Joint(horizontal(x[0], k.current), ref)
 
     def course(self, x, k) -> Course | None:
-        return None if k.route is None else course(horizontal(x[0], k.current), x[1], k.route)
+        return None if k.route is None else self.reference.course(horizontal(x[0], k.current), x[1], k.route)
 
     def extras(self, x, k) -> dict:
         s = x[0]

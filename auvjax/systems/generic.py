@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from . import inputs, model, paths, references
+from . import inputs, model, references
 from .base import Controller, Course, Model, Observation, Plant, System
 from .disturbance import Disturbance, Features, disturbance, drive, features, stress
 from .params import Array, Current, Inputs, Joint, Params, State, Vehicle
@@ -85,57 +85,7 @@ class Coeffs(NamedTuple):
     F_r_max: Array
     dist: Disturbance
     drift: tuple  # the true mean current in {I}: V_C (cos beta_C, sin beta_C) [m/s]
-    route: Route | None = None  # a path reference's (None: the paper's circle)
-
-
-class Route(NamedTuple):
-    """A path reference's per-case constants: the path ``(..., n_seg, 5)``, the mission's targets
-    ``(..., n_targets, 2)``, the speed along it, the arrival radius and the turn window [m]."""
-
-    path: Array
-    goals: Array
-    u_d: Array
-    arrive: Array
-    window: Array
-
-
-def route_of(reference: references.Reference, columns: Mapping[str, Any], xp=np) -> Route:
-    """The :class:`Route` of a batch of cases (paths built on the host, :func:`references.build`)."""
-    path, goals, _ = references.build(reference, columns)
-    return Route(
-        xp.asarray(path),
-        xp.asarray(goals),
-        inputs.value(columns, "u_d", xp),
-        xp.asarray(columns.get("arrive_radius", references.ARRIVE.default), dtype=xp.float64),
-        xp.asarray(references.turn_window(reference, columns), dtype=xp.float64),
-    )
-
-
-def on_route(s, route: Route) -> State:
-    """The reference the controller sees at arc length ``s`` of a path: its point and tangent,
-    ``u_d``, ``v_d = 0`` and ``r_d = u_d kappa(s)``."""
-    x, y, psi, kappa = paths.pose(route.path, s)
-    return State(x, y, psi, route.u_d + 0 * s, 0 * s, route.u_d * kappa)
-
-
-def course(vehicle: State, s, route: Route) -> Course:
-    """How the path is followed (:class:`~auvjax.systems.base.Course`) by ``vehicle`` while the
-    reference is at arc length ``s``."""
-    cross, s_near, i = paths.cross_track(route.path, vehicle.x, vehicle.y)
-    path = jnp.broadcast_to(route.path, jnp.shape(cross) + route.path.shape[-2:])
-    kappa = jnp.take_along_axis(path[..., 3], i[..., None], axis=-1)[..., 0]
-    start = jnp.take_along_axis(paths.starts(path)[..., :-1], i[..., None], axis=-1)[..., 0]
-    on_leg = jnp.abs(kappa) < 1e-12
-    goals = route.goals
-    dist = jnp.hypot(goals[..., 0] - vehicle.x[..., None], goals[..., 1] - vehicle.y[..., None])
-    return Course(
-        cross=cross,
-        along=s_near - s,
-        on_leg=on_leg,
-        after_turn=on_leg & (i > 0) & (s_near - start < route.window),
-        target_dist=dist,
-        arrive=route.arrive + 0 * cross,
-    )
+    route: references.Route | None = None  # a path reference's (None: the paper's circle)
 
 
 @dataclass(frozen=True)
@@ -147,7 +97,7 @@ class TwelveState(System):
     controller: Controller
     plant: Plant = FOSSEN
     features: Features = Features()
-    reference: references.Reference | None = None  # a path (None: the paper's circle)
+    reference: references.Reference | references.TimeReference | None = None  # (None: the circle)
 
     @property
     def name(self) -> str:
@@ -176,7 +126,8 @@ class TwelveState(System):
                 "rate is u_d / turn_radius in the turns and 0 on the legs (leave it out)",
                 given[0],
             )
-        references.build(self.reference, columns)
+        if isinstance(self.reference, references.Reference):
+            references.build(self.reference, columns)
 
     def derived(self, columns: Mapping[str, Any]) -> dict:
         return self.controller.derived(columns, inputs.vehicle(columns))
@@ -189,9 +140,9 @@ class TwelveState(System):
         y0 = inputs.initial_joint(columns, xp)
         route = None
         if self.reference is not None:
-            route = route_of(self.reference, columns, xp)
-            s0 = 0 * route.u_d  # the reference starts at the path's start
-            y0 = Joint(y0.vehicle, on_route(s0, route))
+            route = self.reference.route(columns, xp)
+            s0 = 0 * route.u_d  # the reference starts at the path's start (at t = 0)
+            y0 = Joint(y0.vehicle, self.reference.state_at(s0, route))
         cur = inputs.current(columns, xp)
         st = stress(columns, xp)
         gains = self.controller.gain_values(columns, vehicle, xp)
@@ -207,15 +158,15 @@ class TwelveState(System):
 
     def joint(self, x, k) -> Joint:
         y = x[0]
-        return y if k.route is None else Joint(y.vehicle, on_route(y.ref, k.route))
+        return y if k.route is None else Joint(y.vehicle, self.reference.state_at(y.ref, k.route))
 
     def course(self, x, k) -> Course | None:
-        return None if k.route is None else course(x[0].vehicle, x[0].ref, k.route)
+        return None if k.route is None else self.reference.course(x[0].vehicle, x[0].ref, k.route)
 
     def rhs(self, x, k: Coeffs, d=None):
         y, xc = x
         f = self.features
-        ref = y.ref if k.route is None else on_route(y.ref, k.route)
+        ref = y.ref if k.route is None else self.reference.state_at(y.ref, k.route)
         cur = Current(d.V, k.current.beta_C + d.dbeta) if f.gauss_markov else k.current
         meas = Joint(measured(y.vehicle, d), ref) if f.noise else Joint(y.vehicle, ref)
         known = k.estimate if f.estimate else cur
@@ -229,7 +180,7 @@ class TwelveState(System):
         if k.route is None:
             dref = model.reference(y.ref, model.reference_inputs(y.ref, k.vehicle), Params(vehicle=k.vehicle))
         else:
-            dref = k.route.u_d + 0 * y.ref  # s' = u_d
+            dref = k.route.rate + 0 * y.ref  # s' = u_d (a path), t' = 1 (a function of time)
         return (Joint(ds, dref), dxc), F
 
     def observe(self, x, k: Coeffs) -> Observation:

@@ -15,14 +15,34 @@ every waypoint after the first.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
 
 from . import paths
+from .base import Course
+from .params import Array, State
 from .schema import InputSpec, InvalidInput
+
+
+class Route(NamedTuple):
+    """A reference's per-case constants: for a path, the path ``(..., n_seg, 5)``, the mission's
+    targets ``(..., n_targets, 2)``, ``u_d``, the arrival radius and the turn window [m]; the rate
+    of the reference's state (``u_d`` for a path's arc length, 1 for a function of time); a user's
+    reference's parameters."""
+
+    path: Array | None
+    goals: Array | None
+    u_d: Array
+    arrive: Array | None
+    window: Array | None
+    rate: Array
+    params: dict = {}
+
 
 ARRIVE = InputSpec(
     "arrive_radius", 5.0, "positive", "m", "a mission target counts as reached within this", "a distance"
@@ -60,6 +80,108 @@ class Reference:
     @property
     def all_inputs(self) -> tuple[InputSpec, ...]:
         return (*self.inputs, ARRIVE, TURN_WINDOW)
+
+    def route(self, columns: Mapping[str, Any], xp=np) -> Route:
+        """The :class:`Route` of a batch of cases (paths built on the host, :func:`build`)."""
+        path, goals, _ = build(self, columns)
+        u_d = xp.asarray(columns.get("u_d", 5.0), dtype=xp.float64)
+        return Route(
+            xp.asarray(path),
+            xp.asarray(goals),
+            u_d,
+            xp.asarray(columns.get("arrive_radius", ARRIVE.default), dtype=xp.float64),
+            xp.asarray(turn_window(self, columns), dtype=xp.float64),
+            u_d,
+        )
+
+    def state_at(self, s, route: Route) -> State:
+        """What a controller sees at arc length ``s``: the path's point and tangent, ``u_d``,
+        ``v_d = 0`` and ``r_d = u_d kappa(s)``."""
+        x, y, psi, kappa = paths.pose(route.path, s)
+        return State(x, y, psi, route.u_d + 0 * s, 0 * s, route.u_d * kappa)
+
+    def course(self, vehicle: State, s, route: Route) -> Course:
+        """How the path is followed (:class:`~auvjax.systems.base.Course`) by ``vehicle`` while
+        the reference is at arc length ``s``."""
+        cross, s_near, i = paths.cross_track(route.path, vehicle.x, vehicle.y)
+        path = jnp.broadcast_to(route.path, jnp.shape(cross) + route.path.shape[-2:])
+        kappa = jnp.take_along_axis(path[..., 3], i[..., None], axis=-1)[..., 0]
+        start = jnp.take_along_axis(paths.starts(path)[..., :-1], i[..., None], axis=-1)[..., 0]
+        on_leg = jnp.abs(kappa) < 1e-12
+        goals = route.goals
+        dist = jnp.hypot(goals[..., 0] - vehicle.x[..., None], goals[..., 1] - vehicle.y[..., None])
+        return Course(
+            cross=cross,
+            along=s_near - s,
+            on_leg=on_leg,
+            after_turn=on_leg & (i > 0) & (s_near - start < route.window),
+            target_dist=dist,
+            arrive=route.arrive + 0 * cross,
+        )
+
+
+@dataclass(frozen=True)
+class TimeReference:
+    """A user's reference, ``fn(t, *, param=default, ...) -> (x_d, y_d, psi_d, u_d, v_d, r_d)``
+    (traceable; its keyword parameters are sweepable inputs, as a plain controller's gains are):
+    its state is the time ``t``. The path metrics measure the vehicle against the reference's
+    own tangent (``e``, ``s`` of ILOS: cross- and along-track errors at the reference point), the
+    legs where ``r_d = 0``; it has no mission targets (``mission_complete``, ``mission_time``: NaN)."""
+
+    name: str
+    fn: Callable = field(compare=False)
+    params: tuple[tuple[str, float], ...] = ()
+    doc: str = ""
+
+    @property
+    def all_inputs(self) -> tuple[InputSpec, ...]:
+        return tuple(
+            InputSpec(n, d, "real", "", f"reference {self.name}'s parameter") for n, d in self.params
+        )
+
+    inputs = all_inputs
+
+    def route(self, columns: Mapping[str, Any], xp=np) -> Route:
+        params = {n: xp.asarray(columns.get(n, d), dtype=xp.float64) for n, d in self.params}
+        one = xp.asarray(1.0, dtype=xp.float64)
+        return Route(None, None, one, None, None, one, params)
+
+    def state_at(self, t, route: Route) -> State:
+        out = self.fn(t, **route.params)
+        if len(out) != 6:
+            raise InvalidInput(
+                f"reference {self.name!r} must return (x_d, y_d, psi_d, u_d, v_d, r_d), got {len(out)} values"
+            )
+        return State(*(jnp.asarray(v) + 0 * t for v in out))
+
+    def course(self, vehicle: State, t, route: Route) -> Course:
+        d = self.state_at(t, route)
+        gamma = d.psi + jnp.arctan2(d.v, d.u)
+        c, sn = jnp.cos(gamma), jnp.sin(gamma)
+        dx, dy = vehicle.x - d.x, vehicle.y - d.y
+        cross = -sn * dx + c * dy
+        return Course(
+            cross=cross,
+            along=c * dx + sn * dy,
+            on_leg=jnp.abs(d.r) < 1e-12,
+            after_turn=jnp.zeros_like(cross, bool),
+            target_dist=jnp.zeros((*jnp.shape(cross), 0), cross.dtype),
+            arrive=jnp.zeros_like(cross),
+        )
+
+
+def from_function(fn: Callable, name: str) -> TimeReference:
+    """A :class:`TimeReference` from a plain function ``fn(t, *, param=default, ...)``."""
+    params = list(inspect.signature(fn).parameters.values())
+    if not params or params[0].kind not in (params[0].POSITIONAL_ONLY, params[0].POSITIONAL_OR_KEYWORD):
+        raise InvalidInput(f"reference {name!r} must be a function (t, *, param=default, ...) -> 6 values")
+    out = []
+    for p in params[1:]:
+        d = p.default
+        if d is p.empty or isinstance(d, bool) or not isinstance(d, int | float):
+            raise InvalidInput(f"reference {name!r}: parameter {p.name!r} needs a numeric default")
+        out.append((p.name, float(d)))
+    return TimeReference(name, fn, tuple(out), (fn.__doc__ or "").strip().split("\n")[0])
 
 
 def _get(row: Mapping[str, float], spec: InputSpec, default: float | None = None) -> float | None:
@@ -148,7 +270,8 @@ DOCS = {
 
 
 def resolve(name: str, points=None) -> Reference | None:
-    """The reference called ``name`` (None: the paper's circle); ``points`` for ``"waypoints"``."""
+    """The shipped reference called ``name`` (None: the paper's circle); ``points`` for
+    ``"waypoints"`` (a user's ``"module:function"``: :func:`auvjax.systems.registry.resolve_reference`)."""
     if name not in REFERENCES:
         raise InvalidInput(f"reference must be one of {', '.join(REFERENCES)}, got {name!r}", "reference")
     if name == "waypoints":
@@ -162,6 +285,21 @@ def resolve(name: str, points=None) -> Reference | None:
             f"a [path] table's points are for reference 'waypoints', not {name!r}", "reference"
         )
     return REFERENCES[name]
+
+
+def dry_run(ref: TimeReference) -> None:
+    """Call a user's reference once at t = 0 with its defaults, so a broken one is refused in one
+    line before any compute."""
+    import jax
+
+    try:
+        route = ref.route({}, np)
+        jax.eval_shape(lambda t: ref.state_at(t, route), jax.ShapeDtypeStruct((), np.float64))
+    except InvalidInput:
+        raise
+    except Exception as exc:
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise InvalidInput(f"reference {ref.name!r} fails at t = 0: {type(exc).__name__}: {msg}") from None
 
 
 def _rows(columns: Mapping[str, Any], names) -> tuple[list[dict], np.ndarray, int]:

@@ -20,12 +20,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from . import ilos, yang_li
+from . import ilos, references, yang_li
 from .actuated import REMUS100, Actuated, ActuatedPlant, Actuators
 from .base import Controller, Model, Plant, System, stateless
 from .errorsystem import ErrorKernel
 from .generic import FOSSEN, TwelveState
-from .references import Reference
+from .references import Reference, TimeReference
 from .schema import InvalidInput
 
 #: Controllers that ship with auvjax, by the name specs use.
@@ -122,6 +122,21 @@ def resolve_controller(name: str, base_dir: Folders = None) -> Controller:
 
     return _resolve(
         "controller", name, base_dir, CONTROLLERS, Controller, lambda f, n: stateless(f, n), check
+    )
+
+
+def resolve_reference(name: str, points=None, base_dir: Folders = None) -> Reference | TimeReference | None:
+    """The reference a spec names: ``"circle"`` (None: the paper's), a shipped path, or
+    ``"module:function"``, a user's function of time (:func:`references.from_function`)."""
+    if ":" not in name:
+        return references.resolve(name, points)
+    if points is not None:
+        raise InvalidInput(
+            f"a [path] table's points are for reference 'waypoints', not {name!r}", "reference"
+        )
+    shipped = {}
+    return _resolve(
+        "reference", name, base_dir, shipped, TimeReference, references.from_function, references.dry_run
     )
 
 
