@@ -86,7 +86,10 @@ legs = 3
         (("legs = 3", "legs = 2.5"), "legs must be an integer"),
         (('reference = "lawnmower"', 'reference = "lawnmowr"'), "did you mean"),
         (('reference = "lawnmower"', 'reference = "waypoints"'), "needs a [path] table"),
-        (("legs = 3", "legs = 3\n[path]\npoints = [[0, 0], [9, 0]]"), "points are for reference 'waypoints'"),
+        (
+            ("legs = 3", "legs = 3\n[path]\npoints = [[0, 0], [9, 0]]"),
+            "a [path] table is for reference 'waypoints'",
+        ),
         (("legs = 3", "legs = 3\n[path]\npoints = [[0, 0]]"), "[path].points must be at least two"),
         (("legs = 3", "legs = 3\n[path]\npoint = [[0, 0]]"), "[path].point"),
     ],
@@ -103,10 +106,13 @@ def test_a_spec_with_a_path_is_refused_in_one_line_where_it_is_wrong(change, say
 def test_waypoints_from_a_path_table_are_flown():
     text = SURVEY.replace('reference = "lawnmower"', 'reference = "waypoints"')
     text = text.replace("legs = 3", "u_d = 2.0")
-    text += "[path]\npoints = [[0, 0], [60, 0], [60, 40]]\n"
+    text += "[path]\npoints = [[0, 0], [60, 0], [60, 40]]\nturn_radius = 12.0\n"
     spec = spec_mod.parse(tomllib.loads(text))
     (system,) = spec.systems.values()
     assert system.reference.points == ((0.0, 0.0), (60.0, 0.0), (60.0, 40.0))
+    assert system.schema.default("turn_radius") == 12.0
+    arc = system.reference.build({})[1]
+    assert arc[3] == pytest.approx(1 / 12.0)  # the [path] table's radius rounds the corner
     cols = dict(LINE_CASE, psi_d0=0.0, x_d0=0.0, y_d0=0.0)
     del cols["leg_length"]
     course, joint = _final_course(system, cols, t_final=10.0)

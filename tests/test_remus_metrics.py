@@ -71,7 +71,8 @@ def test_in_loop_metrics_equal_those_of_a_saved_trajectory():
         }
     )
     system = A.Actuated(ilos.CONTROLLER)
-    rows = engine_rows(system, cases)
+    with pytest.warns(RuntimeWarning, match="asks a yaw rate of 0.2 rad/s"):  # (and says so)
+        rows = engine_rows(system, cases)
     s, F, k = saved(system, cases)
     assert (rows["status"] == "ok").all()
 

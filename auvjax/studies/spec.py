@@ -153,6 +153,7 @@ class SystemChoice:
     axes: tuple[str, ...] = ()
     reference: str = "circle"  # the paper's, or a path (auvjax.systems.references)
     points: tuple | None = None  # the [path] table's waypoints, for reference = "waypoints"
+    turn_radius: float | None = None  # the [path] table's turn_radius (the input's default)
 
     @property
     def plant(self) -> str:
@@ -166,7 +167,7 @@ class SystemChoice:
         plants = {p: registry.resolve_plant(p, base) for p in self.plants}
         actuated = next((p for p in plants.values() if isinstance(p, ActuatedPlant)), None)
         out = {}
-        ref = registry.resolve_reference(self.reference, self.points, base)
+        ref = registry.resolve_reference(self.reference, self.points, base, self.turn_radius)
         for c in self.controllers:
             ctrl = registry.resolve_controller(c, base)
             for pn, p in plants.items():
@@ -497,10 +498,10 @@ def _system(data: Any, grid_d: dict, base_dir: str | None, path: Any = None) -> 
             f"[system].reference must be one of {', '.join(references.REFERENCES)}, got {reference!r}"
             f"{did_you_mean(str(reference), tuple(references.REFERENCES))}"
         )
-    points = None
+    points, turn_radius = None, None
     if path is not None:
         p = table("[path]", path)
-        unknown_keys("[path].", p, ("points",))
+        unknown_keys("[path].", p, ("points", "turn_radius"))
         if "points" not in p:
             raise InvalidInput("[path] needs points = [[x, y], ...] (the waypoints, relative to x_d0, y_d0)")
         pts = p["points"]
@@ -515,8 +516,16 @@ def _system(data: Any, grid_d: dict, base_dir: str | None, path: Any = None) -> 
                 f"[path].points must be at least two [x, y] pairs of numbers, got {pts!r}"[:160]
             )
         points = tuple(tuple(float(c) for c in q) for q in pts)
+        if "turn_radius" in p:
+            turn_radius = finite_number("[path].turn_radius", p["turn_radius"])
+            if turn_radius < 0:
+                raise InvalidInput(
+                    f"[path].turn_radius must be >= 0 m (0: sharp corners), got {turn_radius:g}"
+                )
     axes = tuple(k for k in grid_d if k in CHOICES)
-    choice = SystemChoice(tuple(controllers), tuple(plants), kernel, base_dir, axes, reference, points)
+    choice = SystemChoice(
+        tuple(controllers), tuple(plants), kernel, base_dir, axes, reference, points, turn_radius
+    )
     choice.systems()  # resolve now: an unknown name or a path that does not import is refused here
     return choice
 

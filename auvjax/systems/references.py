@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
@@ -223,9 +223,11 @@ def _lawnmower_targets(row, path):
     return np.array(out)
 
 
-def waypoints(points) -> Reference:
+def waypoints(points, turn_radius: float | None = None) -> Reference:
     """The ``"waypoints"`` reference through ``points`` ``[(x, y), ...]`` (relative to ``(x_d0,
-    y_d0)``, rotated by ``psi_d0``: the first leg's direction is the points' own)."""
+    y_d0)``, rotated by ``psi_d0``: the first leg's direction is the points' own), its corners
+    rounded by ``turn_radius`` (the default of that input: 10 m unless given)."""
+    radius = 10.0 if turn_radius is None else float(turn_radius)
     pts = tuple(tuple(float(c) for c in p) for p in np.asarray(points, float).reshape(-1, 2))
 
     def build(row):
@@ -233,7 +235,7 @@ def waypoints(points) -> Reference:
         P = np.asarray(pts, float)
         c, s = np.cos(psi0), np.sin(psi0)
         P = np.stack([x0 + c * P[:, 0] - s * P[:, 1], y0 + s * P[:, 0] + c * P[:, 1]], axis=1)
-        return paths.waypoints(P, _get(row, TURN, 10.0))
+        return paths.waypoints(P, _get(row, TURN, radius))
 
     def mission(row, path):
         x0, y0, psi0 = _pose0(row)
@@ -243,7 +245,7 @@ def waypoints(points) -> Reference:
 
     return Reference(
         "waypoints",
-        (TURN,),
+        (replace(TURN, default=radius),),
         build,
         mission,
         True,
@@ -269,7 +271,7 @@ DOCS = {
 }
 
 
-def resolve(name: str, points=None) -> Reference | None:
+def resolve(name: str, points=None, turn_radius: float | None = None) -> Reference | None:
     """The shipped reference called ``name`` (None: the paper's circle); ``points`` for
     ``"waypoints"`` (a user's ``"module:function"``: :func:`auvjax.systems.registry.resolve_reference`)."""
     if name not in REFERENCES:
@@ -279,10 +281,11 @@ def resolve(name: str, points=None) -> Reference | None:
             raise InvalidInput(
                 "reference 'waypoints' needs a [path] table with points = [[x, y], ...]", "reference"
             )
-        return waypoints(points)
-    if points is not None:
+        return waypoints(points, turn_radius)
+    if points is not None or turn_radius is not None:
         raise InvalidInput(
-            f"a [path] table's points are for reference 'waypoints', not {name!r}", "reference"
+            f"a [path] table is for reference 'waypoints', not {name!r} (set its inputs in [base])",
+            "reference",
         )
     return REFERENCES[name]
 

@@ -125,14 +125,17 @@ def resolve_controller(name: str, base_dir: Folders = None) -> Controller:
     )
 
 
-def resolve_reference(name: str, points=None, base_dir: Folders = None) -> Reference | TimeReference | None:
-    """The reference a spec names: ``"circle"`` (None: the paper's), a shipped path, or
-    ``"module:function"``, a user's function of time (:func:`references.from_function`)."""
+def resolve_reference(
+    name: str, points=None, base_dir: Folders = None, turn_radius: float | None = None
+) -> Reference | TimeReference | None:
+    """The reference a spec names: ``"circle"`` (None: the paper's), a shipped path (waypoints
+    through ``points``, their corners' default radius ``turn_radius``), or ``"module:function"``, a
+    user's function of time (:func:`references.from_function`)."""
     if ":" not in name:
-        return references.resolve(name, points)
-    if points is not None:
+        return references.resolve(name, points, turn_radius)
+    if points is not None or turn_radius is not None:
         raise InvalidInput(
-            f"a [path] table's points are for reference 'waypoints', not {name!r}", "reference"
+            f"a [path] table is for reference 'waypoints', not {name!r}", "reference"
         )
     shipped = {}
     return _resolve(
