@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..systems.schema import InvalidInput
 from ._common import add_devices, add_out, add_vehicle_flags, configure_devices, study_inputs
 
 NAME = "regions"
+#: The spec read when none is given (the repository's, relative to the working directory).
+DEFAULT_SPEC = "sweeps/regions.toml"
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -21,7 +24,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "regions_spec",
         metavar="SPEC",
         nargs="?",
-        default="sweeps/regions.toml",
+        default=DEFAULT_SPEC,
         help="regions spec (default: %(default)s)",
     )
     add_vehicle_flags(p)
@@ -34,6 +37,11 @@ def run(args: argparse.Namespace) -> int:
     from ..studies import regions
     from ..studies.scenarios import vehicle_line
 
+    if args.regions_spec == DEFAULT_SPEC and not Path(DEFAULT_SPEC).is_file():
+        raise InvalidInput(
+            f"no SPEC given, and the default {DEFAULT_SPEC} is not in the working directory ({Path.cwd()}): "
+            "run from the repository's folder, or give a regions spec"
+        )
     spec = regions.load(args.regions_spec)
     vehicle, _ = study_inputs(args, keys=(), theory=NAME)
     configure_devices(args.devices)
