@@ -194,3 +194,18 @@ def test_a_wrapped_title_keeps_each_number_with_the_word_after_it():
         assert " ".join(lines) == text  # every word, in order, the spaces plain
         assert not any(line.split()[-1][-1].isdigit() for line in lines[:-1]), lines
     assert plots._wrap(text, 0.95 * 6.4, 9).endswith("poses,\n10 s")  # the sweep's heatmap, as drawn
+
+
+def test_the_subtitle_promises_bars_only_where_some_are_drawn():
+    """An interval that could not be formed (too few cases for an order-statistics bound: inf)
+    draws no bar, and the subtitle says so instead of promising bars."""
+    idx = pd.Index([0.0, 0.1], name="V_C")
+    values = pd.Series([1.0, 2.0], idx)
+    note = "95% distribution-free (order statistics) interval"
+    none = pd.DataFrame({"ci_low": [-np.inf, 1.0], "ci_high": [np.inf, np.inf]}, index=idx)
+    fig, ax = plots.line(values, "V_C", "tail_pos_err", "median", 2, ci=none, ci_note=note)
+    assert f"no bars: too few cases per point for a {note}" in ax.get_title().replace("\n", " ")
+    some = pd.DataFrame({"ci_low": [0.5, 1.0], "ci_high": [1.5, np.inf]}, index=idx)
+    fig, ax = plots.line(values, "V_C", "tail_pos_err", "median", 2, ci=some, ci_note=note)
+    title = ax.get_title().replace("\n", " ")
+    assert f"bars: {note}" in title and "no bars" not in title

@@ -416,7 +416,7 @@ def line(
     all_y = values.to_numpy(float)
     top = all_y[np.isfinite(all_y)].max() if np.isfinite(all_y).any() else None
     labels, xs = None, None
-    marked, empty, n_marked = False, [], 0
+    marked, empty, n_marked, drew_bars = False, [], 0, False
     for name, v in series.items():
         xs, labels = _positions(v.index.to_numpy(), x)
         ys = v.to_numpy(float)
@@ -431,6 +431,7 @@ def line(
             c = (ci if by is None else ci.xs(name, level=by)).reindex(v.index)
             lo, hi = c["ci_low"].to_numpy(float), c["ci_high"].to_numpy(float)
             bars = finite & np.isfinite(lo) & np.isfinite(hi)
+            drew_bars = drew_bars or bool(bars.any())
             ax.errorbar(
                 xs[bars], ys[bars], yerr=[ys[bars] - lo[bars], hi[bars] - ys[bars]],
                 fmt="none", ecolor=drawn.get_color(), elinewidth=1, capsize=3, alpha=0.7,
@@ -465,7 +466,9 @@ def line(
         ax.set_yscale("log")
     ax.set_xlabel(label(x))
     ax.set_ylabel(f"{label(metric)}, {reduced}")
-    extra = [f"bars: {ci_note}"] if ci is not None and ci_note else []
+    extra = []
+    if ci is not None and ci_note:  # (a bar only where its interval is finite: say when none is)
+        extra = [f"bars: {ci_note}" if drew_bars else f"no bars: too few cases per point for a {ci_note}"]
     if reduced in ("max", "min"):
         extra.append(_extreme_note(reduced))
     _set_title(
