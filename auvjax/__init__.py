@@ -2,7 +2,8 @@
 backstepping law of Yang and Li, "Trajectory Tracking Control of Underactuated AUV in the Presence
 of Ocean Currents", IJCA 9(1), 2016.
 
-The public API is what this module names: run a sweep (:func:`sweep`, :func:`load_spec`),
+The public API is what this module names: run a sweep (:func:`sweep`, :func:`load_spec`) and read
+its results as an xarray dataset (:func:`open_sweep`),
 simulate cases (:func:`run`, :func:`simulate`, :class:`SimConfig`, :class:`Horizon`), the System
 seam and the shipped controllers and plants (from :mod:`auvjax.systems`), the paper's reproduction
 (:func:`reproduce`), the paper's law,
@@ -60,9 +61,16 @@ __version__ = "0.3.0"
 #: The studies, each a module of :mod:`auvjax.studies` (``auvjax.check.run_check(...)``),
 #: imported when first used: some need optional extras or take a while to import.
 STUDIES = ("bench", "certify", "check", "estimate", "falsify", "iss", "regions", "tune")
-#: The library's entry points to a sweep (:mod:`auvjax.studies.sweep`) and to the paper's
+#: The library's entry points to a sweep (:mod:`auvjax.studies.sweep`), to its results as an
+#: xarray dataset (:mod:`auvjax.studies.dataset`, the extra ``auvjax[xarray]``) and to the paper's
 #: reproduction (:mod:`auvjax.studies.paper`; ``auvjax.paper`` is the paper's loop, a System).
-_LAZY = {"sweep": "sweep", "load_spec": "sweep", "SweepResult": "sweep", "reproduce": "paper"}
+_LAZY = {
+    "sweep": "sweep",
+    "load_spec": "sweep",
+    "SweepResult": "sweep",
+    "open_sweep": "dataset",
+    "reproduce": "paper",
+}
 #: Names of 0.2.0 kept for a release (CHANGELOG.md): the paper's law, model and integrator under
 #: generic names.
 _RENAMED = {
@@ -108,6 +116,7 @@ __all__ = [
     "ilos",
     "load_spec",
     "model",
+    "open_sweep",
     "paper",
     "paper_initial_state",
     "resolve_controller",
