@@ -252,3 +252,18 @@ def test_the_netcdf_round_trip_equals_and_export_writes_it(finished, tmp_path):
     xr.testing.assert_identical(xr.open_dataset(tmp_path / "b" / "c.nc").load(), ds)
     code, err = main(["export", str(tmp_path / "b"), "--netcdf", str(tmp_path / "d.nc")])
     assert code == 2 and err.startswith("auvjax: error: ") and "holds no spec.toml" in err and "\n" not in err
+
+
+def test_text_valued_grid_axes_are_read_as_choices(tmp_path):
+    """``controller`` and ``plant`` (spec.CHOICES), and a text-valued axis to come (``reference``),
+    read from spec.toml without resolving a System (a user's module lies beside the spec run)."""
+    (tmp_path / "spec.toml").write_text(
+        '[system]\ncontroller = "mine:law"\n[grid]\nplant = { values = ["fossen", "remus100"] }\n'
+        'reference = { values = ["circle", "line"] }\nk1 = { linspace = [1.0, 2.0, 3] }\n'
+        "[random]\nsamples = 5\nx0 = { uniform = [0.0, 1.0] }\n"
+    )
+    layout = dataset.Layout.read(tmp_path)
+    assert [dataset._text(a) for a in layout.grid] == [True, True, False]
+    assert layout.grid[1].values == ("circle", "line") and layout.grid[2].values == (1.0, 1.5, 2.0)
+    assert layout.dims == ("plant", "reference", "k1", "sample") and layout.shape == (2, 2, 3, 5)
+    assert layout.random == ("x0",) and layout.n_cases == 60 and layout.name == tmp_path.name

@@ -144,6 +144,11 @@ class Layout:
         return cls(str(name), str(data.get("description", "")), grid, samples, drawn, numbers, text)
 
 
+def _text(axis: spec_mod.GridAxis) -> bool:
+    """Are a grid axis's values names (``controller``, ``plant``; ``reference`` once it is an axis)?"""
+    return axis.choice or any(isinstance(v, str) for v in axis.values)
+
+
 def _metadata(path: Path) -> dict:
     """A sweep folder's ``metadata.json`` (empty when missing or unreadable)."""
     import json
@@ -381,7 +386,7 @@ def open_sweep(path, chunks: int | str | None = None, *, spec=None) -> xarray.Da
         split = blocks(shape, cases)
         values = {c: _lazy(table, c, shape, split, token) for c in [*variables, *inputs, "case"]}
     coords: dict[str, Any] = {
-        a.name: np.array(a.values, dtype=object if a.choice else np.float64) for a in layout.grid
+        a.name: np.array(a.values, dtype=object if _text(a) else np.float64) for a in layout.grid
     }
     coords["sample"] = np.arange(layout.samples, dtype=np.int64)
     coords |= {c: (dims, values[c]) for c in ("case", *inputs)}
