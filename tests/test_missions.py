@@ -206,3 +206,54 @@ def test_a_users_reference_as_a_function_of_time_is_flown_like_the_same_path(tmp
     bad = text.replace("my_refs:glide", "my_refs:broken")
     with pytest.raises(InvalidInput, match="must return .x_d, y_d, psi_d, u_d, v_d, r_d., got 2 values"):
         spec_mod.parse(tomllib.loads(bad), base_dir=tmp_path)
+
+
+def test_path_inputs_on_grid_axes_of_different_lengths_are_every_combination():
+    """A run checks a spec with each axis's values apart (3 legs x 2 spacings): every combination
+    is built (a new user's traceback)."""
+    per_axis = {"legs": np.array([1.0, 2.0, 3.0]), "leg_spacing": np.array([10.0, 20.0])}
+    path, goals, shared = references.build(references.LAWNMOWER, per_axis)
+    assert len(path) == 6 and not shared
+    registry.system(ilos.CONTROLLER, reference=references.LAWNMOWER).validate(per_axis)
+
+
+def test_no_turn_no_overshoot_and_the_run_out_is_no_leg():
+    """On a line there is no turn: turn_overshoot is 0 even after the line's end, where the
+    reference runs on along its tangent; cross_track_rms counts the line's own samples only (plain
+    LOS under a cross current: its closed-form offset on the leg)."""
+    import pandas as pd
+
+    import auvjax as aj
+
+    text = SURVEY.replace('reference = "lawnmower"', 'reference = "line"')
+    base = "leg_length = 150.0\nu_d = 2.0\nx_d0 = 0.0\ny_d0 = 0.0\npsi_d0 = 0.0\ny0 = 0.0"
+    text = text.replace("legs = 3", base)
+    cases = pd.DataFrame({"V_C": [0.5], "beta_C": [math.pi / 2], "sigma": [0.0], "sigma_s": [0.0]})
+    rows = {}
+    for t_final in (100.0, 120.0):  # the line ends at 75 s: both run on along its tangent
+        spec = spec_mod.parse(tomllib.loads(text.replace("t_final = 20.0", f"t_final = {t_final}")))
+        (system,) = spec.systems.values()
+        with jax.enable_x64(True):
+            rows[t_final], _ = aj.run(cases, spec.base, spec.sim, system)
+    r = rows[120.0]
+    assert r["turn_overshoot"][0] == 0.0
+    assert r["cross_track_err"][0] == pytest.approx(4.0 * 0.5 / 2.0, abs=1e-3)  # (the run-out too)
+    # the rms over the line alone: the same whatever the run-out's length
+    assert r["cross_track_rms"][0] == pytest.approx(rows[100.0]["cross_track_rms"][0], rel=1e-12)
+
+
+def test_a_path_needs_a_forward_speed_and_a_plain_law_may_declare_what_it_follows():
+    system = registry.system(ilos.CONTROLLER, reference=references.LINE)
+    with pytest.raises(InvalidInput, match="u_d must be > 0"):
+        system.validate({"u_d": -1.0})
+    with pytest.raises(InvalidInput, match="v_d0 is the paper's reference vehicle's initial sway"):
+        system.validate({"v_d0": 0.1})
+
+    def circle_only(y, model, *, k=1.0):
+        return y
+
+    circle_only.follows = ("circle",)
+    from auvjax.systems.base import stateless
+
+    with pytest.raises(InvalidInput, match="cannot follow a line"):
+        registry.system(stateless(circle_only), reference=references.LINE)

@@ -495,7 +495,8 @@ def _system(data: Any, grid_d: dict, base_dir: str | None, path: Any = None) -> 
     reference = d.get("reference", "circle")
     if not isinstance(reference, str) or (":" not in reference and reference not in references.REFERENCES):
         raise InvalidInput(
-            f"[system].reference must be one of {', '.join(references.REFERENCES)}, got {reference!r}"
+            f"[system].reference must be one of {', '.join(references.REFERENCES)} or 'module:function' "
+            f"(your own function of time), got {reference!r}"
             f"{did_you_mean(str(reference), tuple(references.REFERENCES))}"
         )
     points, turn_radius = None, None

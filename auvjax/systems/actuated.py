@@ -377,7 +377,8 @@ class Actuated(System):
         else:
             path, _, _ = references.build(self.reference, cols)
             rate = np.broadcast_to(u, path.shape[:-2]) * np.abs(path[..., 3]).max(axis=-1)
-            what = f"the {self.reference.name}'s tightest turn"
+            own = "'" if self.reference.name.endswith("s") else "'s"
+            what = f"the {self.reference.name}{own} tightest turn"
         message = turn_warning(self.plant, np.broadcast_to(u, np.shape(rate)), rate, what)
         if message:
             warnings.warn(message, RuntimeWarning, stacklevel=2)

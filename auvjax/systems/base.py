@@ -179,6 +179,7 @@ def stateless(fn: Callable, name: str | None = None, doc: str = "") -> Controlle
         law=law,
         gains=tuple(gains),
         doc=doc or (inspect.getdoc(fn) or "").split("\n")[0],
+        follows=tuple(getattr(fn, "follows", ("circle", "path"))),  # (a function may declare it)
     )
 
 

@@ -119,14 +119,31 @@ class TwelveState(System):
         rate and sway), and build the paths, so a nonsense one is refused before any compute."""
         if self.reference is None:
             return
-        given = [n for n in ("r_d", "v_d0") if columns.get(n) is not None]
-        if given:
+        name = self.reference.name
+        if columns.get("r_d") is not None:
+            sets = (
+                "its function sets it"
+                if isinstance(self.reference, references.TimeReference)
+                else ("0 on a leg, u_d / turn_radius in a turn")
+            )
             raise InvalidInput(
-                f"{given[0]} is the paper's circle's; along a {self.reference.name} the reference's yaw "
-                "rate is u_d / turn_radius in the turns and 0 on the legs (leave it out)",
-                given[0],
+                f"r_d is the paper's circle's yaw rate; along {name} the path sets it ({sets}): leave it out",
+                "r_d",
+            )
+        if columns.get("v_d0") is not None:
+            raise InvalidInput(
+                f"v_d0 is the paper's reference vehicle's initial sway; along {name} the reference point "
+                "has none: leave it out",
+                "v_d0",
             )
         if isinstance(self.reference, references.Reference):
+            u_d = np.asarray(columns.get("u_d", 5.0), float)
+            if np.any(u_d <= 0):
+                raise InvalidInput(
+                    f"u_d = {float(u_d.min()):g} m/s: along a {name} the reference flows forward at u_d, "
+                    "so u_d must be > 0",
+                    "u_d",
+                )
             references.build(self.reference, columns)
 
     def derived(self, columns: Mapping[str, Any]) -> dict:

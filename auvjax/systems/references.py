@@ -42,6 +42,7 @@ class Route(NamedTuple):
     window: Array | None
     rate: Array
     params: dict = {}
+    end: Array | None = None  # the mission's length [m]: the run-out after it is no leg
 
 
 ARRIVE = InputSpec(
@@ -85,6 +86,11 @@ class Reference:
         """The :class:`Route` of a batch of cases (paths built on the host, :func:`build`)."""
         path, goals, _ = build(self, columns)
         u_d = xp.asarray(columns.get("u_d", 5.0), dtype=xp.float64)
+        # the run-out is the last segment of positive length (the padding after it has none)
+        lengths = np.asarray(path)[..., 4]
+        last = (lengths > 0).cumsum(axis=-1).argmax(axis=-1)
+        end = np.take_along_axis(np.cumsum(lengths, axis=-1), last[..., None], axis=-1)[..., 0]
+        end = end - np.take_along_axis(lengths, last[..., None], axis=-1)[..., 0]
         return Route(
             xp.asarray(path),
             xp.asarray(goals),
@@ -92,6 +98,8 @@ class Reference:
             xp.asarray(columns.get("arrive_radius", ARRIVE.default), dtype=xp.float64),
             xp.asarray(turn_window(self, columns), dtype=xp.float64),
             u_d,
+            {},
+            xp.asarray(end),
         )
 
     def state_at(self, s, route: Route) -> State:
@@ -106,15 +114,16 @@ class Reference:
         cross, s_near, i = paths.cross_track(route.path, vehicle.x, vehicle.y)
         path = jnp.broadcast_to(route.path, jnp.shape(cross) + route.path.shape[-2:])
         kappa = jnp.take_along_axis(path[..., 3], i[..., None], axis=-1)[..., 0]
+        before = jnp.take_along_axis(path[..., 3], jnp.maximum(i - 1, 0)[..., None], axis=-1)[..., 0]
         start = jnp.take_along_axis(paths.starts(path)[..., :-1], i[..., None], axis=-1)[..., 0]
-        on_leg = jnp.abs(kappa) < 1e-12
+        on_leg = (jnp.abs(kappa) < 1e-12) & (s_near < route.end)  # (the run-out is no leg)
         goals = route.goals
         dist = jnp.hypot(goals[..., 0] - vehicle.x[..., None], goals[..., 1] - vehicle.y[..., None])
         return Course(
             cross=cross,
             along=s_near - s,
             on_leg=on_leg,
-            after_turn=on_leg & (i > 0) & (s_near - start < route.window),
+            after_turn=on_leg & (i > 0) & (jnp.abs(before) > 0) & (s_near - start < route.window),
             target_dist=dist,
             arrive=route.arrive + 0 * cross,
         )
@@ -311,6 +320,11 @@ def _rows(columns: Mapping[str, Any], names) -> tuple[list[dict], np.ndarray, in
     n = max([1, *(a.size for a in arrays.values())])
     if not arrays:
         return [{}], np.zeros(1, int), n
+    if any(a.size not in (1, n) for a in arrays.values()):  # (per-axis values, as a run's checks
+        # give them: every combination of them)
+        grids = np.meshgrid(*(np.unique(a) for a in arrays.values()), indexing="ij")
+        arrays = dict(zip(arrays, (g.ravel() for g in grids), strict=True))
+        n = grids[0].size
     stacked = np.stack([np.broadcast_to(a, (n,)) for a in arrays.values()], axis=1)
     uniq, index = np.unique(stacked, axis=0, return_inverse=True)
     return [dict(zip(arrays, row, strict=True)) for row in uniq], index.reshape(-1), n
