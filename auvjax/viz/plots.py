@@ -91,7 +91,7 @@ def trajectory(df: pd.DataFrame, title: str = "Fig. 3: reference and actual path
     ax.set_aspect("equal", adjustable="datalim")
     _set_title(ax, title, 12)
     ax.grid(alpha=0.3)
-    ax.legend(loc="center")
+    ax.legend(loc="best", fontsize=9)  # (a path covers the centre: matplotlib finds the emptiest corner)
     return fig, ax
 
 
