@@ -134,9 +134,7 @@ def resolve_reference(
     if ":" not in name:
         return references.resolve(name, points, turn_radius)
     if points is not None or turn_radius is not None:
-        raise InvalidInput(
-            f"a [path] table is for reference 'waypoints', not {name!r}", "reference"
-        )
+        raise InvalidInput(f"a [path] table is for reference 'waypoints', not {name!r}", "reference")
     shipped = {}
     return _resolve(
         "reference", name, base_dir, shipped, TimeReference, references.from_function, references.dry_run
