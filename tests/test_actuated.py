@@ -17,6 +17,7 @@ from auvjax.sim.config import SimConfig
 from auvjax.systems import actuated as A
 from auvjax.systems import ilos, remus100, yang_li
 from auvjax.systems.params import Current, Inputs
+from auvjax.systems.schema import InvalidInput
 
 P = remus100.Remus100Params()
 
@@ -114,6 +115,10 @@ def test_a_law_may_command_the_actuators_itself():
     tr = _sim(A.Actuated(law), {"V_C": 0.0, "psi0": 0.0, "u0": 1.0}, t_final=150.0)
     assert tr.y.vehicle.psi[-1] == pytest.approx(1.0, abs=2e-3)
     assert tr.y.vehicle.u[-1] == pytest.approx(1.2, abs=5e-3)
+    # a force limit would be ignored (the law bypasses the allocation): refused, not silent
+    with pytest.raises(InvalidInput, match="F_u_max limits a 3-DOF law's force before the allocation"):
+        A.Actuated(law).validate({"F_u_max": 40.0})
+    A.Actuated(law).validate({"F_u_max": float("inf")})  # (no limit: nothing to ignore)
 
 
 def test_on_the_design_model_the_3dof_plant_uses_remuss_reduction():

@@ -351,6 +351,13 @@ class Actuated(System):
             from .generic import TwelveState
 
             TwelveState(self.controller, reference=self.reference).validate(columns)
+        limits = [n for n in ("F_u_max", "F_r_max") if inputs.active(columns, n)]
+        if limits and self._commands_actuators():
+            raise InvalidInput(
+                f"{limits[0]} limits a 3-DOF law's force before the allocation; {self.controller.name} "
+                f"commands {self.plant.name}'s actuators itself (their own limits apply): leave it out",
+                limits[0],
+            )
         u_d = np.unique(np.asarray(columns.get("u_d", self.schema.default("u_d")), float))
         if np.any(u_d <= 0):
             raise InvalidInput(
@@ -382,6 +389,12 @@ class Actuated(System):
         message = turn_warning(self.plant, np.broadcast_to(u, np.shape(rate)), rate, what)
         if message:
             warnings.warn(message, RuntimeWarning, stacklevel=2)
+
+    def _commands_actuators(self) -> bool:
+        """Does the law return :class:`Actuators` (traced once, no compute)?"""
+        from .registry import commands_actuators
+
+        return commands_actuators(self.controller)
 
     def specialise(self, columns: Mapping[str, Any]) -> Actuated:
         return Actuated(self.controller, self.plant, features(columns), self.reference)
