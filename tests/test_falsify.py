@@ -198,3 +198,30 @@ def test_stressor_search_reproduces_in_the_engine_and_the_twelve_state_loop():
     df = falsify.trajectory(worst["inputs"], cfg, TwelveState(yang_li.CONTROLLER), save_every=1)
     pos = np.hypot(df["x_e"], df["y_e"]).to_numpy()
     assert pos[-round(3.0 / 0.005) - 1 :].max() == pytest.approx(best, rel=1e-3)  # and the 12-state loop
+
+
+def test_a_specs_uniform_random_ranges_are_the_search_box_and_its_sim_the_horizon(tmp_path):
+    """falsify --spec searches the spec's [random] uniform ranges (not the default box) over its
+    [sim] horizon; a normal distribution has no box and is refused in one line."""
+    import argparse
+
+    from auvjax.cli import falsify as cli_falsify
+    from auvjax.studies import falsify as st
+    from auvjax.systems.schema import InvalidInput
+
+    path = tmp_path / "f.toml"
+    path.write_text(
+        "[sim]\nt_final = 12.0\ndt = 0.05\ntail = 4.0\n[random]\nsamples = 2\n"
+        "V_C = { uniform = [0.0, 0.3] }\nx0 = { uniform = [-1.0, 1.0] }\nk1 = { uniform = [1.0, 2.0] }\n"
+    )
+    search = (*st.BOXED, "V_C", "beta_C")
+    ranges, horizon = cli_falsify.spec_box(argparse.Namespace(spec=str(path)), search)
+    assert ranges == (("V_C", 0.0, 0.3), ("x0", -1.0, 1.0))  # (k1 is not searched)
+    assert (horizon.t_final, horizon.dt, horizon.tail) == (12.0, 0.05, 4.0)
+    cfg = st.SearchConfig(ranges=ranges)
+    assert cfg.boxes()["x0"] == (-1.0, 1.0) and cfg.boxes()["V_C"] == (0.0, 0.3)
+    space = st.box(cfg)
+    assert space.lo[space.names.index("x0")] == -1.0 and space.hi[space.names.index("V_C")] == 0.3
+    path.write_text("[random]\nsamples = 2\nx0 = { normal = [0.0, 1.0] }\n")
+    with pytest.raises(InvalidInput, match=r"falsify searches a box: \[random\]\.x0 is normal"):
+        cli_falsify.spec_box(argparse.Namespace(spec=str(path)), search)

@@ -71,6 +71,34 @@ def fixed_inputs(args: argparse.Namespace, system) -> tuple[dict, dict]:
     return vehicle, fixed
 
 
+def spec_box(args: argparse.Namespace, search: tuple) -> tuple[tuple, object]:
+    """``--spec``'s uniform ``[random]`` ranges of the searched inputs (the search box there) and
+    the horizon its ``[sim]`` sets (None where it sets none: the search adapts its own)."""
+    if not getattr(args, "spec", None):
+        return (), None
+    import tomllib
+
+    from ..sim.config import Horizon
+    from ..studies import spec as spec_mod
+
+    spec = spec_mod.load(args.spec)
+    ranges = []
+    for a in spec.random:
+        if a.name not in search:
+            continue
+        if a.dist != "uniform":
+            raise InvalidInput(
+                f"falsify searches a box: [random].{a.name} is {a.dist}; give it as uniform = [low, high] "
+                "or leave it out (then the default box)"
+            )
+        ranges.append((a.name, a.a, a.b))
+    sim = tomllib.loads(spec.text).get("sim", {}) if spec.text else {}
+    horizon = None
+    if "t_final" in sim:
+        horizon = Horizon(spec.sim.t_final, spec.sim.dt, spec.sim.tail)
+    return tuple(ranges), horizon
+
+
 def run(args: argparse.Namespace) -> int:
     from ..studies import falsify
     from ..studies.scenarios import vehicle_line
@@ -78,16 +106,24 @@ def run(args: argparse.Namespace) -> int:
     configure_devices(args.devices)  # (first: a 6-DOF plant's design model is computed with JAX)
     system = system_for(args)
     vehicle, fixed = fixed_inputs(args, system)
+    search = (*falsify.BOXED, "V_C", "beta_C", *(falsify.STRESSOR_SEARCH if args.stressors else ()))
+    ranges, horizon = spec_box(args, search)
     cfg = falsify.SearchConfig(
-        horizon=falsify.horizon_for(fixed, system),
+        horizon=horizon or falsify.horizon_for(fixed, system),
         metric=args.metric,
         vc_max=args.vc_max,
         budget=args.budget,
         restarts=args.restarts,
         seed=args.seed,
         fixed=tuple(fixed.items()),
-        search=(*falsify.BOXED, "V_C", "beta_C", *(falsify.STRESSOR_SEARCH if args.stressors else ())),
+        search=search,
+        ranges=ranges,
     )
+    if ranges:
+        print(
+            "search box from the spec's [random]: "
+            + ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, lo, hi in ranges)
+        )
     cfg.validate()
     out = args.session.out(args.out)  # (before the compute: a refusal loses none)
     result = falsify.search(cfg, system)

@@ -63,6 +63,7 @@ class SearchConfig(Timed):
     horizon: Horizon = horizon_mod.SEARCH
     fixed: tuple = PAPER_FIXED  # (input, value) pairs held fixed: gains, r_d, vehicle, u_d, ...
     search: tuple = (*BOXED, "V_C", "beta_C")  # the inputs searched (others at their defaults)
+    ranges: tuple = ()  # (input, low, high): boxes instead of BOX's (a spec's uniform [random] ranges)
 
     def validate(self) -> None:
         if self.metric not in METRICS:
@@ -75,6 +76,11 @@ class SearchConfig(Timed):
             )
         if self.restarts < 1:
             raise InvalidInput(f"--restarts must be >= 1, got {self.restarts}")
+        for n, lo, hi in self.ranges:
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise InvalidInput(
+                    f"the search box of {n} must be finite with low < high, got [{lo:g}, {hi:g}]"
+                )
         self.sim.validate()
 
     @property
@@ -83,7 +89,8 @@ class SearchConfig(Timed):
 
     def boxes(self) -> dict:
         factors = {f"{n}_factor": (0.8, 1.2) for n in Vehicle._fields}
-        return {**BOX, "V_C": (0.0, self.vc_max), "V_C_hat": (0.0, self.vc_max), **factors}
+        given = {n: (float(lo), float(hi)) for n, lo, hi in self.ranges}
+        return {**BOX, "V_C": (0.0, self.vc_max), "V_C_hat": (0.0, self.vc_max), **factors, **given}
 
 
 def box(cfg: SearchConfig) -> Box:
