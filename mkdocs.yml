@@ -68,6 +68,7 @@ nav:
   - Studies:
       - The paper, reproduced: reproduce.md
       - Sweeps: sweep.md
+      - "The explorer: click a cell, see its cases": explore.md
       - Comparing controllers: compare.md
       - Does it converge? One diagnosis: stability.md
       - Theorem 1, checked: check.md

@@ -1,0 +1,290 @@
+"""auvjax explore: one self-contained interactive page per sweep, clicked in a real headless
+Chromium driven over the DevTools protocol on a pipe (no driver, nothing downloaded)."""
+
+import base64
+import json
+import os
+import re
+import select
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import require, require_module
+
+SPEC = """
+name = "exp"
+description = "explore test"
+[sim]
+t_final = 6.0
+dt = 0.02
+tail = 2.0
+[grid]
+controller = { values = ["yang-li-2016", "ilos"] }
+V_C = { values = [0.0, 0.5] }
+beta_C = { values = [0.0, 1.5, 3.0] }
+[random]
+samples = 4
+seed = 1
+x0 = { uniform = [-3.0, 3.0] }
+[[plot]]
+kind = "heatmap"
+x = "V_C"
+y = "beta_C"
+metric = "tail_pos_err"
+reduce = "median"
+[[plot]]
+kind = "line"
+x = "V_C"
+metric = "peak_F_u"
+reduce = "max"
+"""
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+PER_CELL = 2
+BOKEH = require_module("bokeh", "pip install 'auvjax[explore]'")
+
+
+def auvjax(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "auvjax", *map(str, args)], capture_output=True, text=True, timeout=300
+    )
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    require(BOKEH, "the Python package 'bokeh'", "pip install 'auvjax[explore]'")
+    d = tmp_path_factory.mktemp("exp")
+    (d / "spec.toml").write_text(SPEC)
+    res = auvjax("sweep", d / "spec.toml", "--out", d / "out", "--no-progress")
+    assert res.returncode == 0, res.stderr
+    res = auvjax("explore", d / "out", "--per-cell", PER_CELL)
+    assert res.returncode == 0, res.stderr
+    assert re.fullmatch(r"wrote .*explore\.html \([\d.]+ MB\): 2 plots, \d+ worst cases .*\n", res.stdout)
+    return d / "out"
+
+
+def data_of(page: str) -> dict:
+    blob = re.search(r'<script type="application/json" id="auvjax-data">(.*?)</script>', page, re.S)
+    return json.loads(blob.group(1))
+
+
+def test_the_page_carries_names_warnings_and_each_cells_worst_cases(sweep):
+    page = (sweep / "explore.html").read_text()
+    for text in ("yang-li-2016, ilos", "fossen-3dof", "circle", "explore test", "stability", "horizon"):
+        assert text in page, text
+    assert "<script src=" not in page and "<link" not in page  # BokehJS inlined
+    data = data_of(page)
+    table = pd.read_parquet(sweep / "results.parquet")
+    # heatmap cells: (V_C, beta_C), the two controllers each; worst = largest tail_pos_err
+    assert len([k for k in data["cells"] if k.startswith("0|")]) == 6
+    cell = data["cells"]["0|0.5|1.5"]
+    for f in cell["facets"]:
+        rows = table[(table.V_C == 0.5) & (table.beta_C == 1.5) & (table.controller == f["label"])]
+        expected = rows.sort_values("tail_pos_err", ascending=False)["case"].tolist()[:PER_CELL]
+        assert f["worst"] == expected and f["n"] == 4 and sum(f["counts"]) == 4
+        for c in f["worst"]:
+            tr = data["trajectories"][str(c)]
+            assert len(tr["t"]) == len(tr["x"]) == len(tr["e"]) > 100 and tr["t"][-1] == pytest.approx(6.0)
+            # the re-run is the sweep's case: its final position error as the table has it
+            final = np.hypot(tr["x"][-1] - tr["xd"][-1], tr["y"][-1] - tr["yd"][-1])
+            assert final == pytest.approx(rows.set_index("case").loc[c, "final_pos_err"], rel=1e-2, abs=1e-3)
+    assert set(data["facets"]) == {"yang-li-2016", "ilos"}
+    every = {str(c) for cell in data["cells"].values() for f in cell["facets"] for c in f["worst"]}
+    assert set(data["trajectories"]) == every and len(every) >= 2 * 6 * PER_CELL
+
+
+def test_refusals_are_one_line(sweep, tmp_path):
+    res = [auvjax("explore", tmp_path), auvjax("explore", sweep, "--per-cell", "0")]
+    for r in res:
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "holds no finished sweep" in res[0].stderr and "--per-cell must be >= 1" in res[1].stderr
+
+
+def test_without_bokeh_one_line_names_the_extra(sweep, monkeypatch, capsys):
+    from auvjax import cli
+
+    monkeypatch.setitem(sys.modules, "bokeh", None)  # an import of it fails
+    monkeypatch.setattr(cli, "_compile_cache", lambda: None)
+    assert cli.main(["explore", str(sweep)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "auvjax: error: the explorer needs Bokeh, an optional extra: pip install 'auvjax[explore]'"
+
+
+class Chromium:
+    """A headless Chromium on the DevTools protocol over a pipe (``--remote-debugging-pipe``:
+    commands on its fd 3, answers on its fd 4, each JSON ended by a NUL)."""
+
+    def __init__(self, exe: str, width: int = 1400, height: int = 1800):
+        to_chrome, self._w = os.pipe()
+        self._r, from_chrome = os.pipe()
+
+        def fds():  # (dup first: a dup2 onto itself would keep the close-on-exec flag)
+            a, b = os.dup(to_chrome), os.dup(from_chrome)
+            os.dup2(a, 3)
+            os.dup2(b, 4)
+
+        self.profile = tempfile.mkdtemp()
+        self.proc = subprocess.Popen(
+            [
+                exe,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--remote-debugging-pipe",
+                f"--user-data-dir={self.profile}",
+                "about:blank",
+            ],
+            close_fds=False,
+            preexec_fn=fds,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        os.close(to_chrome)
+        os.close(from_chrome)
+        self.buf, self.n, self.events = b"", 0, []
+        target = self.call("Target.createTarget", url="about:blank")["targetId"]
+        self.session = self.call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
+        for domain in ("Page", "Runtime", "Network", "Log"):
+            self.call(f"{domain}.enable", on_page=True)
+        self.call(
+            "Emulation.setDeviceMetricsOverride",
+            on_page=True,
+            width=width,
+            height=height,
+            deviceScaleFactor=1,
+            mobile=False,
+        )
+
+    def _read(self, timeout: float) -> dict:
+        while b"\0" not in self.buf:
+            if not select.select([self._r], [], [], timeout)[0]:
+                raise TimeoutError("Chromium did not answer")
+            chunk = os.read(self._r, 1 << 20)
+            if not chunk:
+                raise EOFError("Chromium closed its pipe")
+            self.buf += chunk
+        message, self.buf = self.buf.split(b"\0", 1)
+        return json.loads(message)
+
+    def call(self, method: str, on_page: bool = False, timeout: float = 60, **params):
+        self.n += 1
+        message = {"id": self.n, "method": method, "params": params}
+        if on_page:
+            message["sessionId"] = self.session
+        os.write(self._w, json.dumps(message).encode() + b"\0")
+        while True:
+            m = self._read(timeout)
+            if m.get("id") == self.n:
+                assert "error" not in m, f"{method}: {m['error']}"
+                return m.get("result", {})
+            self.events.append(m)
+
+    def settle(self, seconds: float = 0.5) -> list[dict]:
+        """The events so far, after ``seconds`` more."""
+        end = time.time() + seconds
+        try:
+            while time.time() < end:
+                self.events.append(self._read(max(0.05, end - time.time())))
+        except TimeoutError:
+            pass
+        return self.events
+
+    def open(self, url: str) -> None:
+        self.call("Page.navigate", on_page=True, url=url)
+        end = time.time() + 60
+        while not any(e.get("method") == "Page.loadEventFired" for e in self.events):
+            self.events.append(self._read(max(0.1, end - time.time())))
+
+    def js(self, expression: str):
+        r = self.call("Runtime.evaluate", on_page=True, expression=expression, returnByValue=True)
+        assert "exceptionDetails" not in r, r["exceptionDetails"]
+        return r["result"].get("value")
+
+    def click(self, x: float, y: float) -> None:
+        for kind in ("mouseMoved", "mousePressed", "mouseReleased"):
+            self.call(
+                "Input.dispatchMouseEvent", on_page=True, type=kind, x=x, y=y, button="left", clickCount=1
+            )
+
+    def screenshot(self, path) -> None:
+        shot = self.call("Page.captureScreenshot", on_page=True, format="png", captureBeyondViewport=True)
+        path.write_bytes(base64.b64decode(shot["data"]))
+
+    def close(self) -> None:
+        try:
+            self.call("Browser.close", timeout=10)
+        except (TimeoutError, EOFError, OSError):
+            pass
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        os.close(self._w)
+        os.close(self._r)
+        shutil.rmtree(self.profile, ignore_errors=True)
+
+
+#: Where in the viewport a heatmap's cell is: the plot's view, its scales, its element's box.
+WHERE = """(function (name, x, y) {
+  function find(v) {
+    if (v.model && v.model.name === name) return v;
+    for (var k of (v.child_views ? [...v.child_views] : [])) { var f = find(k); if (f) return f; }
+    return null;
+  }
+  var view = null;
+  for (var r of Object.values(Bokeh.index)) { view = find(r); if (view) break; }
+  view.el.scrollIntoView();
+  var box = view.el.getBoundingClientRect();
+  return [box.left + view.frame.x_scale.compute(view.frame.x_range.synthetic(x)),
+          box.top + view.frame.y_scale.compute(view.frame.y_range.synthetic(y))];
+})"""
+
+
+def test_a_click_shows_that_cells_worst_trajectories_and_a_second_replaces_them(sweep, tmp_path):
+    require(CHROMIUM, "a Chromium browser", "`make browser` installs Debian's chromium when root")
+    page = sweep / "explore.html"
+    data = data_of(page.read_text())
+    browser = Chromium(CHROMIUM)
+    try:
+        browser.open(page.as_uri())
+        browser.settle(1.0)
+        shown = []
+        for x, y in (("0.5", "3"), ("0", "1.5")):
+            key = f"0|{x}|{y}"
+            expected = [c for f in data["cells"][key]["facets"] for c in f["worst"]]
+            browser.click(*browser.js(f"{WHERE}('heatmap-0-0', {json.dumps(x)}, {json.dumps(y)})"))
+            browser.settle(0.5)
+            assert browser.js("document.body.getAttribute('data-shown')") == key
+            assert browser.js("document.body.getAttribute('data-cases')") == ",".join(map(str, expected))
+            lines = browser.js("Bokeh.documents[0].get_model_by_name('paths-0').data.xs.length")
+            assert lines == len(expected) == 2 * PER_CELL  # both controllers overlaid
+            shown.append(expected)
+            browser.screenshot(tmp_path / f"click_{len(shown)}.png")
+        assert set(shown[0]).isdisjoint(shown[1])  # the second cell's cases replaced the first's
+        events = browser.settle(0.2)
+    finally:
+        browser.close()
+    errors = [
+        e["params"]
+        for e in events
+        if e.get("method") == "Runtime.exceptionThrown"
+        or (e.get("method") == "Runtime.consoleAPICalled" and e["params"]["type"] in ("error", "warning"))
+        or (e.get("method") == "Log.entryAdded" and e["params"]["entry"]["level"] == "error")
+    ]
+    assert not errors, errors
+    urls = [e["params"]["request"]["url"] for e in events if e.get("method") == "Network.requestWillBeSent"]
+    assert urls and all(u.startswith(("file:", "data:")) for u in urls), [u[:80] for u in urls]
+    png = (tmp_path / "click_2.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000
+    if os.environ.get("AUVJAX_SCREENSHOTS"):  # to look at them
+        shutil.copy(tmp_path / "click_2.png", os.environ["AUVJAX_SCREENSHOTS"])
