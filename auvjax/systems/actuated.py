@@ -52,7 +52,7 @@ import numpy as np
 from . import inputs, model, references, remus100
 from .base import Controller, Course, Gauges, Model, Observation, System
 from .disturbance import Features, disturbance, drive, features, stress
-from .generic import measured, observation
+from .generic import TwelveState, measured, observation
 from .params import Array, Current, Inputs, Joint, Params, State, Vehicle
 from .schema import InputSpec, InvalidInput, Schema
 
@@ -348,8 +348,6 @@ class Actuated(System):
         """Refuse a reference speed ``u_d`` the plant cannot hold in still water (the rpm it needs
         beyond the limit), in one line; on a path, what :meth:`TwelveState.validate` refuses."""
         if self.reference is not None:
-            from .generic import TwelveState
-
             TwelveState(self.controller, reference=self.reference).validate(columns)
         limits = [n for n in ("F_u_max", "F_r_max") if inputs.active(columns, n)]
         if limits and self._commands_actuators():
@@ -391,9 +389,6 @@ class Actuated(System):
             warnings.warn(message, RuntimeWarning, stacklevel=2)
 
     def _commands_actuators(self) -> bool:
-        """Does the law return :class:`Actuators` (traced once, no compute)?"""
-        from .registry import commands_actuators
-
         return commands_actuators(self.controller)
 
     def specialise(self, columns: Mapping[str, Any]) -> Actuated:
@@ -517,6 +512,14 @@ class Actuated(System):
             "reference": "circle" if self.reference is None else self.reference.name,
             "gains": list(self.controller.gain_names),
         }
+
+
+def commands_actuators(c: Controller) -> bool:
+    """Does ``c``'s law return :class:`Actuators` (traced once on the paper's case, no compute)?"""
+    system = TwelveState(c)
+    x0, k = system.prepare({}, 0.01, np)
+    out = jax.eval_shape(lambda x, k_: c.law(x[0], Model(k_.vehicle, k_.estimate), k_.gains, x[1]), x0, k)
+    return isinstance(out[0] if isinstance(out, tuple) and len(out) == 2 else out, Actuators)
 
 
 def design_schema(schema: Schema, plant: ActuatedPlant) -> Schema:

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from . import ilos, references, yang_li
-from .actuated import REMUS100, Actuated, ActuatedPlant, Actuators
+from .actuated import REMUS100, Actuated, ActuatedPlant, Actuators, commands_actuators
 from .base import Controller, Model, Plant, System, stateless
 from .errorsystem import ErrorKernel
 from .generic import FOSSEN, TwelveState
@@ -238,18 +238,6 @@ def system(
             f"has them ({six}), not {plant_.name}"
         )
     return TwelveState(c, plant_)
-
-
-def commands_actuators(c: Controller) -> bool:
-    """Does ``c``'s law return :class:`~auvjax.systems.actuated.Actuators` (traced once on the
-    paper's case, no compute)?"""
-    import jax
-    import numpy as np
-
-    system = TwelveState(c)
-    x0, k = system.prepare({}, 0.01, np)
-    out = jax.eval_shape(lambda x, k_: c.law(x[0], Model(k_.vehicle, k_.estimate), k_.gains, x[1]), x0, k)
-    return isinstance(out[0] if isinstance(out, tuple) and len(out) == 2 else out, Actuators)
 
 
 def paper() -> System:
