@@ -288,3 +288,27 @@ def test_a_click_shows_that_cells_worst_trajectories_and_a_second_replaces_them(
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000
     if os.environ.get("AUVJAX_SCREENSHOTS"):  # to look at them
         shutil.copy(tmp_path / "click_2.png", os.environ["AUVJAX_SCREENSHOTS"])
+
+
+def test_over_the_cap_fewer_per_cell_then_the_plots_take_turns(sweep):
+    from auvjax.studies import explore
+
+    spec, meta, results = explore.load(sweep)
+    # 16 groups (6 heatmap cells and 2 line points, 2 controllers each): 3 each is 48 > 20
+    data = explore.gather(spec, meta, results, per_cell=3, max_trajectories=20)
+    assert data["per_cell"] == 1 and data["cut"] == 0 and len(data["trajectories"]) <= 20
+    data = explore.gather(spec, meta, results, per_cell=3, max_trajectories=4)
+    kept = {
+        (k, f["label"]): f["worst"] for k, cell in data["cells"].items() for f in cell["facets"] if f["worst"]
+    }
+    assert len(data["trajectories"]) <= 4 and data["cut"] == 16 - len(kept) and len(kept) >= 2
+    assert {k.split("|")[0] for k, _ in kept} == {"0", "1"}  # both plots, not the one in newtons
+    heatmap = [(k, f) for k, f in kept if k.startswith("0|")]
+    table = pd.read_parquet(sweep / "results.parquet").set_index("case")
+    worst_kept = min(table.loc[kept[g][0], "tail_pos_err"] for g in heatmap)
+    for k, cell in data["cells"].items():  # a heatmap group left out is less bad than those kept
+        for f in cell["facets"]:
+            if k.startswith("0|") and not f["worst"]:
+                cases = [c for c, r in table.iterrows() if f"0|{r.V_C:g}|{r.beta_C:g}" == k]
+                mine = table.loc[cases]
+                assert mine[mine.controller == f["label"]]["tail_pos_err"].max() <= worst_kept

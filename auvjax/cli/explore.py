@@ -19,7 +19,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="one sweep as an interactive HTML page: click a cell, see its cases",
         description="Turn the output folder of `auvjax sweep` into one self-contained interactive HTML "
         "file (Bokeh, inlined; no network): each [[plot]] of its spec; a click on a cell shows the "
-        "cell's metric distribution and its worst cases' paths and position errors, re-simulated "
+        "cell's metric distribution and its worst cases' paths, position errors and inputs, re-simulated "
         f"({MAX_TRAJECTORIES} trajectories at most).",
     )
     p.add_argument("dir", help="a sweep's output folder (with metadata.json, spec.toml and its results)")

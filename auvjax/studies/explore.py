@@ -1,6 +1,7 @@
 """One sweep as a self-contained interactive page: each ``[[plot]]`` of its spec as a heatmap or
 line chart; a click on a cell (or a point) shows, beside it, that cell's metric distribution and
-the paths and position errors of its worst cases, the compared controllers and plants overlaid.
+the paths, position errors and inputs (and a 6-DOF plant's depth) of its worst cases, the
+compared controllers and plants overlaid.
 
 The page is written with Bokeh's standalone ``file_html`` and its INLINE resources: BokehJS and
 every number are inside the file, which opens from disk with no server and makes no request.
@@ -246,9 +247,8 @@ def gather(
     per = per_cell
     while per > 1 and per * n_groups > max_trajectories:
         per -= 1
-    ranked = sorted(wanted)  # the cells whose worst case is worst first, when even one each is too many
     budget, cut, chosen = max_trajectories, 0, set()
-    for _, key, facet in ranked:
+    for key, facet in _ranked(wanted):
         f = next(f for f in cells[key]["facets"] if f["label"] == facet)
         mine = [c for c in f["worst"][:per]]
         new = [c for c in mine if c not in chosen]
@@ -274,6 +274,22 @@ def gather(
         "every": every,
         "facets": {label: PALETTE[k % len(PALETTE)] for k, label in enumerate(labels)},
     }
+
+
+def _ranked(wanted: list[tuple[float, str, str]]) -> list[tuple[str, str]]:
+    """The (cell, facet) groups in the order they get trajectories when even one each is too
+    many: taking turns between the plots (their metrics do not compare), each plot's worst
+    first."""
+    by_plot: dict[str, list] = {}
+    for badness, key, facet in wanted:
+        by_plot.setdefault(key.split("|", 1)[0], []).append((badness, key, facet))
+    turns = [sorted(groups) for groups in by_plot.values()]
+    return [
+        (key, facet)
+        for _, _, (_, key, facet) in sorted(
+            (k, p, g) for p, groups in enumerate(turns) for k, g in enumerate(groups)
+        )
+    ]
 
 
 def _worst_value(v: np.ndarray, metric: str) -> float:
@@ -304,6 +320,9 @@ def _trajectories(spec: Spec, cases: list[int], every: int, table: pd.DataFrame,
             "xd": [_num(v, 5) for v in df["x_d"]],
             "yd": [_num(v, 5) for v in df["y_d"]],
             "e": [_num(v) for v in err],
+            "fu": [_num(v, 3) for v in df["F_u"]],
+            "fr": [_num(v, 3) for v in df["F_r"]],
+            **({"z": [_num(v) for v in df["z"]]} if "z" in df else {}),
             "label": f"case {c}"
             + (f" ({', '.join(names)})" if names else "")
             + f": {rows.loc[c, 'status']}, {said}",
@@ -349,8 +368,19 @@ def facts(spec: Spec, meta: dict) -> tuple[dict, list[str]]:
     return names, warnings
 
 
+#: The detail panel's line sources: (name, x of a trajectory, y of it, what its label says first).
+LINES = (
+    ("paths", "x", "y", ""),
+    ("refs", "xd", "yd", "reference of "),
+    ("errs", "t", "e", ""),
+    ("fus", "t", "fu", "F_u of "),
+    ("frs", "t", "fr", "F_r of "),
+    ("zs", "t", "z", "depth of "),
+)
+
 #: The page's script: a click fills that plot's detail panel from the page's data.
 SCRIPT = r"""
+var LINES = %s;
 window.auvjaxData = null;
 window.auvjaxShow = function (index, key) {
   if (!window.auvjaxData) {
@@ -360,9 +390,8 @@ window.auvjaxShow = function (index, key) {
   if (!cell) { return; }
   function model(name) { return doc.get_model_by_name(name + "-" + index); }
   var hist = {left: [], right: [], top: [], color: [], label: []};
-  var paths = {xs: [], ys: [], color: [], label: []};
-  var refs = {xs: [], ys: [], color: [], label: []};
-  var errs = {xs: [], ys: [], color: [], label: []};
+  var lines = {};
+  LINES.forEach(function (l) { lines[l[0]] = {xs: [], ys: [], color: [], label: []}; });
   var shown = [];
   var num = function (v) { return v === "inf" ? Infinity : v === "-inf" ? -Infinity : v; };
   cell.facets.forEach(function (f) {
@@ -375,16 +404,16 @@ window.auvjaxShow = function (index, key) {
       var tr = data.trajectories[String(c)];
       if (!tr) { return; }
       shown.push(c);
-      paths.xs.push(tr.x); paths.ys.push(tr.y); paths.color.push(color); paths.label.push(tr.label);
-      refs.xs.push(tr.xd); refs.ys.push(tr.yd); refs.color.push(color);
-      refs.label.push("reference of " + tr.label);
-      errs.xs.push(tr.t); errs.ys.push(tr.e); errs.color.push(color); errs.label.push(tr.label);
+      LINES.forEach(function (l) {
+        if (tr[l[2]] === undefined) { return; }
+        var target = lines[l[0]];
+        target.xs.push(tr[l[1]]); target.ys.push(tr[l[2]]); target.color.push(color);
+        target.label.push(l[3] + tr.label);
+      });
     });
   });
   model("hist").data = hist;
-  model("paths").data = paths;
-  model("refs").data = refs;
-  model("errs").data = errs;
+  LINES.forEach(function (l) { var m = model(l[0]); if (m) { m.data = lines[l[0]]; } });
   var note = cell.nonfinite ? " (" + cell.nonfinite + " non-finite values not binned)" : "";
   var legend = cell.facets.map(function (f) {
     return '<span style="color:' + (data.facets[f.label] || "#1f77b4") + '">&#9632; ' +
@@ -398,6 +427,7 @@ window.auvjaxShow = function (index, key) {
   document.body.setAttribute("data-cases", shown.join(","));
 };
 """
+SCRIPT = SCRIPT % json.dumps(LINES)
 
 
 def _tooltips(p: dict) -> list[tuple[str, str]]:
@@ -558,14 +588,18 @@ def _first_cell(p: dict) -> str | None:
     return max(marks, key=lambda m: sign * m["value"])["key"]
 
 
-def _detail_columns(cell: dict | None, data: dict) -> tuple[dict, dict, dict, dict, list[int]]:
-    """What :data:`SCRIPT` puts in a detail panel for ``cell`` (the same columns, in Python)."""
+def _detail_columns(cell: dict | None, data: dict) -> tuple[dict, dict, list[int]]:
+    """What :data:`SCRIPT` puts in a detail panel for ``cell`` (the same columns, in Python): the
+    histogram's, each of :data:`LINES`'s, and the cases shown."""
 
     def num(v):
         return float(v) if not isinstance(v, str) else float(v.replace("inf", "Infinity"))
 
+    def value(v):
+        return float("nan") if v is None else v
+
     hist = {"left": [], "right": [], "top": [], "color": [], "label": []}
-    paths, refs, errs = ({"xs": [], "ys": [], "color": [], "label": []} for _ in range(3))
+    lines = {name: {"xs": [], "ys": [], "color": [], "label": []} for name, *_ in LINES}
     shown: list[int] = []
     for f in (cell or {}).get("facets", []):
         color = data["facets"].get(f["label"], PALETTE[0])
@@ -581,17 +615,14 @@ def _detail_columns(cell: dict | None, data: dict) -> tuple[dict, dict, dict, di
             if tr is None:
                 continue
             shown.append(c)
-            none = lambda v: float("nan") if v is None else v  # noqa: E731
-            for target, xs, ys, label in (
-                (paths, tr["x"], tr["y"], tr["label"]),
-                (refs, tr["xd"], tr["yd"], f"reference of {tr['label']}"),
-                (errs, tr["t"], tr["e"], tr["label"]),
-            ):
-                target["xs"].append([none(v) for v in xs])
-                target["ys"].append([none(v) for v in ys])
-                target["color"].append(color)
-                target["label"].append(label)
-    return hist, paths, refs, errs, shown
+            for target, x, y, said in LINES:
+                if y not in tr:
+                    continue
+                lines[target]["xs"].append([value(v) for v in tr[x]])
+                lines[target]["ys"].append([value(v) for v in tr[y]])
+                lines[target]["color"].append(color)
+                lines[target]["label"].append(said + tr["label"])
+    return hist, lines, shown
 
 
 def _title_text(cell: dict | None, shown: list[int], colours: dict) -> str:
@@ -617,12 +648,11 @@ def _detail(p: dict, data: dict) -> list:
     i = p["index"]
     first = _first_cell(p)
     cell = data["cells"].get(first) if first else None
-    h0, p0, r0, e0, shown = _detail_columns(cell, data)
+    h0, lines, shown = _detail_columns(cell, data)
     title = Div(text=_title_text(cell, shown, data["facets"]), width=520, name=f"title-{i}")
     hist = ColumnDataSource(h0, name=f"hist-{i}")
-    paths = ColumnDataSource(p0, name=f"paths-{i}")
-    refs = ColumnDataSource(r0, name=f"refs-{i}")
-    errs = ColumnDataSource(e0, name=f"errs-{i}")
+    six_dof = any("z" in tr for tr in data["trajectories"].values())
+    src = {n: ColumnDataSource(lines[n], name=f"{n}-{i}") for n, *_ in LINES if n != "zs" or six_dof}
     h = figure(
         width=520,
         height=200,
@@ -644,8 +674,10 @@ def _detail(p: dict, data: dict) -> list:
         match_aspect=True,
         tools="pan,wheel_zoom,reset,hover,save",
     )
-    path.multi_line("xs", "ys", color="color", line_dash="dashed", line_width=1, alpha=0.7, source=refs)
-    path.multi_line("xs", "ys", color="color", line_width=2, source=paths)
+    path.multi_line(
+        "xs", "ys", color="color", line_dash="dashed", line_width=1, alpha=0.7, source=src["refs"]
+    )
+    path.multi_line("xs", "ys", color="color", line_width=2, source=src["paths"])
     path.select_one(HoverTool).tooltips = [("", "@label")]
     err = figure(
         width=520,
@@ -655,9 +687,33 @@ def _detail(p: dict, data: dict) -> list:
         y_axis_label="|p - p_d| (m)",
         tools="pan,wheel_zoom,reset,hover,save",
     )
-    err.multi_line("xs", "ys", color="color", line_width=2, source=errs)
+    err.multi_line("xs", "ys", color="color", line_width=2, source=src["errs"])
     err.select_one(HoverTool).tooltips = [("", "@label")]
-    return [title, h, path, err]
+    inputs = figure(
+        width=520,
+        height=240,
+        title="worst cases: inputs, F_u (solid) and F_r (dashed)",
+        x_axis_label="t (s)",
+        y_axis_label="F_u (N), F_r (N m)",
+        tools="pan,wheel_zoom,reset,hover,save",
+    )
+    inputs.multi_line("xs", "ys", color="color", line_width=2, source=src["fus"])
+    inputs.multi_line("xs", "ys", color="color", line_width=1, line_dash="dashed", source=src["frs"])
+    inputs.select_one(HoverTool).tooltips = [("", "@label")]
+    time_plots = [err, inputs]
+    if six_dof:
+        depth = figure(
+            width=520,
+            height=200,
+            title="worst cases: depth z (6-DOF plants)",
+            x_axis_label="t (s)",
+            y_axis_label="z (m)",
+            tools="pan,wheel_zoom,reset,hover,save",
+        )
+        depth.multi_line("xs", "ys", color="color", line_width=2, source=src["zs"])
+        depth.select_one(HoverTool).tooltips = [("", "@label")]
+        time_plots.append(depth)
+    return [title, h, path, *time_plots]
 
 
 def page(spec: Spec, meta: dict, data: dict) -> str:
@@ -681,8 +737,8 @@ def page(spec: Spec, meta: dict, data: dict) -> str:
         figs = _main_figures(p, data, title)
         main = row(*figs) if len(figs) > 1 else figs[0]
         if p["kind"] == "heatmap" and len(figs) > 1:  # wide panels: the detail below them
-            title_div, hist, path, err = _detail(p, data)
-            sections.append(column(head, main, row(column(title_div, hist), path, err)))
+            title_div, hist, path, *time_plots = _detail(p, data)
+            sections.append(column(head, main, row(column(title_div, hist), path, column(*time_plots))))
         else:
             sections.append(column(head, row(main, column(*_detail(p, data)))))
     root = column(*sections) if sections else Div(text="<p>the spec asks for no [[plot]]</p>")
