@@ -245,8 +245,9 @@ WHERE = """(function (name, x, y) {
   for (var r of Object.values(Bokeh.index)) { view = find(r); if (view) break; }
   view.el.scrollIntoView();
   var box = view.el.getBoundingClientRect();
-  return [box.left + view.frame.x_scale.compute(view.frame.x_range.synthetic(x)),
-          box.top + view.frame.y_scale.compute(view.frame.y_range.synthetic(y))];
+  var at = function (range, v) { return range.synthetic ? range.synthetic(v) : Number(v); };
+  return [box.left + view.frame.x_scale.compute(at(view.frame.x_range, x)),
+          box.top + view.frame.y_scale.compute(at(view.frame.y_range, y))];
 })"""
 
 

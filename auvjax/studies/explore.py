@@ -155,7 +155,7 @@ def _histogram(values: np.ndarray, log: bool) -> tuple[list, list]:
         edges = np.linspace(lo, hi, BINS + 1)
     else:
         edges = np.array([lo - 0.5 * (abs(lo) or 1.0) * 0.01, hi + 0.5 * (abs(hi) or 1.0) * 0.01])
-    return [_num(e) for e in edges], edges.tolist()
+    return [_num(e, 10) for e in edges], edges.tolist()
 
 
 def gather(
@@ -487,17 +487,18 @@ def _main_figures(p: dict, data: dict, title: str) -> list:
                 nan_color="#bbbbbb",
             )
         facets = list(dict.fromkeys(m["facet"] for m in marks))
+        x_num, y_num = _fine(xs), _fine(ys)  # a fine numeric grid: a numeric axis, not 64 names
         figs = []
         width = max(260, min(420, 900 // max(1, len(facets))))
         for k, facet in enumerate(facets):
             mine = [m for m in marks if m["facet"] == facet]
             cols = _mark_columns(p, mine)
-            cols[p["x"]] = [m[p["x"]] for m in mine]
-            cols[p["y"]] = [m[p["y"]] for m in mine]
+            cols[p["x"]] = [float(m[p["x"]]) if x_num else m[p["x"]] for m in mine]
+            cols[p["y"]] = [float(m[p["y"]]) if y_num else m[p["y"]] for m in mine]
             source = ColumnDataSource(cols, name=f"cells-{i}-{k}")
             f = figure(
-                x_range=xs,
-                y_range=ys,
+                x_range=_span(xs) if x_num else xs,
+                y_range=_span(ys) if y_num else ys,
                 width=width + (90 if k == len(facets) - 1 else 0),
                 height=width,
                 title=facet or title,
@@ -510,8 +511,8 @@ def _main_figures(p: dict, data: dict, title: str) -> list:
             f.rect(
                 x=p["x"],
                 y=p["y"],
-                width=1,
-                height=1,
+                width=_step(xs) if x_num else 1,
+                height=_step(ys) if y_num else 1,
                 source=source,
                 fill_color={"field": "value", "transform": mapper},
                 line_color=None,
@@ -564,6 +565,32 @@ def _main_figures(p: dict, data: dict, title: str) -> list:
         f.legend.location = "top_left"
         f.legend.click_policy = "hide"
     return [f]
+
+
+#: A numeric grid axis of more values than this is drawn on a numeric axis (its names overlap).
+FINE = 16
+
+
+def _fine(factors: list[str]) -> bool:
+    """Is a heatmap axis a fine grid of finite numbers, evenly spaced (to 0.1%: its names have 6
+    significant digits)?"""
+    try:
+        v = np.array([float(f) for f in factors])
+    except ValueError:
+        return False
+    if len(v) <= FINE or not np.isfinite(v).all():
+        return False
+    d = np.diff(v)
+    return bool(np.all(d > 0) and np.ptp(d) <= 1e-3 * d.max())
+
+
+def _step(factors: list[str]) -> float:
+    return float(np.diff([float(f) for f in factors]).min())
+
+
+def _span(factors: list[str]) -> tuple[float, float]:
+    half = _step(factors) / 2
+    return float(factors[0]) - half, float(factors[-1]) + half
 
 
 def _clip(v, value):
