@@ -124,14 +124,15 @@ class Chromium:
         to_chrome, self._w = os.pipe()
         self._r, from_chrome = os.pipe()
 
-        def fds():  # (dup first: a dup2 onto itself would keep the close-on-exec flag)
-            a, b = os.dup(to_chrome), os.dup(from_chrome)
-            os.dup2(a, 3)
-            os.dup2(b, 4)
-
         self.profile = tempfile.mkdtemp()
+        # the pipes onto its fd 3 and 4 by the shell that execs it: no preexec_fn, so no Python
+        # fork in this (JAX-threaded) process, whose at-fork hook warns (an error under pytest)
+        shell = f'exec "$0" "$@" 3<&{to_chrome} 4>&{from_chrome}'
         self.proc = subprocess.Popen(
             [
+                "bash",  # (dash's redirections take fds 0-9 only)
+                "-c",
+                shell,
                 exe,
                 "--headless",
                 "--no-sandbox",
@@ -144,8 +145,7 @@ class Chromium:
                 f"--user-data-dir={self.profile}",
                 "about:blank",
             ],
-            close_fds=False,
-            preexec_fn=fds,
+            pass_fds=(to_chrome, from_chrome),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
