@@ -187,3 +187,24 @@ def stop_before_computing(mp: pytest.MonkeyPatch, folder) -> None:
     mp.chdir(folder)
     mp.setattr(cli._common, "host_devices", lambda n: None)  # the backend has started in this process
     mp.setattr(cli, "_compile_cache", lambda: None)
+
+
+def saved_run(system, cases, sim):
+    """Every step's states and applied inputs of ``cases`` (a DataFrame of inputs) through the
+    saving time loop (the one ``auvjax.simulate`` runs), and the cases' constants: the plain
+    trajectory the in-loop metrics are held against."""
+    import jax
+    import numpy as np
+
+    from auvjax.sim import integrate, xla
+
+    n, dt, _ = sim.steps
+    cols = {c: cases[c].to_numpy(float) for c in cases}
+    system = system.specialise(cols)
+    x0, k = system.prepare(cols, dt, np)
+    run = jax.jit(
+        lambda x0, k: integrate.trajectory_scan(system.rhs, x0, k, np.float64(dt), n, 1),
+        compiler_options=xla.LIGHT_COMPILE,
+    )
+    states, inputs = jax.device_get(run(x0, k))
+    return system, states, inputs, k

@@ -17,9 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import saved_run
 
 import auvjax as aj
-from auvjax.sim import integrate, kernels, xla
+from auvjax.sim import integrate, kernels
 from auvjax.sim.cases import metrics_frame
 from auvjax.sim.config import SimConfig
 from auvjax.sim.executors import Local
@@ -119,15 +120,7 @@ def line_cases() -> pd.DataFrame:
 def saved_states(system, cases: pd.DataFrame):
     """The raw vehicle and reference states (every step) of the cases through the saving time
     loop (the one :func:`auvjax.simulate` runs)."""
-    n, dt, _ = SIM.steps
-    cols = {c: cases[c].to_numpy(float) for c in cases}
-    system = system.specialise(cols)
-    x0, k = system.prepare(cols, dt, np)
-    run = jax.jit(
-        lambda x0, k: integrate.trajectory_scan(system.rhs, x0, k, np.float64(dt), n, 1),
-        compiler_options=xla.LIGHT_COMPILE,
-    )
-    states, _ = jax.device_get(run(x0, k))
+    system, states, _, k = saved_run(system, cases, SIM)
     y = system.joint(states, k)
     return jax.tree.map(np.asarray, (y.vehicle, y.ref))
 

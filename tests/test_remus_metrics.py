@@ -10,9 +10,10 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import saved_run
 
 import auvjax as aj
-from auvjax.sim import integrate, kernels, xla
+from auvjax.sim import integrate, kernels
 from auvjax.sim.config import SimConfig
 from auvjax.sim.executors import Local
 from auvjax.systems import actuated as A
@@ -33,15 +34,7 @@ def engine_rows(system, cases: pd.DataFrame) -> pd.DataFrame:
 def saved(system, cases: pd.DataFrame):
     """The raw states (every step) and applied inputs of the same cases, through the saving time
     loop (the one :func:`auvjax.simulate` runs), and the cases' constants."""
-    n, dt, _ = SIM.steps
-    cols = {c: cases[c].to_numpy(float) for c in cases}
-    system = system.specialise(cols)
-    x0, k = system.prepare(cols, dt, np)
-    run = jax.jit(
-        lambda x0, k: integrate.trajectory_scan(system.rhs, x0, k, np.float64(dt), n, 1),
-        compiler_options=xla.LIGHT_COMPILE,
-    )
-    (s, _, _), F = jax.device_get(run(x0, k))
+    _, (s, _, _), F, k = saved_run(system, cases, SIM)
     return A.Vehicle15(*(np.asarray(a) for a in s)), Inputs(*(np.asarray(a) for a in F)), k
 
 
