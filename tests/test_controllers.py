@@ -205,3 +205,31 @@ def test_the_generic_kernel_can_be_asked_for_and_agrees(tmp_path):
     a, _ = engine.run(spec_mod.cases(fast), {}, fast.sim, fast.engine_system())
     b, _ = engine.run(spec_mod.cases(generic), {}, generic.sim, generic.engine_system())
     np.testing.assert_allclose(a["tail_pos_err"], b["tail_pos_err"], rtol=1e-8)
+
+
+def test_ilos_heading_error_is_the_wrapped_angle_atan2_gives():
+    """ILOS wraps its heading error by ``err - 2 pi round(err / 2 pi)`` (no trigonometry, for
+    speed): the same angle as ``atan2(sin err, cos err)`` to rounding, over many turns, and the
+    same law."""
+    import jax
+    import jax.numpy as jnp
+
+    from auvjax.systems.base import Model
+    from auvjax.systems.params import Current, Joint, State, Vehicle
+
+    with jax.enable_x64(True):
+        n = 20001
+        psi = jnp.linspace(-40.0, 40.0, n)  # (about 13 turns either way)
+        zero = jnp.zeros(n)
+        y = Joint(State(zero + 3.0, zero - 2.0, psi, zero + 1.2, zero + 0.1, zero + 0.02),
+                  State(zero, zero, zero + 0.3, zero + 1.5, zero, zero))  # fmt: skip
+        g = dict(ilos.GAINS)
+        veh = Vehicle(31.4, 59.3, 7.55, 10.0, 17.0, 9.6)
+        F, _ = ilos.law(y, Model(veh, Current(0.0, 0.0)), g, (zero, zero))
+        _, _, cross = ilos.path_errors(y)
+        psi_los = y.ref.psi + jnp.arctan2(y.ref.v, y.ref.u) - jnp.arctan(cross / g["Delta"])
+        err = psi - psi_los
+        wrapped = jnp.arctan2(jnp.sin(err), jnp.cos(err))
+        F_r = (veh.d33 * y.vehicle.r - (veh.m11 - veh.m22) * y.vehicle.u * y.vehicle.v
+               + veh.m33 * (-g["k_psi"] * wrapped - g["k_r"] * (y.vehicle.r - y.ref.r)))  # fmt: skip
+        assert float(jnp.max(jnp.abs(F.F_r - F_r))) < 1e-9 * float(jnp.max(jnp.abs(F_r)))

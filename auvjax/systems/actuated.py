@@ -53,6 +53,7 @@ from . import inputs, model, references, remus100
 from .base import Controller, Course, Gauges, Model, Observation, System
 from .disturbance import Features, disturbance, drive, features, stress
 from .generic import TwelveState, measured, observation
+from .once import once
 from .params import Array, Current, Inputs, Joint, Params, State, Vehicle
 from .schema import InputSpec, InvalidInput, Schema
 
@@ -429,9 +430,10 @@ class Actuated(System):
         f = self.features
         cur = Current(d.V, k.current.beta_C + d.dbeta) if f.gauss_markov else k.current
         seen = horizontal(s, cur)
+        seen = seen._replace(**once({"u": seen.u, "v": seen.v}))
         meas = Joint(measured(seen, d) if f.noise else seen, ref)
         known = k.estimate if f.estimate else cur
-        out, dxc = self.controller.law(meas, Model(k.vehicle, known), k.gains, xc)
+        out, dxc = once(self.controller.law(meas, Model(k.vehicle, known), k.gains, xc))
         p = self.plant.params  # (as Python floats: known at trace time, and weak-typed in a float32 run)
         if isinstance(out, Actuators):
             d_r = jnp.clip(out.delta_r, -p.delta_max_r, p.delta_max_r)
@@ -445,6 +447,7 @@ class Actuated(System):
                 F = Inputs(jnp.clip(F.F_u, -k.F_u_max, k.F_u_max), jnp.clip(F.F_r, -k.F_r_max, k.F_r_max))
             d_r, n_c = allocate(F, s, cur, p)
             d_s = depth_autopilot(s, k.depth, p)
+        d_r, d_s, n_c = once((d_r, d_s, n_c))
         return Command(F, d_r, d_s, n_c, cur, p), dxc
 
     def rhs(self, x, k: Coeffs, d=None):

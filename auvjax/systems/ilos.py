@@ -77,7 +77,7 @@ def law(y: Joint, model: Model, g: dict, xc: tuple) -> tuple[Inputs, tuple]:
     lead = cross + g["sigma"] * e_i
     psi_los = gamma - jnp.arctan(lead / g["Delta"])
     err = s.psi - psi_los
-    wrapped = jnp.arctan2(jnp.sin(err), jnp.cos(err))
+    wrapped = err - (2 * jnp.pi) * jnp.round(err / (2 * jnp.pi))  # (in [-pi, pi]: no trigonometry)
     F_r = d33 * s.r - (m11 - m22) * s.u * s.v + m33 * (-g["k_psi"] * wrapped - g["k_r"] * (s.r - d.r))
     ahead = along + g["sigma_s"] * s_i
     u_c = jnp.sqrt(d.u**2 + d.v**2) - g["U_a"] * ahead / jnp.sqrt(ahead**2 + g["Delta_s"] ** 2)

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .once import once
 from .params import Array, Vehicle
 
 #: Number of cross-flow strips: the strip sum runs over ``n_strips + 1`` points (his ``range(0, n + 1)``).
@@ -675,9 +676,9 @@ def vector_field(
     k = _constants(params)
     phi, theta, psi, u, v, w, p, q, r = (state[i] for i in range(3, 12))
     V_c, beta_c = current[0], current[1]
-    trig = (jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta), jnp.cos(psi), jnp.sin(psi))
+    trig = once((jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta), jnp.cos(psi), jnp.sin(psi)))
     cp, sp = trig[4], trig[5]
-    cb, sb = jnp.cos(beta_c), jnp.sin(beta_c)
+    cb, sb = once((jnp.cos(beta_c), jnp.sin(beta_c)))
     u_c = V_c * (cb * cp + sb * sp)  # V_c cos(beta_c - psi)
     v_c = V_c * (sb * cp - cb * sp)  # V_c sin(beta_c - psi)
     u_r, v_r, w_r = u - u_c, v - v_c, w
@@ -694,9 +695,9 @@ def vector_field(
     delta_s = jnp.clip(state[13], -lim_s, lim_s)
     n = jnp.clip(state[14], -n_max, n_max)
 
-    X_prop, K_prop = _propeller(n, U, *k.prop)
-    X_ld, Z_ld = _lift_drag(alpha, ca, sa, U_r_sq, *k.lift)
-    Y_cf, N_cf = _strip_sums(v_r, r, *k.strips)
+    X_prop, K_prop = once(_propeller(n, U, *k.prop))
+    X_ld, Z_ld = once(_lift_drag(alpha, ca, sa, U_r_sq, *k.lift))
+    Y_cf, N_cf = once(_strip_sums(v_r, r, *k.strips))
     kr, ks, x_fin = k.fins
     Y_r = kr * U_rh_sq * delta_r
     Z_s = ks * U_rv_sq * delta_s
@@ -716,7 +717,7 @@ def vector_field(
     d = k.D_lin
     damp = (d[0] * fade * u_r, d[1] * fade * v_r, d[2] * w_r, d[3] * p, d[4] * q, d[5] * r)
     g = _restoring(trig, *k.moments)
-    f = [_dot([1.0, -1.0, -1.0, -1.0], [tau[i], C_nu[i], damp[i], g[i]]) for i in range(6)]
+    f = once([_dot([1.0, -1.0, -1.0, -1.0], [tau[i], C_nu[i], damp[i], g[i]]) for i in range(6)])
     acc = [_dot(k.M_inv[i], f) for i in range(6)]
     acc[0] = _sum(acc[0], r * v_c)
     acc[1] = _sum(acc[1], -(r * u_c))
