@@ -18,7 +18,7 @@ What is timed (each a trajectory-step: one case advanced by one step of its inte
   local to this process; and the engine with the baseline plant, and with the plant's parameters
   known at trace time (``known``: ``Actuated.rhs`` turns them into arrays of the run's dtype,
   which makes them traced values; the substitution hands the plant its Python floats instead).
-- ``numpy-batch``: ``tests/numpy_remus.py``'s vectorised vector field under RK4, same dt, same
+- ``numpy-batch``: ``auvjax/studies/numpy_remus.py``'s vectorised vector field under RK4, same dt, same
   number of cases, fixed commands, float64.
 - ``pvs``: PythonVehicleSimulator's ``remus100.dynamics`` and ``gnc.attitudeEuler`` in a Python
   loop, one vehicle, forward Euler at 0.02 s, as his ``mainLoop.simulate`` steps it (without its
@@ -71,7 +71,6 @@ if not args.all_cores:
 
 import contextlib  # noqa: E402
 import dataclasses  # noqa: E402
-import importlib  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import platform  # noqa: E402
@@ -84,15 +83,14 @@ from pathlib import Path  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
 
 import auvjax  # noqa: E402
 from auvjax import SimConfig  # noqa: E402
+from auvjax.studies import numpy_remus  # noqa: E402
+from auvjax.studies.remus_bench import engine_cases, load_pvs, plant_cases  # noqa: E402
 from auvjax.systems import actuated, ilos, remus100, yang_li  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
-import numpy_remus  # noqa: E402
 
 DT = 0.02
 LAWS = {"paper": yang_li.CONTROLLER, "ilos": ilos.CONTROLLER}
@@ -152,7 +150,7 @@ BASELINE = _baseline_module() if args.baseline else None
 
 
 def fused_field(state, command, current, params=None):
-    """The NumPy peer's forms traced by JAX (``tests/numpy_remus.py`` with ``xp=jax.numpy``):
+    """The NumPy peer's forms traced by JAX (``auvjax/studies/numpy_remus.py`` with ``xp=jax.numpy``):
     Coriolis as cross products, the kinematics and ``M^-1`` written out, every operation
     elementwise over the cases; the default parameters only."""
     return numpy_remus.vector_field(state, command, current, xp=jnp)
@@ -196,34 +194,8 @@ def _suffix(variant: str) -> str:
 # cases
 
 
-def engine_cases(n: int, seed: int = 28) -> pd.DataFrame:
-    """The cases of sweeps/remus.toml's kind: currents to 0.5 m/s from any direction, random poses."""
-    rng = np.random.default_rng(seed)
-    return pd.DataFrame(
-        {
-            "V_C": rng.uniform(0.0, 0.5, n),
-            "beta_C": rng.uniform(0.0, 2 * np.pi, n),
-            "x0": rng.uniform(-10, 10, n),
-            "y0": rng.uniform(-10, 10, n),
-            "psi0": rng.uniform(-np.pi, np.pi, n),
-        }
-    )
-
-
-def plant_cases(n: int, seed: int = 28):
-    """Cruise at 1.5 m/s and its steady rpm, any heading, small sway and yaw rate, rudder commands
-    within +-0.1 rad, stern planes at 0, currents to 0.5 m/s: ``(N, 15), (N, 3), (N, 2)``."""
-    rng = np.random.default_rng(seed)
-    s = np.zeros((n, 15))
-    s[:, 2] = 20.0
-    s[:, 5] = rng.uniform(-np.pi, np.pi, n)
-    s[:, 6] = 1.5
-    s[:, 7] = rng.uniform(-0.1, 0.1, n)
-    s[:, 11] = rng.uniform(-0.05, 0.05, n)
-    s[:, 14] = 896.0
-    c = np.column_stack([rng.uniform(-0.1, 0.1, n), np.zeros(n), np.full(n, 896.0)])
-    v = np.column_stack([rng.uniform(0.0, 0.5, n), rng.uniform(-np.pi, np.pi, n)])
-    return s, c, v
+# (engine_cases and plant_cases: auvjax.studies.remus_bench's, which `auvjax bench --plant
+# remus100` times too)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -311,7 +283,7 @@ def time_plant(n: int, dtype: str, variant: str = "auvjax") -> dict:
     what = {
         "auvjax": "remus100.vector_field",
         "baseline": f"remus100.vector_field at {args.baseline}",
-        "fused": "tests/numpy_remus.py's forms under jax.jit",
+        "fused": "auvjax/studies/numpy_remus.py's forms under jax.jit",
     }[variant]
     row = {
         "kind": "jax-plant" + _suffix(variant),
@@ -354,7 +326,7 @@ def time_numpy(n: int) -> dict:
     assert np.isfinite(out["s"]).all()
     return {
         "kind": "numpy-batch",
-        "system": "tests/numpy_remus.py, vectorised over cases, fixed commands",
+        "system": "auvjax/studies/numpy_remus.py, vectorised over cases, fixed commands",
         "dtype": "float64",
         "cases": n,
         "n_steps": args.numpy_steps,
@@ -365,35 +337,15 @@ def time_numpy(n: int) -> dict:
     }
 
 
-def load_pvs(path: str):
-    """His vehicle, gnc and mainLoop modules, under empty stand-ins for his package __init__ files
-    (which import every vehicle and matplotlib)."""
-    root = Path(path) / "src" / "python_vehicle_simulator"
-    if not (root / "vehicles" / "remus100.py").exists():
-        raise FileNotFoundError(f"{root / 'vehicles' / 'remus100.py'} not found")
-    for name, sub in (
-        ("python_vehicle_simulator", root),
-        ("python_vehicle_simulator.lib", root / "lib"),
-        ("python_vehicle_simulator.vehicles", root / "vehicles"),
-    ):
-        mod = types.ModuleType(name)
-        mod.__path__ = [str(sub)]
-        sys.modules[name] = mod
-    gnc = importlib.import_module("python_vehicle_simulator.lib.gnc")
-    vehicle = importlib.import_module("python_vehicle_simulator.vehicles.remus100")
-    main_loop = importlib.import_module("python_vehicle_simulator.lib.mainLoop")
+def time_pvs(path: str, end: bool = False) -> list[dict]:
+    """His loop with step inputs and with his autopilot, then his ``simulate``; ``end``: the
+    step-input loop only (the run's second measurement)."""
+    gnc, mod, main_loop = load_pvs(path)
     commit = None
     with contextlib.suppress(Exception):
         commit = subprocess.run(
             ["git", "-C", str(path), "rev-parse", "HEAD"], capture_output=True, text=True, check=True
         ).stdout.strip()
-    return gnc, vehicle, main_loop, commit
-
-
-def time_pvs(path: str, end: bool = False) -> list[dict]:
-    """His loop with step inputs and with his autopilot, then his ``simulate``; ``end``: the
-    step-input loop only (the run's second measurement)."""
-    gnc, mod, main_loop, commit = load_pvs(path)
     rows = []
     setups = {
         "stepInput": lambda: mod.remus100("stepInput", 0, 0, 1525, 0.5, 30),

@@ -1,4 +1,4 @@
-"""auvjax's REMUS 100 vector field against the independent NumPy one (``tests/numpy_remus.py``).
+"""auvjax's REMUS 100 vector field against the independent NumPy one (``auvjax/studies/numpy_remus.py``).
 
 Two ports of Fossen's equations written apart must give the same derivative in float64: 500 random
 states (vmapped JAX against one batch call of NumPy) that cover roll to 1 rad, pitch to 1.2 rad,
@@ -15,7 +15,7 @@ own can hold.
 import jax
 import jax.numpy as jnp
 import numpy as np
-import numpy_remus as NR
+from auvjax.studies import numpy_remus as NR
 import pytest
 
 from auvjax.systems import remus100 as R

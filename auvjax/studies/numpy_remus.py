@@ -1,5 +1,7 @@
 """An independent plain-NumPy REMUS 100 vector field, batch-vectorised: the truth peer of
-:func:`auvjax.systems.remus100.vector_field` and the NumPy side of ``benchmarks/remus_speed.py``.
+:func:`auvjax.systems.remus100.vector_field` (tests/test_remus_numpy.py) and the NumPy batch
+peer of ``auvjax bench --plant remus100`` and ``benchmarks/remus_speed.py``. It imports nothing
+of auvjax.
 
 Written from ``docs/remus100.md`` and Fossen's equations (PythonVehicleSimulator c717e07,
 ``vehicles/remus100.py`` and ``lib/gnc.py``; Fossen 2021, Sec. 8.4.2), not from auvjax's port. It
