@@ -78,7 +78,6 @@ def test_waypoint_corners_are_rounded_by_tangent_arcs():
     # the arc's middle is R (1 / cos(theta / 2) - 1) from the corner
     x, y, _, _ = paths.pose(jnp.asarray(p), p[0, 4] + arc[4] / 2)
     assert math.hypot(float(x) - 100, float(y)) == pytest.approx(R * (math.sqrt(2) - 1), rel=1e-13)
-    assert paths.waypoints(pts, 0.0).shape == (2, 5)  # sharp corners: no arcs
 
 
 def test_cross_track_is_the_signed_offset_and_the_arc_length():
@@ -103,6 +102,7 @@ def test_cross_track_is_the_signed_offset_and_the_arc_length():
         (lambda: paths.waypoints([[0, 0], [10, 0], [0, 0]]), "reverses"),
         (lambda: paths.waypoints([[0, 0], [10, 0], [10, 10]], 20.0), "too large for the leg"),
         (lambda: paths.waypoints([[0, 0]]), "at least two finite points"),
+        (lambda: paths.waypoints([[0, 0], [10, 0], [10, 10]], 0.0), "turn_radius must be > 0 m"),
         (lambda: paths.line(psi0=float("nan")), "psi_d0 must be a finite number"),
     ],
 )

@@ -159,14 +159,21 @@ def waypoints(points, turn_radius: float = 10.0) -> np.ndarray:
     """Straight legs through ``points`` ``[(x, y), ...]`` (at least two), each corner rounded by a
     circular arc of ``turn_radius`` [m] tangent to both legs (it starts ``R tan(|theta| / 2)``
     before the corner, ``theta`` the turn), so the path passes inside the corners. Refused: repeated
-    points, a reversal (``|theta| = pi``), or a radius whose arcs would overlap on a leg."""
+    points, a reversal (``|theta| = pi``), a radius that is not > 0 (a sharp corner), or one whose
+    arcs would overlap on a leg."""
     P = np.asarray(points, float)
     if P.ndim != 2 or P.shape[1] != 2 or len(P) < 2 or not np.all(np.isfinite(P)):
         raise InvalidInput(
             "{waypoints} must be at least two finite points [[x, y], ...], got " + repr(points)[:60],
             "waypoints",
         )
-    R = _finite("turn_radius", turn_radius, 0.0, strictly=False)
+    R = _finite("turn_radius", turn_radius)
+    if R <= 0:  # a corner without an arc is a jump in heading: no vehicle flies it
+        raise InvalidInput(
+            f"{{turn_radius}} must be > 0 m (each corner is rounded by an arc of this radius; sharp "
+            f"corners are not flown), got {R:g}",
+            "turn_radius",
+        )
     d = np.diff(P, axis=0)
     lengths = np.hypot(d[:, 0], d[:, 1])
     if np.any(lengths <= 0):

@@ -57,10 +57,12 @@ LEG_LENGTH = InputSpec(
     "leg_length", 200.0, "positive", "m", "length of a straight leg (a line's length)", "a length"
 )
 LEGS = InputSpec("legs", 4.0, "positive", "", "lawnmower: number of legs (an integer)", "a count")
+#: The inputs that are integers (the schema's kinds are real; a path's builder refuses fractions).
+INTEGERS = ("legs",)
 SPACING = InputSpec("leg_spacing", 40.0, "positive", "m", "lawnmower: distance between legs", "a length")
 TURN = InputSpec(
     "turn_radius", None, "positive", "m", "radius of the turns (lawnmower default: leg_spacing / 2; "
-    "waypoints default: 10 m)", "a radius",
+    "waypoints default: 10 m)", "every turn is an arc of this radius; sharp corners are not flown",
 )  # fmt: skip
 
 
