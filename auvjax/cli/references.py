@@ -41,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
     print('your own: reference = "module:function", a function (t, *, param=default, ...) returning')
     print("    (x_d, y_d, psi_d, u_d, v_d, r_d) (its parameters are inputs; no mission targets)")
     print(
-        'choose one with [system] reference = "..." in a spec; '
-        'a controller declares follows = ("circle", "path")'
+        'choose one with [system] reference = "..." in a spec, or compare them on identical cases with '
+        '[grid] reference = { values = ["line", "lawnmower"] }'
     )
+    print('a controller declares follows = ("circle", "path")')
     return 0

@@ -34,6 +34,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--chunk", type=int, default=16384, help="cases per compiled call (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
+        "--per-cell",
+        type=int,
+        default=3,
+        help="worst cases per plotted cell and controller/plant saved as trajectories for auvjax "
+        "explore, in DIR/trajectories.parquet (0: none; default: %(default)s)",
+    )
+    p.add_argument(
         "--scheduler",
         help="run the chunks on a dask.distributed cluster: ADDRESS (tcp://host:8786) or local:N",
     )
@@ -52,16 +59,19 @@ def run(args: argparse.Namespace) -> int:
     from ..studies import sweep
 
     args.session.freeze_imports()  # (pandas, pyarrow and the engine with it)
+    devices = configure_devices(args.devices)  # (first: checking a spec's Systems computes with JAX)
     spec = spec_mod.load(args.spec, max_cases=args.max_cases)
+    spec_mod.check_systems(spec)  # (a nonsense path refused before the sweep's first line)
     settings = sweep.SweepSettings(
         resume=args.resume,
         overwrite=args.overwrite,
         chunk=args.chunk,
         progress=not args.no_progress,
         scheduler=args.scheduler,
+        per_cell=args.per_cell,
     )
     settings.validate(spec)
-    settings = settings.with_devices(configure_devices(args.devices))
+    settings = settings.with_devices(devices)
     out = output_folder(args.out or Path("results") / spec.name)  # run_sweep locks it
     where = f"the dask cluster {args.scheduler}" if args.scheduler else f"{len(settings.devices)} device(s)"
     systems = "; ".join(f"{sweep.label_name(c)} ({type(s).__name__})" for c, s in spec.systems.items())

@@ -45,9 +45,12 @@ from . import horizon as horizon_mod
 CONTROLLER = "controller"
 #: The text-valued axis that chooses each case's plant, when plants are compared on identical cases.
 PLANT = "plant"
+#: The text-valued axis that chooses each case's reference (the circle, a path, a user's), when
+#: references are compared on identical cases.
+REFERENCE = "reference"
 #: The grid axes whose values are names, not numbers: each chooses part of a case's System (the
-#: engine's text-valued columns, :mod:`auvjax.sim.cases`). ``plant`` and ``reference`` are next.
-CHOICES = (CONTROLLER, PLANT)
+#: engine's text-valued columns, :mod:`auvjax.sim.cases`).
+CHOICES = (CONTROLLER, PLANT, REFERENCE)
 TOP_KEYS = ("name", "description", "system", "sim", "base", "grid", "random", "plot", "path")
 SYSTEM_KEYS = ("controller", "plant", "kernel", "reference")
 SIM_KEYS = (
@@ -140,7 +143,9 @@ class Plot:
 class SystemChoice:
     """What a spec simulates: controller names (several when ``controller`` is a grid axis), plant
     names (several when ``plant`` is), the kernel, the folder import paths are looked up in first
-    (or several, in order), and the choice axes in the grid's order (what labels a case's System).
+    (or several, in order), the choice axes in the grid's order (what labels a case's System), and
+    reference names (several when ``reference`` is a grid axis; the ``[path]`` table's waypoints
+    go to ``"waypoints"``).
 
     With a plant that has its own state and actuators (``remus100``) among the plants, every
     System runs on that plant's design model (:class:`~auvjax.systems.actuated.OnDesignModel`):
@@ -151,8 +156,8 @@ class SystemChoice:
     kernel: str = "auto"
     base_dir: str | tuple[str, ...] | None = None
     axes: tuple[str, ...] = ()
-    reference: str = "circle"  # the paper's, or a path (auvjax.systems.references)
-    points: tuple | None = None  # the [path] table's waypoints, for reference = "waypoints"
+    references: tuple[str, ...] = ("circle",)  # the paper's, or paths (auvjax.systems.references)
+    points: tuple | None = None  # the [path] table's waypoints, for reference "waypoints"
     turn_radius: float | None = None  # the [path] table's turn_radius (the input's default)
 
     @property
@@ -160,41 +165,57 @@ class SystemChoice:
         """The plant, when one runs (the first otherwise)."""
         return self.plants[0]
 
+    @property
+    def reference(self) -> str:
+        """The reference, when one is followed (the first otherwise)."""
+        return self.references[0]
+
+    def _reference(self, name: str, base):
+        """The reference ``name`` resolves to: the ``[path]`` table goes to ``"waypoints"`` (and,
+        when no reference of the spec is ``"waypoints"``, to the one there is: refused there)."""
+        table = name == "waypoints" or "waypoints" not in self.references
+        points, radius = (self.points, self.turn_radius) if table else (None, None)
+        return registry.resolve_reference(name, points, base, radius)
+
     def systems(self) -> dict:
-        """Label -> the System that simulates it: the controller's name (one plant), the plant's
-        (one controller, ``plant`` an axis), or the tuple of both in the grid's order."""
+        """Label -> the System that simulates it: the controller's name (no choice axis, or
+        ``controller`` the one), the plant's or the reference's (the one axis), or the tuple of
+        the choice axes' values in the grid's order."""
         base = registry.folders(self.base_dir)
         plants = {p: registry.resolve_plant(p, base) for p in self.plants}
         actuated = next((p for p in plants.values() if isinstance(p, ActuatedPlant)), None)
+        refs = {r: self._reference(r, base) for r in self.references}
         out = {}
-        ref = registry.resolve_reference(self.reference, self.points, base, self.turn_radius)
         for c in self.controllers:
             ctrl = registry.resolve_controller(c, base)
             for pn, p in plants.items():
-                system = registry.system(ctrl, p, self.kernel, ref)
-                if actuated is not None and not isinstance(p, ActuatedPlant):
-                    system = OnDesignModel(system, actuated)
-                names = {CONTROLLER: c, PLANT: pn}
-                if len(self.axes) == 1:
-                    label = names[self.axes[0]]
-                elif len(self.axes) == 2:
-                    label = tuple(names[a] for a in self.axes)
-                else:
-                    label = c
-                out[label] = system
+                for rn, ref in refs.items():
+                    system = registry.system(ctrl, p, self.kernel, ref)
+                    if actuated is not None and not isinstance(p, ActuatedPlant):
+                        system = OnDesignModel(system, actuated)
+                    names = {CONTROLLER: c, PLANT: pn, REFERENCE: rn}
+                    if len(self.axes) == 1:
+                        label = names[self.axes[0]]
+                    elif len(self.axes) > 1:
+                        label = tuple(names[a] for a in self.axes)
+                    else:
+                        label = c
+                    out[label] = system
         return out
 
     def fingerprint(self) -> dict:
         """What identifies the simulated code: names, and the source of the user's own modules."""
         base = registry.folders(self.base_dir)
         out = {"controllers": list(self.controllers), "plant": self.plant, "kernel": self.kernel}
-        if self.reference != "circle":
+        if self.references != ("circle",):
             out["reference"] = self.reference
             out["points"] = None if self.points is None else [list(p) for p in self.points]
+        if len(self.references) > 1:
+            out["references"] = list(self.references)
         if len(self.plants) > 1:
             out["plants"] = list(self.plants)
         sources = {}
-        for name in (*self.controllers, *self.plants):
+        for name in (*self.controllers, *self.plants, *self.references):
             if ":" in name:
                 sources[name] = registry.source_hash(name, base)
         return {**out, "sources": sources}
@@ -492,13 +513,21 @@ def _system(data: Any, grid_d: dict, base_dir: str | None, path: Any = None) -> 
             f"[system].kernel must be one of {', '.join(registry.KERNELS)}, got {kernel!r}"
             f"{did_you_mean(kernel, registry.KERNELS)}"
         )
-    reference = d.get("reference", "circle")
-    if not isinstance(reference, str) or (":" not in reference and reference not in references.REFERENCES):
-        raise InvalidInput(
-            f"[system].reference must be one of {', '.join(references.REFERENCES)} or 'module:function' "
-            f"(your own function of time), got {reference!r}"
-            f"{did_you_mean(str(reference), tuple(references.REFERENCES))}"
-        )
+    if REFERENCE in grid_d:
+        if "reference" in d:
+            raise InvalidInput("reference is set in both [system] and [grid]; set it in one place")
+        refs = _choice_axis(REFERENCE, grid_d[REFERENCE]).values
+        where = "[grid].reference.values[{i}]"
+    else:
+        refs, where = (d.get("reference", "circle"),), "[system].reference"
+    for i, reference in enumerate(refs):
+        shipped = isinstance(reference, str) and reference in references.REFERENCES
+        if not isinstance(reference, str) or (":" not in reference and not shipped):
+            raise InvalidInput(
+                f"{where.format(i=i)} must be one of {', '.join(references.REFERENCES)} or "
+                f"'module:function' (your own function of time), got {reference!r}"
+                f"{did_you_mean(str(reference), tuple(references.REFERENCES))}"
+            )
     points, turn_radius = None, None
     if path is not None:
         p = table("[path]", path)
@@ -519,13 +548,21 @@ def _system(data: Any, grid_d: dict, base_dir: str | None, path: Any = None) -> 
         points = tuple(tuple(float(c) for c in q) for q in pts)
         if "turn_radius" in p:
             turn_radius = finite_number("[path].turn_radius", p["turn_radius"])
-            if turn_radius < 0:
+            if turn_radius <= 0:
                 raise InvalidInput(
-                    f"[path].turn_radius must be >= 0 m (0: sharp corners), got {turn_radius:g}"
+                    f"[path].turn_radius must be > 0 m (each corner is rounded by an arc of this "
+                    f"radius; sharp corners are not flown), got {turn_radius:g}"
                 )
     axes = tuple(k for k in grid_d if k in CHOICES)
+    if REFERENCE in axes and len(axes) > 1:  # (stability.judge labels a sweep's cases by their
+        # controller and plant columns alone, not by the tuple with the reference)
+        other = next(a for a in axes if a != REFERENCE)
+        raise InvalidInput(
+            f"[grid].reference compares references for one controller on one plant; with [grid].{other} "
+            f"as well it is not supported yet: set the {other} in [system], or run one sweep per reference"
+        )
     choice = SystemChoice(
-        tuple(controllers), tuple(plants), kernel, base_dir, axes, reference, points, turn_radius
+        tuple(controllers), tuple(plants), kernel, base_dir, axes, tuple(refs), points, turn_radius
     )
     choice.systems()  # resolve now: an unknown name or a path that does not import is refused here
     return choice
@@ -552,8 +589,18 @@ def _validate(where: str, name: str, values: Any, systems: dict[str, System]) ->
         try:
             s.schema.validate({name: values})
         except InvalidInput as exc:
-            also = f" (controller {c})" if len(systems) > 1 else ""
+            also = f" ({_label_words(c)})" if len(systems) > 1 else ""
             raise InvalidInput(f"{where}.{exc}{also}") from None
+
+
+def _label_words(label) -> str:
+    """A System's label in a refusal: ``controller ilos``, ``reference line``, or the choices'
+    values joined (``ilos, remus100``)."""
+    if not isinstance(label, str):
+        return ", ".join(map(str, label))
+    if label in references.REFERENCES:
+        return f"reference {label}"
+    return f"plant {label}" if label in registry.PLANTS else f"controller {label}"
 
 
 def _input_names(systems: dict[str, System]) -> list[str]:
@@ -659,6 +706,12 @@ def _random_section(data: Any, systems: dict[str, System]) -> tuple[int, int, tu
     for k in CHOICES:
         if k in rnd_d:
             raise InvalidInput(f"[random].{k}: a {k} is compared on a [grid] axis, not drawn")
+    for k in references.INTEGERS:
+        if k in rnd_d:
+            raise InvalidInput(
+                f"[random].{k} is an integer; a distribution draws fractions: put it on a [grid] axis "
+                f"({k} = {{ values = [2, 4] }}) or in [base]"
+            )
     random = tuple(_random_axis(k, v) for k, v in rnd_d.items())
     if samples > 1 and not random:
         raise InvalidInput("[random].samples > 1 needs at least one random axis")
@@ -744,6 +797,33 @@ def parse(
     # the first block of draws, to refuse a bad distribution at once (every chunk checks its own)
     SpecCases(spec).random_columns(np.arange(min(spec.n_cases, DRAW_BLOCK)))
     return spec
+
+
+def check_systems(spec: Spec) -> None:
+    """What a run checks before its first chunk (:func:`auvjax.sim.cases.groups`: every System's
+    inputs against its schema and its own rules, a path's geometry built, a turn the plant cannot
+    hold warned of), for a command to call before it prints or runs anything; the refusal names
+    each input as the spec sets it (``[grid].turn_radius``), and a ``[random]`` range where its
+    end is what is refused. Not part of :func:`parse`: it computes with JAX, which starts its
+    backend (a command chooses its devices first)."""
+    from ..sim.cases import groups
+
+    source = SpecCases(spec)
+
+    where = {k: "[base]" for k in spec.base}
+    where.update({a.name: "[grid]" for a in spec.grid})
+    where.update({a.name: "[random]" for a in spec.random})
+    try:
+        groups(source, spec.base, spec.engine_system())
+    except InvalidInput as exc:
+        message = str(exc.named(lambda n: f"{where[n]}.{n}" if n in where else None))
+        drawn = next((a for a in spec.random if a.name == exc.key), None)
+        if drawn is not None:
+            at = "an end of its range" if drawn.dist == "uniform" else "within one std of its mean"
+            message += (
+                f" ({at}, {drawn.dist} [{drawn.a:g}, {drawn.b:g}]: every value drawn from it must be allowed)"
+            )
+        raise InvalidInput(message) from None
 
 
 def load(path: str | Path, max_cases: int = budget.MAX_CASES) -> Spec:
