@@ -257,3 +257,76 @@ def test_a_path_needs_a_forward_speed_and_a_plain_law_may_declare_what_it_follow
 
     with pytest.raises(InvalidInput, match="cannot follow a line"):
         registry.system(stateless(circle_only), reference=references.LINE)
+
+
+@pytest.mark.parametrize(
+    "section, says",
+    [
+        (  # a path that cannot be built, refused before the sweep's first line, named where it is set
+            "[base]\nlegs = 3\nleg_spacing = 60.0\n[grid]\nturn_radius = { values = [10.0, 50.0] }\n",
+            "[grid].turn_radius must be at most [base].leg_spacing / 2 = 30 m (the turn fits between two "
+            "legs), got 50",
+        ),
+        (  # a [random] range whose end is refused: the key, the range and what is allowed
+            "[base]\nleg_spacing = 40.0\n[random]\nsamples = 2\nturn_radius = { uniform = [10.0, 30.0] }\n",
+            "[random].turn_radius must be at most [base].leg_spacing / 2 = 20 m (the turn fits between two "
+            "legs), got 30 (an end of its range, uniform [10, 30]: every value drawn from it must be "
+            "allowed)",
+        ),
+        (  # a count drawn from a distribution is a fraction
+            "[random]\nsamples = 2\nlegs = { uniform = [2.0, 6.0] }\n",
+            "[random].legs is an integer; a distribution draws fractions: put it on a [grid] axis",
+        ),
+        ("[base]\nleg_spacing = -5.0\n", "[base].leg_spacing must be > 0"),
+        ("[grid]\nlegs = { values = [0.0] }\n", "[grid].legs must be > 0 (a count), got min 0"),
+        ("[grid]\nlegs = { values = [2.5] }\n", "[grid].legs must be an integer from 1 to 10,000, got 2.5"),
+    ],
+)
+def test_a_sweep_refuses_a_nonsense_path_in_one_line_before_it_prints_anything(
+    tmp_path, capsys, section, says
+):
+    from auvjax.cli import main
+
+    (tmp_path / "s.toml").write_text(SURVEY.split("[base]")[0] + section)  # (its own [base])
+    code = main(["sweep", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "--no-progress"])
+    out, err = capsys.readouterr()
+    assert code == 2 and out == "" and not (tmp_path / "o").exists()
+    assert len(err.strip().splitlines()) == 1 and err.startswith(f"auvjax: error: {says}"), err
+
+
+@pytest.mark.parametrize(
+    "where, says",
+    [
+        (
+            "[path]\npoints = [[0, 0], [60, 0], [60, 40]]\nturn_radius = 0\n",
+            "[path].turn_radius must be > 0 m",
+        ),
+        (
+            "[base]\nturn_radius = 0.0\n[path]\npoints = [[0, 0], [60, 0], [60, 40]]\n",
+            "[base].turn_radius must be > 0 (every turn is an arc of this radius; sharp corners are not",
+        ),
+    ],
+)
+def test_waypoints_with_sharp_corners_are_refused_saying_the_radius_must_be_positive(where, says):
+    text = SURVEY.replace('reference = "lawnmower"', 'reference = "waypoints"').replace("legs = 3\n", "")
+    with pytest.raises(InvalidInput) as info:
+        spec_mod.parse(tomllib.loads(text.replace("[base]\n", "") + where))
+    assert says in str(info.value) and "\n" not in str(info.value)
+
+
+def test_estimate_of_a_path_metric_on_the_circle_names_the_reference_not_the_controller():
+    from auvjax.studies import estimate
+
+    text = SURVEY.replace('reference = "lawnmower"\n', "").replace("legs = 3\n", "")
+    text += "[random]\nx0 = { uniform = [-4.0, 10.0] }\n"
+    spec = spec_mod.parse(tomllib.loads(text))
+    for metric in ("cross_track_err", "mission_complete"):
+        with pytest.raises(InvalidInput) as info:
+            estimate.EstimateConfig(metric, 1.0, 2000).validate(spec)
+        said = str(info.value)
+        assert said.startswith(f"metric {metric} is NaN on every case: the reference is the paper's circle")
+        assert "ilos" not in said
+    line = spec_mod.parse(
+        tomllib.loads(text.replace('controller = "ilos"', 'controller = "ilos"\nreference = "line"'))
+    )
+    estimate.EstimateConfig("cross_track_err", 1.0, 2000).validate(line)  # (a line has it)

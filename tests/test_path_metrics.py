@@ -275,7 +275,7 @@ def test_circle_rows_are_nan_beside_status_ok_and_estimate_refuses_them():
     rows, _ = aj.run(pd.DataFrame({"V_C": [0.0, 0.3]}), {}, sim, registry.paper(), chunk=2, executor=once)
     assert rows[PATH].isna().all().all() and (rows["status"] == "ok").all()
     for metric in PATH:
-        assert "path reference" in estimate.undefined_for(registry.paper(), metric)
-        assert "path reference" in estimate.undefined_for(ILOS, metric)
+        assert "the reference is the paper's circle" in estimate.undefined_for(registry.paper(), metric)
+        assert "the reference is the paper's circle" in estimate.undefined_for(ILOS, metric)
         assert estimate.undefined_for(OnLine(ILOS), metric) is None
     assert estimate.undefined_for(OnLine(ILOS), "max_depth_err") is not None  # (no gauges on it)

@@ -36,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     spec = spec_mod.load(args.spec)
     cfg = estimate.EstimateConfig(args.metric, args.threshold, args.budget, args.seed, args.method)
     cfg.validate(spec)
+    spec_mod.check_systems(spec)  # (a nonsense path, named as the spec sets it, before any output)
     out = args.session.out(args.out or f"results/{spec.name}-estimate")  # (before the compute)
     result = estimate.estimate(spec, cfg)
     names = [s.name for s in spec.systems.values()]  # what it speaks for: the law and the plant

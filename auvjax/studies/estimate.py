@@ -26,7 +26,7 @@ import pandas as pd
 from scipy import stats
 
 from ..sim import engine
-from ..sim.integrate import METRIC_NAMES
+from ..sim.integrate import METRIC_NAMES, PATH_METRICS
 from ..systems.schema import InvalidInput
 from . import confidence
 from .spec import Spec
@@ -44,24 +44,31 @@ def check_spec(spec: Spec) -> None:
     """An estimate draws the spec's ``[random]`` inputs at one point of everything else."""
     varying = [a.name for a in spec.grid if len(a.values) > 1]
     if varying:
+        chosen = {a.name for a in spec.grid if a.choice} & set(varying)  # (controller, plant, reference)
+        where = " and ".join(w for w, it in (("[base]", set(varying) - chosen), ("[system]", chosen)) if it)
         raise InvalidInput(
             "estimate draws the [random] inputs at one point; the [grid] varies "
-            f"{', '.join(varying)}: fix them in [base] (one estimate per point)"
+            f"{', '.join(varying)}: fix them in {where} (one estimate per point)"
         )
     if not spec.random:
         raise InvalidInput("estimate needs [random] inputs to draw (uniform or normal); the spec has none")
 
 
+#: The path metrics of a mission (its targets): a user's reference, a function of time, has none.
+MISSION_METRICS = ("mission_complete", "mission_time")
+
+
 def undefined_for(system, metric: str) -> str | None:
     """Why ``metric`` is NaN on every case of ``system`` (so no probability of exceeding a
-    threshold can be estimated), or None: a gauge (depth, attitude, actuator limits) of a System
-    without gauges, a path metric (cross-track, mission) of a System whose reference is not a
-    path, or ``max_V3_rise`` of a controller without a Lyapunov-like value. Decided on the
-    System's default inputs, one evaluation (shapes only for the gauges and the path), before any
-    simulation."""
+    threshold can be estimated), or None, in words that name what lacks it: a gauge (depth,
+    attitude, actuator limits) on a plant without them, a path metric (cross-track, mission) on
+    the paper's circle, a mission on a user's reference (no targets), or ``max_V3_rise`` of a
+    controller without a Lyapunov-like value. Decided on the System's default inputs, one
+    evaluation (shapes only for the gauges and the path), before any simulation."""
     import jax
 
-    from ..sim.integrate import GAUGE_METRICS, PATH_METRICS
+    from ..sim.integrate import GAUGE_METRICS
+    from ..systems.references import TimeReference
 
     if metric not in GAUGE_METRICS and metric not in PATH_METRICS and metric != "max_V3_rise":
         return None
@@ -72,7 +79,15 @@ def undefined_for(system, metric: str) -> str | None:
         return None
     if metric in PATH_METRICS:
         if jax.eval_shape(lambda x: system.course(x, k), x0) is None:
-            return f"{metric} is measured only on a path reference (line, lawnmower, waypoints)"
+            return (
+                f"the reference is the paper's circle; {metric} is measured only along a path "
+                "([system] reference = line, lawnmower, waypoints or module:function)"
+            )
+        if metric in MISSION_METRICS and isinstance(getattr(system, "reference", None), TimeReference):
+            return (
+                f"the reference {system.reference.name} is a function of time, with no mission targets; "
+                f"{metric} is measured only on a line, lawnmower or waypoints"
+            )
         return None
     if not np.all(np.isfinite(np.asarray(system.observe(x0, k).lyap))):
         return "max_V3_rise needs a controller with a Lyapunov-like value (the paper's V3)"
@@ -244,9 +259,10 @@ class EstimateConfig:
             )
         for name, system in spec.systems.items():
             why = undefined_for(system, self.metric)
-            if why:
+            if why:  # (a path metric lacks a path, not a controller: the reason names the reference)
+                of = "" if self.metric in PATH_METRICS else f" of {name}"
                 raise InvalidInput(
-                    f"{{metric}} {self.metric} is NaN on every case of {name}: {why}; choose another metric",
+                    f"{{metric}} {self.metric} is NaN on every case{of}: {why}; choose another metric",
                     "metric",
                 )
         if not math.isfinite(self.threshold):
