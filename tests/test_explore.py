@@ -2,6 +2,7 @@
 Chromium driven over the DevTools protocol on a pipe (no driver, nothing downloaded)."""
 
 import base64
+import dataclasses
 import json
 import os
 import re
@@ -64,8 +65,10 @@ def sweep(tmp_path_factory):
     res = auvjax("sweep", d / "spec.toml", "--out", d / "out", "--no-progress")
     assert res.returncode == 0, res.stderr
     res = auvjax("explore", d / "out", "--per-cell", PER_CELL)
-    assert res.returncode == 0, res.stderr
-    assert re.fullmatch(r"wrote .*explore\.html \([\d.]+ MB\): 2 plots, \d+ worst cases .*\n", res.stdout)
+    assert res.returncode == 0 and "re-simulating" not in res.stderr, res.stderr
+    assert re.fullmatch(
+        r"wrote .*explore\.html \([\d.]+ MB\): 2 plots, \d+ worst cases saved .*\n", res.stdout
+    )
     return d / "out"
 
 
@@ -90,9 +93,12 @@ def test_the_page_carries_names_warnings_and_each_cells_worst_cases(sweep):
         assert f["worst"] == expected and f["n"] == 4 and sum(f["counts"]) == 4
         for c in f["worst"]:
             tr = data["trajectories"][str(c)]
-            assert len(tr["t"]) == len(tr["x"]) == len(tr["e"]) > 100 and tr["t"][-1] == pytest.approx(6.0)
-            # the re-run is the sweep's case: its final position error as the table has it
-            final = np.hypot(tr["x"][-1] - tr["xd"][-1], tr["y"][-1] - tr["yd"][-1])
+            ref = data["refs"][tr["ref"]]
+            assert len(data["t"]) == len(tr["x"]) == len(ref["x"]) > 100 and data["t"][-1] == pytest.approx(
+                6.0
+            )
+            # the saved trajectory is the sweep's case: its final position error as the table has it
+            final = np.hypot(tr["x"][-1] - ref["x"][-1], tr["y"][-1] - ref["y"][-1])
             assert final == pytest.approx(rows.set_index("case").loc[c, "final_pos_err"], rel=1e-2, abs=1e-3)
     assert set(data["facets"]) == {"yang-li-2016", "ilos"}
     every = {str(c) for cell in data["cells"].values() for f in cell["facets"] for c in f["worst"]}
@@ -114,6 +120,154 @@ def test_without_bokeh_one_line_names_the_extra(sweep, monkeypatch, capsys):
     assert cli.main(["explore", str(sweep)]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "auvjax: error: the explorer needs Bokeh, an optional extra: pip install 'auvjax[explore]'"
+
+
+def test_the_sweep_saves_each_cells_worst_cases_by_each_plots_metric(sweep):
+    """Three per cell and controller (the default), by the heatmap's tail_pos_err and by the
+    line's peak_F_u, each the case's own trajectory, recorded in the metadata."""
+    from auvjax.studies import explore
+
+    record = json.loads((sweep / "metadata.json").read_text())["cell_trajectories"]
+    assert record["file"] == "trajectories.parquet" and record["per_cell"] == 3 and record["cells"] == 16
+    saved = pd.read_parquet(sweep / "trajectories.parquet")
+    table = pd.read_parquet(sweep / "results.parquet")
+    expected = set()
+    for by, metric in (
+        (["V_C", "beta_C", "controller"], "tail_pos_err"),
+        (["V_C", "controller"], "peak_F_u"),
+    ):
+        for _, rows in table.groupby(by):
+            expected |= set(rows.sort_values([metric, "case"], ascending=[False, True])["case"][:3])
+    assert set(saved["case"]) == expected and record["cases"] == len(expected) < len(table)
+    assert (saved.groupby("case").size() == record["samples"]).all() and record["samples"] == 301
+    assert {"x", "y", "x_d", "y_d", "F_u", "F_r"} <= set(saved.columns) and "z" not in saved
+    last = saved.groupby("case").tail(1).set_index("case")
+    final = np.hypot(last["x"] - last["x_d"], last["y"] - last["y_d"])
+    np.testing.assert_allclose(
+        final, table.set_index("case").loc[final.index, "final_pos_err"], rtol=1e-3, atol=1e-4
+    )
+    # the same as re-simulating the case alone (another batch: float32 rounding apart)
+    spec, meta, _ = explore.load(sweep)
+    cases = sorted(expected)[:2]
+    t, again = explore._resimulated(spec, cases, 1)
+    for c in cases:
+        mine = saved[saved["case"] == c]
+        np.testing.assert_allclose(mine["t"], t)
+        for name in ("x", "y", "F_u"):
+            np.testing.assert_allclose(mine[name], again[c][name], rtol=1e-4, atol=1e-3, err_msg=name)
+
+
+def test_without_saved_trajectories_explore_re_simulates_and_says_so_in_one_line(sweep, tmp_path):
+    from auvjax.studies import explore
+
+    old = tmp_path / "old"
+    shutil.copytree(sweep, old)
+    (old / "trajectories.parquet").unlink()
+    res = auvjax("explore", old, "--per-cell", 1)
+    assert res.returncode == 0, res.stderr
+    note = res.stderr.strip()
+    assert "\n" not in note and note.startswith("auvjax: note: re-simulating the worst cases: ")
+    assert "trajectories.parquet is missing" in note and " worst cases re-simulated (1 per cell" in res.stdout
+    data = data_of((old / "explore.html").read_text())
+    worst = [f["worst"] for cell in data["cells"].values() for f in cell["facets"]]
+    assert all(len(w) == 1 for w in worst) and {str(w[0]) for w in worst} == set(data["trajectories"])
+    spec, meta, _ = explore.load(sweep)  # another run's file, or other plots': not used either
+    assert "another run's" in explore.read_saved(sweep, spec, {**meta, "spec_key": "0" * 16})
+    other = dataclasses.replace(spec, plots=spec.plots[:1])
+    assert "other [[plot]]s" in explore.read_saved(sweep, other, meta)
+
+
+def test_a_failure_saving_them_keeps_the_results_and_warns_in_one_line(sweep, tmp_path, monkeypatch, capsys):
+    from auvjax.studies import explore
+    from auvjax.studies import sweep as sweep_mod
+    from auvjax.studies.folder import SweepFolder
+    from auvjax.systems.schema import InvalidInput
+
+    d = tmp_path / "d"
+    shutil.copytree(sweep, d)
+    spec, meta, results = explore.load(d)
+    plan = sweep_mod.Plan(spec, None, None, None, True, SweepFolder(d))
+    written = sweep_mod.Metadata(**meta)
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("out of memory\nsecond line")
+
+    monkeypatch.setattr(explore, "_simulate", fail)
+    assert sweep_mod.save_cells(plan, written, 3) is written
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not saved (RuntimeError: out of memory); the sweep's results are" in err
+    assert not (d / "trajectories.parquet").exists()  # (the earlier one: stale, deleted)
+    assert json.loads((d / "metadata.json").read_text()) == meta and explore.load(d)[2].n_rows == 48
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(explore, "_simulate", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        sweep_mod.save_cells(plan, written, 3)
+    assert json.loads((d / "metadata.json").read_text()) == meta and not list(d.glob(".trajectories*"))
+    # a kept table keeps its file; per_cell = 0 saves none (and deletes an earlier one)
+    monkeypatch.undo()
+    shutil.copy(sweep / "trajectories.parquet", d)
+    kept = explore.save(spec, results, d, 3, keep=True)
+    assert kept["kept"] and kept["seconds"] == 0.0 and kept["cases"] == meta["cell_trajectories"]["cases"]
+    assert explore.save(spec, results, d, 0) is None and not (d / "trajectories.parquet").exists()
+    with pytest.raises(InvalidInput, match="per_cell must be >= 0"):
+        sweep_mod.SweepSettings(per_cell=-1).validate(spec)
+
+
+def test_past_the_pages_instants_every_cell_shows_one_case_at_fewer_instants(sweep, monkeypatch):
+    from auvjax.studies import explore
+
+    spec, meta, results = explore.load(sweep)
+    saved = explore.read_saved(sweep, spec, meta)
+    monkeypatch.setattr(explore, "PAGE_INSTANTS", 16 * 60)  # 16 groups (8 cells x 2 controllers)
+    data = explore.gather(spec, meta, results, per_cell=3, saved=saved)
+    worst = [f["worst"] for cell in data["cells"].values() for f in cell["facets"]]
+    assert data["per_cell"] == 1 and data["cut"] == 0 and len(worst) == 16 and all(len(w) == 1 for w in worst)
+    n = len(data["trajectories"])
+    assert len(data["t"]) == 16 * 60 // n < 301 and data["t"][0] == 0 and data["t"][-1] == pytest.approx(6.0)
+    assert all(len(tr["x"]) == len(data["t"]) for tr in data["trajectories"].values())
+    monkeypatch.setattr(explore, "PAGE_INSTANTS", 8 * explore.MIN_SAMPLES)  # 8 trajectories at the fewest
+    data = explore.gather(spec, meta, results, per_cell=3, saved=saved)
+    shown = [f for cell in data["cells"].values() for f in cell["facets"] if f["worst"]]
+    assert len(data["trajectories"]) <= 8 and data["cut"] == 16 - len(shown) > 0
+    assert len(data["t"]) == explore.MIN_SAMPLES
+
+
+def six_dof(sweep):
+    """The sweep's page data with a 6-DOF plant's channels added to its saved trajectories (each
+    channel k + 1 in its saved unit: z in m, angles in rad, n in rpm)."""
+    from auvjax.studies import explore
+
+    spec, meta, results = explore.load(sweep)
+    saved = explore.read_saved(sweep, spec, meta)
+    extra = {name: np.full_like(saved.channels["x"], k + 1.0) for k, (name, *_) in enumerate(explore.EXTRAS)}
+    saved = dataclasses.replace(saved, channels={**saved.channels, **extra})
+    return spec, meta, explore.gather(spec, meta, results, per_cell=1, saved=saved)
+
+
+def test_a_six_dof_plants_depth_attitude_fins_and_propeller_are_drawn(sweep):
+    from auvjax.studies import explore
+
+    spec, meta, data = six_dof(sweep)
+    tr = next(iter(data["trajectories"].values()))
+    assert tr["z"][0] == 1.0 and tr["n"][0] == 6.0
+    # in degrees on the page, 3 significant digits
+    assert tr["phi"][0] == pytest.approx(2 * 180 / np.pi, rel=5e-3)
+    assert tr["ds"][0] == pytest.approx(5 * 180 / np.pi, rel=5e-3)
+    cell = data["cells"][explore._first_cell(data["plots"][0])]
+    _, lines, shown = explore._detail_columns(cell, data)
+    assert all(len(lines[n]["ys"]) == len(shown) == 2 for n in explore.SIX_DOF)
+    page = explore.page(spec, meta, data)
+    for title in (
+        "depth z (down)",
+        "roll phi",
+        "rudder delta_r",
+        "propeller speed n",
+        "depth, attitude, fins",
+    ):
+        assert title in page, title
 
 
 class Chromium:
@@ -272,7 +426,23 @@ def test_a_click_shows_that_cells_worst_trajectories_and_a_second_replaces_them(
             shown.append(expected)
             browser.screenshot(tmp_path / f"click_{len(shown)}.png")
         assert set(shown[0]).isdisjoint(shown[1])  # the second cell's cases replaced the first's
-        events = browser.settle(0.2)
+        events = list(browser.settle(0.2))
+        # a 6-DOF plant's page: a click fills its depth, attitude, fins and propeller panels too
+        from auvjax.studies import explore
+
+        spec, meta, six = six_dof(sweep)
+        (tmp_path / "six.html").write_text(explore.page(spec, meta, six))
+        browser.events.clear()
+        browser.open((tmp_path / "six.html").as_uri())
+        browser.settle(1.0)
+        browser.click(*browser.js(f"{WHERE}('heatmap-0-0', '0.5', '3')"))
+        browser.settle(0.5)
+        assert browser.js("document.body.getAttribute('data-shown')") == "0|0.5|3"
+        for name in explore.SIX_DOF:
+            n = browser.js(f"Bokeh.documents[0].get_model_by_name('{name}-0').data.xs.length")
+            assert n == 2, name  # one per controller
+        browser.screenshot(tmp_path / "six.png")
+        events += browser.settle(0.2)
     finally:
         browser.close()
     errors = [
@@ -289,6 +459,7 @@ def test_a_click_shows_that_cells_worst_trajectories_and_a_second_replaces_them(
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000
     if os.environ.get("AUVJAX_SCREENSHOTS"):  # to look at them
         shutil.copy(tmp_path / "click_2.png", os.environ["AUVJAX_SCREENSHOTS"])
+        shutil.copy(tmp_path / "six.png", os.environ["AUVJAX_SCREENSHOTS"] + ".six.png")
 
 
 def test_over_the_cap_fewer_per_cell_then_the_plots_take_turns(sweep):

@@ -1,14 +1,18 @@
 """One sweep as a self-contained interactive page: each ``[[plot]]`` of its spec as a heatmap or
 line chart; a click on a cell (or a point) shows, beside it, that cell's metric distribution and
-the paths, position errors and inputs (and a 6-DOF plant's depth) of its worst cases, the
-compared controllers and plants overlaid.
+the paths, position errors and inputs (and a 6-DOF plant's depth, attitude, fins and propeller)
+of its worst cases, the compared controllers and plants overlaid.
+
+The worst cases' trajectories are saved by the sweep (:func:`save`, into :data:`SAVED`): the
+``per_cell`` worst cases of every cell and controller/plant by each plot's metric, simulated once
+with the sweep's own Systems, step and dtype, each kept at about :data:`SAMPLES` instants. The
+page reads them (:func:`read_saved`); for a folder without them (a sweep run before they were
+saved, or with ``per_cell = 0``) it re-simulates the worst cases itself, :data:`MAX_TRAJECTORIES`
+in all.
 
 The page is written with Bokeh's standalone ``file_html`` and its INLINE resources: BokehJS and
 every number are inside the file, which opens from disk with no server and makes no request.
-The sweep does not save trajectories per cell, so the worst cases of every cell are re-simulated
-here, with the sweep's own Systems, step and dtype (:func:`auvjax.studies.trajectory.run_cases`),
-``per_cell`` per cell and controller/plant, :data:`MAX_TRAJECTORIES` in all, each saved at about
-:data:`SAMPLES` instants. Bokeh is the optional extra ``auvjax[explore]``.
+Bokeh is the optional extra ``auvjax[explore]``.
 
 :func:`gather` computes what the page shows (plain dicts and lists); :func:`page` draws it.
 """
@@ -18,7 +22,9 @@ from __future__ import annotations
 import html
 import json
 import math
-from dataclasses import replace
+import os
+import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,18 +32,30 @@ import pandas as pd
 
 from ..sim.store import Results
 from ..systems.schema import InvalidInput
+from . import spec as spec_mod
 from .figures import has_interval, plot_values, plotted_rows
+from .folder import versions
 from .spec import Spec, SpecCases
 from .table import CI_LEVEL
 
 #: How to get what this module needs.
 EXTRA = "pip install 'auvjax[explore]'"
-#: Worst cases per cell and per controller/plant, by default.
+#: Worst cases per cell and per controller/plant, by default (saved by the sweep, and shown).
 PER_CELL = 3
-#: At most this many trajectories are re-simulated for one page (per cell fewer, when needed).
+#: The file in a sweep's folder with its cells' worst trajectories (:func:`save`).
+SAVED = "trajectories.parquet"
+#: Cases simulated at once when saving them (a last, smaller batch is padded: one compilation).
+BATCH = 1024
+#: Without saved trajectories, at most this many are re-simulated for one page.
 MAX_TRAJECTORIES = 400
 #: About this many saved instants per trajectory (the sweep's step, strided).
 SAMPLES = 250
+#: A page holds at most about this many trajectory instants in all: past it, fewer worst cases
+#: per cell (down to one), then fewer instants per trajectory (down to :data:`MIN_SAMPLES`).
+PAGE_INSTANTS = 250_000
+#: The fewest instants a trajectory keeps on a page; beyond ``PAGE_INSTANTS // MIN_SAMPLES``
+#: trajectories, the cells whose worst case is least bad get none on the page (the file has them).
+MIN_SAMPLES = 50
 #: Bins of a cell's histogram.
 BINS = 20
 #: Metrics where a small value is the bad one.
@@ -87,8 +105,6 @@ def load(out: str | Path, spec: str | Path | None = None) -> tuple[Spec, dict, R
             controller lives beside the spec that was run: pass that file as ``spec``), or the
             spec given counts other cases than the sweep.
     """
-    from .sweep import load_spec
-
     out = Path(out)
     if not out.is_dir():
         raise InvalidInput(f"{out} is not a sweep's output folder (no such folder)")
@@ -100,7 +116,7 @@ def load(out: str | Path, spec: str | Path | None = None) -> tuple[Spec, dict, R
             f"{path} is missing or empty (a sweep run from a dict); pass the spec as {{spec}}", "spec"
         )
     try:
-        s = load_spec(path)
+        s = spec_mod.load(path)  # (as auvjax.studies.sweep.load_spec reads a file)
     except InvalidInput as exc:
         hint = "" if spec is not None else "; pass the spec file the sweep ran as {spec}"
         raise InvalidInput(f"{path}: {exc}{hint}", names=("spec",)) from None
@@ -137,10 +153,238 @@ def _stride(n_steps: int) -> int:
     return max(d for d in range(1, target + 1) if n_steps % d == 0)
 
 
-def _worst_order(values: np.ndarray, ok: np.ndarray, metric: str) -> np.ndarray:
-    """Row order, worst first: cases that are not ok, then the plotted metric's worst (NaN last)."""
+def _worst_order(values: np.ndarray, ok: np.ndarray, metric: str, cases: np.ndarray) -> np.ndarray:
+    """Row order, worst first: cases that are not ok, then the plotted metric's worst (NaN last),
+    ties by case index (:func:`worst_cases` picks the same)."""
+    return np.lexsort((cases, _badness(values, metric), ok))
+
+
+def _badness(values: np.ndarray, metric: str) -> np.ndarray:
+    """A sort key, smallest for the worst value of ``metric`` (NaN: the largest)."""
     v = np.where(np.isnan(values), -np.inf, values if metric not in HIGHER_IS_BETTER else -values)
-    return np.lexsort((-v, ok))
+    return -v
+
+
+def _groups(spec: Spec, plot) -> tuple[list[str], list[str]]:
+    """A plot's cell axes (x, and y for a heatmap) and its facets (the compared controllers or
+    plants it does not fix): a cell's cases are compared per facet."""
+    by = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
+    return by, [c for c in spec.choices if c not in by and c not in dict(plot.where)]
+
+
+def worst_cases(spec: Spec, results: Results, per_cell: int = PER_CELL) -> list[pd.DataFrame]:
+    """Per ``[[plot]]``: the ``per_cell`` worst cases of each of its cells and facets (columns: the
+    cell's axes, the facets, ``case``), worst first by the plot's metric as the page orders them;
+    the table read batch by batch (a few columns of the rows of one batch in memory)."""
+    metrics = sorted({p.metric for p in spec.plots})
+    source = SpecCases(spec)
+    kept: list[pd.DataFrame | None] = [None] * len(spec.plots)
+    for batch in results.batches(["case", "status", *metrics]):
+        case = batch["case"].to_numpy(np.int64)
+        grid = pd.DataFrame(source.grid_columns(case))
+        ok = (batch["status"] == "ok").to_numpy()
+        for i, plot in enumerate(spec.plots):
+            by, facets = _groups(spec, plot)
+            keep = plotted_rows(spec, plot, grid)
+            frame = grid.loc[keep, [*by, *facets]].reset_index(drop=True)
+            frame["case"] = case[keep]
+            frame["_ok"] = ok[keep]
+            frame["_bad"] = _badness(batch[plot.metric].to_numpy(np.float64)[keep], plot.metric)
+            frame = frame.dropna(subset=[*by, *facets])
+            if kept[i] is not None:
+                frame = pd.concat([kept[i], frame], ignore_index=True)
+            frame = frame.sort_values(["_ok", "_bad", "case"], kind="stable")
+            kept[i] = frame.groupby([*by, *facets], sort=False).head(per_cell).reset_index(drop=True)
+    empty = pd.DataFrame(columns=["case"])
+    return [empty if k is None else k.drop(columns=["_ok", "_bad"]) for k in kept]
+
+
+def _plots_key(spec: Spec) -> list[dict]:
+    """What of the spec's plots chooses the saved cases (a page with other plots re-simulates)."""
+    return [
+        {"kind": p.kind, "x": p.x, "y": p.y, "metric": p.metric, "where": [list(w) for w in p.where]}
+        for p in spec.plots
+    ]
+
+
+#: The channels saved per trajectory (then a 6-DOF System's extras), and the page's names for them.
+CHANNELS = {"x": "x", "y": "y", "x_d": "xd", "y_d": "yd", "F_u": "fu", "F_r": "fr"}
+#: A 6-DOF plant's extras the page draws: (saved name, page name, scale to the page's unit).
+EXTRAS = (
+    ("z", "z", 1.0),
+    ("phi", "phi", 180 / math.pi),
+    ("theta", "theta", 180 / math.pi),
+    ("delta_r", "dr", 180 / math.pi),
+    ("delta_s", "ds", 180 / math.pi),
+    ("n", "n", 1.0),
+)
+
+
+def _simulate(spec: Spec, cases: np.ndarray, every: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``(t, {channel: (len(cases), n_saved) float32})`` of the given sorted cases, each with its
+    own System, step, dtype and random draws (the trajectory its row's metrics came from), in
+    batches of :data:`BATCH` (the last padded to it, so each System compiles once); a channel a
+    System lacks (a 3-DOF plant's depth) is NaN."""
+    from ..sim import kernels
+    from . import trajectory
+
+    position = {int(c): j for j, c in enumerate(cases)}
+    t, out = None, {}
+    for system, columns, keys, mine in trajectory._batches(spec, cases):
+        n = len(mine)
+        for start in range(0, n, BATCH):
+            take = np.arange(start, min(n, start + BATCH))
+            real = len(take)
+            if n > BATCH and real < BATCH:
+                take = np.concatenate([take, np.full(BATCH - real, take[-1])])
+            cols = {k: (np.asarray(v)[take] if np.ndim(v) else v) for k, v in columns.items()}
+            traj = kernels.simulate(system, cols, spec.sim, save_every=every, draw_ids=np.asarray(keys)[take])
+            rows = np.array([position[int(c)] for c in mine[take[:real]]])
+            t = np.asarray(traj.t, np.float64)
+            found = {
+                "x": traj.y.vehicle.x,
+                "y": traj.y.vehicle.y,
+                "x_d": traj.y.ref.x,
+                "y_d": traj.y.ref.y,
+                "F_u": traj.controls.F_u,
+                "F_r": traj.controls.F_r,
+                **(traj.extras or {}),
+            }
+            for name, a in found.items():
+                if name not in out:
+                    out[name] = np.full((len(cases), len(t)), np.nan, np.float32)
+                out[name][rows] = np.asarray(a, np.float32)[:, :real].T
+    return t, out
+
+
+def save(
+    spec: Spec, results: Results, out: str | Path, per_cell: int = PER_CELL, keep: bool = False
+) -> dict | None:
+    """Simulate and save the ``per_cell`` worst cases of every cell and controller/plant of each
+    ``[[plot]]`` (:func:`worst_cases`) into ``out``/:data:`SAVED`, each at about :data:`SAMPLES`
+    instants. With ``keep`` (a resumed sweep whose table was kept), a file of the same cases,
+    stride, sweep and auvjax is kept as it is. ``per_cell = 0`` or no plot: no file (an earlier
+    one is deleted).
+
+    The file: one row per case and instant (``case``, ``t``, ``x``, ``y``, ``x_d``, ``y_d``,
+    ``F_u``, ``F_r``, and a 6-DOF plant's ``z``, ``phi``, ``theta``, ``delta_r``, ``delta_s``,
+    ``n``; float32 but ``t``), in case order, zstd-compressed (the floats split by byte); its
+    schema metadata ``auvjax`` (JSON) says which sweep and plots chose them.
+
+    Returns:
+        ``{"file", "per_cell", "cases", "cells", "samples", "bytes", "seconds", "kept"}``, or
+        None when nothing is saved.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    out = Path(out)
+    target = out / SAVED
+    if per_cell < 1 or not spec.plots:
+        target.unlink(missing_ok=True)
+        return None
+    t0 = time.perf_counter()
+    picks = worst_cases(spec, results, per_cell)
+    cells = sum(len(p.drop(columns="case").drop_duplicates()) for p in picks)
+    cases = np.unique(np.concatenate([p["case"].to_numpy(np.int64) for p in picks]))
+    n_steps, dt, _ = spec.sim.steps
+    every = _stride(n_steps)
+    info = {
+        "spec_key": spec.key,
+        "n_cases": spec.n_cases,
+        "per_cell": per_cell,
+        "every": every,
+        "dt": dt,
+        "plots": _plots_key(spec),
+        "cells": cells,
+        "versions": versions(),
+    }
+    record = {"file": SAVED, "per_cell": per_cell, "cases": len(cases), "cells": cells}
+    earlier = _saved_info(target) if keep else None
+    if earlier is not None and earlier == {**info, "cases": len(cases)}:
+        have = pq.read_table(target, columns=["case"]).column("case").to_numpy()
+        if np.array_equal(np.unique(have), cases):
+            samples = len(have) // max(1, len(cases))
+            size = target.stat().st_size
+            return {**record, "samples": samples, "bytes": size, "seconds": 0.0, "kept": True}
+    t, channels = _simulate(spec, cases, every) if len(cases) else (np.zeros(0), {})
+    m = len(t)
+    columns = {"case": np.repeat(cases, m), "t": np.tile(t, len(cases))}
+    columns.update({name: a.reshape(-1) for name, a in channels.items()})
+    table = pa.table(columns).replace_schema_metadata(
+        {"auvjax": json.dumps({**info, "cases": len(cases), "samples": m})}
+    )
+    tmp = target.with_name(f".{SAVED}.tmp")
+    try:
+        # (the floats split by byte, the repeated columns as dictionaries: 40.6 against 62.7 MB
+        # for fixed_costs' 12,288 trajectories of 301 instants)
+        repeated = ["case", "t", "x_d", "y_d"]  # (a reference is mostly every case's)
+        floats = [c for c in table.column_names if c not in ("case", "t")]
+        pq.write_table(table, tmp, compression="zstd", use_dictionary=repeated, use_byte_stream_split=floats)
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    seconds = time.perf_counter() - t0
+    return {**record, "samples": m, "bytes": target.stat().st_size, "seconds": seconds, "kept": False}
+
+
+def _saved_info(path: Path) -> dict | None:
+    """The ``auvjax`` schema metadata of a saved file (less ``samples``), or None."""
+    import pyarrow.parquet as pq
+
+    try:
+        meta = pq.read_schema(path).metadata or {}
+        info = json.loads(meta[b"auvjax"])
+    except Exception:  # noqa: BLE001 - no file, not parquet, no or bad metadata: none usable
+        return None
+    if not isinstance(info, dict):
+        return None
+    info.pop("samples", None)
+    return info
+
+
+@dataclass(frozen=True)
+class Saved:
+    """A sweep's saved worst trajectories (:func:`save`), as read back: their cases (sorted), the
+    shared instants ``t``, and each channel as ``(len(cases), len(t))``."""
+
+    per_cell: int
+    every: int
+    t: np.ndarray
+    cases: np.ndarray
+    channels: dict[str, np.ndarray]
+
+    def row(self, case: int) -> int:
+        return int(np.searchsorted(self.cases, case))
+
+
+def read_saved(out: str | Path, spec: Spec, meta: dict) -> Saved | str:
+    """The saved worst trajectories of the sweep in ``out``, or why there are none to use (one
+    clause): no file, another run's or another spec's plots, or a file that does not read."""
+    import pyarrow.parquet as pq
+
+    path = Path(out) / SAVED
+    if not path.is_file():
+        return f"{path} is missing (a sweep before auvjax saved them, or one with per_cell = 0)"
+    info = _saved_info(path)
+    if info is None:
+        return f"{path} has no auvjax metadata"
+    if info.get("spec_key") != meta.get("spec_key") or info.get("n_cases") != meta.get("n_cases"):
+        return f"{path} is another run's (its sweep key differs from metadata.json's)"
+    if info.get("plots") != _plots_key(spec):
+        return f"{path} was chosen by other [[plot]]s than this spec's"
+    try:
+        table = pq.read_table(path).to_pandas()
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds for a damaged file
+        return f"{path} does not read ({type(exc).__name__})"
+    cases, counts = np.unique(table["case"].to_numpy(np.int64), return_counts=True)
+    if not len(cases) or (counts != counts[0]).any() or not table["case"].is_monotonic_increasing:
+        return f"{path} holds no trajectories or not one per case"
+    m = int(counts[0])
+    names = [c for c in table.columns if c not in ("case", "t")]
+    channels = {c: table[c].to_numpy(np.float32).reshape(len(cases), m) for c in names}
+    t = table["t"].to_numpy(np.float64)[:m]
+    return Saved(int(info.get("per_cell", PER_CELL)), int(info.get("every", 1)), t, cases, channels)
 
 
 def _histogram(values: np.ndarray, log: bool) -> tuple[list, list]:
@@ -163,14 +407,23 @@ def gather(
     meta: dict,
     results: Results,
     per_cell: int = PER_CELL,
-    max_trajectories: int = MAX_TRAJECTORIES,
+    max_trajectories: int | None = None,
+    saved: Saved | None = None,
 ) -> dict:
     """What the page shows: per ``[[plot]]`` its cells (value, interval, case count, per
-    controller/plant the histogram and worst cases), and the worst cases' trajectories, re-run.
+    controller/plant the histogram and worst cases), and the worst cases' trajectories: the
+    ``saved`` ones (:func:`read_saved`), or without them re-simulated here.
+
+    ``per_cell`` worst cases per cell and controller/plant (at most the saved ones), fewer when
+    the page's trajectories would exceed ``max_trajectories`` (re-simulated: default
+    :data:`MAX_TRAJECTORIES`) or :data:`PAGE_INSTANTS` instants (saved: then fewer instants each,
+    down to :data:`MIN_SAMPLES`, and at most ``PAGE_INSTANTS // MIN_SAMPLES`` trajectories).
 
     Returns:
-        ``{"plots": [...], "cells": {key: ...}, "trajectories": {case: ...}, "per_cell": n,
-        "cut": number of cells left without trajectories, "every": stride, "facets": {label: colour}}``.
+        ``{"plots": [...], "cells": {key: ...}, "trajectories": {case: ...}, "t": instants,
+        "refs": [reference paths], "per_cell": n, "cut": number of cells left without
+        trajectories, "every": stride, "source": "saved" or "re-simulated", "facets": {label:
+        colour}}``.
     """
     if per_cell < 1:
         raise InvalidInput(f"{{per_cell}} must be >= 1, got {per_cell}", "per_cell")
@@ -180,9 +433,9 @@ def gather(
     grid = pd.DataFrame(source.grid_columns(table["case"].to_numpy()))
     plots, cells, wanted = [], {}, []
     facet_labels: list[str] = []
+    have = None if saved is None else saved.cases
     for i, plot in enumerate(spec.plots):
-        by = [plot.x, plot.y] if plot.kind == "heatmap" else [plot.x]
-        facets = [c for c in spec.choices if c not in by and c not in dict(plot.where)]
+        by, facets = _groups(spec, plot)
         values, _, _, stats = plot_values(spec, plot, results, source, [*by, *facets], with_stats=True)
         frame = pd.concat([values.rename("value"), stats], axis=1).reset_index()
         frame["facet"] = frame[facets].astype(str).agg(", ".join, axis=1) if facets else ""
@@ -219,10 +472,15 @@ def gather(
             }
             for facet, sub in group.groupby("facet", sort=True):
                 v = sub[plot.metric].to_numpy(np.float64)
-                order = _worst_order(v, (sub["status"] == "ok").to_numpy(), plot.metric)
+                case = sub["case"].to_numpy(np.int64)
+                order = _worst_order(v, (sub["status"] == "ok").to_numpy(), plot.metric, case)
                 counts = np.histogram(v[np.isfinite(v)], bins=edges)[0].tolist() if edges else []
-                worst = sub["case"].to_numpy()[order].tolist()
-                entry["facets"].append({"label": facet, "n": len(sub), "counts": counts, "worst": worst})
+                worst = case[order]
+                if have is not None:  # the saved ones, in the same order (each cell's first ones)
+                    worst = worst[np.isin(worst, have)][:per_cell]
+                entry["facets"].append(
+                    {"label": facet, "n": len(sub), "counts": counts, "worst": worst[:per_cell].tolist()}
+                )
                 wanted.append(
                     (float(np.nan_to_num(-_worst_value(v[order[:1]], plot.metric), nan=np.inf)), key, facet)
                 )
@@ -242,15 +500,24 @@ def gather(
                 "marks": marks,
             }
         )
-    # the worst cases to re-run: per_cell of each cell and facet, fewer when over the cap
+    # the worst cases shown: per_cell of each cell and facet, fewer when over the page's cap
     n_groups = len(wanted)
+    if saved is None:
+        every = _stride(spec.sim.steps[0])
+        cap = max_trajectories or MAX_TRAJECTORIES
+        full = cap  # (re-simulated: all at full resolution)
+    else:
+        every = saved.every
+        per_cell = min(per_cell, saved.per_cell)
+        cap = max_trajectories or PAGE_INSTANTS // MIN_SAMPLES
+        full = max(1, PAGE_INSTANTS // max(1, len(saved.t)))
     per = per_cell
-    while per > 1 and per * n_groups > max_trajectories:
+    while per > 1 and per * n_groups > full:
         per -= 1
-    budget, cut, chosen = max_trajectories, 0, set()
+    budget, cut, chosen = cap, 0, set()
     for key, facet in _ranked(wanted):
         f = next(f for f in cells[key]["facets"] if f["label"] == facet)
-        mine = [c for c in f["worst"][:per]]
+        mine = f["worst"][:per]
         new = [c for c in mine if c not in chosen]
         if len(new) > budget:
             f["worst"] = []
@@ -259,19 +526,22 @@ def gather(
         f["worst"] = mine
         chosen.update(new)
         budget -= len(new)
-    for key in cells:  # the others (beyond per) are not kept
-        for f in cells[key]["facets"]:
-            f["worst"] = f["worst"][:per]
-    every = _stride(spec.sim.steps[0])
-    trajectories = _trajectories(spec, sorted(chosen), every, table, metrics)
+    if saved is None:
+        t, series = _resimulated(spec, sorted(chosen), every)
+    else:
+        t, series = _from_saved(saved, sorted(chosen))
+    t, trajectories, refs = _page_series(t, series, table, spec, metrics)
     labels = list(dict.fromkeys(facet_labels))
     return {
         "plots": plots,
         "cells": cells,
         "trajectories": trajectories,
+        "t": t,
+        "refs": refs,
         "per_cell": per,
         "cut": cut,
         "every": every,
+        "source": "re-simulated" if saved is None else "saved",
         "facets": {label: PALETTE[k % len(PALETTE)] for k, label in enumerate(labels)},
     }
 
@@ -298,36 +568,67 @@ def _worst_value(v: np.ndarray, metric: str) -> float:
     return float(v[0]) if metric not in HIGHER_IS_BETTER else -float(v[0])
 
 
-def _trajectories(spec: Spec, cases: list[int], every: int, table: pd.DataFrame, metrics: list[str]) -> dict:
-    """``{case: {t, x, y, xd, yd, e, label}}``: each case re-run (the sweep's System, step, dtype)."""
+def _resimulated(spec: Spec, cases: list[int], every: int) -> tuple[np.ndarray, dict]:
+    """``(t, {case: {channel: values}})``: each case re-run (the sweep's System, step, dtype)."""
     if not cases:
-        return {}
+        return np.zeros(0), {}
     from .trajectory import run_cases
 
-    series = run_cases(spec, cases, every)
-    rows = table.set_index("case")
-    source = SpecCases(spec)
-    grid = pd.DataFrame(source.grid_columns(np.asarray(cases, np.int64)), index=cases)
+    frames = run_cases(spec, cases, every)
+    names = [*CHANNELS, *(e for e, *_ in EXTRAS)]
+    t = next(iter(frames.values()))["t"].to_numpy(np.float64)
+    return t, {c: {n: df[n].to_numpy() for n in names if n in df} for c, df in frames.items()}
+
+
+def _from_saved(saved: Saved, cases: list[int]) -> tuple[np.ndarray, dict]:
+    """``(t, {case: {channel: values}})`` of saved trajectories, each with about
+    ``PAGE_INSTANTS / len(cases)`` instants (at least :data:`MIN_SAMPLES`, at most all): evenly
+    spaced, the first and the last kept."""
+    m = len(saved.t)
+    keep = max(MIN_SAMPLES, PAGE_INSTANTS // max(1, len(cases)))
+    idx = np.arange(m) if keep >= m else np.unique(np.linspace(0, m - 1, keep).round().astype(np.int64))
     out = {}
-    for c, df in series.items():
-        err = np.hypot(df["x"] - df["x_d"], df["y"] - df["y_d"])
+    for c in cases:
+        j = saved.row(c)
+        out[c] = {n: a[j, idx] for n, a in saved.channels.items() if not np.isnan(a[j]).all()}
+    return saved.t[idx], out
+
+
+def _page_series(t: np.ndarray, series: dict, table: pd.DataFrame, spec: Spec, metrics: list[str]):
+    """The page's trajectories: ``(t, {case: {x, y, ref, fu, fr, [z, phi, theta, dr, ds, n],
+    label}}, [references])``; the instants shared, each distinct reference path once (a cell's
+    cases mostly share theirs), angles in degrees, 3 to 5 significant digits."""
+    if not series:
+        return [], {}, []
+    rows = table.set_index("case")
+    cases = sorted(series)
+    grid = pd.DataFrame(SpecCases(spec).grid_columns(np.asarray(cases, np.int64)), index=cases)
+    refs: list[dict] = []
+    seen: dict[tuple, int] = {}
+    out = {}
+    for c in cases:
+        s = series[c]
+        ref = {"x": [_num(v, 5) for v in s["x_d"]], "y": [_num(v, 5) for v in s["y_d"]]}
+        r = seen.setdefault((tuple(ref["x"]), tuple(ref["y"])), len(refs))
+        if r == len(refs):
+            refs.append(ref)
         names = [_text(grid.loc[c, k]) for k in spec.choices if k in grid]
         said = ", ".join(f"{m} {_text(_num(rows.loc[c, m]))}" for m in metrics)
-        out[str(c)] = {
-            "t": [_num(v) for v in df["t"]],
-            "x": [_num(v, 5) for v in df["x"]],
-            "y": [_num(v, 5) for v in df["y"]],
-            "xd": [_num(v, 5) for v in df["x_d"]],
-            "yd": [_num(v, 5) for v in df["y_d"]],
-            "e": [_num(v) for v in err],
-            "fu": [_num(v, 3) for v in df["F_u"]],
-            "fr": [_num(v, 3) for v in df["F_r"]],
-            **({"z": [_num(v) for v in df["z"]]} if "z" in df else {}),
-            "label": f"case {c}"
-            + (f" ({', '.join(names)})" if names else "")
-            + f": {rows.loc[c, 'status']}, {said}",
+        tr = {
+            "x": [_num(v, 5) for v in s["x"]],
+            "y": [_num(v, 5) for v in s["y"]],
+            "ref": r,
+            "fu": [_num(v, 3) for v in s["F_u"]],
+            "fr": [_num(v, 3) for v in s["F_r"]],
         }
-    return out
+        for name, short, scale in EXTRAS:
+            if name in s:
+                tr[short] = [_num(v * scale, 4 if name == "z" else 3) for v in s[name]]
+        tr["label"] = (
+            f"case {c}" + (f" ({', '.join(names)})" if names else "") + f": {rows.loc[c, 'status']}, {said}"
+        )
+        out[str(c)] = tr
+    return [_num(v) for v in t], out, refs
 
 
 def facts(spec: Spec, meta: dict) -> tuple[dict, list[str]]:
@@ -369,6 +670,8 @@ def facts(spec: Spec, meta: dict) -> tuple[dict, list[str]]:
 
 
 #: The detail panel's line sources: (name, x of a trajectory, y of it, what its label says first).
+#: ``t`` is the page's shared instants, ``xd``/``yd`` the trajectory's reference path, ``e`` the
+#: position error |p - p_d| (computed in the browser); the last six are a 6-DOF plant's.
 LINES = (
     ("paths", "x", "y", ""),
     ("refs", "xd", "yd", "reference of "),
@@ -376,12 +679,32 @@ LINES = (
     ("fus", "t", "fu", "F_u of "),
     ("frs", "t", "fr", "F_r of "),
     ("zs", "t", "z", "depth of "),
+    ("phis", "t", "phi", "roll of "),
+    ("thetas", "t", "theta", "pitch of "),
+    ("drs", "t", "dr", "rudder of "),
+    ("dss", "t", "ds", "stern planes of "),
+    ("ns", "t", "n", "propeller of "),
 )
+#: The sources only a 6-DOF plant's trajectories fill.
+SIX_DOF = ("zs", "phis", "thetas", "drs", "dss", "ns")
 
 #: The page's script: a click fills that plot's detail panel from the page's data.
 SCRIPT = r"""
 var LINES = %s;
 window.auvjaxData = null;
+window.auvjaxSeries = function (data, tr, name) {
+  if (name === "t") { return data.t; }
+  if (name === "xd") { return data.refs[tr.ref].x; }
+  if (name === "yd") { return data.refs[tr.ref].y; }
+  if (name === "e" && tr.e === undefined) {
+    var r = data.refs[tr.ref];
+    tr.e = tr.x.map(function (x, k) {
+      var y = tr.y[k], xd = r.x[k], yd = r.y[k];
+      return x === null || y === null || xd === null || yd === null ? NaN : Math.hypot(x - xd, y - yd);
+    });
+  }
+  return tr[name];
+};
 window.auvjaxShow = function (index, key) {
   if (!window.auvjaxData) {
     window.auvjaxData = JSON.parse(document.getElementById("auvjax-data").textContent);
@@ -405,9 +728,10 @@ window.auvjaxShow = function (index, key) {
       if (!tr) { return; }
       shown.push(c);
       LINES.forEach(function (l) {
-        if (tr[l[2]] === undefined) { return; }
+        var ys = window.auvjaxSeries(data, tr, l[2]);
+        if (ys === undefined) { return; }
         var target = lines[l[0]];
-        target.xs.push(tr[l[1]]); target.ys.push(tr[l[2]]); target.color.push(color);
+        target.xs.push(window.auvjaxSeries(data, tr, l[1])); target.ys.push(ys); target.color.push(color);
         target.label.push(l[3] + tr.label);
       });
     });
@@ -420,7 +744,7 @@ window.auvjaxShow = function (index, key) {
       (f.label || "cases") + " (" + f.n + " cases)</span>";
   }).join(" &nbsp; ");
   model("title").text = "<b>" + cell.title + "</b>" + note + "<br>" + legend + "<br>worst cases shown: " +
-    (shown.length ? shown.join(", ") : "none re-run (over the page's cap)");
+    (shown.length ? shown.join(", ") : "none (over the page's cap)");
   document.body.setAttribute("data-shown-" + index, key);
   document.body.setAttribute("data-cases-" + index, shown.join(","));
   document.body.setAttribute("data-shown", key);
@@ -643,13 +967,28 @@ def _detail_columns(cell: dict | None, data: dict) -> tuple[dict, dict, list[int
                 continue
             shown.append(c)
             for target, x, y, said in LINES:
-                if y not in tr:
+                ys = _series(data, tr, y)
+                if ys is None:
                     continue
-                lines[target]["xs"].append([value(v) for v in tr[x]])
-                lines[target]["ys"].append([value(v) for v in tr[y]])
+                lines[target]["xs"].append([value(v) for v in _series(data, tr, x)])
+                lines[target]["ys"].append([value(v) for v in ys])
                 lines[target]["color"].append(color)
                 lines[target]["label"].append(said + tr["label"])
     return hist, lines, shown
+
+
+def _series(data: dict, tr: dict, name: str) -> list | None:
+    """A trajectory's series ``name`` on the page, as :data:`SCRIPT`'s ``auvjaxSeries`` reads it
+    (None where the trajectory has none)."""
+    if name == "t":
+        return data["t"]
+    if name in ("xd", "yd"):
+        return data["refs"][tr["ref"]][name[0]]
+    if name == "e":
+        ref = data["refs"][tr["ref"]]
+        parts = zip(tr["x"], tr["y"], ref["x"], ref["y"], strict=True)
+        return [float("nan") if None in p else math.hypot(p[0] - p[2], p[1] - p[3]) for p in parts]
+    return tr.get(name)
 
 
 def _title_text(cell: dict | None, shown: list[int], colours: dict) -> str:
@@ -662,13 +1001,13 @@ def _title_text(cell: dict | None, shown: list[int], colours: dict) -> str:
         f"{html.escape(f['label'] or 'cases')} ({f['n']} cases)</span>"
         for f in cell["facets"]
     )
-    cases = ", ".join(map(str, shown)) or "none re-run (over the page's cap)"
+    cases = ", ".join(map(str, shown)) or "none (over the page's cap)"
     return f"<b>{html.escape(cell['title'])}</b>{note}<br>{key}<br>worst cases shown: {cases}"
 
 
-def _detail(p: dict, data: dict) -> list:
-    """A plot's detail panel: the clicked cell's histogram, worst paths and position errors (the
-    plot's worst cell before any click)."""
+def _detail(p: dict, data: dict) -> tuple[list, list]:
+    """A plot's detail panel: the clicked cell's heading, histogram, worst paths, position errors
+    and inputs (the plot's worst cell before any click), and a 6-DOF plant's panels (or none)."""
     from bokeh.models import ColumnDataSource, Div, HoverTool
     from bokeh.plotting import figure
 
@@ -679,7 +1018,7 @@ def _detail(p: dict, data: dict) -> list:
     title = Div(text=_title_text(cell, shown, data["facets"]), width=520, name=f"title-{i}")
     hist = ColumnDataSource(h0, name=f"hist-{i}")
     six_dof = any("z" in tr for tr in data["trajectories"].values())
-    src = {n: ColumnDataSource(lines[n], name=f"{n}-{i}") for n, *_ in LINES if n != "zs" or six_dof}
+    src = {n: ColumnDataSource(lines[n], name=f"{n}-{i}") for n, *_ in LINES if n not in SIX_DOF or six_dof}
     h = figure(
         width=520,
         height=200,
@@ -727,20 +1066,36 @@ def _detail(p: dict, data: dict) -> list:
     inputs.multi_line("xs", "ys", color="color", line_width=2, source=src["fus"])
     inputs.multi_line("xs", "ys", color="color", line_width=1, line_dash="dashed", source=src["frs"])
     inputs.select_one(HoverTool).tooltips = [("", "@label")]
-    time_plots = [err, inputs]
-    if six_dof:
-        depth = figure(
+    return [title, h, path, err, inputs], (_six_dof_figures(src) if six_dof else [])
+
+
+def _six_dof_figures(src: dict) -> list:
+    """A 6-DOF plant's channels of the worst cases: depth, attitude, fins, propeller."""
+    from bokeh.models import HoverTool
+    from bokeh.plotting import figure
+
+    panels = (  # (title, axis label, its sources: the first solid, the second dashed)
+        ("depth z (down)", "z (m)", ("zs",)),
+        ("roll phi (solid), pitch theta (dashed)", "angle (deg)", ("phis", "thetas")),
+        ("rudder delta_r (solid), stern delta_s (dashed)", "fin (deg)", ("drs", "dss")),
+        ("propeller speed n", "n (rpm)", ("ns",)),
+    )
+    figs = []
+    for title, label, names in panels:
+        f = figure(
             width=520,
-            height=200,
-            title="worst cases: depth z (6-DOF plants)",
+            height=180,
+            title=f"worst cases (6-DOF plants): {title}",
             x_axis_label="t (s)",
-            y_axis_label="z (m)",
+            y_axis_label=label,
             tools="pan,wheel_zoom,reset,hover,save",
         )
-        depth.multi_line("xs", "ys", color="color", line_width=2, source=src["zs"])
-        depth.select_one(HoverTool).tooltips = [("", "@label")]
-        time_plots.append(depth)
-    return [title, h, path, *time_plots]
+        for name, width, dash in zip(names, (2, 1), ("solid", "dashed"), strict=False):
+            f.multi_line("xs", "ys", color="color", line_width=width, line_dash=dash, source=src[name])
+        f.select_one(HoverTool).tooltips = [("", "@label")]
+        figs.append(f)
+    figs[0].y_range.flipped = True  # (z is down)
+    return figs
 
 
 def page(spec: Spec, meta: dict, data: dict) -> str:
@@ -763,16 +1118,33 @@ def page(spec: Spec, meta: dict, data: dict) -> str:
         )
         figs = _main_figures(p, data, title)
         main = row(*figs) if len(figs) > 1 else figs[0]
+        (title_div, hist, path, err, inputs), six = _detail(p, data)
         if p["kind"] == "heatmap" and len(figs) > 1:  # wide panels: the detail below them
-            title_div, hist, path, *time_plots = _detail(p, data)
-            sections.append(column(head, main, row(column(title_div, hist), path, column(*time_plots))))
+            if six:  # (a 6-DOF plant's four more panels: a third column)
+                detail = row(column(title_div, hist, path), column(err, inputs), column(*six))
+            else:
+                detail = row(column(title_div, hist), path, column(err, inputs))
+            sections.append(column(head, main, detail))
         else:
-            sections.append(column(head, row(main, column(*_detail(p, data)))))
+            more = [column(*six)] if six else []
+            sections.append(column(head, row(main, column(title_div, hist, path, err, inputs), *more)))
     root = column(*sections) if sections else Div(text="<p>the spec asks for no [[plot]]</p>")
     rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in names.items())
     warn = "".join(f"<li>{html.escape(w)}</li>" for w in warnings) or "<li>none</li>"
     per = data["per_cell"]
     cut = f" {data['cut']} cells' cases were left out (the page's cap)." if data["cut"] else ""
+    n_t = len(data["t"])
+    if data["source"] == "saved":
+        how = f"saved by the sweep (its {SAVED})"
+        kept = f", {n_t} instants each on this page (saved every {data['every']} steps)"
+    else:
+        how = "re-simulated"
+        kept = f", saved every {data['every']} steps"
+    six = (
+        " (a 6-DOF plant's depth, attitude, fins and propeller too)"
+        if any("z" in tr for tr in data["trajectories"].values())
+        else ""
+    )
     header = f"""<h1>{html.escape(f"auvjax sweep: {spec.name}")}</h1>
 <p>{html.escape(spec.description)}</p>
 <table class="facts">{rows}</table>
@@ -780,11 +1152,11 @@ def page(spec: Spec, meta: dict, data: dict) -> str:
 <p class="how">Hover a cell for its value, its case count and, for a median, quantile or success rate,
 its {CI_LEVEL:.0%} interval (order statistics; exact for a rate; a maximum has none: it is the
 largest sampled value). Grey cells hold no finite value. Click a cell or point: beside it appear
-the distribution of the cell's cases and the paths and position errors of its {per} worst case(s)
-per controller/plant, re-simulated with the sweep's System, step ({spec.sim.steps[1]:g} s) and
-dtype, saved every {data["every"]} steps.{cut}</p>"""
+the distribution of the cell's cases and the paths, position errors and inputs{six} of its {per}
+worst case(s) per controller/plant, {how} with the sweep's System, step ({spec.sim.steps[1]:g} s)
+and dtype{kept}.{cut}</p>"""
     blob = json.dumps(
-        {"cells": data["cells"], "trajectories": data["trajectories"], "facets": data["facets"]},
+        {k: data[k] for k in ("cells", "trajectories", "t", "refs", "facets")},
         separators=(",", ":"),
         allow_nan=False,
     ).replace("</", "<\\/")
@@ -831,12 +1203,25 @@ def write(
 ) -> tuple[Path, dict]:
     """Write the page of the sweep in ``out`` to ``output`` (default ``out/explore.html``).
 
+    The worst cases' trajectories are those the sweep saved (:data:`SAVED`); without them (or
+    with another run's) they are re-simulated, and ``data["why"]`` says why.
+
     Returns:
         the page's path and what :func:`gather` computed.
     """
     _bokeh()
     s, meta, results = load(out, spec)
-    data = gather(s, meta, results, per_cell)
+    data = collect(out, s, meta, results, per_cell)
     target = Path(output) if output else Path(out) / "explore.html"
     target.write_text(page(s, meta, data))
     return target, data
+
+
+def collect(out: str | Path, spec: Spec, meta: dict, results: Results, per_cell: int = PER_CELL) -> dict:
+    """:func:`gather` with the sweep's saved trajectories when it has usable ones, else
+    re-simulating; ``"why"``: None, or why none were usable (one clause)."""
+    saved = read_saved(out, spec, meta)
+    why = saved if isinstance(saved, str) else None
+    data = gather(spec, meta, results, per_cell, saved=None if why else saved)
+    data["why"] = why
+    return data

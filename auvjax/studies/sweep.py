@@ -4,9 +4,10 @@ the figures, the worst cases' trajectories and the metadata.
 
 Outputs in the sweep's folder: ``results.parquet`` (one row per case; beyond
 :data:`SINGLE_TABLE_MAX` cases the dataset ``results/``), ``worst.parquet``, ``spec.toml`` (the spec
-as run), ``metadata.json``, per ``[[plot]]`` a PNG and a CSV of the plotted values, and under
-``trajectories/`` the saved cases' time series and the worst cases'. :func:`sweep` is the same from
-Python, with the table returned.
+as run), ``metadata.json``, per ``[[plot]]`` a PNG and a CSV of the plotted values, under
+``trajectories/`` the saved cases' time series and the worst cases', and ``trajectories.parquet``
+the worst cases of every plotted cell (what ``auvjax explore`` draws; :func:`save_cells`).
+:func:`sweep` is the same from Python, with the table returned.
 """
 
 from __future__ import annotations
@@ -29,8 +30,10 @@ from ..systems import inputs as inputs_mod
 from ..systems import yang_li
 from ..systems.schema import InvalidInput
 from . import budget, confidence, guard, trajectory
+from . import explore as explore_mod
 from . import horizon as horizon_mod
 from . import spec as spec_mod
+from .explore import PER_CELL
 from .figures import has_interval, write_plots
 from .folder import RESULTS_DIR, KeptTable, SweepFolder, versions
 from .spec import Spec, SpecCases
@@ -53,7 +56,8 @@ class SweepSettings:
     """How a sweep runs (not what it computes): into a folder that holds an earlier run's work
     (``resume`` it, or ``overwrite`` it), on which JAX ``devices`` (None: every local one) or a
     Dask ``scheduler`` (``tcp://host:port`` or ``local:N``), in chunks of ``chunk`` cases, with a
-    progress bar or not."""
+    progress bar or not; with the ``per_cell`` worst cases of every plotted cell and
+    controller/plant saved as trajectories once the table is written (0: none)."""
 
     resume: bool = False
     overwrite: bool = False
@@ -61,6 +65,7 @@ class SweepSettings:
     chunk: int = 16384
     progress: bool = False
     scheduler: str | None = None
+    per_cell: int = PER_CELL
 
     def validate(self, spec: Spec) -> None:
         """Refuse settings that exclude each other or are out of range, and a sweep whose outputs
@@ -74,6 +79,8 @@ class SweepSettings:
             )
         if isinstance(self.chunk, bool) or not isinstance(self.chunk, int) or self.chunk < 1:
             raise InvalidInput(f"{{chunk}} must be >= 1, got {self.chunk!r}", "chunk")
+        if isinstance(self.per_cell, bool) or not isinstance(self.per_cell, int) or self.per_cell < 0:
+            raise InvalidInput(f"{{per_cell}} must be >= 0 (0: none), got {self.per_cell!r}", "per_cell")
         feasible(spec)
 
     def with_devices(self, devices) -> SweepSettings:
@@ -340,6 +347,7 @@ class Metadata:
     versions: dict
     table_run: dict | None = field(default=None)  # (a kept table's own run)
     stability: dict | None = field(default=None)  # (auvjax.studies.stability, over every case)
+    cell_trajectories: dict | None = field(default=None)  # (save_cells: written after the rest)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -385,7 +393,8 @@ def run_sweep(
         background = ThreadPoolExecutor(2, thread_name_prefix="auvjax-sweep")
         try:
             computed = compute(planned, settings, background)
-            return finish(planned, computed, background, t0).to_dict()
+            meta = finish(planned, computed, background, t0)
+            return save_cells(planned, meta, settings.per_cell).to_dict()
         finally:  # an interrupted sweep waits for what is running there, starts nothing more
             background.shutdown(wait=True, cancel_futures=True)
 
@@ -580,6 +589,29 @@ def finish(p: Plan, c: Computed, background: ThreadPoolExecutor, t0: float) -> M
     return meta
 
 
+def save_cells(p: Plan, meta: Metadata, per_cell: int) -> Metadata:
+    """Save the worst cases of every plotted cell as trajectories (:func:`auvjax.studies.explore.save`)
+    after the finished sweep is written: an interruption here, or a failure, loses none of its
+    results (a failure is warned of in one line; ``auvjax explore`` then re-simulates). What was
+    saved is recorded in the metadata (``cell_trajectories``)."""
+    out = p.folder.out
+    try:  # (the table as written: a one-file table's chunks are gone)
+        record = explore_mod.save(p.spec, Results.in_folder(out), out, per_cell, keep=p.kept is not None)
+    except Exception as exc:  # noqa: BLE001 - the sweep's results are written: warn and go on
+        (out / explore_mod.SAVED).unlink(missing_ok=True)  # (an earlier run's, now stale)
+        first = (str(exc).splitlines() or [""])[0]
+        _stderr_warning(
+            f"the worst cases' trajectories per cell were not saved ({type(exc).__name__}: {first}); "
+            "the sweep's results are; auvjax explore will re-simulate them"
+        )
+        return meta
+    if record is None:
+        return meta
+    meta = replace(meta, cell_trajectories=record)
+    p.folder.write_metadata(meta.to_dict())
+    return meta
+
+
 def stability_of(spec: Spec, results):
     """The stability diagnosis over every row of the table (:mod:`auvjax.studies.stability`): the
     columns it needs, read out of core; the verdict is recorded, the exit code kept (a map of
@@ -634,6 +666,7 @@ def sweep(
     chunk: int = 16384,
     progress: bool = False,
     scheduler: str | None = None,
+    per_cell: int = PER_CELL,
 ) -> SweepResult:
     """Run a sweep from Python as ``auvjax sweep`` does, and return its table.
 
@@ -641,6 +674,8 @@ def sweep(
         spec: a TOML file's path, a dict of the same tables, or a loaded spec.
         out: the output folder (default: ``results/<name>``, as the command line's).
         resume, overwrite, chunk, progress, scheduler: as ``auvjax sweep``'s flags.
+        per_cell: worst cases saved as trajectories per plotted cell and controller/plant, for
+            ``auvjax explore`` (0: none).
         devices: the JAX devices to shard over (default: one per core on a CPU, as the command
             line's: :func:`~auvjax.sim.kernels.use_host_devices`, which warns when JAX has
             already started with fewer; every accelerator otherwise).
@@ -648,7 +683,8 @@ def sweep(
     if devices is None and scheduler is None:
         devices = kernels.use_host_devices()
     s = load_spec(spec)
-    settings = SweepSettings(resume, overwrite, None, chunk, progress, scheduler).with_devices(devices)
+    settings = SweepSettings(resume, overwrite, None, chunk, progress, scheduler, per_cell)
+    settings = settings.with_devices(devices)
     settings.validate(s)
     folder = Path("results") / s.name if out is None else Path(out)
     meta = run_sweep(s, folder, settings)
