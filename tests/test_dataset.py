@@ -254,6 +254,31 @@ def test_the_netcdf_round_trip_equals_and_export_writes_it(finished, tmp_path):
     assert code == 2 and err.startswith("auvjax: error: ") and "holds no spec.toml" in err and "\n" not in err
 
 
+def test_the_zarr_round_trip_equals_and_export_writes_it(finished, tmp_path, monkeypatch):
+    import importlib.util
+
+    require(importlib.util.find_spec("zarr"), "the Python package 'zarr'", HOW)
+    out, table, _ = finished
+    ds = auvjax.open_sweep(out)
+    back = xr.open_zarr(dataset.write_zarr(ds, tmp_path / "a.zarr")).load()
+    xr.testing.assert_identical(back, ds)
+    assert_equals_table(back, table)
+    store = tmp_path / "b" / "c.zarr"
+    for chunks in ([], ["--chunks", "5"]):  # a second export replaces the store whole
+        code, err = main(["export", str(out), "--zarr", str(store), *chunks])
+        assert code == 0, err
+        xr.testing.assert_identical(xr.open_zarr(store).load(), ds)
+    assert sorted(p.name for p in (tmp_path / "b").iterdir()) == ["c.zarr"]  # no netCDF, no leftovers
+    code, err = main(["export", str(out), "--zarr", str(tmp_path / "a.zarr" / ".zgroup")])
+    assert code == 2 and "is a file; name the store" in err and "\n" not in err
+    monkeypatch.setitem(sys.modules, "zarr", None)  # import zarr raises ImportError
+    code, err = main(["export", str(out), "--zarr"])
+    assert code == 2 and err == (
+        "auvjax: error: writing zarr needs the zarr package, an optional extra: pip install 'auvjax[xarray]'"
+    )
+    assert not (out / "results.zarr").exists()
+
+
 def test_text_valued_grid_axes_are_read_as_choices(tmp_path):
     """``controller`` and ``plant`` (spec.CHOICES), and a text-valued axis to come (``reference``),
     read from spec.toml without resolving a System (a user's module lies beside the spec run)."""

@@ -435,3 +435,45 @@ def write(ds: xarray.Dataset, target: str | Path) -> Path:
         tmp.unlink(missing_ok=True)
         raise InvalidInput(f"cannot write {target}: {exc.strerror or exc}") from None
     return target
+
+
+#: Zarr's format written: version 2, whose fixed-length strings (``controller``, ``status``) are
+#: in its specification; zarr-python 3 warns that version 3 has none for them yet.
+ZARR_FORMAT = 2
+
+
+def _zarr():
+    try:
+        import zarr
+    except ImportError:
+        raise InvalidInput(f"writing zarr needs the zarr package, an optional extra: {EXTRA}") from None
+    return zarr
+
+
+def write_zarr(ds: xarray.Dataset, target: str | Path) -> Path:
+    """Write a dataset of :func:`open_sweep` to a zarr store (a folder; zarr format
+    :data:`ZARR_FORMAT`, metadata consolidated, zarr's default compression), block by block when
+    it is dask-backed, through a temporary folder beside it: an earlier store is replaced only
+    once the new one is whole.
+
+    Raises:
+        InvalidInput: zarr is not installed, naming the extra; the store cannot be written.
+    """
+    import shutil
+
+    _zarr()
+    target = Path(target)
+    tmp = target.with_name(f".{target.name}.tmp")
+    old = target.with_name(f".{target.name}.old")
+    try:
+        shutil.rmtree(tmp, ignore_errors=True)
+        ds.to_zarr(tmp, mode="w", zarr_format=ZARR_FORMAT, consolidated=True)
+        if target.exists():
+            target.rename(old)
+        tmp.rename(target)
+    except OSError as exc:
+        raise InvalidInput(f"cannot write {target}: {exc.strerror or exc}") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(old, ignore_errors=True)
+    return target
