@@ -30,9 +30,13 @@ run: $(RUNTIME)
 	$(BIN)/auvjax reproduce --out out/paper
 	$(BIN)/auvjax sweep sweeps/default.toml --out out/default --resume
 
+# Each shipped sweep, then its explorer page (results/NAME/explore.html, from the worst cases'
+# trajectories the sweep saved in results/NAME/trajectories.parquet; Bokeh installed when missing).
 sweeps: $(RUNTIME)
+	@$(BIN)/python -c "import bokeh" 2>/dev/null || $(BIN)/python -m pip install --quiet -e '.[explore]'
 	for s in paper current gains default saturation model_error thrust estimate disturbances compare ilos_saturated; do \
-	  $(BIN)/auvjax sweep sweeps/$$s.toml --resume --no-progress || exit 1; done
+	  $(BIN)/auvjax sweep sweeps/$$s.toml --resume --no-progress || exit 1; \
+	  $(BIN)/auvjax explore results/$$s || exit 1; done
 	$(BIN)/auvjax report results/saturation
 
 # The README's gain designs (auvjax tune): two scenarios, free, inside Theorem 1, with a force
