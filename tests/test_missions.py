@@ -330,3 +330,23 @@ def test_estimate_of_a_path_metric_on_the_circle_names_the_reference_not_the_con
         tomllib.loads(text.replace('controller = "ilos"', 'controller = "ilos"\nreference = "line"'))
     )
     estimate.EstimateConfig("cross_track_err", 1.0, 2000).validate(line)  # (a line has it)
+
+
+def test_a_path_sweep_of_one_case_runs_on_two_devices(tmp_path, capsys):
+    """One case, every input shared: the path is one per-case constant replicated like the
+    inputs, not an axis of 1 sharded over two devices (a new user's traceback)."""
+    import pandas as pd
+
+    from auvjax.cli import main
+    from auvjax.sim import kernels
+
+    assert len(kernels.local_devices()) == 2  # (conftest's two host devices)
+    text = SURVEY.replace('reference = "lawnmower"', 'reference = "waypoints"').replace(
+        "legs = 3", "u_d = 2.0"
+    )
+    (tmp_path / "s.toml").write_text(text + "[path]\npoints = [[0, 0], [30, 0], [30, 20]]\n")
+    assert main(["sweep", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
+    rows = pd.read_parquet(tmp_path / "o" / "results.parquet")
+    assert len(rows) == 1 and rows["status"][0] == "ok" and np.isfinite(rows["cross_track_err"][0])
+    path, goals, shared = references.build(references.waypoints([[0, 0], [30, 0], [30, 20]]), {"u_d": 2.0})
+    assert shared and path.ndim == 2 and goals.shape == (2, 2)  # (no case axis)

@@ -354,7 +354,10 @@ def build(ref: Reference, columns: Mapping[str, Any]) -> tuple[np.ndarray, np.nd
         np.concatenate([g, np.tile(g[-1:], (n_t - len(g), 1))]) if len(g) else np.zeros((n_t, 2))
         for g in goals
     ]
-    # per case, the batch first (a run shards every per-case constant along its first axis)
+    # per case, the batch first (a run shards every per-case constant along its first axis); with
+    # no column per case (a run of one case, every input shared) one path, replicated like them
+    if len(rows) == 1 and not any(np.ndim(v) for v in columns.values() if v is not None):
+        return padded[0], goals[0], True
     N = max([1, *(np.size(v) for v in columns.values() if v is not None and np.ndim(v))])
     if len(rows) == 1:
         return (
