@@ -101,6 +101,6 @@ def test_a_whole_run_times_every_method_and_writes_its_table(tmp_path):
         "PythonVehicleSimulator loop (stepInput)",
     ]
     assert list(t["law"].fillna("")) == ["", "", "paper", "ilos", ""]
-    assert (t["cases"] == [1, 64, 64, 64, 1]).all() and (t["steps"] == [20000, 25, 100, 100, 20000]).all()
+    assert (t["cases"] == [1, 64, 64, 64, 1]).all() and (t["steps"] == [20000, 25, 1000, 1000, 20000]).all()
     assert max(t["vs_pvs_cpu"].iloc[[0, 4]]) == pytest.approx(1.0)
     assert "machine: " in r.stdout and "cores" in r.stdout

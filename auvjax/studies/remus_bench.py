@@ -6,9 +6,10 @@ A trajectory-step is one case advanced by one step of its integrator. What is ti
 
 - ``auvjax engine``: :func:`auvjax.run` of ``Actuated(law)`` on ``remus100`` (the paper's law or
   ILOS through the allocation and the depth autopilot, the 6-DOF plant, the reference and the
-  metrics), RK4 at ``dt = 0.02 s``, one chunk of every case, cases drawn as in sweeps/remus.toml.
-  Run twice, the second timed (compiled already); its fixed costs per run (the cases table,
-  ``prepare``, the metrics table) are in.
+  metrics), RK4 at ``dt = 0.02 s`` over 20 s (1,000 steps), one chunk of every case, cases drawn
+  as in sweeps/remus.toml. Run twice, the second timed (compiled already); its fixed costs per
+  run (the cases table, ``prepare``, the metrics table) are in, spread over 1,000 steps (the
+  shipped sweep has 10,000; over 100 they were about a tenth of the time).
 - ``NumPy batch RK4``: :mod:`auvjax.studies.numpy_remus`, vectorised over the cases, RK4 at the
   same step, commands held, float64.
 - ``PythonVehicleSimulator loop``: his ``remus100.dynamics`` and ``gnc.attitudeEuler`` in a Python
@@ -109,7 +110,7 @@ class Timing:
         return self.cases * self.n_steps / self.cpu_s
 
 
-def time_engine(law: str, n: int, dtype: str, t_final: float = 2.0, repeats: int = 2, plant=None) -> Timing:
+def time_engine(law: str, n: int, dtype: str, t_final: float = 20.0, repeats: int = 2, plant=None) -> Timing:
     """The engine on ``n`` cases of :func:`engine_cases`, one chunk; the second run timed."""
     controller = {"paper": yang_li.CONTROLLER, "ilos": ilos.CONTROLLER}[law]
     system = actuated.Actuated(controller, plant or actuated.REMUS100)
@@ -190,7 +191,7 @@ def benchmark(
     dtype: str = "float32",
     pvs: str | Path | None = None,
     repeats: int = 2,
-    t_final: float = 2.0,
+    t_final: float = 20.0,
     numpy_cases: int = 4096,
     pvs_steps: int = 20000,
     log: Callable[[str], None] = print,
