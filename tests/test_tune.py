@@ -367,7 +367,7 @@ def test_cli_writes_a_design_and_refuses_in_one_line(tmp_path, monkeypatch, caps
     ev = result["evaluation"]
     assert ev["n"] == 40 and set(ev["tuned beats"]) == {"default", "grid search"}
     assert set(ev["tuned beats"]["default"]) == {"intervals apart", "paired", "worse"}
-    assert "tuned gains: k1=" in r.stdout and "Theorem 1 holds" in r.stdout
+    assert "tuned gains on fossen-3dof: k1=" in r.stdout and "Theorem 1 holds" in r.stdout
     for bad, fragment in [
         (["--objective", "mean:nope"], "metric must be one of"),
         (["--box", "k1=3"], "--box must be GAIN=LO:HI"),

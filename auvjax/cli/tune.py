@@ -57,7 +57,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "--box",
         action="append",
         metavar="GAIN=LO:HI",
-        help="a gain's range (default: default/10 .. 10 default)",
+        help="a gain's range (default: default/10 .. 10 default; ILOS's U_a: 0.1 .. 2 x the reference's "
+        "speed u_d, on remus100 at most its top speed less u_d)",
     )
     p.add_argument("--force-limit", type=float, default=math.inf, help="penalise peak |F_u| above this [N]")
     p.add_argument("--force-weight", type=float, default=10.0, help="its weight (default: %(default)s)")
@@ -90,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
     from ..studies import spec as spec_mod
     from ..studies import tune
 
+    configure_devices(args.devices)  # (first: a 6-DOF plant's design model is computed with JAX)
     spec = spec_mod.load(args.spec) if args.spec else tune.default_spec()
     if args.controller:
         spec = tune.with_controller(spec, args.controller)
@@ -114,10 +116,12 @@ def run(args: argparse.Namespace) -> int:
     )
     cfg.validate()
     tune.check_spec(spec, system)  # refused before the output folder is made or anything printed
-    configure_devices(args.devices)
+    tune.space_of(spec, system, cfg)  # (a box out of range too)
     out = args.session.out(args.out or f"results/tune/{spec.name}")
+    controller = tune.controller_of(system).name
     print(
-        f"tuning {system.name}'s gains for {objective.name} over the operating conditions of {spec.name}: "
+        f"tuning {controller}'s gains on {tune.plant_name(system)} for {objective.name} over the operating "
+        f"conditions of {spec.name}: "
         f"{cfg.restarts} restarts x {cfg.batch} cases, {cfg.budget:,} simulations for each search"
         + (", inside Theorem 1's conditions" if cfg.theorem else "")
     )
@@ -141,8 +145,9 @@ def summarise(result: dict, objective) -> None:
     for name in ("tuned", "default", "grid search"):
         st = Stability.from_dict(ev[name]["stability"])
         print(f"{name}: {st.line()}")
+    plant = result.get("plant", "fossen-3dof")
     print(
-        f"{objective.stat} of {ev['metric']} on {ev['n']:,} fresh cases: "
+        f"{objective.stat} of {ev['metric']} on {ev['n']:,} fresh cases on {plant}: "
         + ", ".join(parts)
         + f" ({ev['tuned']['objective']['interval']})"
     )
@@ -151,7 +156,14 @@ def summarise(result: dict, objective) -> None:
     cert = (
         "" if c is None else "; Theorem 1 " + ("holds" if c["holds"] else "fails: " + ", ".join(c["failed"]))
     )
-    print(f"tuned gains: {gains}{cert}")
+    tuned = Stability.from_dict(ev["tuned"]["stability"])
+    caveat = (
+        ""
+        if tuned.converges
+        else f"; the loop with them is not judged to converge on {plant} ({tuned.verdict}): the statistics "
+        "above are what the horizon showed, not a converged tracking error"
+    )
+    print(f"tuned gains on {plant}: {gains}{cert}{caveat}")
     for other, verdict in ev["tuned beats"].items():
         d = ev["paired"][other]
         pair = (

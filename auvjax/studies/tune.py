@@ -12,7 +12,9 @@ peak surge force above a limit and on the energy (both relative to the default g
 Sample average approximation with common random numbers: one training sample of ``batch``
 conditions is drawn once, and every restart, every step and the grid search are scored on the
 same cases, so objective values compare like with like. The gains are free parameters mapped
-into their box (log-uniformly: ``lo (hi/lo)^u``, ``u`` in the unit interval), moved by optax's
+into their box (``[d/10, 10 d]`` around the default ``d``; ILOS's approach speed ``U_a`` within
+what the reference's speed and the plant allow, :func:`speed_box`; log-uniformly: ``lo
+(hi/lo)^u``, ``u`` in the unit interval), moved by optax's
 Adam, restarts batched with ``vmap``, projected back into the box after each step; the
 simulation is float64 RK4 at the spec's step, each step rematerialised
 in the backward pass so memory does not grow with the horizon. With ``theorem``, the paper's law
@@ -25,12 +27,15 @@ conditions it violates.
 The budget counts simulations: a forward-and-backward pass counts as 3, a forward pass as 1; the
 grid search spends the same budget on forward passes (cell centres of the same box, equal
 numbers per axis). The three designs are then run by the batch engine on ``evaluate`` fresh
-conditions drawn independently of the training sample, and each statistic gets its interval.
+conditions drawn independently of the training sample, on the spec's plant (REMUS 100 with
+``plant = "remus100"``: the design and its judgement both on the vehicle), and each statistic
+gets its interval.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import re
@@ -46,9 +51,11 @@ import pandas as pd
 
 from ..sim import engine, kernels
 from ..sim.config import SimConfig, precision
-from ..systems import theorem, yang_li
+from ..systems import ilos, theorem, yang_li
+from ..systems.actuated import Actuated, OnDesignModel, top_speed
 from ..systems.base import Controller, System
 from ..systems.errorsystem import ErrorKernel
+from ..systems.generic import FOSSEN
 from ..systems.params import Gains, Vehicle
 from ..systems.schema import InvalidInput
 from . import confidence, stability
@@ -378,12 +385,70 @@ def k1_interval(r_d: tuple[float, float], base: dict) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
-def space_for(system: System, base: dict, r_d: tuple[float, float], theorem_: bool, boxes: dict) -> Space:
+#: Gains that are a speed added to the reference's (ILOS's approach speed ``U_a``: its surge
+#: command stays within ``U_d +- U_a``), boxed by the reference's speed, not by their default.
+SPEED_GAINS = {ilos.NAME: "U_a"}
+#: Their default box: ``[SPEED_BOX[0] u_d, SPEED_BOX[1] u_d]`` (the ends of ``u_d``'s range).
+SPEED_BOX = (0.1, 2.0)
+
+
+def speed_box(system: System, u_d: tuple[float, float], name: str = "U_a") -> tuple[float, float]:
+    """The default box of a speed gain (:data:`SPEED_GAINS`) for reference speeds ``u_d`` in
+    ``[lo, hi]``: up to ``2 hi``, and on a plant with its own actuators (REMUS 100) at most the
+    speed its propeller has left above the reference, ``top_speed - hi``; from ``0.1 lo`` (or a
+    tenth of the top end, where that is lower).
+
+    Why not ``[d / SPAN, d SPAN]`` around the default as other gains: ILOS's default ``U_a = 3 m/s``
+    is for the paper's 5 m/s reference, and ten times it, 30 m/s, asks the vehicle to surge at six
+    times its reference's speed, loose even on the design model, and absurd on REMUS 100, whose
+    propeller holds about 2.55 m/s (:func:`~auvjax.systems.actuated.top_speed`): there a surge
+    command ``u_d + U_a`` above the top speed saturates the propeller, so that the search would
+    tune a gain the vehicle cannot follow. Twice the reference's speed (the command from ``-u_d``
+    to ``3 u_d``) spans any practitioner's catch-up speed on the design model; a tenth of it keeps
+    the approach meaningful (below it the vehicle creeps back to the reference)."""
+    lo_u, hi_u = u_d
+    if not (0 < lo_u <= hi_u < math.inf):
+        raise InvalidInput(
+            f"the default box of a speed gain is a multiple of the reference's speed, and u_d takes "
+            f"{lo_u:g} m/s: give {name}'s range with --box {name}=LO:HI"
+        )
+    hi = SPEED_BOX[1] * hi_u
+    if isinstance(system, Actuated):
+        plant = system.plant
+        left = _top_speed(plant.params) - hi_u
+        if not left > 0:
+            raise InvalidInput(
+                f"u_d = {hi_u:g} m/s leaves {plant.name} no speed above it to approach the reference "
+                f"with (its top speed is {_top_speed(plant.params):.3g} m/s): choose a smaller u_d"
+            )
+        hi = min(hi, left)
+    return min(SPEED_BOX[0] * lo_u, hi / SPAN), hi
+
+
+@functools.lru_cache(maxsize=8)
+def _top_speed(params) -> float:
+    return top_speed(params)
+
+
+def space_for(
+    system: System,
+    base: dict,
+    r_d: tuple[float, float],
+    theorem_: bool,
+    boxes: dict,
+    u_d: tuple[float, float] | None = None,
+) -> Space:
     """The searched gains of ``system``: every gain of its controller in ``boxes`` (default
-    ``[d / SPAN, d SPAN]`` around its default ``d``); with ``theorem_``, the paper's law on the
-    set where Theorem 1 holds."""
+    ``[d / SPAN, d SPAN]`` around its default ``d``; a speed gain, ILOS's ``U_a``, in
+    :func:`speed_box` of the reference speeds ``u_d``, default ``base``'s or the System's); with
+    ``theorem_``, the paper's law on the set where Theorem 1 holds. A ``--box`` of a speed gain
+    beyond what a plant with its own actuators can do is refused."""
     c = controller_of(system)
     defaults = default_gains(system, base)
+    speed = SPEED_GAINS.get(c.name)
+    if u_d is None and speed is not None:
+        u = float(base.get("u_d", system.schema.default("u_d")))
+        u_d = (u, u)
     unknown = sorted(set(boxes) - set(c.gain_names))
     if unknown:
         raise InvalidInput(
@@ -406,6 +471,16 @@ def space_for(system: System, base: dict, r_d: tuple[float, float], theorem_: bo
         end = ("box", "box")
         if n in boxes:
             a, b = boxes[n]
+            if n == speed and isinstance(system, Actuated):
+                top = speed_box(system, u_d, n)[1]
+                if b > top:
+                    raise InvalidInput(
+                        f"--box {n}={a:g}:{b:g}: {system.plant.name} tops out at "
+                        f"{_top_speed(system.plant.params):.3g} m/s, so with u_d = {u_d[1]:g} m/s its "
+                        f"approach speed {n} can be at most {top:.3g} m/s"
+                    )
+        elif n == speed:
+            a, b = speed_box(system, u_d, n)
         elif defaults[n] > 0:
             a, b = defaults[n] / SPAN, defaults[n] * SPAN
         else:
@@ -519,6 +594,32 @@ def _r_d_range(spec: Spec) -> tuple[float, float]:
     return (r, r)
 
 
+def _u_d_range(spec: Spec, system: System) -> tuple[float, float] | None:
+    """The reference speeds of the conditions: a uniform ``[random]`` u_d's ends, a normal's mean
+    +- 3 standard deviations (floored at a tenth of the mean), else ``[base]``'s, the grid's or the
+    System's default (a plant with its own actuators sets its own: REMUS 100's 1.5 m/s); None for
+    a System without a reference speed."""
+    if "u_d" not in system.schema.names:
+        return None
+    for a in spec.random:
+        if a.name == "u_d":
+            if a.dist == "uniform":
+                return (a.a, a.b)
+            return (max(a.a - 3 * a.b, 0.1 * a.a), a.a + 3 * a.b)
+    grid = {a.name: a.values[0] for a in spec.grid}
+    u = float(spec.base.get("u_d", grid.get("u_d", system.schema.default("u_d"))))
+    return (u, u)
+
+
+def space_of(spec: Spec, system: System, cfg: TuneConfig) -> Space:
+    """The space a spec's tuning problem searches (:func:`space_for` at its ``[base]`` and grid
+    point, its ``r_d`` and ``u_d`` ranges); no simulation, so a command refuses a box before it
+    makes its output folder."""
+    grid = {a.name: a.values[0] for a in spec.grid if not a.choice}
+    base = {**spec.base, **grid}
+    return space_for(system, base, _r_d_range(spec), cfg.theorem, dict(cfg.boxes), _u_d_range(spec, system))
+
+
 class Problem:
     """A spec's tuning problem: the System, the searched space, the training sample and the
     objective as jitted functions of the free parameters."""
@@ -540,7 +641,7 @@ class Problem:
                 "the *_factor inputs)"
             )
         self.defaults = default_gains(system, {**self.base, **grid})
-        self.space = space_for(system, {**self.base, **grid}, self.r_d, cfg.theorem, dict(cfg.boxes))
+        self.space = space_of(spec, system, cfg)
         summary = {**SpecCases(spec).summary(None), **self.fixed}
         system.schema.validate({**summary, **self.defaults})
         self.system = system.specialise({**summary, **self.defaults})
@@ -596,6 +697,7 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress: bool = False) ->
     result = {
         "objective": {**asdict(cfg.objective), "name": cfg.objective.name},
         "controller": p.system.name,
+        "plant": plant_name(p.system),  # what the design and its judgement speak for
         "theorem": cfg.theorem,
         "space": p.space.describe(),
         "settings": {
@@ -622,6 +724,14 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress: bool = False) ->
     result["accuracy"] = accuracy_check(p, search["tuned"]["gains"])
     result["wall_s"] = time.perf_counter() - t0
     return result
+
+
+def plant_name(system: System) -> str:
+    """The plant a System's cases run on (the paper's 3-DOF model unless it names another)."""
+    if isinstance(system, OnDesignModel):
+        return f"{FOSSEN.name} ({system.plant.name}'s design model)"
+    plant = getattr(system, "plant", None)
+    return plant.name if plant is not None else FOSSEN.name
 
 
 def _n_iterations(cfg: TuneConfig) -> int:
@@ -793,6 +903,7 @@ def evaluate(p: Problem, designs: dict[str, dict]) -> dict:
         "metric": metric,
         "stat": cfg.objective.stat,
         "sample": "fresh draws from the spec's [random] distributions, independent of the training sample",
+        "plant": plant_name(p.system),  # (the designs are run on it, by the batch engine)
     }
     values = {}
     for name, gains in designs.items():
