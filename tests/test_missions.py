@@ -350,3 +350,24 @@ def test_a_path_sweep_of_one_case_runs_on_two_devices(tmp_path, capsys):
     assert len(rows) == 1 and rows["status"][0] == "ok" and np.isfinite(rows["cross_track_err"][0])
     path, goals, shared = references.build(references.waypoints([[0, 0], [30, 0], [30, 20]]), {"u_d": 2.0})
     assert shared and path.ndim == 2 and goals.shape == (2, 2)  # (no case axis)
+
+
+def test_a_corner_rounded_beyond_arrive_radius_warns_that_its_waypoint_is_never_reached():
+    """A 90 degree corner rounded by R passes R (sqrt(2) - 1) from its waypoint: R = 25 m, 10.4 m,
+    beyond the 5 m arrive_radius (a new user's survey never completed, silently); R = 12 m passes
+    4.97 m from it, within (silent), as does R = 25 m with arrive_radius = 11 m."""
+    import warnings
+
+    ref = references.waypoints([[0, 0], [80, 0], [80, 60]], 25.0)
+    system = registry.system(ilos.CONTROLLER, reference=ref)
+    says = (
+        r"turn_radius = 25 m rounds waypoint 1 \(80, 0\) 10\.4 m inside it, beyond arrive_radius = 5 m: "
+        r".*a turn_radius of at most 12\.1 m, or an arrive_radius of at least 10\.4 m"
+    )
+    with pytest.warns(RuntimeWarning, match=says):
+        system.validate({"u_d": 1.5})
+    assert 25.0 * (math.sqrt(2) - 1) == pytest.approx(10.355, abs=1e-3) and 5 / (math.sqrt(2) - 1) > 12.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        system.validate({"u_d": 1.5, "arrive_radius": 11.0})
+        system.validate({"u_d": 1.5, "turn_radius": 12.0})

@@ -341,6 +341,8 @@ def build(ref: Reference, columns: Mapping[str, Any]) -> tuple[np.ndarray, np.nd
     names = ("x_d0", "y_d0", "psi_d0", *(s.name for s in ref.inputs))
     rows, index, n = _rows(columns, names)
     built = [ref.build(r) for r in rows]
+    if ref.name == "waypoints":
+        _unreachable_corners(ref, rows, columns.get("arrive_radius"))
     goals = [np.asarray(ref.mission(r, p), float).reshape(-1, 2) for r, p in zip(rows, built, strict=True)]
     built = [np.concatenate([p, _run_out(p)]) for p in built]
     n_seg = max(len(p) for p in built)
@@ -366,6 +368,33 @@ def build(ref: Reference, columns: Mapping[str, Any]) -> tuple[np.ndarray, np.nd
             True,
         )
     return np.stack(padded)[index], np.stack(goals)[index], False
+
+
+def _unreachable_corners(ref: Reference, rows: list[dict], arrive) -> None:
+    """Warn when a rounded corner passes a waypoint farther than ``arrive_radius``: the path itself
+    never reaches it, so ``mission_complete`` is 0 even for a vehicle on the path. The arc of
+    radius ``R`` through a turn ``theta`` passes ``R (1 / cos(theta / 2) - 1)`` from its corner."""
+    import warnings
+
+    P = np.asarray(ref.points, float)
+    d = np.diff(P, axis=0)
+    turns = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(d[:, 1], d[:, 0])))))
+    if not len(turns):
+        return
+    excess = 1 / np.cos(turns / 2) - 1  # per metre of radius
+    a = float(np.min(ARRIVE.default if arrive is None else arrive))
+    radius = max(_get(r, TURN, ref.inputs[0].default) for r in rows)
+    gap = radius * excess
+    i = int(np.argmax(gap))
+    if gap[i] > a * (1 + 1e-9):
+        warnings.warn(
+            f"turn_radius = {radius:g} m rounds waypoint {i + 1} ({P[i + 1, 0]:g}, {P[i + 1, 1]:g}) "
+            f"{gap[i]:.3g} m inside it, beyond arrive_radius = {a:g} m: even on the path that waypoint is "
+            f"never reached (mission_complete 0); a turn_radius of at most {a / excess[i]:.3g} m, or an "
+            f"arrive_radius of at least {gap[i]:.3g} m, lets it count",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 #: After the mission the reference runs on along the last tangent: a straight segment of at least
