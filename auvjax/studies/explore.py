@@ -365,7 +365,7 @@ def read_saved(out: str | Path, spec: Spec, meta: dict) -> Saved | str:
 
     path = Path(out) / SAVED
     if not path.is_file():
-        return f"{path} is missing (a sweep before auvjax saved them, or one with per_cell = 0)"
+        return f"{path} is missing (a sweep before auvjax saved them, or one run with --per-cell 0)"
     info = _saved_info(path)
     if info is None:
         return f"{path} has no auvjax metadata"
@@ -1136,10 +1136,10 @@ def page(spec: Spec, meta: dict, data: dict) -> str:
     n_t = len(data["t"])
     if data["source"] == "saved":
         how = f"saved by the sweep (its {SAVED})"
-        kept = f", {n_t} instants each on this page (saved every {data['every']} steps)"
+        kept = f", {n_t} instants each on this page (the sweep's step strided by {data['every']})"
     else:
         how = "re-simulated"
-        kept = f", saved every {data['every']} steps"
+        kept = f", the sweep's step strided by {data['every']}"
     six = (
         " (a 6-DOF plant's depth, attitude, fins and propeller too)"
         if any("z" in tr for tr in data["trajectories"].values())
