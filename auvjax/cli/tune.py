@@ -189,6 +189,13 @@ def summarise(result: dict, objective) -> None:
                 "(without --theorem the search may go further)"
             )
             continue
+        if at["set by"] == "top speed":
+            print(
+                f"note: tuned {name} is at the {at['face']} end of its range [{lo:.4g}, {hi:.4g}], where "
+                f"the surge command u_d + {name} reaches {plant}'s top speed: the vehicle can follow no "
+                "larger one"
+            )
+            continue
         print(
             f"auvjax: warning: tuned {name} is at the {at['face']} end of its box [{lo:.4g}, {hi:.4g}]: "
             f"the optimum may lie beyond it; widen it with --box {name}=LO:HI",

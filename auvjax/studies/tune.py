@@ -313,7 +313,8 @@ class Space:
     lo: tuple[float, ...]
     hi: tuple[float, ...]
     tied: float | None = None  # the ratio m11/m22 with which k2 follows k1
-    #: per gain, what sets its (low, high) end: "box", or "(12)" where Theorem 1's condition does
+    #: per gain, what sets its (low, high) end: "box", "(12)" where Theorem 1's condition does, or
+    #: "top speed" where a plant's top speed does (ILOS's U_a on REMUS 100: u_d + U_a at it)
     ends: tuple[tuple[str, str], ...] = ()
 
     def end(self, name: str, face: str) -> str:
@@ -417,9 +418,10 @@ def speed_box(system: System, u_d: tuple[float, float], name: str = "U_a") -> tu
         plant = system.plant
         left = _top_speed(plant.params) - hi_u
         if not left > 0:
+            top = _top_speed(plant.params)
             raise InvalidInput(
-                f"u_d = {hi_u:g} m/s leaves {plant.name} no speed above it to approach the reference "
-                f"with (its top speed is {_top_speed(plant.params):.3g} m/s): choose a smaller u_d"
+                f"u_d = {hi_u:g} m/s is at or beyond {plant.name}'s top speed ({top:.3g} m/s in still "
+                f"water): no speed is left for {name} to approach the reference with; choose a smaller u_d"
             )
         hi = min(hi, left)
     return min(SPEED_BOX[0] * lo_u, hi / SPAN), hi
@@ -479,8 +481,10 @@ def space_for(
                         f"{_top_speed(system.plant.params):.3g} m/s, so with u_d = {u_d[1]:g} m/s its "
                         f"approach speed {n} can be at most {top:.3g} m/s"
                     )
+                end = ("box", "top speed" if b >= top * (1 - 1e-12) else "box")
         elif n == speed:
             a, b = speed_box(system, u_d, n)
+            end = ("box", "top speed" if b < SPEED_BOX[1] * u_d[1] else "box")
         elif defaults[n] > 0:
             a, b = defaults[n] / SPAN, defaults[n] * SPAN
         else:
