@@ -278,7 +278,10 @@ def test_a_path_needs_a_forward_speed_and_a_plain_law_may_declare_what_it_follow
             "[random].legs is an integer; a distribution draws fractions: put it on a [grid] axis",
         ),
         ("[base]\nleg_spacing = -5.0\n", "[base].leg_spacing must be > 0"),
-        ("[grid]\nlegs = { values = [0.0] }\n", "[grid].legs must be > 0 (a count), got min 0"),
+        (
+            "[grid]\nlegs = { values = [0.0] }\n",
+            "[grid].legs must be > 0 (an integer from 1 to 10,000), got min 0",
+        ),
         ("[grid]\nlegs = { values = [2.5] }\n", "[grid].legs must be an integer from 1 to 10,000, got 2.5"),
     ],
 )
@@ -333,23 +336,25 @@ def test_estimate_of_a_path_metric_on_the_circle_names_the_reference_not_the_con
 
 
 def test_a_path_sweep_of_one_case_runs_on_two_devices(tmp_path, capsys):
-    """One case, every input shared: the path is one per-case constant replicated like the
-    inputs, not an axis of 1 sharded over two devices (a new user's traceback)."""
+    """One case, every input shared: the path is still built per case of the padded chunk, along
+    the axis it is sharded on, not on an axis of 1 (a new user's traceback on two devices)."""
     import pandas as pd
 
     from auvjax.cli import main
     from auvjax.sim import kernels
 
     assert len(kernels.local_devices()) == 2  # (conftest's two host devices)
-    text = SURVEY.replace('reference = "lawnmower"', 'reference = "waypoints"').replace(
-        "legs = 3", "u_d = 2.0"
-    )
-    (tmp_path / "s.toml").write_text(text + "[path]\npoints = [[0, 0], [30, 0], [30, 20]]\n")
-    assert main(["sweep", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
-    rows = pd.read_parquet(tmp_path / "o" / "results.parquet")
-    assert len(rows) == 1 and rows["status"][0] == "ok" and np.isfinite(rows["cross_track_err"][0])
-    path, goals, shared = references.build(references.waypoints([[0, 0], [30, 0], [30, 20]]), {"u_d": 2.0})
-    assert shared and path.ndim == 2 and goals.shape == (2, 2)  # (no case axis)
+    text = SURVEY.replace('reference = "lawnmower"', 'reference = "waypoints"')
+    # 4 segments and 2 targets; 2 segments and 1 target, and none of the spec's inputs given at all
+    for i, (points, base) in enumerate(
+        (("[[0, 0], [30, 0], [30, 20]]", "[base]\nu_d = 2.0\n"), ("[[0, 0], [9, 0]]", ""))
+    ):
+        spec = text.replace("[base]\nlegs = 3\n", base) + f"[path]\npoints = {points}\n"
+        (tmp_path / "s.toml").write_text(spec)
+        out = tmp_path / f"o{i}"
+        assert main(["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--no-progress"]) == 0
+        rows = pd.read_parquet(out / "results.parquet")
+        assert len(rows) == 1 and rows["status"][0] == "ok" and np.isfinite(rows["cross_track_err"][0])
 
 
 def test_a_corner_rounded_beyond_arrive_radius_warns_that_its_waypoint_is_never_reached():
@@ -371,3 +376,23 @@ def test_a_corner_rounded_beyond_arrive_radius_warns_that_its_waypoint_is_never_
         warnings.simplefilter("error")
         system.validate({"u_d": 1.5, "arrive_radius": 11.0})
         system.validate({"u_d": 1.5, "turn_radius": 12.0})
+
+
+@pytest.mark.parametrize(
+    "body, says",
+    [
+        ("return t, t, t, t, t, jnp.zeros(3)", "its r_d is an array of shape (3,)"),
+        ("return jnp.ones((2, 2)), t, t, t, t, t", "its x_d is an array of shape (2, 2)"),
+        ("return t, t, t, t, t, 1j * t", "its r_d is of type complex128"),
+        ("return 5.0", "must return (x_d, y_d, psi_d, u_d, v_d, r_d), got one float"),
+    ],
+)
+def test_a_users_reference_of_the_wrong_shape_is_refused_in_one_line(tmp_path, body, says):
+    """Six values, each one real number at a time t: an array or a complex value (which used to
+    end in a traceback inside the sweep) is refused before any compute, naming the one at fault."""
+    module = f"odd_refs_{abs(hash(body))}"  # (one module per case: an imported one is kept)
+    (tmp_path / f"{module}.py").write_text(f"import jax.numpy as jnp\n\n\ndef ref(t):\n    {body}\n")
+    text = SURVEY.replace('reference = "lawnmower"', f'reference = "{module}:ref"').replace("legs = 3\n", "")
+    with pytest.raises(InvalidInput) as info:
+        spec_mod.parse(tomllib.loads(text), base_dir=tmp_path)
+    assert says in str(info.value) and "\n" not in str(info.value), str(info.value)

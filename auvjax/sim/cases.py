@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ..systems.base import System
+from ..systems.references import Reference
 from ..systems.schema import InvalidInput
 from .integrate import METRIC_NAMES, STATUS, Metrics
 from .kernels import round_chunk
@@ -222,4 +223,11 @@ def chunk_of(cases, base: Mapping[str, Any], item) -> Chunk:
     for n in g.inputs:
         if n in arrays:
             cols[n] = pad_rows(np.asarray(arrays[n], np.float64), size)
+    if not any(np.ndim(v) for v in cols.values()) and isinstance(
+        getattr(g.system, "reference", None), Reference
+    ):
+        # every input shared (a run of one case): a path is still built per case, along the axis
+        # the chunk is sharded on, which a column per case gives it (scalars are replicated)
+        name = next(iter(cols), "u_d")
+        cols[name] = np.full(size, cols.get(name, g.system.schema.default(name)), np.float64)
     return Chunk(i, g.system, cols, pad_rows(idx, size), len(idx), pad_rows(cases.draw_ids(idx), size))

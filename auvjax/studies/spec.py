@@ -35,7 +35,7 @@ from ..systems.actuated import REFUSED as REFUSED_ON_ACTUATED
 from ..systems.actuated import ActuatedPlant, OnDesignModel
 from ..systems.base import System
 from ..systems.inputs import LIMITS, STRESSOR_NAMES
-from ..systems.schema import InvalidInput, finite_number, read_text
+from ..systems.schema import MAX_MAGNITUDE, InvalidInput, finite_number, read_text
 from ..systems.schema import seed as seed_value
 from . import budget
 from . import horizon as horizon_mod
@@ -546,6 +546,13 @@ def _system(data: Any, grid_d: dict, base_dir: str | None, path: Any = None) -> 
                 f"[path].points must be at least two [x, y] pairs of numbers, got {pts!r}"[:160]
             )
         points = tuple(tuple(float(c) for c in q) for q in pts)
+        flat = [c for q in points for c in q]
+        if not all(math.isfinite(c) and abs(c) <= MAX_MAGNITUDE for c in flat):
+            bad = next(c for c in flat if not (math.isfinite(c) and abs(c) <= MAX_MAGNITUDE))
+            raise InvalidInput(
+                f"[path].points must be finite coordinates [m] of at most {MAX_MAGNITUDE:g} in magnitude, "
+                f"got {bad:g}"
+            )
         if "turn_radius" in p:
             turn_radius = finite_number("[path].turn_radius", p["turn_radius"])
             if turn_radius <= 0:
@@ -810,13 +817,16 @@ def check_systems(spec: Spec) -> None:
 
     source = SpecCases(spec)
 
-    where = {k: "[base]" for k in spec.base}
-    where.update({a.name: "[grid]" for a in spec.grid})
-    where.update({a.name: "[random]" for a in spec.random})
+    where = {"waypoints": "[path].points"}  # (a path's builder names its points "waypoints")
+    if spec.system.turn_radius is not None:
+        where["turn_radius"] = "[path].turn_radius"
+    where.update({k: f"[base].{k}" for k in spec.base})
+    where.update({a.name: f"[grid].{a.name}" for a in spec.grid})
+    where.update({a.name: f"[random].{a.name}" for a in spec.random})
     try:
         groups(source, spec.base, spec.engine_system())
     except InvalidInput as exc:
-        message = str(exc.named(lambda n: f"{where[n]}.{n}" if n in where else None))
+        message = str(exc.named(where.get))
         drawn = next((a for a in spec.random if a.name == exc.key), None)
         if drawn is not None:
             at = "an end of its range" if drawn.dist == "uniform" else "within one std of its mean"

@@ -164,7 +164,8 @@ def waypoints(points, turn_radius: float = 10.0) -> np.ndarray:
     P = np.asarray(points, float)
     if P.ndim != 2 or P.shape[1] != 2 or len(P) < 2 or not np.all(np.isfinite(P)):
         raise InvalidInput(
-            "{waypoints} must be at least two finite points [[x, y], ...], got " + repr(points)[:60],
+            "{waypoints} must be at least two finite points [[x, y], ...], got "
+            + repr(np.asarray(points).tolist() if isinstance(points, np.ndarray) else points)[:60],
             "waypoints",
         )
     R = _finite("turn_radius", turn_radius)

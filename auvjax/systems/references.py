@@ -56,7 +56,9 @@ TURN_WINDOW = InputSpec(
 LEG_LENGTH = InputSpec(
     "leg_length", 200.0, "positive", "m", "length of a straight leg (a line's length)", "a length"
 )
-LEGS = InputSpec("legs", 4.0, "positive", "", "lawnmower: number of legs (an integer)", "a count")
+LEGS = InputSpec(
+    "legs", 4.0, "positive", "", "lawnmower: number of legs (an integer)", "an integer from 1 to 10,000"
+)
 #: The inputs that are integers (the schema's kinds are real; a path's builder refuses fractions).
 INTEGERS = ("legs",)
 SPACING = InputSpec("leg_spacing", 40.0, "positive", "m", "lawnmower: distance between legs", "a length")
@@ -159,6 +161,11 @@ class TimeReference:
 
     def state_at(self, t, route: Route) -> State:
         out = self.fn(t, **route.params)
+        if not isinstance(out, tuple | list):
+            raise InvalidInput(
+                f"reference {self.name!r} must return (x_d, y_d, psi_d, u_d, v_d, r_d), got one "
+                f"{type(out).__name__}"
+            )
         if len(out) != 6:
             raise InvalidInput(
                 f"reference {self.name!r} must return (x_d, y_d, psi_d, u_d, v_d, r_d), got {len(out)} values"
@@ -308,12 +315,19 @@ def dry_run(ref: TimeReference) -> None:
 
     try:
         route = ref.route({}, np)
-        jax.eval_shape(lambda t: ref.state_at(t, route), jax.ShapeDtypeStruct((), np.float64))
+        out = jax.eval_shape(lambda t: ref.state_at(t, route), jax.ShapeDtypeStruct((), np.float64))
     except InvalidInput:
         raise
     except Exception as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
         raise InvalidInput(f"reference {ref.name!r} fails at t = 0: {type(exc).__name__}: {msg}") from None
+    for name, v in zip(State._fields, out, strict=True):  # one number each, at one time
+        if v.shape != () or not np.issubdtype(v.dtype, np.floating):
+            got = f"an array of shape {v.shape}" if v.shape else f"of type {v.dtype}"
+            raise InvalidInput(
+                f"reference {ref.name!r} must return 6 real numbers at a time t (x_d, y_d, psi_d, u_d, "
+                f"v_d, r_d); its {name}_d is {got}"
+            )
 
 
 def _rows(columns: Mapping[str, Any], names) -> tuple[list[dict], np.ndarray, int]:
@@ -356,10 +370,7 @@ def build(ref: Reference, columns: Mapping[str, Any]) -> tuple[np.ndarray, np.nd
         np.concatenate([g, np.tile(g[-1:], (n_t - len(g), 1))]) if len(g) else np.zeros((n_t, 2))
         for g in goals
     ]
-    # per case, the batch first (a run shards every per-case constant along its first axis); with
-    # no column per case (a run of one case, every input shared) one path, replicated like them
-    if len(rows) == 1 and not any(np.ndim(v) for v in columns.values() if v is not None):
-        return padded[0], goals[0], True
+    # per case, the batch first (a run shards every per-case constant along its first axis)
     N = max([1, *(np.size(v) for v in columns.values() if v is not None and np.ndim(v))])
     if len(rows) == 1:
         return (
