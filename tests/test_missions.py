@@ -396,3 +396,31 @@ def test_a_users_reference_of_the_wrong_shape_is_refused_in_one_line(tmp_path, b
     with pytest.raises(InvalidInput) as info:
         spec_mod.parse(tomllib.loads(text), base_dir=tmp_path)
     assert says in str(info.value) and "\n" not in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize(
+    "points, says",
+    [
+        (
+            "[[0, 0], [nan, 0]]",
+            "[path].points must be finite coordinates [m] of at most 1e+12 in magnitude, got nan",
+        ),
+        (
+            "[[0, 0], [1e300, 0]]",
+            "[path].points must be finite coordinates [m] of at most 1e+12 in magnitude",
+        ),
+        ("[[0, 0], [0, 0], [5, 5]]", "[path].points 0 and 1 are the same point"),
+        ("[[0, 0], [10, 0], [0, 0]]", "[path].points: the path reverses at point 1"),
+        (
+            "[[0, 0], [10, 0], [10, 10]]\nturn_radius = 30.0",
+            "[path].turn_radius 30 m is too large for the leg",
+        ),
+    ],
+)
+def test_nonsense_waypoints_are_refused_naming_the_path_table(points, says):
+    """As the spec writes them (the builder calls them waypoints and turn_radius), before any run
+    (spec.check_systems: what auvjax sweep checks before its first line)."""
+    text = SURVEY.replace('reference = "lawnmower"', 'reference = "waypoints"').replace("legs = 3\n", "")
+    with pytest.raises(InvalidInput) as info:
+        spec_mod.check_systems(spec_mod.parse(tomllib.loads(text + f"[path]\npoints = {points}\n")))
+    assert str(info.value).startswith(says) and "\n" not in str(info.value), str(info.value)
