@@ -130,6 +130,35 @@ def test_ilos_approach_speed_box_is_what_remus_can_do():
     assert "\n" not in str(e.value)
 
 
+def test_the_papers_law_on_remus_is_tuned_at_remus_design_model():
+    """The paper's law on REMUS 100: its default k2 tied by (10) with REMUS's design model (not
+    the paper's vehicle), the reference's turn rate REMUS's own 0.05 rad/s, --theorem's k1
+    interval and Theorem 1's verdict for that design model (recomputed here from
+    :func:`actuated.design_vehicle` and :mod:`theorem`)."""
+    from auvjax.systems import theorem
+    from auvjax.systems.params import Gains
+
+    text = TUNE.replace('controller = "ilos"', 'controller = "yang-li-2016"')
+    spec = _spec(text)
+    system = next(iter(spec.systems.values()))
+    v = actuated.design_vehicle(1.5, 0.05)
+    v = type(v)(*(float(x) for x in v))
+    assert v.m22 > v.m11  # (REMUS's design model: m11/m22 about 0.53, the paper's 1.59)
+    p = tune.Problem(spec, system, tune.TuneConfig(budget=10**6))
+    assert p.r_d == (0.05, 0.05)
+    assert p.defaults["k2"] == pytest.approx(p.defaults["k1"] * v.m11 / v.m22, rel=1e-9)
+    c = tune.conditions_of(p.defaults, p.r_d, p.nominal)
+    want = theorem.verdict(Gains(*(p.defaults[k] for k in ("k1", "k2", "k3", "k4"))), 0.05, v)
+    assert c["holds"] == want["holds"] and c["margins"] == pytest.approx(want["margins"], rel=1e-9)
+    space = tune.space_of(spec, system, tune.TuneConfig(theorem=True))
+    assert space.tied == pytest.approx(v.m11 / v.m22, rel=1e-9)
+    lo, hi = space.describe()["boxes"]["k1"]
+    assert theorem.condition_12(np.array([lo * 1.001, hi * 0.999]), 0.05, v).min() > 0
+    drawn = _spec(text + "u_d = { uniform = [1.0, 2.0] }\n")
+    with pytest.raises(InvalidInput, match="draws u_d"):
+        tune.Problem(drawn, next(iter(drawn.systems.values())), tune.TuneConfig(theorem=True))
+
+
 def test_tune_judges_designs_on_fresh_remus_cases_as_auvjax_run_does():
     """The evaluation tune reports: each design run on REMUS 100 on fresh draws (not the
     training sample), its statistic and success rate what an independent ``auvjax.run`` of the

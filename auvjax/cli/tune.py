@@ -153,8 +153,9 @@ def summarise(result: dict, objective) -> None:
     )
     gains = ", ".join(f"{k}={v:.4g}" for k, v in result["tuned"]["gains"].items())
     c = result["theorem1"]["tuned"]
+    theorem = "Theorem 1" if plant == "fossen-3dof" else f"Theorem 1 (for the design model, not {plant})"
     cert = (
-        "" if c is None else "; Theorem 1 " + ("holds" if c["holds"] else "fails: " + ", ".join(c["failed"]))
+        "" if c is None else f"; {theorem} " + ("holds" if c["holds"] else "fails: " + ", ".join(c["failed"]))
     )
     tuned = Stability.from_dict(ev["tuned"]["stability"])
     caveat = (

@@ -589,13 +589,25 @@ def draw(spec: Spec, n: int, stream: int, seed: int) -> dict[str, np.ndarray]:
     }
 
 
-def _r_d_range(spec: Spec) -> tuple[float, float]:
+def _r_d_range(spec: Spec, system: System | None = None) -> tuple[float, float]:
+    """The reference's turn rates of the conditions: ``[random]``'s, else ``[base]``'s, the
+    grid's or the System's default (REMUS 100's own 0.05 rad/s; the paper's 0.4)."""
     for a in spec.random:
         if a.name == "r_d":
             return (a.a, a.b) if a.dist == "uniform" else (-math.inf, math.inf)
     grid = {a.name: a.values[0] for a in spec.grid}
-    r = float(spec.base.get("r_d", grid.get("r_d", 0.4)))
+    own = system.schema.default("r_d") if system is not None and "r_d" in system.schema.names else 0.4
+    r = float(spec.base.get("r_d", grid.get("r_d", own)))
     return (r, r)
+
+
+def nominal(spec: Spec, system: System) -> dict:
+    """The inputs the gains' defaults, boxes and Theorem 1's verdict are computed at: ``[base]``
+    and the grid's point, with the design model the System derives where the spec gives none
+    (on REMUS 100 its own reduction at its reference, not the paper's vehicle)."""
+    base = {**spec.base, **{a.name: a.values[0] for a in spec.grid if not a.choice}}
+    derived = system.derived(base)
+    return {**base, **{n: float(np.asarray(derived[n])) for n in Vehicle._fields if n in derived}}
 
 
 def _u_d_range(spec: Spec, system: System) -> tuple[float, float] | None:
@@ -619,9 +631,9 @@ def space_of(spec: Spec, system: System, cfg: TuneConfig) -> Space:
     """The space a spec's tuning problem searches (:func:`space_for` at its ``[base]`` and grid
     point, its ``r_d`` and ``u_d`` ranges); no simulation, so a command refuses a box before it
     makes its output folder."""
-    grid = {a.name: a.values[0] for a in spec.grid if not a.choice}
-    base = {**spec.base, **grid}
-    return space_for(system, base, _r_d_range(spec), cfg.theorem, dict(cfg.boxes), _u_d_range(spec, system))
+    base = nominal(spec, system)
+    r_d = _r_d_range(spec, system)
+    return space_for(system, base, r_d, cfg.theorem, dict(cfg.boxes), _u_d_range(spec, system))
 
 
 class Problem:
@@ -636,15 +648,18 @@ class Problem:
         self.fixed = {k: v for k, v in self.base.items() if k not in gains}
         grid = {a.name: a.values[0] for a in spec.grid if not a.choice}
         self.fixed.update({k: v for k, v in grid.items() if k not in gains})
-        self.r_d = _r_d_range(spec)
+        self.r_d = _r_d_range(spec, system)
+        self.nominal = nominal(spec, system)
         drawn_vehicle = [a.name for a in spec.random if a.name in Vehicle._fields]
+        if isinstance(system, Actuated | OnDesignModel):  # (its design model is reduced at u_d, r_d)
+            drawn_vehicle += [a.name for a in spec.random if a.name in ("u_d", "r_d")]
         if cfg.theorem and drawn_vehicle:
             raise InvalidInput(
                 f"--theorem ties k2 to the vehicle's m11/m22 and checks (12) for one vehicle; [random] "
                 f"draws {', '.join(drawn_vehicle)}: fix the vehicle in [base] (for model error, draw "
-                "the *_factor inputs)"
+                "the *_factor inputs; a plant's design model is reduced at its u_d and r_d)"
             )
-        self.defaults = default_gains(system, {**self.base, **grid})
+        self.defaults = default_gains(system, self.nominal)
         self.space = space_of(spec, system, cfg)
         summary = {**SpecCases(spec).summary(None), **self.fixed}
         system.schema.validate({**summary, **self.defaults})
@@ -720,7 +735,7 @@ def tune(spec: Spec, system: System, cfg: TuneConfig, progress: bool = False) ->
         "grid search": search["grid"]["gains"],
         "tuned": search["tuned"]["gains"],
     }
-    result["theorem1"] = {k: conditions_of(g, p.r_d, {**p.fixed}) for k, g in designs.items()}
+    result["theorem1"] = {k: conditions_of(g, p.r_d, p.nominal) for k, g in designs.items()}
     result["evaluation"] = evaluate(p, designs)
     result["stability"] = result["evaluation"]["tuned"][
         "stability"
