@@ -52,7 +52,10 @@ def _sweep(tmp_path, name: str, text: str, capsys) -> pd.DataFrame:
     (tmp_path / f"{name}.toml").write_text(text)
     out = tmp_path / name
     code = main(["sweep", str(tmp_path / f"{name}.toml"), "--out", str(out), "--no-progress"])
-    assert code == 0, capsys.readouterr().err
+    said = capsys.readouterr()
+    assert code == 0, said.err
+    if name == "both":  # (the header says whose controller follows each reference)
+        assert "of line: ilos along a line (TwelveState); lawnmower: ilos along a lawnmower" in said.out
     return pd.read_parquet(out / "results.parquet")
 
 

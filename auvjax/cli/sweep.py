@@ -74,7 +74,12 @@ def run(args: argparse.Namespace) -> int:
     settings = settings.with_devices(devices)
     out = output_folder(args.out or Path("results") / spec.name)  # run_sweep locks it
     where = f"the dask cluster {args.scheduler}" if args.scheduler else f"{len(settings.devices)} device(s)"
-    systems = "; ".join(f"{sweep.label_name(c)} ({type(s).__name__})" for c, s in spec.systems.items())
+
+    def named(label, s) -> str:  # (a reference's label alone does not say whose controller)
+        said = sweep.label_name(label)
+        return f"{said}: {s.name}" if spec_mod.REFERENCE in spec.choices and said != s.name else said
+
+    systems = "; ".join(f"{named(c, s)} ({type(s).__name__})" for c, s in spec.systems.items())
 
     def announce(spec, step) -> None:  # once the folder is ours (a second writer prints nothing)
         if step is not None:
