@@ -200,6 +200,49 @@ def test_tune_judges_designs_on_fresh_remus_cases_as_auvjax_run_does():
     assert on_train != pytest.approx(ev["tuned"]["objective"]["value"], rel=1e-6)
 
 
+def _summary(verdict: str, face: str | None) -> dict:
+    """What ``auvjax tune`` prints from: a result of ILOS tuned on REMUS 100, its tuned design's
+    stability ``verdict`` on the fresh cases, U_a on the box's ``face`` set by the top speed."""
+    stab = {"verdict": verdict, "reason": "r", "evidence": {}, "counts": {verdict: 8}}
+    judged = {"value": 1.0, "ci_low": 0.5, "ci_high": 2.0, "interval": "i"}
+    design = {"stability": stab, "objective": judged, "gains": {"U_a": 1.05}}
+    return {
+        "plant": "remus100",
+        "evaluation": {
+            "n": 8,
+            "metric": "tail_pos_err",
+            "default": design,
+            "grid search": design,
+            "tuned": design,
+            "paired": {"default": None, "grid search": None},
+            "tuned beats": {
+                o: {"intervals apart": False, "paired": False} for o in ("default", "grid search")
+            },
+        },
+        "tuned": {
+            "gains": {"U_a": 1.05},
+            "on_box_face": {} if face is None else {"U_a": {"face": face, "set by": "top speed"}},
+        },
+        "theorem1": {"tuned": None},
+        "space": {"boxes": {"U_a": [0.105, 1.054]}},
+        "accuracy": {"ok": True},
+    }
+
+
+@pytest.mark.parametrize("verdict", ["converges", "undecided", "does-not-converge"])
+def test_tune_prints_the_plant_and_gains_as_converged_only_when_judged_so(verdict, capsys):
+    """The tuned gains are said to be judged on REMUS 100, with the caveat that the statistics are
+    what the horizon showed unless the loop was judged to converge; a U_a at the top speed is a
+    note, not a warning to widen a box that --box would refuse."""
+    from auvjax.cli import tune as cli_tune
+
+    cli_tune.summarise(_summary(verdict, "high"), tune.parse_objective("q95:tail_pos_err"))
+    out = capsys.readouterr()
+    assert "fresh cases on remus100:" in out.out and "tuned gains on remus100: U_a=1.05" in out.out
+    assert ("not judged to converge on remus100" in out.out) is (verdict != "converges")
+    assert "reaches remus100's top speed" in out.out and "--box" not in out.err
+
+
 @pytest.mark.slow
 def test_tune_on_remus_designs_on_the_vehicle_and_judges_on_fresh_cases(tmp_path, monkeypatch, capsys):
     """``auvjax tune`` on a spec with plant = "remus100", a small budget, as a user runs it: the
