@@ -15,9 +15,9 @@ own can hold.
 import jax
 import jax.numpy as jnp
 import numpy as np
-from auvjax.studies import numpy_remus as NR
 import pytest
 
+from auvjax.studies import numpy_remus as NR
 from auvjax.systems import remus100 as R
 
 RTOL = 1e-9
