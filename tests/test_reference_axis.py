@@ -119,9 +119,10 @@ def test_waypoints_on_the_axis_take_the_path_table_and_the_others_do_not():
         ('reference = { values = ["line", "line"] }', "", "names a reference twice"),
         ("reference = { linspace = [0, 1, 2] }", "", "[grid].reference must be {values ="),
         (
-            'reference = { values = ["line", "lawnmower"] }\ncontroller = { values = ["ilos", "x:y"] }',
+            'reference = { values = ["line", "lawnmower"] }\n'
+            'controller = { values = ["ilos", "yang-li-2016"] }',
             "",
-            "[grid].reference compares references for one controller on one plant",
+            "controller 'yang-li-2016' cannot follow a line",
         ),
         (
             'reference = { values = ["line", "lawnmower"] }',
@@ -159,3 +160,31 @@ def test_the_paper_law_on_a_path_axis_is_refused_by_the_command_with_exit_2(tmp_
     assert code == 2 and out == "" and len(err.strip().splitlines()) == 1, err
     assert "cannot follow a lawnmower" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_reference_axis_beside_a_controller_axis_runs_every_pair_on_the_same_cases(tmp_path, capsys):
+    """ILOS and plain LOS (a user's controller, sweeps/survey_laws.py) on a line and a lawnmower:
+    four Systems, identical cases, each pair's rows those of a sweep of that controller alone."""
+    import shutil
+    from pathlib import Path
+
+    shutil.copy(Path(__file__).resolve().parents[1] / "sweeps" / "survey_laws.py", tmp_path)
+    refs = 'reference = { values = ["line", "lawnmower"] }'
+    axis = refs + '\ncontroller = { values = ["ilos", "survey_laws:LOS"] }'
+    both = _sweep(tmp_path, "pairs", _spec(axis, system=""), capsys)
+    pairs = list(zip(both["reference"], both["controller"], strict=True))
+    assert sorted(set(pairs)) == sorted(
+        {(r, c) for r in ("line", "lawnmower") for c in ("ilos", "survey_laws:LOS")}
+    )
+    metrics = [m for m in METRIC_NAMES if m in both]
+    for c in ("ilos", "survey_laws:LOS"):
+        mine = both[both["controller"] == c].drop(columns="controller").reset_index(drop=True)
+        alone = _sweep(tmp_path, f"alone{len(c)}", _spec(refs, system=f'controller = "{c}"'), capsys)
+        pd.testing.assert_frame_equal(
+            mine[["reference", "V_C", "x0", "y0"]], alone[["reference", "V_C", "x0", "y0"]]
+        )
+        pd.testing.assert_frame_equal(mine[metrics], alone[metrics], check_exact=True)
+    los, ilos_ = (
+        both[(both["controller"] == c) & (both["reference"] == "line")] for c in ("survey_laws:LOS", "ilos")
+    )
+    assert not np.array_equal(los["cross_track_rms"].to_numpy(), ilos_["cross_track_rms"].to_numpy())

@@ -561,13 +561,6 @@ def _system(data: Any, grid_d: dict, base_dir: str | None, path: Any = None) -> 
                     f"radius; sharp corners are not flown), got {turn_radius:g}"
                 )
     axes = tuple(k for k in grid_d if k in CHOICES)
-    if REFERENCE in axes and len(axes) > 1:  # (stability.judge labels a sweep's cases by their
-        # controller and plant columns alone, not by the tuple with the reference)
-        other = next(a for a in axes if a != REFERENCE)
-        raise InvalidInput(
-            f"[grid].reference compares references for one controller on one plant; with [grid].{other} "
-            f"as well it is not supported yet: set the {other} in [system], or run one sweep per reference"
-        )
     choice = SystemChoice(
         tuple(controllers), tuple(plants), kernel, base_dir, axes, tuple(refs), points, turn_radius
     )

@@ -237,7 +237,9 @@ def judge(
     if isinstance(system, Mapping):
         from ..sim.cases import row_labels, text_columns
 
-        labels = row_labels(table, tuple(c for c in text_columns(table) if c in ("controller", "plant")))
+        labels = row_labels(
+            table, tuple(c for c in text_columns(table) if c in ("controller", "plant", "reference"))
+        )
         linear = (
             np.array([has_linearisation(system[c]) for c in labels])
             if labels is not None
