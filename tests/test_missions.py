@@ -424,3 +424,14 @@ def test_nonsense_waypoints_are_refused_naming_the_path_table(points, says):
     with pytest.raises(InvalidInput) as info:
         spec_mod.check_systems(spec_mod.parse(tomllib.loads(text + f"[path]\npoints = {points}\n")))
     assert str(info.value).startswith(says) and "\n" not in str(info.value), str(info.value)
+
+
+def test_a_systems_name_says_what_it_follows():
+    from auvjax.systems import actuated, ilos, references
+    from auvjax.systems.generic import TwelveState
+
+    wp = references.waypoints([[0, 0], [50, 0], [50, 50]], turn_radius=5.0)
+    line = references.resolve("line")
+    assert TwelveState(ilos.CONTROLLER, reference=wp).name == "ilos along waypoints"
+    assert TwelveState(ilos.CONTROLLER, reference=line).name == "ilos along a line"
+    assert actuated.Actuated(ilos.CONTROLLER, reference=wp).name == "ilos on remus100 along waypoints"

@@ -325,7 +325,7 @@ class Actuated(System):
 
     @property
     def name(self) -> str:
-        along = "" if self.reference is None else f" along a {self.reference.name}"
+        along = "" if self.reference is None else " " + references.along(self.reference)
         return f"{self.controller.name} on {self.plant.name}{along}"
 
     @property

@@ -103,7 +103,7 @@ class TwelveState(System):
     def name(self) -> str:
         c = self.controller.name
         c = c if self.plant is FOSSEN else f"{c} on {self.plant.name}"
-        return c if self.reference is None else f"{c} along a {self.reference.name}"
+        return c if self.reference is None else f"{c} {references.along(self.reference)}"
 
     @property
     def schema(self) -> Schema:

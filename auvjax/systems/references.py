@@ -188,6 +188,13 @@ class TimeReference:
         )
 
 
+def along(ref: Reference | TimeReference) -> str:
+    """How a System's name says what it follows: "along a line", "along waypoints", "along
+    mod:fn" (a user's function)."""
+    plural_or_path = ref.name.endswith("s") or ":" in ref.name
+    return f"along {ref.name}" if plural_or_path else f"along a {ref.name}"
+
+
 def from_function(fn: Callable, name: str) -> TimeReference:
     """A :class:`TimeReference` from a plain function ``fn(t, *, param=default, ...)``."""
     params = list(inspect.signature(fn).parameters.values())
