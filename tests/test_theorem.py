@@ -415,3 +415,24 @@ def test_lyapunov_bound_is_pinned_at_the_paper_gains():
         want, q = _lyapunov_bound_from_the_page(k1, k2, k3, r_d, 0.5)
         assert q > 0
         assert theorem.lyapunov_bound(Gains(k1, k2, k3, 2.0), r_d, 0.5) == pytest.approx(want, rel=1e-9)
+
+
+@pytest.mark.parametrize("r_d", [1e-3, 1e-12, 1e-300, 5e-324])
+def test_k1_interval_for_a_vanishing_turn_rate_is_finite_and_a_root_without_warnings(r_d):
+    """As ``r_d -> 0`` the lower root tends to ``gamma / beta = m11^2 / (4 m22 d22)`` and the
+    upper one grows like ``1 / sqrt(r_d)``; the trigonometric solution overflowed at 1e-300 (the
+    fuzzed CLI found it) and lost digits of the lower root to cancellation before that."""
+    import warnings
+
+    v = Vehicle()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lo, hi = (float(x) for x in theorem.k1_interval(r_d, v))
+    a = v.m11 - v.m22 * r_d
+    beta, gamma = 4 * v.m22 * v.d22 * a, v.m11**2 * a
+    # C(lo) = -alpha lo^3 + beta lo - gamma = 0, relative to its terms (alpha lo^3 is negligible)
+    alpha = 2 * r_d * v.m22**2 * v.d22
+    assert abs(-alpha * lo**3 + beta * lo - gamma) <= 1e-12 * (beta * lo + gamma)
+    assert lo == pytest.approx(v.m11**2 / (4 * v.m22 * v.d22), rel=10 * r_d + 1e-14)
+    upper = np.sqrt(beta / (2 * v.m22**2 * v.d22)) / np.sqrt(r_d)  # sqrt(beta / alpha), not overflowing
+    assert np.isfinite(hi) and hi == pytest.approx(upper, rel=1e-3 + 10 * np.sqrt(r_d))

@@ -236,11 +236,13 @@ def k1_interval(r_d: Array, vehicle: Vehicle = Vehicle()) -> tuple[np.ndarray, n
     r_d = np.asarray(r_d, float)
     a = m11 - m22 * r_d
     ok = (r_d > 0) & (a > 0) & (r_d < largest_r_d(vehicle))
-    alpha = np.where(ok, 2 * r_d * m22**2 * d22, 1.0)
-    p = np.where(ok, -4 * m22 * d22 * a / alpha, -3.0)
-    q = np.where(ok, m11**2 * a / alpha, 1.0)
-    s = 2 * np.sqrt(-p / 3)
-    phi = np.arccos(np.clip(3 * q / (p * s), -1.0, 1.0)) / 3  # cos(3 phi) = (3q / 2p) sqrt(-3/p)
-    hi = s * np.cos(phi)  # (the third root, s cos(phi + 2 pi / 3), is negative)
-    lo = s * np.cos(phi - 2 * np.pi / 3)
+    a, r = np.where(ok, a, 1.0), np.where(ok, r_d, 1.0)
+    # s = 2 sqrt(-p/3) = 2 sqrt(2 a / (3 r_d m22)), held as t = 1/s (s overflows as r_d -> 0);
+    # 3 q / p = -3 m11^2 / (4 m22 d22) (alpha and a cancel)
+    t = 0.5 * np.sqrt(3 * m22 / (2 * a)) * np.sqrt(r)  # (apart: a subnormal r_d keeps its bits)
+    x = np.clip(-3 * m11**2 / (4 * m22 * d22) * t, -1.0, 1.0)  # cos(3 phi) = (3q / 2p) sqrt(-3/p)
+    hi = np.cos(np.arccos(x) / 3) / t  # (the third root, s cos(phi + 2 pi / 3), is negative)
+    # s cos(phi - 2 pi / 3) = -s sin(arcsin(x) / 3): no cancellation, finite as r_d -> 0, where it
+    # tends to gamma / beta = m11^2 / (4 m22 d22)
+    lo = -np.sin(np.arcsin(x) / 3) / t
     return np.where(ok, lo, np.nan), np.where(ok, hi, np.nan)
