@@ -115,6 +115,13 @@ def summarise(meta: dict, out: Path, spell) -> None:
         )
         + f", status {meta['status_counts']}"
     )
+    saved = meta.get("cell_trajectories")
+    if saved:
+        print(
+            f"saved the worst {saved['per_cell']} case(s) of each of {saved['cells']:,} plotted cell(s) as "
+            f"trajectories: {out}/{saved['file']} ({saved['cases']:,} cases, {saved['bytes'] / 1e6:.2g} MB; "
+            f"auvjax explore {out} draws them)"
+        )
     if meta.get("stability"):
         from ..studies.stability import Stability
 
