@@ -20,7 +20,7 @@ def test_paper_figures_have_labelled_axes_and_legends(df, name, tmp_path):
     assert "[m]" in ax.get_xlabel() or "[s]" in ax.get_xlabel()
     assert ax.get_ylabel() and ax.get_title()
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert len(labels) >= 2 and all("[" in lab or "(" in lab or lab == "start" for lab in labels)
+    assert len(labels) >= 2 and all("[" in lab or "(" in lab or lab in ("start", "end") for lab in labels)
     plots.save(fig, tmp_path / name)
     assert (tmp_path / name).stat().st_size > 5_000
     assert not plt.get_fignums()

@@ -75,24 +75,49 @@ def trajectory(df: pd.DataFrame, title: str = "Fig. 3: reference and actual path
     ``current`` ``(V_C, beta_C)`` [m/s, rad] an arrow in the corner shows it (its direction in
     {I}; a path reference's line is the path itself, then its run-out along the last tangent)."""
     fig, ax = _figure((5.6, 5.6))
-    if current is not None and current[0] > 0:
-        V, beta = current
-        ax.annotate(
-            "", xy=(0.12 + 0.08 * np.cos(beta), 0.9 + 0.08 * np.sin(beta)), xytext=(0.12, 0.9),
-            xycoords="axes fraction", arrowprops={"arrowstyle": "-|>", "color": "tab:green", "lw": 2},
-        )  # fmt: skip
-        ax.text(0.12, 0.78, f"current {V:g} m/s", transform=ax.transAxes, ha="center", color="tab:green")
     ax.plot(df["x"], df["y"], color="tab:blue", lw=2.4, label="AUV (x, y)")
     ax.plot(df["x_d"], df["y_d"], "--", color="tab:red", lw=1.4, label="reference (x_d, y_d)")
     ax.plot(df["x"].iloc[0], df["y"].iloc[0], "o", color="tab:blue", ms=6, label="start")
     ax.plot(df["x_d"].iloc[0], df["y_d"].iloc[0], "o", color="tab:red", ms=6)
+    ax.plot(df["x"].iloc[-1], df["y"].iloc[-1], "s", color="tab:blue", ms=6, mfc="none", label="end")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
     _set_title(ax, title, 12)
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=9)  # (a path covers the centre: matplotlib finds the emptiest corner)
+    legend = ax.legend(loc="best", fontsize=9)  # (a path covers the centre: the emptiest corner)
+    if current is not None and current[0] > 0:
+        _current_arrow(fig, ax, df, legend, *current)
     return fig, ax
+
+
+def _current_arrow(fig, ax, df: pd.DataFrame, legend, V: float, beta: float) -> None:
+    """The current's arrow and speed in the corner of the axes that the paths and the legend
+    cross least (in axes fraction, after the limits are final), on a white ground."""
+    fig.canvas.draw()  # (the equal aspect sets the final limits at drawing)
+    to_axes = ax.transData + ax.transAxes.inverted()
+    pts = np.concatenate(
+        [to_axes.transform(np.column_stack([df[a], df[b]])) for a, b in (("x", "y"), ("x_d", "y_d"))]
+    )
+    box = legend.get_window_extent().transformed(ax.transAxes.inverted())
+    corners = {(0.12, 0.88): (0, 0.25, 0.75, 1), (0.88, 0.88): (0.75, 1, 0.75, 1),
+               (0.12, 0.16): (0, 0.25, 0, 0.3), (0.88, 0.16): (0.75, 1, 0, 0.3)}  # fmt: skip
+
+    def crowding(region):
+        x0, x1, y0, y1 = region
+        inside = (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
+        overlaps = box.x0 < x1 and box.x1 > x0 and box.y0 < y1 and box.y1 > y0
+        return inside.mean() + (1.0 if overlaps else 0.0)
+
+    cx, cy = min(corners, key=lambda c: crowding(corners[c]))
+    ax.annotate(
+        "", xy=(cx + 0.08 * np.cos(beta), cy + 0.08 * np.sin(beta)), xytext=(cx, cy),
+        xycoords="axes fraction", arrowprops={"arrowstyle": "-|>", "color": "tab:green", "lw": 2},
+    )  # fmt: skip
+    ax.text(
+        cx, cy - 0.11, f"current {V:g} m/s", transform=ax.transAxes, ha="center", color="tab:green",
+        bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1},
+    )  # fmt: skip
 
 
 def position_errors(df: pd.DataFrame, title: str = "Fig. 4: position errors"):
