@@ -145,6 +145,31 @@ def test_many_cases_read_converges_only_when_every_judged_case_does():
     assert stability.Stability.from_dict(mixed.to_dict()).to_dict() == mixed.to_dict()
 
 
+def test_compared_systems_read_converges_only_when_each_had_a_case_judged():
+    """A plant axis (the design model and REMUS): settled design-model cases do not speak for a
+    vehicle none of whose cases was judged (the new-user trial's sweep read "converges" on 5 of
+    96 cases, all of the design model)."""
+    sim = SimConfig(t_final=50.0, dt=0.02, tail=20.0)
+    ilos = registry.system(registry.resolve_controller("ilos"))
+    systems = {"fossen-3dof": ilos, "remus100": ilos}
+    t = _rows(
+        plant=["fossen-3dof"] * 2 + ["remus100"] * 2,
+        settling_time=[12.0, np.inf, np.inf, np.inf],
+        V_C=[0.0, 0.3, 0.0, 0.3],
+    )
+    s = stability.of_cases(t, sim, {}, systems)
+    assert s.verdict == "undecided" and not s.converges
+    assert "no case of remus100 was judged" in s.reason and s.evidence["unjudged"] == ["remus100"]
+    # one current-free case left unsettled: the horizon is what would help, not a current-free run
+    assert "1 current-free case(s) did not settle" in s.helps[0] and "{t_final}" in s.helps[0]
+    t.loc[2, "settling_time"] = 20.0  # (a REMUS case settles: each System has a judged case)
+    s = stability.of_cases(t, sim, {}, systems)
+    assert s.verdict == "converges" and s.reason.startswith("every judged case (2 of 4) converges")
+    t.loc[0, "V_C"] = t.loc[2, "V_C"] = 0.1  # (no current-free case at all: the old advice)
+    s = stability.of_cases(t, sim, {}, systems)
+    assert s.helps[0].startswith("a current-free run judges convergence")
+
+
 def test_the_commands_say_the_weak_loop_does_not_converge(tmp_path):
     """The new-user trial's loop: conditions exits 1 and says where they hold; iss prints no slope and
     exits 1 with the verdict in iss.json; check fails its claims judged on no case and says which

@@ -23,7 +23,9 @@ The evidence, strongest first:
 
 Over many cases the verdicts are counted: one case that does not converge makes the whole
 ``"does-not-converge"``; otherwise it reads ``"converges"`` when every judged case converges (the
-undecided ones are counted beside it, not judged) and ``"undecided"`` when no case was judged.
+undecided ones are counted beside it, not judged) and ``"undecided"`` when no case was judged, or
+when Systems are compared (a controller, plant or reference axis) and one of them had no case
+judged (a design model's settled cases do not speak for a vehicle's).
 """
 
 from __future__ import annotations
@@ -318,10 +320,18 @@ def of_cases(
             + ", ".join(f"{k} {v:.3g} {unit[k]}" for k, v in peaks if v is not None)
             + ")"
         )
+    unjudged = _unjudged_systems(table, system, reasons)
     if by_verdict["does-not-converge"]:
         verdict = "does-not-converge"
     elif not by_verdict["converges"]:
         verdict = "undecided"
+    elif unjudged:  # (a compared System none of whose cases was judged: no verdict speaks for it)
+        verdict = "undecided"
+        evidence["unjudged"] = unjudged
+        words = (
+            f"every judged case ({by_verdict['converges']} of {n}) converges, but no case of "
+            f"{', '.join(unjudged)} was judged: {words}"
+        )
     else:  # (every judged case converges; the undecided ones are counted, not judged)
         verdict = "converges"
         if by_verdict["undecided"]:
@@ -335,10 +345,45 @@ def of_cases(
             "a longer horizon ({t_final}), so that the slowest linear mode decays before the tail window",
         )
     elif "not-settled" in by_reason and not helps:
-        helps = (
-            "a current-free run judges convergence by settling; under a current no simulation alone can",
-        )
+        still = _current_free(table, base) & (np.asarray(reasons, str) == "not-settled")
+        if still.any():  # (current-free cases that did not settle: the horizon is what is short)
+            helps = (
+                f"a longer horizon ({{t_final}}) or tail window ({{tail}}): {int(still.sum())} current-free "
+                "case(s) did not settle within settle_tol over the tail",
+            )
+        else:
+            helps = (
+                "a current-free run judges convergence by settling; under a current no simulation alone can",
+            )
     return Stability(verdict, words, evidence, tuple(helps), by_verdict)
+
+
+def _unjudged_systems(table, system, reasons) -> list[str]:
+    """The compared Systems' labels (``system`` a mapping) none of whose cases was judged."""
+    if not isinstance(system, Mapping) or len(system) < 2:
+        return []
+    from ..sim.cases import row_labels, text_columns
+
+    labels = row_labels(
+        table, tuple(c for c in text_columns(table) if c in ("controller", "plant", "reference"))
+    )
+    if labels is None:
+        return []
+    judged = np.array([REASONS[r][0] != "undecided" for r in np.asarray(reasons, str)])
+    out = []
+    for label in dict.fromkeys(labels.tolist()):
+        mine = np.array([lab == label for lab in labels])
+        if not judged[mine].any():
+            out.append(label if isinstance(label, str) else " / ".join(map(str, label)))
+    return out
+
+
+def _current_free(table, base) -> np.ndarray:
+    """Per row: is its current zero (``V_C`` a column, or in ``base``; absent, the default 0)?"""
+    n = len(table)
+    if "V_C" in table:
+        return np.asarray(table["V_C"], float) == 0.0
+    return np.full(n, float((base or {}).get("V_C", 0.0) or 0.0) == 0.0)
 
 
 def combined(prior: Stability, cases: Stability) -> Stability:
