@@ -17,7 +17,7 @@ def test_ratios_are_cpu_time_ratios_to_the_faster_pvs_loop_and_to_numpy():
     rows = [
         rb.Timing("PythonVehicleSimulator loop (stepInput)", "", "float64", 1, 1000, 1.0, 0.5),
         rb.Timing("NumPy batch RK4 (numpy_remus)", "", "float64", 100, 10, 1.0, 0.01),
-        rb.Timing("auvjax engine", "paper", "float32", 1000, 100, 0.2, 0.05),
+        rb.Timing("auvjax engine", "yang-li-2016", "float32", 1000, 100, 0.2, 0.05),
         rb.Timing("PythonVehicleSimulator loop (stepInput)", "", "float64", 1, 1000, 2.0, 0.25),
     ]
     t = rb.table(rows)
@@ -100,7 +100,7 @@ def test_a_whole_run_times_every_method_and_writes_its_table(tmp_path):
         "auvjax engine",
         "PythonVehicleSimulator loop (stepInput)",
     ]
-    assert list(t["law"].fillna("")) == ["", "", "paper", "ilos", ""]
+    assert list(t["law"].fillna("")) == ["", "", "yang-li-2016", "ilos", ""]
     assert (t["cases"] == [1, 64, 64, 64, 1]).all() and (t["steps"] == [20000, 25, 1000, 1000, 20000]).all()
     assert max(t["vs_pvs_cpu"].iloc[[0, 4]]) == pytest.approx(1.0)
     assert "machine: " in r.stdout and "cores" in r.stdout

@@ -56,7 +56,13 @@ def run(args: argparse.Namespace) -> int:
         args.session.lock(args.dir)
     configure_devices(1)
     data = explore.collect(args.dir, spec, meta, results, args.per_cell)
-    if data["why"]:
+    if not spec.plots:
+        print(
+            "auvjax: note: the spec has no [[plot]]: the page has the sweep's names and numbers only "
+            "(add a [[plot]] to the spec, or pass --spec SPEC with plots)",
+            file=sys.stderr,
+        )
+    elif data["why"]:
         print(f"auvjax: note: re-simulating the worst cases: {data['why']}", file=sys.stderr)
     target = Path(args.output) if args.output else Path(args.dir) / "explore.html"
     target.write_text(explore.page(spec, meta, data))

@@ -662,7 +662,8 @@ def facts(spec: Spec, meta: dict) -> tuple[dict, list[str]]:
     for what in ("horizon", "accuracy_guard"):
         found = meta.get(what)
         if isinstance(found, dict) and found.get("warning"):
-            warnings.append(f"{what.replace('_', ' ')}: {found['warning']}")
+            said, prefix = found["warning"], f"{what.replace('_', ' ')}: "
+            warnings.append(said if said.startswith(prefix) else prefix + said)  # (the guard's says so)
     bad = {k: v for k, v in (meta.get("status_counts") or {}).items() if k != "ok" and v}
     if bad:
         warnings.append("cases not ok: " + ", ".join(f"{k} {v:,}" for k, v in bad.items()))

@@ -112,7 +112,7 @@ class Timing:
 
 def time_engine(law: str, n: int, dtype: str, t_final: float = 20.0, repeats: int = 2, plant=None) -> Timing:
     """The engine on ``n`` cases of :func:`engine_cases`, one chunk; the second run timed."""
-    controller = {"paper": yang_li.CONTROLLER, "ilos": ilos.CONTROLLER}[law]
+    controller = {"paper": yang_li.CONTROLLER, "ilos": ilos.CONTROLLER}[law]  # (rows name it controller.name)
     system = actuated.Actuated(controller, plant or actuated.REMUS100)
     sim = SimConfig(t_final=t_final, dt=DT, dtype=dtype, tail=t_final / 2)
     cases = engine_cases(n)
@@ -122,7 +122,7 @@ def time_engine(law: str, n: int, dtype: str, t_final: float = 20.0, repeats: in
     if not np.isfinite(table["final_pos_err"]).all():
         raise RuntimeError(f"the engine went non-finite on REMUS ({law}, {dtype}): no timing")
     wall, cpu = best_of(lambda: run(cases, {}, sim, system, chunk=n), repeats)
-    return Timing("auvjax engine", law, dtype, n, info.n_steps, wall, cpu, max(first - wall, 0.0))
+    return Timing("auvjax engine", controller.name, dtype, n, info.n_steps, wall, cpu, max(first - wall, 0.0))
 
 
 def time_numpy(n: int, n_steps: int = 25, repeats: int = 2) -> Timing:

@@ -129,12 +129,19 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
 
     name = f"{spec.name} case {case} ({spec.systems[label].name})"
     current = (float(given.get("V_C", 0.0)), float(given.get("beta_C", 0.0)))
-    for fname, plot in plots.PAPER_FIGURES.items():
+    fname, six_dof, needs = plots.SIX_DOF_FIGURE
+    actuated = set(needs) <= set(df.columns)
+    titles = dict(plots.FIGURE_TITLES)
+    if actuated:  # (a 6-DOF plant: F_u, F_r are the 3-DOF law's, before the allocation and its limits)
+        titles["fig6_controls.png"] = (
+            "F_u, F_r the law asked for, before the allocation and its limits"
+        )
+    for name_, plot in plots.PAPER_FIGURES.items():
         extra = {"current": current} if plot is plots.trajectory else {}
-        fig, _ = plot(df, title=f"{name}: {plots.FIGURE_TITLES[fname]}", **extra)
-        plots.save(fig, out / fname)
-    fname, plot, needs = plots.SIX_DOF_FIGURE
-    if set(needs) <= set(df.columns):
+        fig, _ = plot(df, title=f"{name}: {titles[name_]}", **extra)
+        plots.save(fig, out / name_)
+    plot = six_dof
+    if actuated:
         fig, _ = plot(df, title=f"{name}: depth, attitude and actuators")
         plots.save(fig, out / fname)
     return record
