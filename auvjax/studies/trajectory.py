@@ -133,9 +133,7 @@ def write(spec: Spec, case: int, out: Path, every: int | None = None) -> dict:
     actuated = set(needs) <= set(df.columns)
     titles = dict(plots.FIGURE_TITLES)
     if actuated:  # (a 6-DOF plant: F_u, F_r are the 3-DOF law's, before the allocation and its limits)
-        titles["fig6_controls.png"] = (
-            "F_u, F_r the law asked for, before the allocation and its limits"
-        )
+        titles["fig6_controls.png"] = "F_u, F_r the law asked for, before the allocation and its limits"
     for name_, plot in plots.PAPER_FIGURES.items():
         extra = {"current": current} if plot is plots.trajectory else {}
         fig, _ = plot(df, title=f"{name}: {titles[name_]}", **extra)
