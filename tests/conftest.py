@@ -171,6 +171,7 @@ COMPUTATIONS = (
     ("auvjax.sim.kernels", "simulate"),
     ("auvjax.studies.falsify", "search"),
     ("auvjax.studies.bench", "benchmark"),
+    ("auvjax.studies.remus_bench", "benchmark"),
     ("auvjax.studies.tune", "tune"),
     ("auvjax.studies.certify", "certify"),
     ("auvjax.studies.iss", "iss_runs"),
