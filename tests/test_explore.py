@@ -484,3 +484,27 @@ def test_over_the_cap_fewer_per_cell_then_the_plots_take_turns(sweep):
                 cases = [c for c, r in table.iterrows() if f"0|{r.V_C:g}|{r.beta_C:g}" == k]
                 mine = table.loc[cases]
                 assert mine[mine.controller == f["label"]]["tail_pos_err"].max() <= worst_kept
+
+
+def test_the_warnings_a_sweep_printed_before_its_first_chunk_are_on_its_page():
+    """A turn REMUS 100 cannot fly is warned of when the sweep starts (spec.check_systems); the
+    page carries it too, whatever printed it."""
+    import tomllib
+    import warnings
+
+    from auvjax.studies import explore
+    from auvjax.studies import spec as spec_mod
+
+    text = (
+        'name = "w"\n[system]\ncontroller = "ilos"\nplant = "remus100"\n[sim]\nt_final = 2.0\n'
+        "[base]\nu_d = 1.5\nr_d = 0.3\n[grid]\nV_C = { values = [0.0, 0.2] }\n"
+    )
+    spec = spec_mod.parse(tomllib.loads(text))
+    with warnings.catch_warnings(record=True) as printed:
+        warnings.simplefilter("always")
+        spec_mod.check_systems(spec)
+    said = [str(w.message) for w in printed if issubclass(w.category, RuntimeWarning)]
+    assert said and "turn" in said[0]  # (what the sweep printed)
+    assert explore.checked_warnings(spec) == list(dict.fromkeys(said))
+    _, on_page = explore.facts(spec, {})
+    assert said[0] in on_page

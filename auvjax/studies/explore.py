@@ -667,7 +667,24 @@ def facts(spec: Spec, meta: dict) -> tuple[dict, list[str]]:
     bad = {k: v for k, v in (meta.get("status_counts") or {}).items() if k != "ok" and v}
     if bad:
         warnings.append("cases not ok: " + ", ".join(f"{k} {v:,}" for k, v in bad.items()))
+    warnings += checked_warnings(spec)
     return names, warnings
+
+
+def checked_warnings(spec: Spec) -> list[str]:
+    """What the sweep warned of before its first chunk (a turn the plant cannot fly, a waypoint a
+    rounded corner misses): :func:`~auvjax.studies.spec.check_systems` again, which printed them,
+    its warnings recorded (a spec refused now is said so)."""
+    import warnings as py_warnings
+
+    with py_warnings.catch_warnings(record=True) as caught:
+        py_warnings.simplefilter("always")
+        try:
+            spec_mod.check_systems(spec)
+        except InvalidInput as exc:
+            return [f"the spec is refused by this version of auvjax: {exc}"]
+    said = dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, RuntimeWarning))
+    return list(said)
 
 
 #: The detail panel's line sources: (name, x of a trajectory, y of it, what its label says first).
