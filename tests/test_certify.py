@@ -48,7 +48,7 @@ def test_x_coordinates_reproduce_the_engines_rk4_steps():
         np.testing.assert_allclose(heading[n + 1] @ y0.T, np.stack([x.psi_e, x.r - cfg.r_d]), atol=1e-12)
 
 
-@pytest.mark.parametrize("beta", [(0.0, 2 * math.pi), (0.5, 2.0)])
+@pytest.mark.parametrize("beta", [(0.0, 2 * math.pi), pytest.param((0.5, 2.0), marks=pytest.mark.slow)])
 def test_without_heading_uncertainty_the_bound_is_the_exact_worst_case(beta):
     """With psi_e(0) and every velocity error fixed the loop is linear in what is left: the tube
     equals the brute-force maximum over the box's corners and the current set's extreme points
@@ -80,7 +80,11 @@ def test_without_heading_uncertainty_the_bound_is_the_exact_worst_case(beta):
     [
         (dict(), 0.97),
         # twice the heading box on the same 4 x 4 cells: a looser tube (12 cm of remainder at t = 0)
-        (dict(beta_min=0.5, beta_max=2.0, vc_max=0.5, psi_box=0.4, pos_box=1.0), 0.9),
+        pytest.param(
+            dict(beta_min=0.5, beta_max=2.0, vc_max=0.5, psi_box=0.4, pos_box=1.0),
+            0.9,
+            marks=pytest.mark.slow,
+        ),
     ],
     ids=["paper-box", "arc-of-currents"],
 )
@@ -101,7 +105,7 @@ def test_no_sampled_trajectory_leaves_the_tube_and_a_shrunk_tube_is_caught(kw, s
     assert np.all(tb.at_steps <= tb.bound)
 
 
-@pytest.mark.parametrize("basis", ["modal-box", "identity"])
+@pytest.mark.parametrize("basis", ["modal-box", pytest.param("identity", marks=pytest.mark.slow)])
 def test_every_basis_is_sound_and_the_modal_one_is_tightest(basis):
     """Boxes are sound too and slightly tighter in the first steps, but they wrap as the loop
     rotates: by 20 s the modal 2-norm bound is far tighter (1.5 m against 69 and 109 m here)."""
