@@ -87,7 +87,7 @@ import numpy as np  # noqa: E402
 import auvjax  # noqa: E402
 from auvjax import SimConfig  # noqa: E402
 from auvjax.studies import numpy_remus  # noqa: E402
-from auvjax.studies.remus_bench import engine_cases, load_pvs, plant_cases  # noqa: E402
+from auvjax.studies.remus_bench import best_of, engine_cases, load_pvs, plant_cases  # noqa: E402
 from auvjax.systems import actuated, ilos, remus100, yang_li  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -116,16 +116,6 @@ def _git_state() -> dict:
         "head": git("rev-parse", "--short", "HEAD"),
         "changed": git("status", "--porcelain", "-uno").splitlines(),
     }
-
-
-def best(f, repeats):
-    """The shortest of ``repeats`` wall times and of their CPU times (this process) of ``f()`` [s]."""
-    wall = cpu = math.inf
-    for _ in range(repeats):
-        t, c = time.perf_counter(), time.process_time()
-        f()
-        wall, cpu = min(wall, time.perf_counter() - t), min(cpu, time.process_time() - c)
-    return wall, cpu
 
 
 # ---------------------------------------------------------------------------------------------
@@ -218,7 +208,7 @@ def time_engine(law: str, n: int, dtype: str, variant: str = "auvjax") -> dict:
         def again():
             holder["r"] = auvjax.run(cases, {}, sim, system, chunk=n)
 
-        wall, cpu = best(again, args.repeats)
+        wall, cpu = best_of(again, args.repeats)
     table, info = holder["r"]
     steps = n * info.n_steps
     return {
@@ -277,7 +267,7 @@ def time_plant(n: int, dtype: str, variant: str = "auvjax") -> dict:
         out = compiled(s, c, v, dt)
         out.block_until_ready()
         assert bool(jnp.isfinite(out).all()), "the plant went non-finite"
-        wall, cpu = best(lambda: compiled(s, c, v, dt).block_until_ready(), args.repeats)
+        wall, cpu = best_of(lambda: compiled(s, c, v, dt).block_until_ready(), args.repeats)
         final = np.asarray(out.T, np.float64)
     per = n * n_steps
     what = {
@@ -322,7 +312,7 @@ def time_numpy(n: int) -> dict:
     def go():
         out["s"] = numpy_remus.rk4(s, c, v, DT, args.numpy_steps)
 
-    wall, cpu = best(go, args.repeats)
+    wall, cpu = best_of(go, args.repeats)
     assert np.isfinite(out["s"]).all()
     return {
         "kind": "numpy-batch",

@@ -345,7 +345,9 @@ def of_cases(
             "a longer horizon ({t_final}), so that the slowest linear mode decays before the tail window",
         )
     elif "not-settled" in by_reason and not helps:
-        still = _current_free(table, base) & (np.asarray(reasons, str) == "not-settled")
+        still = (_column(table, dict(base or {}), "V_C", n) == 0.0) & (
+            np.asarray(reasons, str) == "not-settled"
+        )
         if still.any():  # (current-free cases that did not settle: the horizon is what is short)
             helps = (
                 f"a longer horizon ({{t_final}}) or tail window ({{tail}}): {int(still.sum())} current-free "
@@ -376,14 +378,6 @@ def _unjudged_systems(table, system, reasons) -> list[str]:
         if not judged[mine].any():
             out.append(label if isinstance(label, str) else " / ".join(map(str, label)))
     return out
-
-
-def _current_free(table, base) -> np.ndarray:
-    """Per row: is its current zero (``V_C`` a column, or in ``base``; absent, the default 0)?"""
-    n = len(table)
-    if "V_C" in table:
-        return np.asarray(table["V_C"], float) == 0.0
-    return np.full(n, float((base or {}).get("V_C", 0.0) or 0.0) == 0.0)
 
 
 def combined(prior: Stability, cases: Stability) -> Stability:
